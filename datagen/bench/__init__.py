@@ -1,0 +1,9 @@
+"""Benchmarks: `datagen bench NAME`. They print figures and write JSON; they never assert."""
+
+from __future__ import annotations
+
+
+def add_bench_parsers(sub) -> None:
+    from . import spine
+
+    spine.add_parser(sub)

@@ -1,0 +1,154 @@
+"""The driver and the local executor: shards to warm worker processes, the driver commits.
+
+`run_job` is the one entry point used by the CLI and the HTTP service. Workers (in-process for
+workers=1, else spawned processes that each keep a warm `Worker`) render a shard into a staging
+directory; the driver alone verifies it (every sample once, checksums) and renames it into
+place. A worker that dies takes only its uncommitted attempt with it: the shard is run again.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import DatagenError
+from ..io.shards import (DatasetLayout, clear_stale_staging, commit_dir, verify_staged_shard,
+                         write_json_atomic)
+from ..manifest import Manifest
+from ..sampling import shard_ranges
+
+MAX_SHARD_ATTEMPTS = 3
+
+
+@dataclass
+class JobSummary:
+    root: Path
+    shards_total: int
+    shards_skipped: int  # already committed by an earlier run
+    shards_committed: int
+    samples_ok: int = 0
+    samples_quarantined: int = 0
+    wall_s: float = 0.0
+    retries: int = 0
+    worker_counters: dict = field(default_factory=dict)
+
+
+def prepare_root(m: Manifest, root: Path, header: dict) -> DatasetLayout:
+    """Create or reopen a dataset root; refuse one that holds a different job."""
+    layout = DatasetLayout(root)
+    root.mkdir(parents=True, exist_ok=True)
+    if layout.dataset_json.is_file():
+        old = json.loads(layout.dataset_json.read_text())
+        if old.get("manifest") != header["manifest"]:
+            raise DatagenError(f"--out {root}: holds a dataset made from a different manifest; "
+                               "use an empty directory or the same manifest to resume")
+    else:
+        write_json_atomic(layout.dataset_json, header)
+    clear_stale_staging(layout)
+    return layout
+
+
+# Worker process state (one Worker per process, warm across shards).
+_WORKER = None
+
+
+def _init_process(manifest: Manifest, root: str, threads: int) -> None:
+    global _WORKER
+    from ..pipeline import Worker
+    from ..render.mitsuba_env import mitsuba
+
+    mitsuba(manifest.render.device)
+    import drjit as dr
+
+    dr.set_thread_count(threads)
+    _WORKER = Worker(manifest, root)
+
+
+def _run_in_process(shard: int) -> tuple[int, str, dict]:
+    staging = _WORKER.run_shard(shard)
+    return shard, str(staging), dict(_WORKER.counters)
+
+
+def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress: bool = False,
+            threads_per_worker: int | None = None, on_shard=None) -> JobSummary:
+    """Generate (or resume) the dataset of manifest `m` under `root`."""
+    from ..pipeline import Worker, dataset_header
+    from ..facemodel import FaceModel
+
+    t_start = time.perf_counter()
+    root = Path(root)
+    model = FaceModel(m.face_model.path or None)
+    layout = prepare_root(m, root, dataset_header(m, model))
+    ranges = shard_ranges(m)
+    done = set(layout.committed_shards())
+    pending = [k for k in range(len(ranges)) if k not in done]
+    summary = JobSummary(root=root, shards_total=len(ranges), shards_skipped=len(done), shards_committed=0)
+    bar = _progress_bar(m, sum(len(ranges[k]) for k in done)) if progress else None
+
+    def commit(shard: int, staging: Path) -> None:
+        index = verify_staged_shard(staging, list(ranges[shard]))
+        commit_dir(staging, layout.shard_dir(shard))
+        summary.shards_committed += 1
+        for s in index["samples"]:
+            if s["status"] == "ok":
+                summary.samples_ok += 1
+            else:
+                summary.samples_quarantined += 1
+        if bar is not None:
+            bar.update(len(ranges[shard]))
+        if on_shard is not None:
+            on_shard(shard, index)
+
+    try:
+        if workers <= 1:
+            worker = Worker(m, root)
+            for shard in pending:
+                commit(shard, worker.run_shard(shard))
+            summary.worker_counters = dict(worker.counters)
+        else:
+            _run_pool(m, root, pending, workers, threads_per_worker, commit, summary)
+    finally:
+        if bar is not None:
+            bar.close()
+    from ..report import write_job_reports
+
+    write_job_reports(layout)
+    summary.wall_s = time.perf_counter() - t_start
+    return summary
+
+
+def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary) -> None:
+    threads = threads_per_worker or max(1, (os.cpu_count() or 1) // workers)
+    attempts = {k: 0 for k in pending}
+    todo = list(pending)
+    ctx = mp.get_context("spawn")  # fresh interpreters: no forked Dr.Jit/LLVM state
+    while todo:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_process,
+                                    initargs=(m, str(root), threads)) as pool:
+            futures = {pool.submit(_run_in_process, k): k for k in todo}
+            todo = []
+            for fut in cf.as_completed(futures):
+                shard = futures[fut]
+                try:
+                    _, staging, counters = fut.result()
+                except cf.process.BrokenProcessPool:
+                    attempts[shard] += 1
+                    if attempts[shard] >= MAX_SHARD_ATTEMPTS:
+                        raise RuntimeError(f"shard {shard}: worker died {attempts[shard]} times")
+                    todo.append(shard)
+                    summary.retries += 1
+                    continue
+                commit(shard, Path(staging))
+                summary.worker_counters = counters
+        # A broken pool is discarded and the unfinished shards go to a fresh one.
+
+
+def _progress_bar(m: Manifest, initial: int):
+    from tqdm import tqdm
+
+    return tqdm(total=m.job.samples, initial=initial, unit="sample", desc=m.job.name, dynamic_ncols=True)

@@ -1,0 +1,113 @@
+"""Multi-channel OpenEXR read/write with documented channel names and encodings.
+
+Every pass is stored as float32 (HDR and geometry; half would overflow at 65504 and lose
+sub-millimetre precision) except integer labels, stored as uint32. The header carries a JSON
+attribute `datagen` describing each layer: meaning, units, encoding (all linear; no channel is
+display-encoded), and background value.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+UINT_BACKGROUND = np.uint32(0xFFFFFFFF)  # triangle_id of background pixels in the file
+
+# layer -> (channel suffixes, dtype, description)
+LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "beauty": (("R", "G", "B"), "float32", "linear Rec.709 radiance of the skin render (scene-referred, HDR)"),
+    "alpha": (("A",), "float32", "coverage of any rendered part over a fixed 4x4 sub-pixel grid"),
+    "skin_mask": (("Y",), "float32", "1 where the composite keeps the render (kept skin region visible at the pixel centre)"),
+    "segmentation": (("id",), "uint32", "part id at the pixel centre (legend in dataset.json), 0 background"),
+    "depth": (("Z",), "float32", "camera-space Z (along the optical axis) in cm at the pixel centre, 0 background"),
+    "normal": (("X", "Y", "Z"), "float32", "world-space interpolated shading normal (no normal map), unit, 0 background"),
+    "uv": (("U", "V"), "float32", "UDIM texture coordinates of the ICT model (face tile u in [0,1), head [1,2))"),
+    "albedo": (("R", "G", "B"), "float32", "diffuse albedo, linear Rec.709, as the renderer sampled it"),
+    "triangle_id": (("id",), "uint32", "index into the USD mesh's triangle list; 4294967295 background"),
+    "barycentric": (("b1", "b2"), "float32", "p = (1-b1-b2) v0 + b1 v1 + b2 v2 of the visible triangle"),
+    "position": (("X", "Y", "Z"), "float32", "world-space position in cm of the visible point, 0 background"),
+}
+
+
+def _channel_names(layer: str) -> list[str]:
+    suffixes = LAYERS[layer][0]
+    return [f"{layer}.{s}" for s in suffixes]
+
+
+def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """(H, W[, C]) arrays keyed by layer name -> EXR channel dict."""
+    channels = {}
+    for layer, arr in passes.items():
+        if layer not in LAYERS:
+            raise KeyError(f"unknown EXR layer {layer!r}; known: {sorted(LAYERS)}")
+        names = _channel_names(layer)
+        dtype = LAYERS[layer][1]
+        a = np.asarray(arr)
+        if a.ndim == 2:
+            a = a[..., None]
+        if a.shape[-1] != len(names):
+            raise ValueError(f"layer {layer}: {a.shape[-1]} channels, expected {len(names)}")
+        for k, name in enumerate(names):
+            c = a[..., k]
+            if dtype == "uint32":
+                c = np.where(c < 0, UINT_BACKGROUND, c).astype(np.uint32) if layer == "triangle_id" else c.astype(np.uint32)
+            else:
+                c = c.astype(np.float32)
+            channels[name] = np.ascontiguousarray(c)
+    return channels
+
+
+def write_exr(path: str | os.PathLike, passes: dict[str, np.ndarray], attributes: dict | None = None) -> None:
+    meta = {"layers": {k: {"channels": _channel_names(k), "dtype": LAYERS[k][1], "meaning": LAYERS[k][2],
+                           "encoding": "linear"} for k in passes}}
+    if attributes:
+        meta.update(attributes)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, "datagen": json.dumps(meta)}
+    with OpenEXR.File(header, encode_layers(passes)) as f:
+        f.write(str(path))
+
+
+def write_rgb_texture(path: str | os.PathLike, image: np.ndarray) -> None:
+    """A plain float32 texture (R,G,B or Y) for USD material inputs: no datagen layers."""
+    a = np.asarray(image, np.float32)
+    names = ("R", "G", "B") if a.ndim == 3 and a.shape[-1] == 3 else ("Y",)
+    if a.ndim == 2:
+        a = a[..., None]
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {n: np.ascontiguousarray(a[..., k]) for k, n in enumerate(names)}) as f:
+        f.write(str(path))
+
+
+def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read back into layers: (H, W[, C]) arrays; triangle_id background becomes -1 (int64)."""
+    # separate_channels: the binding would otherwise merge X.R/G/B into one "X" entry.
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        chans = {k: np.array(v.pixels) for k, v in f.channels().items()}
+        header = f.header()
+    meta = json.loads(header.get("datagen", "{}")) if isinstance(header.get("datagen"), str) else {}
+    layers = {}
+    for layer, (suffixes, dtype, _) in LAYERS.items():
+        names = [f"{layer}.{s}" for s in suffixes]
+        if not all(n in chans for n in names):
+            continue
+        stack = np.stack([chans[n] for n in names], axis=-1)
+        if layer == "triangle_id":
+            stack = np.where(stack == UINT_BACKGROUND, -1, stack.astype(np.int64))
+        layers[layer] = stack[..., 0] if len(names) == 1 else stack
+    return layers, meta
+
+
+def read_texture(path: str | os.PathLike) -> np.ndarray:
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        chans = {k: np.array(v.pixels) for k, v in f.channels().items()}
+    if "R" in chans:
+        return np.stack([chans["R"], chans["G"], chans["B"]], axis=-1)
+    return chans["Y"]
+
+
+def exr_layers_present(path: Path) -> list[str]:
+    return sorted(read_exr(path)[0])

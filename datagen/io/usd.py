@@ -1,0 +1,630 @@
+"""OpenUSD scene description of the dataset: topology, rig and per-sample stages.
+
+Layout of a dataset:
+
+* topology layer (once): defaultPrim ``/Head``, a ``Mesh`` with THE global triangle list
+  (face index t == triangle id t), a faceVarying indexed ``primvars:st`` and one
+  ``GeomSubset`` per named part (familyName "part", a partition of the faces).
+* rig layer (once): ``/Rig`` SkelRoot with a one-joint ``Skeleton`` ("head") and a guide-purpose
+  ``Mesh`` that references the topology layer, rigidly bound to the joint, with one
+  ``BlendShape`` per identity mode then per expression.
+* sample layer (per sample): ``/World`` with ``Head`` (topology reference + posed world
+  points), ``Rig`` (rig reference + a ``SkelAnimation`` whose evaluation reproduces the same
+  points), ``Camera``, ``Lights``, ``Looks`` and a ``/Render/Settings`` prim with the resolution.
+
+Conventions: centimetres (metersPerUnit 0.01), +Y up, right-handed, CCW triangles seen from
+outside. Posed points are p_world = R (neutral + sum a_s S + sum a_e E) + t. Cameras follow
+OpenCV in the dicts (looks along +Z, +Y down, pixel (i, j) centre at (i + 0.5, j + 0.5)) and
+USD in the stage (looks along -Z, +Y up), related by diag(1, -1, -1). Focal length and
+apertures are in tenths of a scene unit (= mm here), with pixel pitch s = 36 / width.
+Relative asset paths are relative to the layer that holds them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel, UsdValidation, Vt
+
+from ..facemodel import PART_NAMES, FaceTopology
+
+METERS_PER_UNIT = 0.01
+FILM_WIDTH_MM = 36.0
+JOINT = "head"
+DEFAULT = Usd.TimeCode.Default()
+# A blend shape is stored sparsely when fewer than this fraction of its points move: the
+# indices cost 4 bytes a point (less once crate compresses them) against 12 saved.
+SPARSE_MAX_FRACTION = 0.9
+# Flips between the OpenCV camera frame (+Y down, looks +Z) and USD's (+Y up, looks -Z).
+CV_TO_USD = np.diag([1.0, -1.0, -1.0, 1.0])
+
+__all__ = [
+    "write_topology_stage",
+    "write_rig_stage",
+    "write_sample_stage",
+    "read_sample_stage",
+    "evaluate_rig",
+    "project_points",
+    "validate_usd",
+    "usd_safe_names",
+]
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _new_stage(path, default_prim: str) -> Usd.Stage:
+    """A fresh stage with the dataset's units and axis (validators require all three)."""
+    path = os.fspath(path)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    layer = Sdf.Layer.Find(path)
+    if layer is not None:  # still open in this process: reuse it, CreateNew would refuse
+        layer.Clear()
+    else:
+        if os.path.exists(path):
+            os.remove(path)  # a rewrite starts clean
+        layer = Sdf.Layer.CreateNew(path)
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageMetersPerUnit(stage, METERS_PER_UNIT)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetMetadata("defaultPrim", default_prim)
+    return stage
+
+
+def _gf_matrix(m) -> Gf.Matrix4d:
+    """Column-vector 4x4 (numpy convention) -> Gf, which multiplies row vectors."""
+    return Gf.Matrix4d(np.asarray(m, dtype=np.float64).T.tolist())
+
+
+def _np_matrix(m: Gf.Matrix4d) -> np.ndarray:
+    """Gf (row-vector) 4x4 -> column-vector numpy 4x4."""
+    return np.array(m, dtype=np.float64).T
+
+
+def _set_transform(prim: Usd.Prim, m) -> None:
+    UsdGeom.Xformable(prim).AddTransformOp().Set(_gf_matrix(m))
+
+
+def _anchored(relpath) -> str:
+    """'a/b.usdc' -> './a/b.usdc': Ar treats bare relative paths as search paths, './' pins
+    them to the authoring layer's folder. Absolute and './', '../' paths pass unchanged."""
+    p = os.fspath(relpath).replace(os.sep, "/")
+    if os.path.isabs(p) or p.startswith(("./", "../")) or "://" in p:
+        return p
+    return "./" + p
+
+
+def _vec3f_array(a) -> Vt.Vec3fArray:
+    return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32).reshape(-1, 3))
+
+
+def _extent(points) -> Vt.Vec3fArray:
+    p = np.asarray(points, dtype=np.float32)
+    return _vec3f_array(np.stack([p.min(axis=0), p.max(axis=0)]))
+
+
+def usd_safe_names(names, reserved=()) -> list[str]:
+    """Valid, unique USD identifiers for `names`, in order (also distinct from `reserved`)."""
+    taken = set(reserved)
+    out = []
+    for name in names:
+        # Prefix rather than replace a leading digit, so "1x" and "2x" stay distinct.
+        base = re.sub(r"\W", "_", str(name), flags=re.ASCII) or "shape"
+        base = "_" + base if base[0].isdigit() else base
+        cand, k = base, 1
+        while cand in taken:
+            cand, k = f"{base}_{k}", k + 1
+        taken.add(cand)
+        out.append(cand)
+    return out
+
+
+def _rotation_to_quat(R) -> Gf.Quatf:
+    """3x3 rotation (acts on column vectors) -> unit quaternion."""
+    R = np.asarray(R, dtype=np.float64)
+    rot = Gf.Matrix3d(R.T.tolist()).ExtractRotation()  # Gf wants the row-vector form
+    return Gf.Quatf(rot.GetQuat())
+
+
+def _quat_to_rotation(q) -> np.ndarray:
+    m = Gf.Matrix3d(Gf.Rotation(Gf.Quatd(q)))
+    return np.array(m, dtype=np.float64).T
+
+
+# ----------------------------------------------------------------------------- topology
+
+
+def write_topology_stage(path, topology: FaceTopology, uvs_note: str | None = None, *,
+                         points=None) -> None:
+    """Write the dataset's topology layer (defaultPrim ``/Head``, a Mesh).
+
+    `points` (V, 3) should be the neutral mesh, so the layer is valid and viewable alone; the
+    signature keeps it optional because FaceTopology has no positions (zeros are written then).
+    `uvs_note` is kept as documentation on the st primvar (e.g. the UDIM tile layout).
+    """
+    stage = _new_stage(path, "Head")
+    mesh = UsdGeom.Mesh.Define(stage, "/Head")
+    tris = np.asarray(topology.triangles, dtype=np.int32)
+    if points is None:
+        points = np.zeros((topology.n_vertices, 3), np.float32)
+    mesh.CreatePointsAttr(_vec3f_array(points))
+    mesh.CreateExtentAttr(_extent(points))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(tris), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(tris.reshape(-1)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    mesh.CreateDoubleSidedAttr(False)
+
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(topology.uvs, dtype=np.float32)))
+    st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(topology.tri_uvs, np.int32).reshape(-1)))
+    if uvs_note:
+        st.GetAttr().SetDocumentation(uvs_note)
+
+    part = np.asarray(topology.tri_part)
+    for pid, name in enumerate(PART_NAMES, start=1):
+        idx = np.nonzero(part == pid)[0].astype(np.int32)
+        UsdGeom.Subset.CreateGeomSubset(
+            mesh, name, UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx), "part",
+            UsdGeom.Tokens.partition)
+    stage.GetRootLayer().Save()
+
+
+# ----------------------------------------------------------------------------- rig
+
+
+def write_rig_stage(path, topology_relpath, neutral, identity_basis, expression_basis,
+                    identity_names, expression_names) -> None:
+    """Write the UsdSkel rig layer (defaultPrim ``/Rig``).
+
+    ``/Rig/Skel`` has one joint "head" with identity bind/rest transforms; ``/Rig/Mesh``
+    references the topology layer (`topology_relpath` is relative to this file), re-authors the
+    neutral points (so the rig never depends on how the topology layer was written), is bound
+    rigidly to the joint and lists the blend shapes identity-first. Its purpose is guide so it
+    never renders beside the sample's posed mesh.
+    """
+    stage = _new_stage(path, "Rig")
+    root = UsdSkel.Root.Define(stage, "/Rig")
+    n_id, n_ex = len(identity_basis), len(expression_basis)
+    root.GetPrim().SetCustomDataByKey("datagen:identityCount", n_id)
+    root.GetPrim().SetCustomDataByKey("datagen:expressionCount", n_ex)
+
+    skel = UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
+    skel.CreateJointsAttr([JOINT])
+    skel.CreateJointNamesAttr([JOINT])
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+
+    mesh = UsdGeom.Mesh.Define(stage, "/Rig/Mesh")
+    mesh.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
+    mesh.CreatePointsAttr(_vec3f_array(neutral))
+    mesh.CreateExtentAttr(_extent(neutral))
+    mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
+
+    names = usd_safe_names(list(identity_names) + list(expression_names), reserved=PART_NAMES)
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    # Rigid binding: one constant influence, joint 0 with weight 1.
+    binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
+    binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    binding.CreateBlendShapesAttr(names)
+    targets = []
+    bases = [identity_basis, expression_basis]
+    shapes = (b[i] for b in bases for i in range(len(b)))
+    for name, offsets in zip(names, shapes):
+        targets.append(_write_blend_shape(stage, mesh.GetPath().AppendChild(name), offsets))
+    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    stage.GetRootLayer().Save()
+
+
+def _write_blend_shape(stage, path: Sdf.Path, offsets) -> Sdf.Path:
+    """One BlendShape; sparse (pointIndices) when most of its points do not move."""
+    offsets = np.asarray(offsets, dtype=np.float32)
+    shape = UsdSkel.BlendShape.Define(stage, path)
+    moving = np.nonzero(np.any(offsets != 0, axis=1))[0]
+    if len(moving) < SPARSE_MAX_FRACTION * len(offsets):
+        shape.CreateOffsetsAttr(_vec3f_array(offsets[moving]))
+        shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(moving.astype(np.int32)))
+    else:
+        shape.CreateOffsetsAttr(_vec3f_array(offsets))
+    return path
+
+
+@lru_cache(maxsize=8)
+def _rig_info(rig_path: str, mtime_ns: int, size: int) -> tuple[tuple[str, ...], int]:
+    """Blend shape names and identity count of a rig layer (cached: read once per dataset)."""
+    layer = Sdf.Layer.FindOrOpen(rig_path)
+    if layer is None:
+        raise FileNotFoundError(f"rig layer {rig_path!r} cannot be opened")
+    names = layer.GetAttributeAtPath("/Rig/Mesh.skel:blendShapes").default
+    n_id = layer.GetPrimAtPath("/Rig").customData["datagen"]["identityCount"]  # ":" nests keys
+    return tuple(names), int(n_id)
+
+
+def _rig_info_for(sample_path, rig_relpath):
+    rig = Path(rig_relpath)
+    if not rig.is_absolute():
+        rig = Path(sample_path).resolve().parent / rig
+    st = rig.stat()
+    return _rig_info(str(rig.resolve()), st.st_mtime_ns, st.st_size)
+
+
+# ----------------------------------------------------------------------------- sample
+
+
+def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
+                       expression_weights, head_rotation, head_translation, camera, lights,
+                       material) -> None:
+    """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
+
+    `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
+    authored so that evaluating ``/World/Rig`` with UsdSkel gives the same points. Identity
+    weights shorter than the rig's identity count are padded with zeros. Paths are relative to
+    this file. `camera`, `lights` and `material` are the dicts described in the module brief.
+    """
+    names, n_id_rig = _rig_info_for(path, rig_relpath)
+    stage = _new_stage(path, "World")
+    UsdGeom.Xform.Define(stage, "/World")
+
+    head = UsdGeom.Mesh.Define(stage, "/World/Head")
+    head.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
+    head.CreatePointsAttr(_vec3f_array(points))
+    head.CreateExtentAttr(_extent(points))
+
+    _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
+                         expression_weights, head_rotation, head_translation)
+    cam_path = _write_camera(stage, "/World/Camera", camera)
+    _write_render_settings(stage, cam_path, camera)
+    UsdGeom.Scope.Define(stage, "/World/Lights")
+    for i, light in enumerate(lights or []):
+        _write_light(stage, f"/World/Lights/{Tf.MakeValidIdentifier(light['type'])}_{i}", light)
+    if material:
+        mat = _write_material(stage, "/World/Looks/Skin", material)
+        UsdShade.MaterialBindingAPI.Apply(head.GetPrim()).Bind(mat)
+    stage.GetRootLayer().Save()
+
+
+def _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
+                         expression_weights, rotation, translation) -> None:
+    """Reference the rig and bind an animation: blend shape weights + the head joint's pose."""
+    rig = UsdSkel.Root.Define(stage, "/World/Rig")
+    rig.GetPrim().GetReferences().AddReference(_anchored(rig_relpath))
+    rig.CreatePurposeAttr(UsdGeom.Tokens.guide)
+
+    a_id = np.asarray(identity_weights, dtype=np.float32).reshape(-1)
+    a_ex = np.asarray(expression_weights, dtype=np.float32).reshape(-1)
+    n_ex_rig = len(names) - n_id_rig
+    if len(a_id) > n_id_rig or len(a_ex) > n_ex_rig:
+        raise ValueError(f"{len(a_id)} identity / {len(a_ex)} expression weights do not fit a "
+                         f"rig with {n_id_rig} identity and {n_ex_rig} expression shapes")
+    weights = np.zeros(len(names), np.float32)
+    weights[: len(a_id)] = a_id
+    weights[n_id_rig : n_id_rig + len(a_ex)] = a_ex
+
+    anim = UsdSkel.Animation.Define(stage, "/World/Rig/Anim")
+    anim.GetPrim().SetCustomDataByKey("datagen:identityWeightCount", len(a_id))
+    anim.GetPrim().SetCustomDataByKey("datagen:expressionWeightCount", len(a_ex))
+    anim.CreateJointsAttr([JOINT])
+    anim.CreateTranslationsAttr(_vec3f_array(np.asarray(translation, np.float64).reshape(1, 3)))
+    anim.CreateRotationsAttr(Vt.QuatfArray([_rotation_to_quat(rotation)]))
+    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+    anim.CreateBlendShapesAttr(list(names))
+    anim.CreateBlendShapeWeightsAttr(Vt.FloatArray.FromNumpy(weights))
+
+    skel = stage.OverridePrim("/World/Rig/Skel")
+    UsdSkel.BindingAPI.Apply(skel).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+
+
+def _write_camera(stage, path: str, cam: dict) -> Sdf.Path:
+    """OpenCV pinhole dict -> UsdGeom.Camera; exact up to float32 attribute storage."""
+    W, H = float(cam["width"]), float(cam["height"])
+    fx, fy, cx, cy = (float(cam[k]) for k in ("fx", "fy", "cx", "cy"))
+    if abs(fx - fy) > 1e-9 * max(abs(fx), 1.0):
+        raise ValueError(f"camera: fx ({fx}) must equal fy ({fy}); USD has square pixels only")
+    s = FILM_WIDTH_MM / W  # pixel pitch in tenths of a scene unit
+    usd_cam = UsdGeom.Camera.Define(stage, path)
+    _set_transform(usd_cam.GetPrim(), np.asarray(cam["world_from_camera"], np.float64) @ CV_TO_USD)
+    usd_cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
+    usd_cam.CreateFocalLengthAttr(fx * s)
+    usd_cam.CreateHorizontalApertureAttr(W * s)
+    usd_cam.CreateVerticalApertureAttr(H * s)
+    # The aperture offset moves the film window (Y up); a principal point right of / below the
+    # image centre means the window lies left of / above the optical axis.
+    usd_cam.CreateHorizontalApertureOffsetAttr((W / 2 - cx) * s)
+    usd_cam.CreateVerticalApertureOffsetAttr((cy - H / 2) * s)
+    usd_cam.CreateClippingRangeAttr(Gf.Vec2f(cam.get("near", 1.0), cam.get("far", 1000.0)))
+    return usd_cam.GetPath()
+
+
+def _write_render_settings(stage, cam_path: Sdf.Path, cam: dict) -> None:
+    """USD keeps the image resolution on RenderSettings, not on the camera."""
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateResolutionAttr(Gf.Vec2i(int(cam["width"]), int(cam["height"])))
+    settings.CreatePixelAspectRatioAttr(1.0)
+    settings.CreateCameraRel().SetTargets([cam_path])
+    stage.SetMetadata("renderSettingsPrimPath", str(settings.GetPath()))
+
+
+def _color_and_intensity(rgb) -> tuple[Gf.Vec3f, float]:
+    """Split an RGB quantity into USD's normalised colour and a scalar intensity."""
+    rgb = np.asarray(rgb, dtype=np.float64).reshape(3)
+    peak = float(rgb.max())
+    if peak <= 0:
+        return Gf.Vec3f(1, 1, 1), 0.0
+    return Gf.Vec3f(*(rgb / peak)), peak
+
+
+def _frame_looking_along(direction) -> np.ndarray:
+    """4x4 rotation whose local -Z points along `direction` (USD lights emit along -Z)."""
+    d = np.asarray(direction, dtype=np.float64)
+    z = -d / np.linalg.norm(d)
+    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2] = x, y, z
+    return m
+
+
+def _jsonable(value):
+    """json.dumps fallback: numpy arrays and scalars become lists and numbers."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"light field of type {type(value).__name__} is not JSON-serializable")
+
+
+def _write_light(stage, path: str, light: dict) -> None:
+    """One light dict -> the matching UsdLux prim; the dict itself goes to customData."""
+    kind = light["type"]
+    if kind == "environment":
+        lux = UsdLux.DomeLight.Define(stage, path)
+        lux.CreateIntensityAttr(float(light.get("radiance_scale", 1.0)))
+        # USD multiplies the texture by color, so the tint is kept either way.
+        lux.CreateColorAttr(Gf.Vec3f(*map(float, light.get("tint_rgb", (1, 1, 1)))))
+        if light.get("texture"):
+            lux.CreateTextureFileAttr(Sdf.AssetPath(_anchored(light["texture"])))
+            lux.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+        UsdGeom.Xformable(lux).AddRotateYOp().Set(float(light.get("rotation_deg", 0.0)))
+    elif kind == "point":
+        lux = UsdLux.SphereLight.Define(stage, path)
+        color, intensity = _color_and_intensity(light["intensity_rgb"])
+        lux.CreateColorAttr(color)
+        lux.CreateIntensityAttr(intensity)
+        lux.CreateRadiusAttr(0.05)
+        lux.CreateTreatAsPointAttr(True)
+        UsdGeom.Xformable(lux).AddTranslateOp().Set(Gf.Vec3d(*map(float, light["position"])))
+    elif kind == "area":
+        lux = UsdLux.RectLight.Define(stage, path)
+        color, intensity = _color_and_intensity(light["radiance_rgb"])
+        lux.CreateColorAttr(color)
+        lux.CreateIntensityAttr(intensity)
+        lux.CreateWidthAttr(float(light["width"]))
+        lux.CreateHeightAttr(float(light["height"]))
+        # to_world emits along its local +Z (Mitsuba); a USD RectLight emits along -Z.
+        _set_transform(lux.GetPrim(), np.asarray(light["to_world"], np.float64) @ CV_TO_USD)
+    elif kind == "directional":
+        lux = UsdLux.DistantLight.Define(stage, path)
+        color, intensity = _color_and_intensity(light["irradiance_rgb"])
+        lux.CreateColorAttr(color)
+        lux.CreateIntensityAttr(intensity)
+        _set_transform(lux.GetPrim(), _frame_looking_along(light["direction"]))
+    else:
+        raise ValueError(f"light type {kind!r}: allowed environment, point, area, directional")
+    text = json.dumps(light, sort_keys=True, default=_jsonable)
+    lux.GetPrim().SetCustomDataByKey("datagen:light", text)
+
+
+# (texture key, PreviewSurface input, its type, texture output, colour space)
+_TEXTURE_SLOTS = (
+    ("albedo", "diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", "auto"),
+    ("roughness", "roughness", Sdf.ValueTypeNames.Float, "r", "raw"),
+    ("specular", "specularColor", Sdf.ValueTypeNames.Color3f, "rgb", "raw"),
+    ("normal", "normal", Sdf.ValueTypeNames.Normal3f, "rgb", "raw"),
+)
+
+
+def _write_material(stage, path: str, textures: dict) -> UsdShade.Material:
+    """UsdPreviewSurface fed by one UsdUVTexture per given map, all reading primvar st."""
+    UsdGeom.Scope.Define(stage, str(Sdf.Path(path).GetParentPath()))
+    mat = UsdShade.Material.Define(stage, path)
+    surf = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+
+    reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+
+    for key, surf_input, in_type, channel, space in _TEXTURE_SLOTS:
+        if not textures.get(key):
+            continue
+        tex = UsdShade.Shader.Define(stage, f"{path}/{key.capitalize()}Texture")
+        tex.CreateIdAttr("UsdUVTexture")
+        asset = Sdf.AssetPath(_anchored(textures[key]))
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(asset)
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(space)
+        out_type = Sdf.ValueTypeNames.Float if channel == "r" else Sdf.ValueTypeNames.Float3
+        out = tex.CreateOutput(channel, out_type)
+        if key == "normal":  # tangent-space map stored in [0, 1]
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2, 2, 2, 1))
+            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1, -1, -1, 0))
+        if key == "specular":
+            surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        surf.CreateInput(surf_input, in_type).ConnectToSource(out)
+    return mat
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _open(path) -> Usd.Stage:
+    stage = Usd.Stage.Open(os.fspath(path))
+    if stage is None:
+        raise FileNotFoundError(f"cannot open USD stage {os.fspath(path)!r}")
+    return stage
+
+
+def _resolution(stage) -> tuple[int, int]:
+    settings = UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings"))
+    if not settings:
+        raise ValueError("stage has no /Render/Settings prim with the image resolution")
+    res = settings.GetResolutionAttr().Get()
+    return int(res[0]), int(res[1])
+
+
+def _read_camera(stage) -> dict:
+    """Rebuild the OpenCV camera dict from the USD camera's attributes."""
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+    W, H = _resolution(stage)
+    hap = cam.GetHorizontalApertureAttr().Get()
+    vap = cam.GetVerticalApertureAttr().Get()
+    focal = cam.GetFocalLengthAttr().Get()
+    sx, sy = hap / W, vap / H
+    near, far = cam.GetClippingRangeAttr().Get()
+    xf = _np_matrix(cam.ComputeLocalToWorldTransform(DEFAULT)) @ CV_TO_USD
+    return {
+        "width": W, "height": H,
+        "fx": focal / sx, "fy": focal / sy,
+        "cx": W / 2 - cam.GetHorizontalApertureOffsetAttr().Get() / sx,
+        "cy": H / 2 + cam.GetVerticalApertureOffsetAttr().Get() / sy,
+        "near": float(near), "far": float(far),
+        "world_from_camera": xf.tolist(),
+    }
+
+
+def read_sample_stage(path) -> dict:
+    """Read a sample stage back: points, weights, head pose, camera dict and light dicts.
+
+    Weights come from the SkelAnimation (identity weights trimmed to the count written),
+    the pose from the head joint's rotation (float32 quaternion) and translation.
+    """
+    stage = _open(path)
+    points = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head")).GetPointsAttr().Get(),
+                        dtype=np.float32)
+    anim_prim = stage.GetPrimAtPath("/World/Rig/Anim")
+    anim = UsdSkel.Animation(anim_prim)
+    weights = np.asarray(anim.GetBlendShapeWeightsAttr().Get(), dtype=np.float32)
+    n_id_rig = stage.GetPrimAtPath("/World/Rig").GetCustomDataByKey("datagen:identityCount")
+    n_id = anim_prim.GetCustomDataByKey("datagen:identityWeightCount")
+    n_ex = anim_prim.GetCustomDataByKey("datagen:expressionWeightCount")
+    lights = []
+    for prim in Usd.PrimRange(stage.GetPrimAtPath("/World/Lights")):
+        data = prim.GetCustomDataByKey("datagen:light")
+        if data:
+            lights.append(json.loads(data))
+    return {
+        "points": points,
+        "identity_weights": weights[:n_id],
+        "expression_weights": weights[n_id_rig : n_id_rig + n_ex],
+        "head_rotation": _quat_to_rotation(anim.GetRotationsAttr().Get()[0]),
+        "head_translation": np.asarray(anim.GetTranslationsAttr().Get()[0], dtype=np.float64),
+        "camera": _read_camera(stage),
+        "lights": lights,
+    }
+
+
+def evaluate_rig(path) -> np.ndarray:
+    """World points of the sample's rig mesh, computed by UsdSkel (blend shapes + skinning)."""
+    stage = _open(path)
+    root = UsdSkel.Root(stage.GetPrimAtPath("/World/Rig"))
+    cache = UsdSkel.Cache()
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    xf_cache = UsdGeom.XformCache(DEFAULT)
+    for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+        skel_query = cache.GetSkelQuery(binding.GetSkeleton())
+        skel_to_world = xf_cache.GetLocalToWorldTransform(binding.GetSkeleton().GetPrim())
+        for skin in binding.GetSkinningTargets():
+            points = UsdGeom.Mesh(skin.GetPrim()).GetPointsAttr().Get(DEFAULT)
+            points = _apply_blend_shapes(skin, skel_query, points)
+            xforms = skel_query.ComputeSkinningTransforms(DEFAULT)
+            if not skin.ComputeSkinnedPoints(xforms, points, DEFAULT):
+                raise RuntimeError(f"UsdSkel could not skin {skin.GetPrim().GetPath()}")
+            pts = np.asarray(points, dtype=np.float64)
+            m = np.array(skel_to_world, dtype=np.float64)  # row-vector form
+            return (pts @ m[:3, :3] + m[3, :3]).astype(np.float32)
+    raise ValueError(f"{os.fspath(path)}: no skinned mesh under /World/Rig")
+
+
+def _apply_blend_shapes(skin, skel_query, points) -> Vt.Vec3fArray:
+    """Blend shape pass of UsdSkel: anim weights remapped to the mesh's shape order."""
+    if not skin.HasBlendShapes():
+        return points
+    anim_weights = skel_query.GetAnimQuery().ComputeBlendShapeWeights(DEFAULT)
+    weights = skin.GetBlendShapeMapper().Remap(anim_weights)
+    query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(skin.GetPrim()))
+    sub_weights, shape_idx, sub_idx = query.ComputeSubShapeWeights(weights)
+    point_indices = query.ComputeBlendShapePointIndices()
+    offsets = query.ComputeSubShapePointOffsets()
+    ok = query.ComputeDeformedPoints(sub_weights, shape_idx, sub_idx, point_indices, offsets,
+                                     points)
+    if not ok:
+        raise RuntimeError(f"UsdSkel could not apply blend shapes to {skin.GetPrim().GetPath()}")
+    return points
+
+
+def project_points(path, points_world) -> np.ndarray:
+    """Pixel coordinates (N, 2) of world points, from the USD camera alone (Gf.Camera).
+
+    Pixels are corner-origin: (0, 0) is the top-left corner of the top-left pixel, x right, y
+    down. The resolution comes from the stage's RenderSettings.
+    """
+    stage = _open(path)
+    gf_cam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetCamera(DEFAULT)
+    frustum = gf_cam.frustum
+    m = np.array(frustum.ComputeViewMatrix() * frustum.ComputeProjectionMatrix(), np.float64)
+    W, H = _resolution(stage)
+    p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    clip = np.concatenate([p, np.ones((len(p), 1))], axis=1) @ m
+    ndc = clip[:, :2] / clip[:, 3:4]
+    return np.stack([(ndc[:, 0] + 1) * 0.5 * W, (1 - ndc[:, 1]) * 0.5 * H], axis=1)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def validate_usd(path, include_warnings: bool = False) -> list[str]:
+    """Run every validator registered with UsdValidation, plus a mesh topology check.
+
+    Returns error messages (each "Error: (validator.name) message"); with `include_warnings`
+    warnings are appended too, as "Warn: ..." lines. A stage that cannot be opened is one error.
+    The extra "datagen:MeshTopology" check exists because no registered validator (in usd-core
+    26.11) looks at mesh indices.
+    """
+    try:
+        stage = _open(path)
+    except Exception as exc:  # pxr raises Tf.ErrorException for unreadable files
+        return [f"Error: (datagen:Open) {exc}"]
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    wanted = {UsdValidation.ValidationErrorType.Error}
+    if include_warnings:
+        wanted.add(UsdValidation.ValidationErrorType.Warn)
+    out = [e.GetErrorAsString() for e in errors if e.GetType() in wanted]
+    return out + _mesh_topology_errors(stage)
+
+
+def _mesh_topology_errors(stage) -> list[str]:
+    out = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        counts = mesh.GetFaceVertexCountsAttr().Get() or Vt.IntArray()
+        indices = mesh.GetFaceVertexIndicesAttr().Get() or Vt.IntArray()
+        n_points = len(mesh.GetPointsAttr().Get() or [])
+        ok, why = UsdGeom.Mesh.ValidateTopology(indices, counts, n_points)
+        if not ok:
+            out.append(f"Error: (datagen:MeshTopology) {prim.GetPath()}: {why}")
+    return out

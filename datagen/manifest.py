@@ -1,0 +1,398 @@
+"""Job manifest: schema, loading (TOML or JSON, one schema), validation with field paths.
+
+Every section is a frozen dataclass. `parse_manifest(dict)` walks the dict against the
+dataclasses, rejecting unknown keys and bad values with a `ManifestError` that names the
+field path, the value and what is allowed. Defaults live on the dataclasses, so a manifest
+only states what it changes; `Manifest.to_dict()` gives the fully resolved manifest "as run".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ManifestError
+from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
+
+ALL_PASSES = (
+    "beauty",  # linear HDR render (RGB)
+    "alpha",  # coverage of the rendered head (any part)
+    "skin_mask",  # the pixels the composite keeps from the render
+    "segmentation",  # per-part label (part id, 0 background)
+    "depth",  # camera-space Z, cm
+    "normal",  # world-space shading normal
+    "uv",  # texture coordinates (UDIM u)
+    "albedo",  # diffuse albedo, linear Rec.709
+    "triangle_id",  # global triangle index, -1 background
+    "barycentric",  # barycentric coordinates (b1, b2) of the visible point
+    "position",  # world-space position, cm
+)
+RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
+SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
+
+
+def _range(lo, hi):
+    return field(default_factory=lambda: [lo, hi], metadata={"kind": "range"})
+
+
+def _meta(**kw):
+    return kw
+
+
+@dataclass(frozen=True)
+class JobSection:
+    seed: int = field(default=0, metadata=_meta(min=0, max=2**63 - 1))
+    samples: int = field(default=8, metadata=_meta(min=1, max=10**12))
+    shard_size: int = field(default=4, metadata=_meta(min=1, max=100_000))
+    output: str = ""
+    name: str = "datagen-job"
+
+
+@dataclass(frozen=True)
+class FaceModelSection:
+    path: str = ""  # empty: the default search (see facemodel.locate_face_model)
+
+
+@dataclass(frozen=True)
+class IdentitySection:
+    count: int = field(default=2, metadata=_meta(min=1))
+    modes: int = field(default=100, metadata=_meta(min=0, max=100))
+    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=10.0))
+
+
+@dataclass(frozen=True)
+class ExpressionSection:
+    # Probability that a blendshape is inactive (weight exactly 0) in a random expression.
+    sparsity: float = field(default=0.85, metadata=_meta(min=0.0, max=1.0))
+    # Named blendshape -> [lo, hi] within [0, 1]; empty: every shape in [0, max_weight].
+    ranges: dict = field(default_factory=dict, metadata=_meta(kind="shape_ranges"))
+    max_weight: float = field(default=0.8, metadata=_meta(min=0.0, max=1.0))
+    presets: list = field(default_factory=lambda: ["neutral", "smile", "jaw_open", "surprise", "blink"],
+                          metadata=_meta(kind="presets"))
+    preset_probability: float = field(default=0.4, metadata=_meta(min=0.0, max=1.0))
+    preset_strength: list = _range(0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class HeadPoseSection:
+    yaw_deg: list = _range(-15.0, 15.0)
+    pitch_deg: list = _range(-10.0, 10.0)
+    roll_deg: list = _range(-5.0, 5.0)
+    translation_cm: list = _range(-1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class CameraSection:
+    resolution: list = field(default_factory=lambda: [256, 256], metadata=_meta(kind="resolution"))
+    # Horizontal field of view; a non-empty focal_length_mm (36 mm wide sensor) replaces it.
+    fov_deg: list = field(default_factory=lambda: [18.0, 24.0], metadata=_meta(kind="range", min=1.0, max=150.0))
+    focal_length_mm: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=1.0, max=2000.0))
+    distance_cm: list = field(default_factory=lambda: [55.0, 75.0], metadata=_meta(kind="range", min=1.0, max=10000.0))
+    yaw_deg: list = _range(-30.0, 30.0)
+    pitch_deg: list = _range(-15.0, 15.0)
+    roll_deg: list = _range(-3.0, 3.0)
+    principal_point_jitter_px: float = field(default=0.0, metadata=_meta(min=0.0, max=10000.0))
+    # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
+    framing: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
+class EnvironmentSection:
+    # "sky": procedural sky/ground gradient with a sun; "studio": soft uniform with a top light;
+    # "hdr": one of the user's maps in hdr_dir.
+    sources: list = field(default_factory=lambda: ["sky", "studio"], metadata=_meta(kind="env_sources"))
+    hdr_dir: str = ""
+    intensity: list = field(default_factory=lambda: [0.6, 1.5], metadata=_meta(kind="range", min=0.0, max=1e12))
+    rotation_deg: list = _range(0.0, 360.0)
+    color_temperature_k: list = field(default_factory=lambda: [5000.0, 7500.0],
+                                      metadata=_meta(kind="range", min=1000.0, max=40000.0))
+    resolution: list = field(default_factory=lambda: [128, 64], metadata=_meta(kind="resolution"))
+
+
+@dataclass(frozen=True)
+class PointLightSection:
+    count: list = field(default_factory=lambda: [0, 1], metadata=_meta(kind="int_range", min=0, max=8))
+    intensity: list = field(default_factory=lambda: [500.0, 3000.0], metadata=_meta(kind="range", min=0.0, max=1e15))
+    color_temperature_k: list = field(default_factory=lambda: [2700.0, 6500.0],
+                                      metadata=_meta(kind="range", min=1000.0, max=40000.0))
+    distance_cm: list = field(default_factory=lambda: [60.0, 120.0], metadata=_meta(kind="range", min=1.0, max=1e5))
+    elevation_deg: list = _range(-10.0, 60.0)
+    azimuth_deg: list = _range(-120.0, 120.0)
+
+
+@dataclass(frozen=True)
+class AreaLightSection:
+    count: list = field(default_factory=lambda: [1, 1], metadata=_meta(kind="int_range", min=0, max=8))
+    radiance: list = field(default_factory=lambda: [1.0, 4.0], metadata=_meta(kind="range", min=0.0, max=1e15))
+    size_cm: list = field(default_factory=lambda: [30.0, 80.0], metadata=_meta(kind="range", min=0.1, max=1e4))
+    color_temperature_k: list = field(default_factory=lambda: [4500.0, 6500.0],
+                                      metadata=_meta(kind="range", min=1000.0, max=40000.0))
+    distance_cm: list = field(default_factory=lambda: [80.0, 150.0], metadata=_meta(kind="range", min=1.0, max=1e5))
+    elevation_deg: list = _range(0.0, 50.0)
+    azimuth_deg: list = _range(-90.0, 90.0)
+
+
+@dataclass(frozen=True)
+class LightsSection:
+    environment: EnvironmentSection = field(default_factory=EnvironmentSection)
+    point: PointLightSection = field(default_factory=PointLightSection)
+    area: AreaLightSection = field(default_factory=AreaLightSection)
+
+
+@dataclass(frozen=True)
+class AppearanceSection:
+    # Overrides of AppearanceParams ranges: name -> [lo, hi]; e.g. melanin = [0.02, 0.45].
+    ranges: dict = field(default_factory=dict, metadata=_meta(kind="float_ranges"))
+    texture_resolution: int = field(default=512, metadata=_meta(choices=(128, 256, 512, 1024, 2048)))
+
+
+@dataclass(frozen=True)
+class RenderSection:
+    spp: int = field(default=16, metadata=_meta(min=1, max=65536))
+    max_depth: int = field(default=4, metadata=_meta(min=1, max=64))
+    sampler: str = field(default="multijitter", metadata=_meta(choices=SAMPLERS))
+    passes: list = field(default_factory=lambda: list(ALL_PASSES), metadata=_meta(kind="passes"))
+    parts: list = field(default_factory=lambda: ["face", "head_neck", "mouth_socket", "eye_socket"],
+                        metadata=_meta(kind="parts"))
+    # Vertex ranges (inclusive) whose skin the composite keeps: default the narrow face area.
+    keep_region: list = field(default_factory=lambda: [list(NARROW_FACE_VERTICES)], metadata=_meta(kind="vertex_ranges"))
+    subsurface: bool = True
+    # Scale of the diffusion profile (1.0 = the published skin profile, in mm).
+    subsurface_scale: float = field(default=1.0, metadata=_meta(min=0.0, max=100.0))
+    denoise: bool = False
+    # Bit-identical renders whatever the thread or worker count (box filter, 1 spp per pass).
+    deterministic: bool = True
+    device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))
+
+
+@dataclass(frozen=True)
+class Manifest:
+    job: JobSection = field(default_factory=JobSection)
+    face_model: FaceModelSection = field(default_factory=FaceModelSection)
+    identity: IdentitySection = field(default_factory=IdentitySection)
+    expression: ExpressionSection = field(default_factory=ExpressionSection)
+    head_pose: HeadPoseSection = field(default_factory=HeadPoseSection)
+    camera: CameraSection = field(default_factory=CameraSection)
+    lights: LightsSection = field(default_factory=LightsSection)
+    appearance: AppearanceSection = field(default_factory=AppearanceSection)
+    render: RenderSection = field(default_factory=RenderSection)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @property
+    def samples_per_identity(self) -> int:
+        return math.ceil(self.job.samples / self.identity.count)
+
+    @property
+    def n_shards(self) -> int:
+        return math.ceil(self.job.samples / self.job.shard_size)
+
+
+# --------------------------------------------------------------------------------------
+# Validation
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_bounds(path, v, meta):
+    lo, hi = meta.get("min"), meta.get("max")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ManifestError(path, v, f"a number in [{lo}, {hi}]")
+
+
+def _check_range(path, v, meta, integer=False):
+    what = "integers" if integer else "numbers"
+    if not (isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v)):
+        raise ManifestError(path, v, f"[lo, hi]: two {what} with lo <= hi")
+    if integer and not all(isinstance(x, int) for x in v):
+        raise ManifestError(path, v, "[lo, hi]: two integers with lo <= hi")
+    if v[0] > v[1]:
+        raise ManifestError(path, v, "[lo, hi] with lo <= hi")
+    for k, x in enumerate(v):
+        _check_bounds(f"{path}[{k}]", x, meta)
+    return [int(x) if integer else float(x) for x in v]
+
+
+def _shape_names():
+    # The 57 ICT expression names, without loading the model (kept in sync by a test).
+    from .sampling import EXPRESSION_NAMES
+
+    return EXPRESSION_NAMES
+
+
+def _check_kind(path, value, meta, default):
+    kind = meta["kind"]
+    if kind == "range":
+        return _check_range(path, value, meta)
+    if kind == "range_or_empty":
+        return [] if value == [] else _check_range(path, value, meta)
+    if kind == "int_range":
+        return _check_range(path, value, meta, integer=True)
+    if kind == "resolution":
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in value)):
+            raise ManifestError(path, value, "[width, height] as two integers")
+        if not all(16 <= x <= 8192 for x in value):
+            raise ManifestError(path, value, "width and height in [16, 8192]")
+        return list(value)
+    if kind in ("passes", "parts", "env_sources", "presets"):
+        from .sampling import EXPRESSION_PRESETS
+
+        allowed = {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS,
+                   "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
+        if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+            raise ManifestError(path, value, f"a list of names from {list(allowed)}")
+        for k, x in enumerate(value):
+            if x not in allowed:
+                raise ManifestError(f"{path}[{k}]", x, f"one of {list(allowed)}")
+        if len(set(value)) != len(value):
+            raise ManifestError(path, value, "names without repeats")
+        if kind == "env_sources" and not value:
+            raise ManifestError(path, value, "at least one of ['sky', 'studio', 'hdr']")
+        return list(value)
+    if kind in ("shape_ranges", "float_ranges"):
+        if not isinstance(value, dict):
+            raise ManifestError(path, value, "a table of name = [lo, hi]")
+        out = {}
+        names = _shape_names() if kind == "shape_ranges" else None
+        if kind == "float_ranges":
+            from .appearance import AppearanceParams
+
+            names = [f.name for f in dataclasses.fields(AppearanceParams)]
+        for k, v in value.items():
+            if k not in names:
+                raise ManifestError(f"{path}.{k}", k, f"one of {list(names)}")
+            sub = {"min": 0.0, "max": 1.0} if kind == "shape_ranges" else {}
+            out[k] = _check_range(f"{path}.{k}", v, sub)
+        return out
+    if kind == "vertex_ranges":
+        if not isinstance(value, list) or not value:
+            raise ManifestError(path, value, "a non-empty list of [first, last] vertex ranges")
+        out = []
+        for k, r in enumerate(value):
+            out.append(_check_range(f"{path}[{k}]", r, {"min": 0, "max": 26718}, integer=True))
+        return out
+    raise AssertionError(kind)
+
+
+def _parse_section(cls, data, path):
+    if not isinstance(data, dict):
+        raise ManifestError(path or "<root>", data, "a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            raise ManifestError(f"{path}.{key}" if path else key, data[key],
+                                f"no such field; known fields: {sorted(fields)}")
+    kwargs = {}
+    for name, f in fields.items():
+        fpath = f"{path}.{name}" if path else name
+        if name not in data:
+            continue
+        value = data[name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = _parse_section(type(default), value, fpath)
+        elif "kind" in f.metadata:
+            kwargs[name] = _check_kind(fpath, value, f.metadata, default)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ManifestError(fpath, value, "true or false")
+            kwargs[name] = value
+        elif isinstance(default, int):
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ManifestError(fpath, value, "an integer")
+            _check_bounds(fpath, value, f.metadata)
+            kwargs[name] = value
+        elif isinstance(default, float):
+            if not _is_number(value):
+                raise ManifestError(fpath, value, "a finite number")
+            _check_bounds(fpath, value, f.metadata)
+            kwargs[name] = float(value)
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise ManifestError(fpath, value, "a string")
+            if "choices" in f.metadata and value not in f.metadata["choices"]:
+                raise ManifestError(fpath, value, f"one of {list(f.metadata['choices'])}")
+            kwargs[name] = value
+        else:
+            raise AssertionError(fpath)
+        if "choices" in f.metadata and not isinstance(default, str) and kwargs[name] not in f.metadata["choices"]:
+            raise ManifestError(fpath, value, f"one of {list(f.metadata['choices'])}")
+    return cls(**kwargs)
+
+
+def _cross_checks(m: Manifest) -> None:
+    if m.identity.count > m.job.samples:
+        raise ManifestError("identity.count", m.identity.count,
+                            f"at most job.samples ({m.job.samples}): every identity gets at least one sample")
+    env = m.lights.environment
+    if "hdr" in env.sources:
+        if not env.hdr_dir:
+            raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
+                                "a folder of .exr/.hdr environment maps when 'hdr' is in sources")
+        d = Path(env.hdr_dir).expanduser()
+        maps = sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr")) if d.is_dir() else []
+        if not maps:
+            raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
+                                "an existing folder holding at least one .exr or .hdr file")
+    if "beauty" not in m.render.passes and m.render.denoise:
+        raise ManifestError("render.denoise", True, "false unless 'beauty' is in render.passes")
+    if not set(m.render.parts) & {"face"}:
+        raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
+
+
+def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:
+    """Validate a manifest dict. Relative paths (face model, HDR folder) resolve from base_dir."""
+    if base_dir is not None:
+        data = _resolve_paths(data, Path(base_dir))
+    m = _parse_section(Manifest, data, "")
+    _cross_checks(m)
+    return m
+
+
+def _resolve_paths(data: dict, base: Path) -> dict:
+    import copy
+
+    data = copy.deepcopy(data)
+    fm = data.get("face_model")
+    if isinstance(fm, dict) and isinstance(fm.get("path"), str) and fm["path"]:
+        fm["path"] = str((base / Path(fm["path"]).expanduser()))
+    env = data.get("lights", {}).get("environment") if isinstance(data.get("lights"), dict) else None
+    if isinstance(env, dict) and isinstance(env.get("hdr_dir"), str) and env["hdr_dir"]:
+        env["hdr_dir"] = str((base / Path(env["hdr_dir"]).expanduser()))
+    return data
+
+
+def load_manifest(path: str | Path) -> Manifest:
+    """Load a .toml or .json manifest file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ManifestError("<file>", str(p), f"a readable manifest file ({exc.strerror})") from exc
+    return parse_manifest(loads_manifest_text(text, "json" if p.suffix.lower() == ".json" else "toml"), p.parent)
+
+
+def loads_manifest_text(text: str, fmt: str) -> dict:
+    try:
+        if fmt == "json":
+            data = json.loads(text)
+        else:
+            data = tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ManifestError("<document>", text[:40] + ("..." if len(text) > 40 else ""),
+                            f"valid {fmt.upper()} ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ManifestError("<document>", data, "a table/object at the top level")
+    return data
+
+
+def manifest_from_dict(data: dict[str, Any]) -> Manifest:
+    return parse_manifest(data)

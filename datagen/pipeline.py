@@ -1,0 +1,280 @@
+"""Per-sample stages wired together: the code every executor (CLI, service, Ray) runs.
+
+    spec      = plan_sample(manifest, i)                                  sampling
+    identity  = worker.identity_assets(spec)   (mesh + maps, once per identity)
+    head      = pose_points(model.evaluate(...))                          face model
+    rendered  = worker.render(spec, head, identity)                       Mitsuba + GT passes
+    files     = write_sample(...)                                         EXR + USD
+
+A `Worker` keeps the warm state (face model, Mitsuba scene, the current identity) across
+samples and shards. It never commits: `run_shard` returns a staging directory that the
+driver verifies and renames (see executors).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import SCHEMA_VERSION, __version__
+from .appearance import AppearanceParams, UVAtlas, make_appearance_maps
+from .display import meter_exposure, to_display, to_uint8, write_png
+from .facemodel import PART_ID, FaceModel, pose_points
+from .io import exr as exr_io
+from .io import usd as usd_io
+from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, write_json_atomic, commit_dir
+from .manifest import Manifest
+from .sampling import STAGE_APPEARANCE, plan_sample, shard_ranges, stage_seed
+
+GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
+
+
+@dataclass
+class IdentityAssets:
+    index: int
+    mesh: np.ndarray  # (V, 3) neutral-expression mesh, model space
+    maps: object  # AppearanceMaps
+    relpaths: dict = field(default_factory=dict)  # texture name -> path relative to dataset root
+
+
+@dataclass
+class RenderedSample:
+    spec: object
+    passes: dict
+    points_world: np.ndarray
+    landmarks_2d: np.ndarray
+    landmarks_3d: np.ndarray
+    landmarks_visible: np.ndarray
+    env_image: np.ndarray
+    timings: dict
+    status: str = "ok"
+    reason: str = ""
+
+
+def dataset_header(m: Manifest, model: FaceModel) -> dict:
+    """What dataset.json records: enough to explain the dataset years later."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "code_version": __version__,
+        "manifest": m.to_dict(),
+        "face_model": {"file": model.path.name, "sha256": model.sha256,
+                       "name": "ICT Face Model Light (USC ICT-FaceKit)", "licence": "MIT"},
+        "topology": "topology.usdc",
+        "rig": "rig.usdc",
+        "legend": {
+            "parts": {name: PART_ID[name] for name in PART_ID},
+            "background_part_id": 0,
+            "landmarks68_vertex_indices": model.topology.landmarks68.tolist(),
+            "rendered_parts": list(m.render.parts),
+            "skin_mask": {"kept_vertex_ranges": m.render.keep_region,
+                          "meaning": "visible kept-region triangles at the pixel centre"},
+            "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
+                           for k, v in exr_io.LAYERS.items()},
+        },
+        "conventions": {
+            "units": "centimetres (USD metersPerUnit 0.01)",
+            "world_axes": "right-handed, +Y up, neutral face looks along +Z",
+            "camera": "OpenCV pinhole: x right, y down, z forward; K in pixels with the origin at the "
+                      "top-left corner of the top-left pixel (pixel centres at i+0.5); "
+                      "world_from_camera maps camera to world coordinates",
+            "usd_camera": "UsdGeom.Camera looks along -Z, +Y up; transform = world_from_camera @ diag(1,-1,-1,1)",
+            "depth": "camera-space Z along the optical axis, cm, sampled at pixel centres; 0 = background",
+            "normals": "world space, unit, interpolated shading normal without the normal map",
+            "head_pose": "p_world = R p_model + t; R = Ry(yaw) Rx(pitch) Rz(roll), degrees",
+            "colour": "EXR beauty and albedo are linear Rec.709 (scene-referred); PNG previews are sRGB-encoded "
+                      "after the exposure metered on the skin (datagen.display)",
+            "landmarks": "Multi-PIE 68 points; 2D in the pixel convention above; visible = unoccluded ray from the "
+                         "camera centre",
+        },
+    }
+
+
+class Worker:
+    """Warm per-process state. Create once per process; call `run_shard` many times."""
+
+    def __init__(self, manifest: Manifest, root: str | Path):
+        self.m = manifest
+        self.layout = DatasetLayout(root)
+        self.model = FaceModel(manifest.face_model.path or None)
+        self.keep_triangles = self.model.topology.vertex_region_triangles(manifest.render.keep_region)
+        self._renderer = None
+        self._atlas = None
+        self._identity: IdentityAssets | None = None
+        self.counters = {"identity_builds": 0, "samples": 0, "shards": 0}
+
+    # ---------------------------------------------------------------- warm state
+    @property
+    def renderer(self):
+        if self._renderer is None:
+            from .render.scene import SkinRenderer
+
+            m = self.m
+            w, h = m.camera.resolution
+            self._renderer = SkinRenderer(
+                self.model.topology, parts=m.render.parts, width=w, height=h,
+                max_point_lights=m.lights.point.count[1], max_area_lights=m.lights.area.count[1],
+                env_resolution=m.lights.environment.resolution, texture_resolution=m.appearance.texture_resolution,
+                max_depth=m.render.max_depth, sampler=m.render.sampler, device=m.render.device,
+                deterministic=m.render.deterministic)
+        return self._renderer
+
+    def identity_assets(self, spec) -> IdentityAssets:
+        """Mesh and maps of the sample's identity: built once per identity, files written once."""
+        if self._identity is not None and self._identity.index == spec.identity_index:
+            return self._identity
+        mesh = self.model.identity_mesh(spec.identity)
+        if self._atlas is None:
+            self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
+        atlas = self._atlas.with_vertices(mesh)
+        params = AppearanceParams(**spec.appearance)
+        maps = make_appearance_maps(params, atlas, seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
+        assets = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps)
+        assets.relpaths = self._write_identity(assets)
+        self.counters["identity_builds"] += 1
+        self._identity = assets
+        return assets
+
+    def _write_identity(self, assets: IdentityAssets) -> dict:
+        final = self.layout.identity_dir(assets.index)
+        rel = {name: f"identities/{identity_name(assets.index)}/{name}.exr"
+               for name in ("albedo", "roughness", "specular", "normal", "displacement")}
+        if (final / "identity.json").is_file():
+            return rel
+        staging = final.parent / f".{final.name}.{np.random.default_rng().integers(1 << 62):x}"
+        staging.mkdir(parents=True)
+        mp = assets.maps
+        for name in rel:
+            exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
+        write_json_atomic(staging / "identity.json", {
+            "identity_index": assets.index, "appearance": mp.params.to_dict(),
+            "textures": {k: Path(v).name for k, v in rel.items()},
+            "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
+            "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
+        })
+        commit_dir(staging, final)
+        return rel
+
+    # ---------------------------------------------------------------- one sample
+    def render(self, spec) -> RenderedSample:
+        from .render.passes import cast_ground_truth, coverage_alpha, landmark_visibility
+        from .render.subsurface import apply_subsurface
+
+        m, t = self.m, {}
+        t0 = time.perf_counter()
+        ident = self.identity_assets(spec)
+        t["identity"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=ident.mesh),
+                             spec.head_rotation, spec.head_translation)
+        t["mesh"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r = self.renderer
+        mp = ident.maps
+        r.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal)
+        r.set_geometry(points)
+        r.set_camera(spec.camera)
+        env = r.set_lights(spec.lights)
+        t["scene_update"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        gt = cast_ground_truth(r, self.model.topology, self.keep_triangles)
+        lm3 = points[self.model.topology.landmarks68]
+        lm2, _ = spec.camera.project(lm3)
+        vis = landmark_visibility(r, lm3)
+        t["ground_truth"] = time.perf_counter() - t0
+
+        passes = {k: gt[k] for k in GT_LAYERS if k in m.render.passes}
+        if "alpha" in m.render.passes:
+            passes["alpha"] = coverage_alpha(r)
+        if "beauty" in m.render.passes:
+            t0 = time.perf_counter()
+            seed = spec.seeds["render"]
+            beauty = r.render_beauty(m.render.spp, seed)
+            t["render"] = time.perf_counter() - t0
+            if m.render.subsurface and m.render.subsurface_scale > 0:
+                t0 = time.perf_counter()
+                skin = (gt["segmentation"] == PART_ID["face"]) | (gt["segmentation"] == PART_ID["head_neck"])
+                irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), seed ^ 0x5A5A5A5)
+                zs = gt["depth"][skin]
+                px_per_mm = spec.camera.fx / (10.0 * float(np.median(zs))) if zs.size else 0.0
+                beauty = apply_subsurface(beauty, irr, gt["albedo"], skin.astype(np.float32), px_per_mm,
+                                          m.render.subsurface_scale)
+                t["subsurface"] = time.perf_counter() - t0
+            passes["beauty"] = beauty
+        out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
+                             landmarks_visible=vis, env_image=env, timings=t)
+        bad = [k for k, v in passes.items() if v.dtype.kind == "f" and not np.all(np.isfinite(v))]
+        if bad or not np.all(np.isfinite(points)):
+            out.status, out.reason = "quarantined", f"non-finite values in {bad or ['mesh points']}"
+        return out
+
+    # ---------------------------------------------------------------- writing
+    def write_sample(self, staging: Path, rs: RenderedSample, ident: IdentityAssets) -> dict:
+        spec = rs.spec
+        name = sample_name(spec.index)
+        rec = {"index": spec.index, "status": rs.status, "reason": rs.reason, "params": spec.record(),
+               "landmarks68": {"xy": rs.landmarks_2d.tolist(), "visible": rs.landmarks_visible.tolist(),
+                               "xyz_world": rs.landmarks_3d.tolist()},
+               "identity_assets": f"identities/{identity_name(ident.index)}",
+               "files": {}}
+        if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
+            return rec
+        t0 = time.perf_counter()
+        exr_path, usd_path, env_path = staging / f"{name}.exr", staging / f"{name}.usdc", staging / f"{name}_env.exr"
+        exr_io.write_exr(exr_path, rs.passes, {"sample_index": spec.index})
+        exr_io.write_rgb_texture(env_path, rs.env_image)
+        lights = [dict(l) for l in spec.lights]
+        lights[0] = {**lights[0], "texture": env_path.name}
+        usd_io.write_sample_stage(
+            usd_path, topology_relpath="../../topology.usdc", rig_relpath="../../rig.usdc",
+            points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
+            head_rotation=spec.head_rotation, head_translation=spec.head_translation,
+            camera=spec.camera.to_dict(), lights=lights,
+            material={k: f"../../{v}" for k, v in ident.relpaths.items() if k != "displacement"})
+        for key, p in (("exr", exr_path), ("usd", usd_path), ("env", env_path)):
+            rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
+        rs.timings["write"] = time.perf_counter() - t0
+        return rec
+
+    def run_shard(self, shard: int, progress=None) -> Path:
+        """Render and write every sample of a shard into a new staging dir; returns its path."""
+        self.ensure_dataset_files()
+        indices = shard_ranges(self.m)[shard]
+        staging = self.layout.new_staging(shard)
+        records, timings = [], []
+        for i in indices:
+            t0 = time.perf_counter()
+            spec = plan_sample(self.m, i)
+            t_plan = time.perf_counter() - t0
+            rs = self.render(spec)
+            rs.timings["sampling"] = t_plan
+            records.append(self.write_sample(staging, rs, self._identity))
+            timings.append({"index": i, **rs.timings})
+            self.counters["samples"] += 1
+            if progress is not None:
+                progress(1)
+        write_json_atomic(staging / "index.json", {"shard": shard, "schema_version": SCHEMA_VERSION,
+                                                   "samples": records})
+        # Timings vary run to run: kept apart from the index so checksummed content stays fixed.
+        (staging / "timings.json").write_text(json.dumps(timings))
+        self.counters["shards"] += 1
+        return staging
+
+    def ensure_dataset_files(self) -> None:
+        """dataset.json, topology and rig: written once, before any shard that refers to them."""
+        lay = self.layout
+        lay.root.mkdir(parents=True, exist_ok=True)
+        if not lay.topology.is_file():
+            tmp = lay.root / f".topology.{np.random.default_rng().integers(1 << 62):x}.usdc"
+            usd_io.write_topology_stage(tmp, self.model.topology, points=self.model.neutral)
+            tmp.replace(lay.topology)
+        if not lay.rig.is_file():
+            tmp = lay.root / f".rig.{np.random.default_rng().integers(1 << 62):x}.usdc"
+            usd_io.write_rig_stage(tmp, "./topology.usdc", self.model.neutral, self.model.identity_basis,
+                                   self.model.expression_basis, self.model.identity_names,
+                                   self.model.expression_names)
+            tmp.replace(lay.rig)

@@ -1,0 +1,124 @@
+"""Exact ground-truth passes: one primary ray per pixel centre, no sampler, no filter.
+
+Pixel (col i, row j) is sampled at (i + 0.5, j + 0.5) in the camera's pixel coordinates (see
+sampling.CameraSpec), so every geometric pass is exact at a stated position: integer AOVs
+(triangle ids) are never blended, and a surface point rebuilt from (triangle id,
+barycentrics) projects back onto the pixel centre.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..facemodel import FaceTopology
+
+BACKGROUND_TRI = -1
+
+
+def pixel_rays(cam, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """World-space origins and unit directions (H*W, 3) through every pixel centre."""
+    xs = (np.arange(width) + 0.5 - cam.cx) / cam.fx
+    ys = (np.arange(height) + 0.5 - cam.cy) / cam.fy
+    gx, gy = np.meshgrid(xs, ys)
+    d_cam = np.stack([gx, gy, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+    wfc = np.asarray(cam.world_from_camera, np.float64)
+    d = d_cam @ wfc[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(wfc[:3, 3], d.shape)
+    return o, d
+
+
+def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) -> dict[str, np.ndarray]:
+    """Cast pixel-centre rays into the renderer's current scene; returns (H, W[, C]) arrays.
+
+    keep_triangles: (T,) bool, the triangles whose visible pixels form the skin mask."""
+    mi = renderer.mi
+    import drjit as dr
+
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    o, d = pixel_rays(cam, w, h)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    pi = renderer.scene.ray_intersect_preliminary(ray)
+    si = pi.compute_surface_interaction(ray)
+    valid = si.is_valid()
+    tri = si.shape.eval_attribute_1("face_tri_id", si)
+    albedo = si.bsdf().eval_diffuse_reflectance(si)
+    dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo)
+    renderer.stats.gt_casts += 1
+
+    hit = np.array(valid, dtype=bool)
+    tri_id = np.where(hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
+    bary = np.stack([np.array(pi.prim_uv[0]), np.array(pi.prim_uv[1])], axis=1).astype(np.float32)
+    bary[~hit] = 0.0  # misses carry undefined values
+    pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
+    nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
+    alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
+
+    safe = np.where(hit, tri_id, 0)
+    # Barycentrics as Mitsuba reports them follow the mesh's corner order, which build_groups
+    # keeps equal to the global triangle's corner order: p = (1-b1-b2) v0 + b1 v1 + b2 v2.
+    b0 = 1.0 - bary[:, 0] - bary[:, 1]
+    uv_c = topo.uvs[topo.tri_uvs[safe]]  # (N, 3, 2)
+    uv = b0[:, None] * uv_c[:, 0] + bary[:, 0:1] * uv_c[:, 1] + bary[:, 1:2] * uv_c[:, 2]
+    cfw = np.linalg.inv(np.asarray(cam.world_from_camera, np.float64))
+    depth = (pos.astype(np.float64) @ cfw[2, :3] + cfw[2, 3]).astype(np.float32)
+
+    zero3 = np.zeros_like(pos)
+    out = {
+        "triangle_id": tri_id.astype(np.int32),
+        "barycentric": np.where(hit[:, None], bary, 0.0),
+        "position": np.where(hit[:, None], pos, zero3),
+        "normal": np.where(hit[:, None], nrm, zero3),
+        "albedo": np.where(hit[:, None], alb, zero3),
+        "uv": np.where(hit[:, None], uv, 0.0).astype(np.float32),
+        "depth": np.where(hit, depth, 0.0).astype(np.float32),
+        "segmentation": np.where(hit, topo.tri_part[safe], 0).astype(np.int32),
+        "skin_mask": (hit & keep_triangles[safe]).astype(np.float32),
+        "hit": hit,
+    }
+    return {k: v.reshape((h, w) + v.shape[1:]) for k, v in out.items()}
+
+
+def landmark_visibility(renderer, points_world: np.ndarray, tol_cm: float = 0.01) -> np.ndarray:
+    """True where the ray from the camera centre reaches the point unoccluded (and in frame)."""
+    mi = renderer.mi
+    import drjit as dr
+
+    cam = renderer.camera
+    o = np.asarray(cam.world_from_camera, np.float64)[:3, 3]
+    v = np.asarray(points_world, np.float64) - o
+    dist = np.linalg.norm(v, axis=1)
+    d = v / dist[:, None]
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.full(len(d), o[k], np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    pi = renderer.scene.ray_intersect_preliminary(ray)
+    dr.eval(pi.t)
+    t = np.array(pi.t, dtype=np.float64)
+    xy, z = cam.project(points_world)
+    in_frame = (z > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < cam.width) & (xy[:, 1] >= 0) & (xy[:, 1] < cam.height)
+    return (t >= dist - tol_cm) & in_frame
+
+
+def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
+    """(H, W) fraction of an n x n grid of sub-pixel positions that hit any rendered part.
+
+    The grid is fixed (cell centres), so the alpha is deterministic and exact for that grid."""
+    mi = renderer.mi
+    import dataclasses
+
+    import drjit as dr
+
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    acc = np.zeros(h * w, np.float32)
+    for sy in range(n):
+        for sx in range(n):
+            # Shifting the principal point moves every ray by the same sub-pixel offset.
+            c = dataclasses.replace(cam, cx=cam.cx - ((sx + 0.5) / n - 0.5), cy=cam.cy - ((sy + 0.5) / n - 0.5))
+            o, d = pixel_rays(c, w, h)
+            ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                           mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+            hit = renderer.scene.ray_test(ray)
+            dr.eval(hit)
+            acc += np.array(hit, dtype=np.float32)
+    return (acc / (n * n)).reshape(h, w)

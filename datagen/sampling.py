@@ -1,0 +1,308 @@
+"""Sample plan: SampleSpec i is a pure function of (manifest, i).
+
+Every random draw comes from `numpy.random.SeedSequence(job_seed, spawn_key=(stage, key))`:
+per-identity draws are keyed by the identity index, per-sample draws by the sample index, so a
+sample is identical whether it is a worker's first or its thousandth, on one process or fifty.
+Identities own contiguous blocks of samples (identity = i // samples_per_identity), so a worker
+computes an identity's mesh and maps once for a whole run of samples.
+
+World frame = the face model's frame: centimetres, +Y up, the neutral face looks along +Z.
+Cameras use the OpenCV convention (x right, y down, z forward); see CameraSpec.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .colour import blackbody_rgb
+from .manifest import Manifest
+
+# The 57 ICT expression shapes in model order (a test keeps this in sync with the model file).
+EXPRESSION_NAMES = (
+    "browDown_L browDown_R browInnerUp_L browInnerUp_R browOuterUp_L browOuterUp_R cheekPuff_L "
+    "cheekPuff_R cheekSquint_L cheekSquint_R eyeBlink_L eyeBlink_R eyeLookDown_L eyeLookDown_R "
+    "eyeLookIn_L eyeLookIn_R eyeLookOut_L eyeLookOut_R eyeLookUp_L eyeLookUp_R eyeSquint_L "
+    "eyeSquint_R eyeWide_L eyeWide_R jawForward jawLeft jawOpen jawRight mouthClose mouthDimple_L "
+    "mouthDimple_R mouthFrown_L mouthFrown_R mouthFunnel mouthLeft mouthLowerDown_L "
+    "mouthLowerDown_R mouthPress_L mouthPress_R mouthPucker mouthRight mouthRollLower "
+    "mouthRollUpper mouthShrugLower mouthShrugUpper mouthSmile_L mouthSmile_R mouthStretch_L "
+    "mouthStretch_R mouthUpperUp_L mouthUpperUp_R noseSneer_L noseSneer_R PupilDilate_L "
+    "PupilDilate_R cheekRaiser_L cheekRaiser_R"
+).split()
+# The kit's own 53-shape list; the last four ship with it but are optional.
+CORE_EXPRESSIONS = EXPRESSION_NAMES[:53]
+
+EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
+    "neutral": {},
+    "smile": {"mouthSmile_L": 0.9, "mouthSmile_R": 0.9, "cheekSquint_L": 0.4, "cheekSquint_R": 0.4,
+              "eyeSquint_L": 0.2, "eyeSquint_R": 0.2},
+    "jaw_open": {"jawOpen": 0.7, "mouthLowerDown_L": 0.3, "mouthLowerDown_R": 0.3},
+    "surprise": {"browInnerUp_L": 0.8, "browInnerUp_R": 0.8, "browOuterUp_L": 0.8, "browOuterUp_R": 0.8,
+                 "eyeWide_L": 0.6, "eyeWide_R": 0.6, "jawOpen": 0.35},
+    "blink": {"eyeBlink_L": 1.0, "eyeBlink_R": 1.0},
+    "pucker": {"mouthPucker": 0.9, "mouthFunnel": 0.3},
+    "frown": {"browDown_L": 0.7, "browDown_R": 0.7, "mouthFrown_L": 0.6, "mouthFrown_R": 0.6},
+    "wink_left": {"eyeBlink_L": 1.0, "cheekSquint_L": 0.3, "mouthSmile_L": 0.3},
+}
+
+# Stage ids in the seed spawn keys. Never renumber: datasets record their seeds.
+STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER = range(7)
+# Target the camera looks at, in model space: between the eyes and the mouth, inside the head.
+FACE_CENTRE_CM = np.array([0.0, 0.5, 6.0])
+
+
+def stage_rng(job_seed: int, stage: int, key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(job_seed, spawn_key=(stage, key)))
+
+
+def stage_seed(job_seed: int, stage: int, key: int) -> int:
+    """A 31-bit seed for libraries that take an int (Mitsuba's sampler, torch)."""
+    return int(np.random.SeedSequence(job_seed, spawn_key=(stage, key)).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def euler_yxz_deg(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """R = R_y(yaw) @ R_x(pitch) @ R_z(roll), angles in degrees, right-handed, +Y up.
+
+    For a head: yaw turns it to its left (+Y axis), pitch tilts the face down (+X axis; positive
+    pitch looks down), roll tilts about the view axis (+Z)."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    return ry @ rx @ rz
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Pinhole camera, OpenCV axes (x right, y down, z forward), units cm and pixels.
+
+    Pixel coordinates have their origin at the top-left corner of the top-left pixel, so the
+    centre of pixel (col i, row j) is (i + 0.5, j + 0.5): x = fx X/Z + cx, y = fy Y/Z + cy.
+    (For OpenCV's integer-centre convention subtract 0.5 from cx and cy.)
+    `world_from_camera` maps camera coordinates to world coordinates (4x4)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    world_from_camera: np.ndarray
+    near: float = 1.0
+    far: float = 1000.0
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def camera_from_world(self) -> np.ndarray:
+        return np.linalg.inv(self.world_from_camera)
+
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,3) world points -> (N,2) pixel coordinates and (N,) camera-space depth Z."""
+        cw = self.camera_from_world
+        pc = np.asarray(points_world, np.float64) @ cw[:3, :3].T + cw[:3, 3]
+        z = pc[:, 2]
+        xy = np.stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy], axis=1)
+        return xy, z
+
+    def to_dict(self) -> dict:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,
+                "world_from_camera": np.asarray(self.world_from_camera).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraSpec":
+        return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]), fy=float(d["fy"]),
+                   cx=float(d["cx"]), cy=float(d["cy"]), near=float(d.get("near", 1.0)),
+                   far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float))
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Everything that determines sample `index`: the renderer needs nothing else."""
+
+    index: int
+    identity_index: int
+    identity: np.ndarray  # (n_identity_modes,) float32, N(0, spread^2) on the first `modes`
+    expression: np.ndarray  # (57,) float32 in [0, 1]
+    expression_preset: str  # preset name, or "random"
+    head_euler_deg: tuple  # (yaw, pitch, roll), order Y-X-Z, see euler_yxz_deg
+    head_rotation: np.ndarray  # (3, 3)
+    head_translation: np.ndarray  # (3,) cm
+    camera: CameraSpec
+    lights: list  # plain dicts, see sample_lights
+    appearance: dict  # AppearanceParams as a dict (per identity)
+    seeds: dict = field(default_factory=dict)
+
+    def record(self) -> dict:
+        """JSON-ready parameters of this sample (what the shard index stores)."""
+        return {
+            "index": self.index,
+            "identity_index": self.identity_index,
+            "identity": np.asarray(self.identity).tolist(),
+            "expression": {n: float(w) for n, w in zip(EXPRESSION_NAMES, self.expression) if w != 0.0},
+            "expression_preset": self.expression_preset,
+            "head_pose": {"euler_order": "YXZ", "yaw_pitch_roll_deg": list(map(float, self.head_euler_deg)),
+                          "rotation": np.asarray(self.head_rotation).tolist(),
+                          "translation_cm": np.asarray(self.head_translation).tolist()},
+            "camera": self.camera.to_dict(),
+            "lights": self.lights,
+            "appearance": self.appearance,
+            "seeds": self.seeds,
+        }
+
+
+def _u(rng, r):
+    lo, hi = r
+    return float(lo) if lo == hi else float(rng.uniform(lo, hi))
+
+
+def identity_of(m: Manifest, index: int) -> int:
+    return index // m.samples_per_identity
+
+
+def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) -> np.ndarray:
+    rng = stage_rng(m.job.seed, STAGE_IDENTITY, identity_index)
+    a = np.zeros(n_modes_total, dtype=np.float32)
+    a[: m.identity.modes] = rng.standard_normal(m.identity.modes) * m.identity.spread
+    return a
+
+
+def sample_appearance(m: Manifest, identity_index: int) -> dict:
+    from .appearance import sample_appearance_params
+
+    rng = stage_rng(m.job.seed, STAGE_APPEARANCE, identity_index)
+    return sample_appearance_params(rng, m.appearance.ranges or None).to_dict()
+
+
+def sample_expression(m: Manifest, index: int) -> tuple[np.ndarray, str]:
+    ex = m.expression
+    rng = stage_rng(m.job.seed, STAGE_EXPRESSION, index)
+    w = np.zeros(len(EXPRESSION_NAMES), dtype=np.float32)
+    use_preset = bool(ex.presets) and rng.uniform() < ex.preset_probability
+    preset = ex.presets[int(rng.integers(len(ex.presets)))] if ex.presets else "neutral"
+    strength = _u(rng, ex.preset_strength)
+    ranges = ex.ranges or {n: [0.0, ex.max_weight] for n in CORE_EXPRESSIONS}
+    active = rng.uniform(size=len(ranges)) >= ex.sparsity
+    values = [_u(rng, r) for r in ranges.values()]
+    if use_preset:
+        for name, val in EXPRESSION_PRESETS[preset].items():
+            w[EXPRESSION_NAMES.index(name)] = val * strength
+        return w, preset
+    for (name, _), on, val in zip(ranges.items(), active, values):
+        if on:
+            w[EXPRESSION_NAMES.index(name)] = val
+    return w, "random"
+
+
+def look_at(position: np.ndarray, target: np.ndarray, roll_deg: float, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """world_from_camera for an OpenCV camera at `position` looking at `target`."""
+    f = target - position
+    f = f / np.linalg.norm(f)
+    r = np.cross(f, np.asarray(up, float))
+    if np.linalg.norm(r) < 1e-8:  # looking straight up or down: pick another up
+        r = np.cross(f, np.array([0.0, 0.0, 1.0]))
+    r = r / np.linalg.norm(r)
+    d = np.cross(f, r)
+    c, s = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    r, d = c * r + s * d, -s * r + c * d
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = r, d, f, position
+    return m
+
+
+def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """Unit vector from the target towards the camera: yaw about +Y, pitch up from the XZ plane."""
+    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
+    return np.array([math.sin(y) * math.cos(p), math.sin(p), math.cos(y) * math.cos(p)])
+
+
+def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
+    c = m.camera
+    rng = stage_rng(m.job.seed, STAGE_CAMERA, index)
+    w, h = c.resolution
+    if c.focal_length_mm:
+        fx = _u(rng, c.focal_length_mm) / 36.0 * w
+    else:
+        fx = (w / 2) / math.tan(math.radians(_u(rng, c.fov_deg)) / 2)
+    dist = _u(rng, c.distance_cm)
+    if c.framing > 0:  # move back until a 24 cm head spans at most `framing` of the width
+        dist = max(dist, fx * 24.0 / (c.framing * w))
+    yaw, pitch, roll = _u(rng, c.yaw_deg), _u(rng, c.pitch_deg), _u(rng, c.roll_deg)
+    jitter = rng.uniform(-1, 1, size=2) * c.principal_point_jitter_px
+    pos = target_world + dist * orbit_direction(yaw, pitch)
+    return CameraSpec(width=w, height=h, fx=fx, fy=fx, cx=w / 2 + float(jitter[0]), cy=h / 2 + float(jitter[1]),
+                      world_from_camera=look_at(pos, target_world, roll), near=max(0.1, dist * 0.05), far=dist * 20 + 1000)
+
+
+def list_hdr_maps(hdr_dir: str) -> list[Path]:
+    d = Path(hdr_dir).expanduser()
+    return sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr"))
+
+
+def sample_lights(m: Manifest, index: int, target_world: np.ndarray) -> list[dict]:
+    """Light records in world space. Colours are linear Rec.709 of luminance 1 times a scale."""
+    L = m.lights
+    rng = stage_rng(m.job.seed, STAGE_LIGHTS, index)
+    env = L.environment
+    source = env.sources[int(rng.integers(len(env.sources)))]
+    rec = {"type": "environment", "source": source, "radiance_scale": _u(rng, env.intensity),
+           "rotation_deg": _u(rng, env.rotation_deg), "tint_rgb": blackbody_rgb(_u(rng, env.color_temperature_k)).tolist(),
+           "sun_elevation_deg": _u(rng, [15.0, 70.0]), "sun_azimuth_deg": _u(rng, [-180.0, 180.0]),
+           "sun_strength": _u(rng, [5.0, 40.0]), "texture": None}
+    if source == "hdr":
+        maps = list_hdr_maps(env.hdr_dir)
+        rec["hdr_path"] = str(maps[int(rng.integers(len(maps)))])
+        rec["tint_rgb"] = [1.0, 1.0, 1.0]
+    lights = [rec]
+    n_point = int(rng.integers(L.point.count[0], L.point.count[1] + 1))
+    for _ in range(n_point):
+        d = orbit_direction(_u(rng, L.point.azimuth_deg), _u(rng, L.point.elevation_deg))
+        col = blackbody_rgb(_u(rng, L.point.color_temperature_k)) * _u(rng, L.point.intensity)
+        lights.append({"type": "point", "position": (target_world + d * _u(rng, L.point.distance_cm)).tolist(),
+                       "intensity_rgb": col.tolist()})
+    n_area = int(rng.integers(L.area.count[0], L.area.count[1] + 1))
+    for _ in range(n_area):
+        d = orbit_direction(_u(rng, L.area.azimuth_deg), _u(rng, L.area.elevation_deg))
+        pos = target_world + d * _u(rng, L.area.distance_cm)
+        size = _u(rng, L.area.size_cm)
+        # A rectangle in its local XY plane emitting along +Z: the look-at frame (rigid,
+        # right-handed) has +Z towards the target.
+        to_world = look_at(pos, target_world, 0.0)
+        col = blackbody_rgb(_u(rng, L.area.color_temperature_k)) * _u(rng, L.area.radiance)
+        lights.append({"type": "area", "to_world": to_world.tolist(), "width": size, "height": size,
+                       "radiance_rgb": col.tolist()})
+    return lights
+
+
+def plan_sample(m: Manifest, index: int) -> SampleSpec:
+    if not 0 <= index < m.job.samples:
+        raise IndexError(f"sample index {index} outside [0, {m.job.samples})")
+    ident = identity_of(m, index)
+    expression, preset = sample_expression(m, index)
+    rng = stage_rng(m.job.seed, STAGE_POSE, index)
+    hp = m.head_pose
+    euler = (_u(rng, hp.yaw_deg), _u(rng, hp.pitch_deg), _u(rng, hp.roll_deg))
+    rot = euler_yxz_deg(*euler)
+    trans = rng.uniform(hp.translation_cm[0], hp.translation_cm[1], size=3)
+    target = rot @ FACE_CENTRE_CM + trans
+    seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
+             "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
+    return SampleSpec(
+        index=index, identity_index=ident, identity=sample_identity(m, ident), expression=expression,
+        expression_preset=preset, head_euler_deg=euler, head_rotation=rot, head_translation=trans,
+        camera=sample_camera(m, index, target), lights=sample_lights(m, index, target),
+        appearance=sample_appearance(m, ident), seeds=seeds,
+    )
+
+
+def shard_ranges(m: Manifest) -> list[range]:
+    n, s = m.job.samples, m.job.shard_size
+    return [range(k, min(k + s, n)) for k in range(0, n, s)]

@@ -1,0 +1,312 @@
+"""`datagen validate DIR`: a dataset checked against its index and against itself.
+
+Per sample, in order (a sample stops at its first failing file check):
+  files     listed files exist, sha256 and size match the index
+  exr       opens, holds the layers the manifest asked for, no NaN/Inf in any channel
+  usd       opens, every OpenUSD validator (pxr.UsdValidation) passes without errors
+  deep      ground truth re-derived from the USD alone agrees with what was recorded:
+            - the rig evaluated by UsdSkel with the sample's weights reproduces the posed points
+            - landmarks projected through the USD camera land within 0.01 px of the 2D record
+            - for every foreground pixel, the point rebuilt from (triangle id, barycentrics)
+              and the USD points projects onto the pixel centre and lies at the recorded depth
+            - depth at visible landmarks matches the landmark's depth
+            - the skin mask equals the coverage of the kept region, recomputed by casting rays
+              through the USD camera at a mesh built from the USD points (a fresh scene)
+Quarantined samples must have no files. Exit status 1 and a per-sample report on any failure.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .io.shards import DatasetLayout, sha256_file
+
+REPROJECTION_TOL_PX = 0.01
+DEPTH_TOL_CM = 1e-3
+RIG_TOL_CM = 1e-3
+LANDMARK_DEPTH_SLACK_CM = 0.05  # plus the depth spread of the 4 pixel centres around the landmark
+LANDMARK_SURFACE_SPREAD_CM = 1.0  # wider spread = a depth edge (silhouette): not comparable
+MASK_MISMATCH_TOL = 0.002  # fraction of pixels (float ties on silhouettes)
+
+
+@dataclass
+class SampleReport:
+    shard: int
+    index: int
+    errors: list = field(default_factory=list)
+    checks: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+
+@dataclass
+class Report:
+    root: str
+    errors: list = field(default_factory=list)  # dataset-level
+    samples: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors and all(s.ok for s in self.samples)
+
+    def to_dict(self) -> dict:
+        return {"root": self.root, "ok": self.ok, "errors": self.errors,
+                "samples": [{"shard": s.shard, "index": s.index, "ok": s.ok, "errors": s.errors, "checks": s.checks}
+                            for s in self.samples]}
+
+    def summary(self) -> str:
+        bad = [s for s in self.samples if not s.ok]
+        lines = [f"{self.root}: {len(self.samples)} samples checked, {len(bad)} failed, "
+                 f"{len(self.errors)} dataset errors -> {'OK' if self.ok else 'FAILED'}"]
+        lines += [f"  dataset: {e}" for e in self.errors]
+        for s in bad:
+            lines += [f"  sample {s.index} (shard {s.shard}): {e}" for e in s.errors]
+        return "\n".join(lines)
+
+
+class _Topology:
+    """Triangles and part subsets read from the dataset's topology.usdc (not from the model)."""
+
+    def __init__(self, path: Path):
+        from pxr import Usd, UsdGeom
+
+        stage = Usd.Stage.Open(str(path))
+        mesh = UsdGeom.Mesh(stage.GetDefaultPrim())
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+        if not np.all(counts == 3):
+            raise ValueError("topology mesh is not all triangles")
+        self.triangles = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+        self.part_of = np.zeros(len(self.triangles), np.int32)
+        self.subsets = {}
+        for sub in UsdGeom.Subset.GetGeomSubsets(mesh):
+            self.subsets[sub.GetPrim().GetName()] = np.asarray(sub.GetIndicesAttr().Get(), np.int64)
+
+
+def validate_dataset(root: Path, deep: bool = True) -> Report:
+    from .io import usd as usd_io
+
+    layout = DatasetLayout(root)
+    rep = Report(root=str(root))
+    if not layout.dataset_json.is_file():
+        rep.errors.append("dataset.json missing: not a datagen dataset")
+        return rep
+    try:
+        header = json.loads(layout.dataset_json.read_text())
+    except json.JSONDecodeError as exc:
+        rep.errors.append(f"dataset.json unreadable: {exc}")
+        return rep
+    for p in (layout.topology, layout.rig):
+        if not p.is_file():
+            rep.errors.append(f"{p.name} missing")
+        else:
+            rep.errors += [f"{p.name}: {e}" for e in usd_io.validate_usd(p)]
+    if rep.errors:
+        return rep
+    topo = _Topology(layout.topology)
+    legend = header["legend"]
+    manifest = header["manifest"]
+    keep = _keep_triangles(topo, legend["skin_mask"]["kept_vertex_ranges"])
+    rendered = np.zeros(len(topo.triangles), bool)
+    for part in legend["rendered_parts"]:
+        if part not in topo.subsets:
+            rep.errors.append(f"legend part {part!r} has no subset in topology.usdc")
+            continue
+        rendered[topo.subsets[part]] = True
+    landmarks = np.asarray(legend.get("landmarks68_vertex_indices", []), np.int64)
+    caster = _Caster(topo, rendered) if deep else None
+
+    expected_shards = -(-manifest["job"]["samples"] // manifest["job"]["shard_size"])
+    present = layout.committed_shards()
+    if len(present) != expected_shards:
+        missing = sorted(set(range(expected_shards)) - set(present))
+        rep.errors.append(f"{len(present)} of {expected_shards} shards present; missing {missing[:10]}")
+    seen = set()
+    for shard in present:
+        sdir = layout.shard_dir(shard)
+        try:
+            index = json.loads((sdir / "index.json").read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            rep.errors.append(f"shard {shard}: index.json unreadable: {exc}")
+            continue
+        for rec in index["samples"]:
+            sr = SampleReport(shard=shard, index=rec["index"])
+            rep.samples.append(sr)
+            if rec["index"] in seen:
+                sr.errors.append("duplicate sample index")
+            seen.add(rec["index"])
+            try:
+                _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster)
+            except Exception as exc:  # a corrupt file must not stop the report
+                sr.errors.append(f"{type(exc).__name__}: {exc}")
+    return rep
+
+
+def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:
+    n = int(topo.triangles.max()) + 1
+    inside = np.zeros(n, bool)
+    for lo, hi in ranges:
+        inside[lo : hi + 1] = True
+    return inside[topo.triangles].all(axis=1)
+
+
+def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster) -> None:
+    from .io import usd as usd_io
+    from .io.exr import read_exr
+
+    if rec["status"] != "ok":
+        if rec.get("files"):
+            sr.errors.append(f"status {rec['status']} but files were written")
+        sr.checks["quarantined"] = rec.get("reason", "")
+        return
+    for key in ("exr", "usd"):
+        if key not in rec["files"]:
+            sr.errors.append(f"index lists no {key} file")
+    for key, f in rec["files"].items():
+        p = sdir / f["path"]
+        if not p.is_file():
+            sr.errors.append(f"{f['path']}: missing")
+        elif p.stat().st_size != f["bytes"]:
+            sr.errors.append(f"{f['path']}: {p.stat().st_size} bytes, index says {f['bytes']}")
+        elif sha256_file(p) != f["sha256"]:
+            sr.errors.append(f"{f['path']}: sha256 mismatch")
+    if sr.errors:
+        return
+    try:
+        layers, _ = read_exr(sdir / rec["files"]["exr"]["path"])
+    except Exception as exc:
+        sr.errors.append(f"{rec['files']['exr']['path']}: cannot be read as EXR: {exc}")
+        return
+    want = set(manifest["render"]["passes"])
+    missing = sorted(want - set(layers))
+    if missing:
+        sr.errors.append(f"EXR lacks requested layers {missing}")
+    for name, arr in layers.items():
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            sr.errors.append(f"EXR layer {name}: {int(np.sum(~np.isfinite(arr)))} NaN/Inf values")
+    usd_path = sdir / rec["files"]["usd"]["path"]
+    errs = usd_io.validate_usd(usd_path)
+    sr.errors += [f"USD: {e}" for e in errs]
+    if sr.errors or caster is None:
+        return
+
+    st = usd_io.read_sample_stage(usd_path)
+    pts = st["points"].astype(np.float64)
+    rig = usd_io.evaluate_rig(usd_path)
+    err = float(np.abs(rig - pts).max())
+    sr.checks["rig_max_err_cm"] = err
+    if err > RIG_TOL_CM:
+        sr.errors.append(f"rig evaluated with the sample's weights is {err:.4g} cm off the posed points")
+
+    cam = st["camera"]
+    wfc = np.asarray(cam["world_from_camera"], np.float64)
+    cfw = np.linalg.inv(wfc)
+    if len(landmarks):
+        xy = usd_io.project_points(usd_path, pts[landmarks])
+        rec_xy = np.asarray(rec["landmarks68"]["xy"], np.float64)
+        lm_err = float(np.abs(xy - rec_xy).max())
+        sr.checks["landmark_max_err_px"] = lm_err
+        if lm_err > REPROJECTION_TOL_PX:
+            k = int(np.argmax(np.abs(xy - rec_xy).max(axis=1)))
+            sr.errors.append(f"landmark {k}: recorded {rec_xy[k].round(4).tolist()} but the USD camera "
+                             f"projects it to {xy[k].round(4).tolist()} ({lm_err:.4g} px)")
+    tri = layers.get("triangle_id")
+    if tri is not None and "barycentric" in layers:
+        fg = tri >= 0
+        rows, cols = np.nonzero(fg)
+        t = tri[fg]
+        b = layers["barycentric"][fg].astype(np.float64)
+        v = pts[topo.triangles[t]]
+        p = (1 - b[:, :1] - b[:, 1:]) * v[:, 0] + b[:, :1] * v[:, 1] + b[:, 1:] * v[:, 2]
+        xy = usd_io.project_points(usd_path, p)
+        d = np.hypot(xy[:, 0] - (cols + 0.5), xy[:, 1] - (rows + 0.5))
+        sr.checks["pixel_reprojection_max_px"] = float(d.max()) if d.size else 0.0
+        if d.size and d.max() > REPROJECTION_TOL_PX:
+            sr.errors.append(f"{int(np.sum(d > REPROJECTION_TOL_PX))} pixels: surface point from triangle id + "
+                             f"barycentrics projects {d.max():.4g} px from the pixel centre")
+        if "depth" in layers:
+            z = p @ cfw[2, :3] + cfw[2, 3]
+            dz = np.abs(z - layers["depth"][fg])
+            sr.checks["depth_max_err_cm"] = float(dz.max()) if dz.size else 0.0
+            if dz.size and dz.max() > DEPTH_TOL_CM:
+                sr.errors.append(f"depth differs from the rebuilt surface by up to {dz.max():.4g} cm")
+            if len(landmarks):
+                _check_landmark_depth(sr, layers, rec, pts[landmarks] @ cfw[2, :3] + cfw[2, 3], cam)
+    if "skin_mask" in layers:
+        hit_tri = caster.cast(pts, cam)
+        mask_usd = (hit_tri >= 0) & keep[np.maximum(hit_tri, 0)]
+        mism = float(np.mean(mask_usd != (layers["skin_mask"] > 0.5)))
+        sr.checks["skin_mask_mismatch_fraction"] = mism
+        if mism > MASK_MISMATCH_TOL:
+            sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _check_landmark_depth(sr, layers, rec, lz, cam) -> None:
+    """Visible landmarks against the depth map, bilinearly interpolated between the 4 pixel
+    centres around each landmark, where those 4 lie on one continuous surface."""
+    depth, tri = layers["depth"], layers["triangle_id"]
+    vis = np.asarray(rec["landmarks68"]["visible"], bool)
+    xy = np.asarray(rec["landmarks68"]["xy"], np.float64)
+    worst, checked = 0.0, 0
+    for k in np.nonzero(vis)[0]:
+        fx, fy = xy[k, 0] - 0.5, xy[k, 1] - 0.5  # continuous index of pixel centres
+        c0, r0 = int(np.floor(fx)), int(np.floor(fy))
+        if not (0 <= c0 < cam["width"] - 1 and 0 <= r0 < cam["height"] - 1):
+            continue
+        quad = depth[r0 : r0 + 2, c0 : c0 + 2].astype(np.float64)
+        if np.any(tri[r0 : r0 + 2, c0 : c0 + 2] < 0) or np.ptp(quad) > LANDMARK_SURFACE_SPREAD_CM:
+            continue
+        ax, ay = fx - c0, fy - r0
+        z = (quad[0, 0] * (1 - ax) * (1 - ay) + quad[0, 1] * ax * (1 - ay)
+             + quad[1, 0] * (1 - ax) * ay + quad[1, 1] * ax * ay)
+        err = abs(z - lz[k])
+        checked += 1
+        if err > LANDMARK_DEPTH_SLACK_CM + np.ptp(quad):
+            sr.errors.append(f"landmark {k}: depth map says {z:.3f} cm at its position, the mesh {lz[k]:.3f} cm")
+        worst = max(worst, err)
+    sr.checks["landmark_depth_checked"] = checked
+    sr.checks["landmark_depth_max_err_cm"] = worst
+
+
+class _Caster:
+    """Pixel-centre ray caster over the rendered triangles of the USD mesh (a fresh scene)."""
+
+    def __init__(self, topo: _Topology, rendered: np.ndarray):
+        from .render.mitsuba_env import mitsuba
+
+        self.mi = mitsuba()
+        self.tri_ids = np.nonzero(rendered)[0]
+        self.faces = topo.triangles[self.tri_ids]
+        mi = self.mi
+        self.mesh = mi.Mesh("validate", int(topo.triangles.max()) + 1, len(self.faces))
+        p = mi.traverse(self.mesh)
+        p["faces"] = mi.UInt32(self.faces.astype(np.uint32).ravel())
+        p["vertex_positions"] = mi.Float(np.zeros((int(topo.triangles.max()) + 1) * 3, np.float32))
+        p.update()
+        self.scene = mi.load_dict({"type": "scene", "m": self.mesh})
+        self.params = mi.traverse(self.scene)
+
+    def cast(self, points: np.ndarray, cam: dict) -> np.ndarray:
+        import drjit as dr
+
+        from .render.passes import pixel_rays
+        from .sampling import CameraSpec
+
+        mi = self.mi
+        self.params["m.vertex_positions"] = mi.Float(points.astype(np.float32).ravel())
+        self.params.update()
+        c = CameraSpec.from_dict(cam)
+        o, d = pixel_rays(c, c.width, c.height)
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+        pi = self.scene.ray_intersect_preliminary(ray)
+        dr.eval(pi.t, pi.prim_index)
+        hit = np.isfinite(np.array(pi.t))
+        prim = np.array(pi.prim_index).astype(np.int64)
+        out = np.where(hit, self.tri_ids[np.clip(prim, 0, len(self.tri_ids) - 1)], -1)
+        return out.reshape(c.height, c.width)
