@@ -165,7 +165,7 @@ class RenderSection:
     # Scale of the diffusion profile (1.0 = the published skin profile, in mm).
     subsurface_scale: float = field(default=1.0, metadata=_meta(min=0.0, max=100.0))
     denoise: bool = False
-    # Bit-identical renders whatever the thread or worker count (box filter, 1 spp per pass).
+    # Bit-identical renders whatever the thread or worker count (box filter, no film splatting).
     deterministic: bool = True
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))
 

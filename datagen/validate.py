@@ -266,7 +266,10 @@ def _check_landmark_depth(sr, layers, rec, lz, cam) -> None:
              + quad[1, 0] * (1 - ax) * ay + quad[1, 1] * ax * ay)
         err = abs(z - lz[k])
         checked += 1
-        if err > LANDMARK_DEPTH_SLACK_CM + np.ptp(quad):
+        # A crease narrower than the pixel spacing (closed lips at the inner-lip landmarks) is
+        # invisible to the pixel centres: allow the depth one pixel spans at this distance.
+        footprint = lz[k] / cam["fx"]
+        if err > LANDMARK_DEPTH_SLACK_CM + np.ptp(quad) + footprint:
             sr.errors.append(f"landmark {k}: depth map says {z:.3f} cm at its position, the mesh {lz[k]:.3f} cm")
         worst = max(worst, err)
     sr.checks["landmark_depth_checked"] = checked

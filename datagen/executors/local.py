@@ -35,6 +35,7 @@ class JobSummary:
     samples_quarantined: int = 0
     wall_s: float = 0.0
     retries: int = 0
+    stopped: bool = False  # should_stop() ended the job early; run again to resume
     worker_counters: dict = field(default_factory=dict)
 
 
@@ -75,8 +76,12 @@ def _run_in_process(shard: int) -> tuple[int, str, dict]:
 
 
 def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress: bool = False,
-            threads_per_worker: int | None = None, on_shard=None) -> JobSummary:
-    """Generate (or resume) the dataset of manifest `m` under `root`."""
+            threads_per_worker: int | None = None, on_shard=None, should_stop=None) -> JobSummary:
+    """Generate (or resume) the dataset of manifest `m` under `root`.
+
+    on_shard(shard, index) is called after each commit (progress for the service);
+    should_stop() is polled between shards: when it returns True no new shard starts, committed
+    shards stay, and the job can be resumed later by calling run_job again."""
     from ..pipeline import Worker, dataset_header
     from ..facemodel import FaceModel
 
@@ -108,10 +113,13 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
         if workers <= 1:
             worker = Worker(m, root)
             for shard in pending:
+                if should_stop is not None and should_stop():
+                    summary.stopped = True
+                    break
                 commit(shard, worker.run_shard(shard))
             summary.worker_counters = dict(worker.counters)
         else:
-            _run_pool(m, root, pending, workers, threads_per_worker, commit, summary)
+            _run_pool(m, root, pending, workers, threads_per_worker, commit, summary, should_stop)
     finally:
         if bar is not None:
             bar.close()
@@ -122,7 +130,7 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
     return summary
 
 
-def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary) -> None:
+def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary, should_stop=None) -> None:
     threads = threads_per_worker or max(1, (os.cpu_count() or 1) // workers)
     attempts = {k: 0 for k in pending}
     todo = list(pending)
@@ -134,6 +142,10 @@ def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary) ->
             todo = []
             for fut in cf.as_completed(futures):
                 shard = futures[fut]
+                if should_stop is not None and should_stop():
+                    summary.stopped = True
+                    for f in futures:
+                        f.cancel()  # shards not yet started never start
                 try:
                     _, staging, counters = fut.result()
                 except cf.process.BrokenProcessPool:
@@ -146,6 +158,8 @@ def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary) ->
                 commit(shard, Path(staging))
                 summary.worker_counters = counters
         # A broken pool is discarded and the unfinished shards go to a fresh one.
+        if summary.stopped:
+            break
 
 
 def _progress_bar(m: Manifest, initial: int):

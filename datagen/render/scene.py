@@ -97,9 +97,8 @@ class SkinRenderer:
         self.tex_res = int(texture_resolution)
         self.max_depth = int(max_depth)
         self.sampler = sampler
-        # Deterministic mode: box filter and one sample per pixel per pass, summed here in a fixed
-        # order, so no two threads ever accumulate into one pixel (bit-identical reruns at any
-        # thread count). Otherwise: one call with a Gaussian filter, faster, not bit-stable.
+        # Deterministic mode: no film; per-pixel means taken in numpy (see _render_without_film),
+        # bit-identical at any thread count. Otherwise mi.render with a Gaussian filter.
         self.deterministic = bool(deterministic)
         self.stats = RenderStats()
         self.groups = build_groups(topology, self.parts)
@@ -210,7 +209,17 @@ class SkinRenderer:
         for g in self.groups:
             p[f"{g.key}.vertex_positions"] = mi.Float(points_world[g.pos_index].ravel())
             p[f"{g.key}.vertex_normals"] = mi.Float(normals[g.pos_index].ravel())
-        p.update()
+        # The acceleration structure is rebuilt here. A multi-threaded build gives a tree that
+        # depends on the thread count, and rays grazing an edge can then hit a different
+        # triangle: build it on one thread so renders do not depend on the worker layout.
+        import drjit as dr
+
+        threads = dr.thread_count()
+        dr.set_thread_count(1)
+        try:
+            p.update()
+        finally:
+            dr.set_thread_count(threads)
         self.points_world = points_world
 
     def set_camera(self, cam: CameraSpec):
@@ -264,12 +273,38 @@ class SkinRenderer:
     def _render(self, spp: int, seed: int) -> np.ndarray:
         if not self.deterministic:
             return np.array(self.mi.render(self.scene, spp=int(spp), seed=int(seed)), dtype=np.float32)
-        acc = np.zeros((self.height, self.width, 3), np.float64)
-        for k in range(int(spp)):
-            # Seeds of consecutive passes are spaced so that sample k of one seed never
-            # coincides with a pass of a neighbouring sample's seed.
-            acc += np.array(self.mi.render(self.scene, spp=1, seed=(int(seed) * 65537 + k) & 0xFFFFFFFF))
-        return (acc / int(spp)).astype(np.float32)
+        return self._render_without_film(int(spp), int(seed))
+
+    def _render_without_film(self, spp: int, seed: int) -> np.ndarray:
+        """Trace all spp samples of every pixel in one kernel and average them here.
+
+        mi.render splats samples into the film from many threads; the order of those float
+        additions varies with the thread count, and so do the last bits of a pixel (and whole
+        samples where a box-filtered sample sits on a pixel edge). Here each lane's radiance
+        depends only on its own random stream (Mitsuba's sampler seeded as mi.render seeds it,
+        pixel-major lanes with spp consecutive samples), and the per-pixel mean is taken in
+        numpy in a fixed order: bit-identical results at any thread or worker count. The
+        reconstruction filter is a box over the pixel."""
+        mi = self.mi
+        import drjit as dr
+
+        w, h = self.width, self.height
+        sensor = self.scene.sensors()[0]
+        sampler = sensor.sampler().fork()
+        sampler.set_sample_count(spp)
+        sampler.set_samples_per_wavefront(spp)
+        n = w * h * spp
+        sampler.seed(seed, n)
+        idx = dr.arange(mi.UInt32, n) // spp
+        pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
+        wavelength_sample = sampler.next_1d()
+        ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
+                                                     mi.Point2f(0.5))
+        ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
+        radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+        dr.eval(radiance)
+        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
+        return rgb.astype(np.float64).mean(axis=2).astype(np.float32)
 
     def render_beauty(self, spp: int, seed: int) -> np.ndarray:
         """(H, W, 3) linear RGB."""
