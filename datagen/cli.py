@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .bench import add_bench_parsers
 
     add_bench_parsers(bsub)
+
+    s = sub.add_parser("serve", help="HTTP job endpoint: submit manifests, follow jobs, download samples")
+    from .service import add_serve_arguments, cmd_serve
+
+    add_serve_arguments(s)
+    s.set_defaults(func=cmd_serve)
     return p
 
 

@@ -105,6 +105,9 @@ class FaceTopology:
     n_vertices: int
     tri_material: np.ndarray | None = None  # (T,) int8 index into material_names
     material_names: tuple = ()
+    # (V,) degrees between a vertex of an eyeball ("iris" object) and that eye's forward axis on
+    # the neutral mesh; NaN for every other vertex. Drives the procedural iris/pupil colouring.
+    eye_angle_deg: np.ndarray | None = None
 
     def triangle_mask(self, parts) -> np.ndarray:
         ids = [PART_ID[p] for p in parts]
@@ -169,6 +172,7 @@ class FaceModel:
             triangles=tris, tri_uvs=tri_uvs, uvs=uvs, tri_part=tri_part, tri_polygon=src,
             landmarks68=landmarks, n_vertices=len(self.neutral),
             tri_material=face_material[src], material_names=material_names,
+            eye_angle_deg=_eye_angles(self.neutral, tris, face_material[src], material_names),
         )
         v = len(self.neutral)
         self._id_flat = self.identity_basis.reshape(len(self.identity_basis), v * 3)
@@ -207,6 +211,23 @@ class FaceModel:
         """Unposed model-space points (V, 3)."""
         base = self.identity_mesh(identity) if identity_mesh is None else identity_mesh
         return base + self.expression_offsets(expression)
+
+
+def _eye_angles(neutral, tris, tri_material, material_names) -> np.ndarray:
+    """Angle of each eyeball vertex from its eye's forward axis (centre -> most forward point)."""
+    out = np.full(len(neutral), np.nan, np.float32)
+    for name in ("M_IrisLeft", "M_IrisRight"):
+        if name not in material_names:
+            continue
+        verts = np.unique(tris[tri_material == material_names.index(name)])
+        p = neutral[verts].astype(np.float64)
+        centre = p.mean(axis=0)
+        front = p[np.argmax(p[:, 2])]
+        axis = (front - centre) / np.linalg.norm(front - centre)
+        d = p - centre
+        cos = (d @ axis) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        out[verts] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return out
 
 
 def pose_points(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:

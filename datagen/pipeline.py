@@ -28,7 +28,7 @@ from .io import exr as exr_io
 from .io import usd as usd_io
 from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, write_json_atomic, commit_dir
 from .manifest import Manifest
-from .sampling import STAGE_APPEARANCE, plan_sample, shard_ranges, stage_seed
+from .sampling import IRIS_PALETTE, STAGE_APPEARANCE, plan_sample, shard_ranges, stage_seed
 
 GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
 
@@ -174,7 +174,7 @@ class Worker:
         t0 = time.perf_counter()
         r = self.renderer
         mp = ident.maps
-        r.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal)
+        r.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal, IRIS_PALETTE[spec.iris])
         r.set_geometry(points)
         r.set_camera(spec.camera)
         env = r.set_lights(spec.lights)

@@ -51,7 +51,10 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 }
 
 # Stage ids in the seed spawn keys. Never renumber: datasets record their seeds.
-STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER = range(7)
+STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES = range(8)
+# Iris base colours (linear Rec.709), drawn once per identity.
+IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
+                "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
 # Target the camera looks at, in model space: between the eyes and the mouth, inside the head.
 FACE_CENTRE_CM = np.array([0.0, 0.5, 6.0])
 
@@ -140,6 +143,7 @@ class SampleSpec:
     lights: list  # plain dicts, see sample_lights
     appearance: dict  # AppearanceParams as a dict (per identity)
     seeds: dict = field(default_factory=dict)
+    iris: str = "brown"  # IRIS_PALETTE key (per identity)
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -155,6 +159,7 @@ class SampleSpec:
             "camera": self.camera.to_dict(),
             "lights": self.lights,
             "appearance": self.appearance,
+            "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris])},
             "seeds": self.seeds,
         }
 
@@ -299,8 +304,13 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
         index=index, identity_index=ident, identity=sample_identity(m, ident), expression=expression,
         expression_preset=preset, head_euler_deg=euler, head_rotation=rot, head_translation=trans,
         camera=sample_camera(m, index, target), lights=sample_lights(m, index, target),
-        appearance=sample_appearance(m, ident), seeds=seeds,
+        appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
     )
+
+
+def sample_iris(m: Manifest, identity_index: int) -> str:
+    names = sorted(IRIS_PALETTE)
+    return names[int(stage_rng(m.job.seed, STAGE_EYES, identity_index).integers(len(names)))]
 
 
 def shard_ranges(m: Manifest) -> list[range]:

@@ -87,7 +87,7 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     # separate_channels: the binding would otherwise merge X.R/G/B into one "X" entry.
     with OpenEXR.File(str(path), separate_channels=True) as f:
         chans = {k: np.array(v.pixels) for k, v in f.channels().items()}
-        header = f.header()
+        header = dict(f.header())  # a copy: the binding empties its header dict on close
     meta = json.loads(header.get("datagen", "{}")) if isinstance(header.get("datagen"), str) else {}
     layers = {}
     for layer, (suffixes, dtype, _) in LAYERS.items():

@@ -15,10 +15,10 @@ PART_MATERIALS: dict[str, dict] = {
     "mouth_socket": {"base_color": [0.42, 0.12, 0.12], "roughness": 0.45, "specular": 0.4},
     "gums_tongue": {"base_color": [0.55, 0.17, 0.17], "roughness": 0.35, "specular": 0.5},
     "teeth": {"base_color": [0.80, 0.76, 0.66], "roughness": 0.25, "specular": 0.5},
-    "M_ScleraLeft": {"base_color": [0.78, 0.76, 0.72], "roughness": 0.3, "specular": 0.5, "clearcoat": 1.0,
-                     "clearcoat_gloss": 0.95},
-    "M_IrisLeft": {"base_color": [0.22, 0.12, 0.06], "roughness": 0.3, "specular": 0.5, "clearcoat": 1.0,
-                   "clearcoat_gloss": 0.95},
+    # ICT's "sclera" object is the clear outer shell of the eye (cornea and wet layer) around the
+    # "iris" object, which is the whole eyeball: a dielectric shell over a coloured ball.
+    "M_ScleraLeft": {"type": "dielectric", "int_ior": 1.376, "ext_ior": 1.0},
+    "M_IrisLeft": {"base_color": "vertex_color", "roughness": 0.4, "specular": 0.3},
     "eyelashes": {"base_color": [0.03, 0.02, 0.02], "roughness": 0.6, "specular": 0.3},
 }
 PART_MATERIALS["M_ScleraRight"] = PART_MATERIALS["M_ScleraLeft"]
@@ -28,10 +28,32 @@ PART_MATERIALS["M_IrisRight"] = PART_MATERIALS["M_IrisLeft"]
 SKIN_SHADED_PARTS = ("face", "head_neck", "eye_socket")
 
 
+# Eyeball colouring by angle from the eye's axis (degrees): pupil, iris with a darker limbal ring.
+PUPIL_DEG, IRIS_DEG, LIMBUS_DEG = 10.0, 30.0, 34.0
+SCLERA_RGB = (0.75, 0.72, 0.68)
+
+
+def eyeball_colours(angle_deg, iris_rgb) -> "np.ndarray":
+    import numpy as np
+
+    a = np.nan_to_num(np.asarray(angle_deg, np.float64), nan=180.0)[:, None]
+    iris = np.asarray(iris_rgb, np.float64)[None, :]
+    sclera = np.asarray(SCLERA_RGB)[None, :]
+    t = np.clip((a - IRIS_DEG) / (LIMBUS_DEG - IRIS_DEG), 0, 1)
+    col = np.where(a < PUPIL_DEG, 0.01, np.where(a < IRIS_DEG, iris * (0.6 + 0.4 * (a - PUPIL_DEG) / (IRIS_DEG - PUPIL_DEG)),
+                                                 iris * 0.3 * (1 - t) + sclera * t))
+    return col.astype(np.float32)
+
+
 def principled_dict(params: dict) -> dict:
+    if params.get("type", "principled") != "principled":
+        return dict(params)
     d = {"type": "principled"}
     for k, v in params.items():
-        d[k] = {"type": "rgb", "value": v} if k == "base_color" else v
+        if k == "base_color":
+            d[k] = {"type": "mesh_attribute", "name": "vertex_color"} if v == "vertex_color" else {"type": "rgb", "value": v}
+        else:
+            d[k] = v
     return d
 
 

@@ -19,7 +19,9 @@ import numpy as np
 from ..facemodel import PART_ID, FaceTopology
 from ..sampling import CameraSpec
 from .environment import environment_image
-from .materials import PART_MATERIALS, material_key, principled_dict
+from .materials import PART_MATERIALS, eyeball_colours, material_key, principled_dict
+
+DEFAULT_IRIS_RGB = (0.25, 0.13, 0.06)
 from .mitsuba_env import mitsuba
 
 # Mitsuba's camera looks along +Z with +X left and +Y up: OpenCV's frame turned 180° about Z.
@@ -136,7 +138,13 @@ class SkinRenderer:
         p.update()
         # Global triangle id as a face attribute: exact in float32 below 2^24.
         mesh.add_attribute("face_tri_id", 1, mi.Float(g.tri_ids.astype(np.float32)))
+        if PART_MATERIALS.get(g.material, {}).get("base_color") == "vertex_color":
+            col = eyeball_colours(self.topology.eye_angle_deg[g.pos_index], DEFAULT_IRIS_RGB)
+            mesh.add_attribute("vertex_color", 3, mi.Float(col.ravel()))
         return mesh
+
+    def _eyeball_groups(self):
+        return [g for g in self.groups if PART_MATERIALS.get(g.material, {}).get("base_color") == "vertex_color"]
 
     def _build(self):
         mi = self.mi
@@ -171,11 +179,14 @@ class SkinRenderer:
         self.stats.scene_builds += 1
 
     # ---------------------------------------------------------------- per-identity update
-    def set_identity(self, key, albedo, roughness, specular, normal):
-        """Upload an identity's skin maps; a no-op when that identity is already loaded."""
+    def set_identity(self, key, albedo, roughness, specular, normal, iris_rgb=DEFAULT_IRIS_RGB):
+        """Upload an identity's skin maps and eye colour; a no-op when that identity is loaded."""
         if key == self._identity_key:
             return
         mi, p = self.mi, self.params
+        for g in self._eyeball_groups():
+            col = eyeball_colours(self.topology.eye_angle_deg[g.pos_index], iris_rgb)
+            p[f"{g.key}.vertex_color"] = mi.Float(col.ravel())
         pre = self._skin_prefix()
         self._albedo = np.ascontiguousarray(albedo, np.float32)
         for lobe in ("bsdf_0", "bsdf_1"):

@@ -1,0 +1,7 @@
+"""`python -m datagen ...` = the `datagen` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
