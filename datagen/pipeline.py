@@ -204,6 +204,13 @@ class Worker:
                 beauty = apply_subsurface(beauty, irr, gt["albedo"], skin.astype(np.float32), px_per_mm,
                                           m.render.subsurface_scale)
                 t["subsurface"] = time.perf_counter() - t0
+            if m.render.denoise:
+                from .render.denoise import denoise
+
+                t0 = time.perf_counter()
+                beauty = denoise(beauty, gt["albedo"], gt["normal"], gt["hit"])
+                r.stats.denoise_calls += 1
+                t["denoise"] = time.perf_counter() - t0
             passes["beauty"] = beauty
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)

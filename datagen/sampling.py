@@ -3,7 +3,7 @@
 Every random draw comes from `numpy.random.SeedSequence(job_seed, spawn_key=(stage, key))`:
 per-identity draws are keyed by the identity index, per-sample draws by the sample index, so a
 sample is identical whether it is a worker's first or its thousandth, on one process or fifty.
-Identities own contiguous blocks of samples (identity = i // samples_per_identity), so a worker
+Identities own contiguous blocks of samples (identity = i * count // samples), so a worker
 computes an identity's mesh and maps once for a whole run of samples.
 
 World frame = the face model's frame: centimetres, +Y up, the neutral face looks along +Z.
@@ -170,7 +170,10 @@ def _u(rng, r):
 
 
 def identity_of(m: Manifest, index: int) -> int:
-    return index // m.samples_per_identity
+    # Balanced contiguous blocks (sizes differ by at most one): every identity gets a sample
+    # whenever identity.count <= job.samples. (index // samples_per_identity left the last
+    # identities without samples, e.g. 5 samples of 4 identities gave identities 0, 0, 1, 1, 2.)
+    return index * m.identity.count // m.job.samples
 
 
 def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) -> np.ndarray:

@@ -80,6 +80,7 @@ class RenderStats:
     beauty_renders: int = 0
     irradiance_renders: int = 0
     gt_casts: int = 0
+    denoise_calls: int = 0
     extra: dict = field(default_factory=dict)
 
 

@@ -31,8 +31,8 @@ SKIN_PROFILE = (
 def diffuse_irradiance_blur(irradiance: np.ndarray, mask: np.ndarray, px_per_mm: float,
                             scale: float = 1.0) -> np.ndarray:
     """Convolve (H, W, 3) irradiance with the skin profile inside `mask` (H, W) in [0, 1]."""
-    m = mask.astype(np.float64)
-    e = irradiance.astype(np.float64) * m[..., None]
+    m = mask.astype(np.float32)
+    e = irradiance.astype(np.float32) * m[..., None]
     weights = np.array([w for _, w in SKIN_PROFILE])
     weights = weights / weights.sum(axis=0, keepdims=True)  # each channel's profile integrates to 1
     out = np.zeros_like(e)
@@ -41,8 +41,8 @@ def diffuse_irradiance_blur(irradiance: np.ndarray, mask: np.ndarray, px_per_mm:
         if sigma < 0.25:  # narrower than a pixel: the blur is the identity
             out += e * w
             continue
-        num = gaussian_filter(e, sigma=(sigma, sigma, 0), mode="constant")
-        den = gaussian_filter(m, sigma=sigma, mode="constant")[..., None]
+        num = gaussian_filter(e, sigma=(sigma, sigma, 0), mode="constant", truncate=3.0)
+        den = gaussian_filter(m, sigma=sigma, mode="constant", truncate=3.0)[..., None]
         out += np.where(den > 1e-6, num / np.maximum(den, 1e-6), e) * w
     return (out * (m[..., None] > 0)).astype(np.float32)
 

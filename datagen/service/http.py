@@ -32,6 +32,7 @@ log = logging.getLogger("datagen.service")
 SERVICE_DIR = ".datagen-service"  # under the data root: database, generated token
 AUTO_OUTPUT_DIR = "jobs"  # jobs without job.output write to <data root>/jobs/<id>
 PAGE_MAX = 100
+DRAIN_MAX = 16 << 20  # oversized bodies up to this are read and dropped before the 413
 TOML_TYPES = ("application/toml", "text/toml", "application/x-toml")
 
 
@@ -351,6 +352,12 @@ class Handler(BaseHTTPRequestHandler):
     def log_message(self, fmt, *args):  # noqa: D102 - route the access log through logging
         log.debug("%s %s", self.address_string(), fmt % args)
 
+    def __getattr__(self, name):
+        # Any other method (TRACE, CONNECT, made-up ones) gets a JSON 404/405, not the default 501 page.
+        if name.startswith("do_") and name[3:].isalpha() and len(name) <= 20:
+            return lambda: self._dispatch(name[3:])
+        raise AttributeError(name)
+
     def do_GET(self):
         self._dispatch("GET")
 
@@ -448,7 +455,16 @@ class Handler(BaseHTTPRequestHandler):
                            value=raw) from None
         limit = self.app.config.max_body
         if n > limit:
-            self.close_connection = True  # the unread body must not be parsed as the next request
+            # Read (and drop) a moderately oversized body so the client sees the 413 rather than a
+            # reset; beyond DRAIN_MAX just close. The connection is never reused either way.
+            self.close_connection = True
+            if n <= DRAIN_MAX:
+                left = n
+                while left > 0:
+                    chunk = self.rfile.read(min(left, 1 << 16))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
             raise ApiError(413, "body_too_large", f"the body is {n} bytes; at most {limit} are accepted", "body",
                            value=n, allowed=f"at most {limit} bytes")
         body = self.rfile.read(n)
