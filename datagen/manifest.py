@@ -31,7 +31,10 @@ ALL_PASSES = (
     "triangle_id",  # global triangle index, -1 background
     "barycentric",  # barycentric coordinates (b1, b2) of the visible point
     "position",  # world-space position, cm
+    "canonical_position",  # position on the generic neutral head (dense correspondence)
+    "part_masks",  # per-part visible and amodal masks ("visible.<part>", "amodal.<part>")
 )
+DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
 RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
 SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
 
@@ -63,6 +66,8 @@ class IdentitySection:
     count: int = field(default=2, metadata=_meta(min=1))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
     spread: float = field(default=1.0, metadata=_meta(min=0.0, max=10.0))
+    # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
+    splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
 
 
 @dataclass(frozen=True)
@@ -168,6 +173,8 @@ class RenderSection:
     # Bit-identical renders whatever the thread or worker count (box filter, no film splatting).
     deterministic: bool = True
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))
+    # Dense landmarks exported per sample (2D, 3D, visibility): a named vertex set or ranges.
+    dense_landmarks: str = field(default="none", metadata=_meta(choices=DENSE_LANDMARK_SETS))
 
 
 @dataclass(frozen=True)
@@ -272,6 +279,17 @@ def _check_kind(path, value, meta, default):
             sub = {"min": 0.0, "max": 1.0} if kind == "shape_ranges" else {}
             out[k] = _check_range(f"{path}.{k}", v, sub)
         return out
+    if kind == "splits":
+        if not isinstance(value, dict):
+            raise ManifestError(path, value, "a table of split name = fraction, e.g. {train = 0.8, test = 0.2}")
+        for k, v in value.items():
+            if not (isinstance(k, str) and k.isidentifier()):
+                raise ManifestError(f"{path}.{k}", k, "a split name made of letters, digits and _")
+            if not _is_number(v) or not 0 < v <= 1:
+                raise ManifestError(f"{path}.{k}", v, "a fraction in (0, 1]")
+        if value and abs(sum(value.values()) - 1.0) > 1e-6:
+            raise ManifestError(path, value, "fractions that sum to 1")
+        return {k: float(v) for k, v in value.items()}
     if kind == "vertex_ranges":
         if not isinstance(value, list) or not value:
             raise ManifestError(path, value, "a non-empty list of [first, last] vertex ranges")
@@ -329,6 +347,9 @@ def _parse_section(cls, data, path):
 
 
 def _cross_checks(m: Manifest) -> None:
+    if m.identity.splits and len(m.identity.splits) > m.identity.count:
+        raise ManifestError("identity.splits", m.identity.splits,
+                            f"at most identity.count ({m.identity.count}) splits: each split needs an identity")
     if m.identity.count > m.job.samples:
         raise ManifestError("identity.count", m.identity.count,
                             f"at most job.samples ({m.job.samples}): every identity gets at least one sample")

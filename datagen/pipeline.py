@@ -23,7 +23,7 @@ import numpy as np
 from . import SCHEMA_VERSION, __version__
 from .appearance import AppearanceParams, UVAtlas, make_appearance_maps
 from .display import meter_exposure, to_display, to_uint8, write_png
-from .facemodel import PART_ID, FaceModel, pose_points
+from .facemodel import NARROW_FACE_VERTICES, PART_ID, SKIN_PARTS, FaceModel, pose_points
 from .io import exr as exr_io
 from .io import usd as usd_io
 from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, write_json_atomic, commit_dir
@@ -53,6 +53,7 @@ class RenderedSample:
     timings: dict
     status: str = "ok"
     reason: str = ""
+    dense: dict | None = None  # dense landmarks (render.dense_landmarks)
 
 
 def dataset_header(m: Manifest, model: FaceModel) -> dict:
@@ -73,7 +74,13 @@ def dataset_header(m: Manifest, model: FaceModel) -> dict:
             "skin_mask": {"kept_vertex_ranges": m.render.keep_region,
                           "meaning": "visible kept-region triangles at the pixel centre"},
             "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
-                           for k, v in exr_io.LAYERS.items()},
+                           for k, v in exr_io.LAYERS.items() if k in m.render.passes},
+            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in m.render.parts], "meaning": meaning}
+                                  for layer, meaning in exr_io.PART_LAYERS.items()}
+                                 if "part_masks" in m.render.passes else {}),
+            "composite_alpha": "pixels painted by the neural stage are marked by the composite's alpha; "
+                               "no part label is claimed for them",
+            "splits": dict(m.identity.splits) or {"all": 1.0},
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -91,6 +98,28 @@ def dataset_header(m: Manifest, model: FaceModel) -> dict:
                          "camera centre",
         },
     }
+
+
+# A head facing the camera, in OpenCV camera axes: model +X -> +X, +Y (up) -> -Y, +Z (face) -> -Z.
+FACING_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def head_in_camera(spec) -> dict:
+    """Head pose relative to the camera: the OpenCV rotation/translation and Euler angles.
+
+    R_cam = camera_from_world[:3,:3] @ R_head maps model axes to camera axes; the angles are
+    those of R_rel = FACING_CAMERA^T @ R_cam in the same Y-X-Z order as head_pose (0, 0, 0 =
+    facing the camera; +yaw turns the head to its left, +pitch tilts the face down)."""
+    cfw = spec.camera.camera_from_world
+    R = cfw[:3, :3] @ np.asarray(spec.head_rotation)
+    t = cfw[:3, :3] @ np.asarray(spec.head_translation) + cfw[:3, 3]
+    rel = FACING_CAMERA.T @ R
+    pitch = np.degrees(np.arcsin(np.clip(-rel[1, 2], -1, 1)))
+    yaw = np.degrees(np.arctan2(rel[0, 2], rel[2, 2]))
+    roll = np.degrees(np.arctan2(rel[1, 0], rel[1, 1]))
+    return {"rotation_opencv": R.tolist(), "translation_cm": t.tolist(), "euler_order": "YXZ",
+            "yaw_pitch_roll_deg": [float(yaw), float(pitch), float(roll)],
+            "reference": "R_rel = diag(1,-1,-1)^T R_cam; (0,0,0) faces the camera"}
 
 
 class Worker:
@@ -138,6 +167,11 @@ class Worker:
         self._identity = assets
         return assets
 
+    def _identity_weights(self, identity_index: int) -> np.ndarray:
+        from .sampling import sample_identity
+
+        return sample_identity(self.m, identity_index)
+
     def _write_identity(self, assets: IdentityAssets) -> dict:
         final = self.layout.identity_dir(assets.index)
         rel = {name: f"identities/{identity_name(assets.index)}/{name}.exr"
@@ -149,8 +183,12 @@ class Worker:
         mp = assets.maps
         for name in rel:
             exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
+        usd_io.write_identity_mesh_stage(
+            staging / "neutral.usdc", topology_relpath="../../topology.usdc", points=assets.mesh,
+            material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")})
         write_json_atomic(staging / "identity.json", {
-            "identity_index": assets.index, "appearance": mp.params.to_dict(),
+            "identity_index": assets.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
+            "identity_weights": self._identity_weights(assets.index).tolist(),
             "textures": {k: Path(v).name for k, v in rel.items()},
             "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
             "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
@@ -159,8 +197,25 @@ class Worker:
         return rel
 
     # ---------------------------------------------------------------- one sample
+    @property
+    def dense_vertex_ids(self) -> np.ndarray:
+        """Vertices of the dense landmark set: every vertex of the chosen region."""
+        name = self.m.render.dense_landmarks
+        topo = self.model.topology
+        if name == "narrow_face":
+            return np.arange(NARROW_FACE_VERTICES[0], NARROW_FACE_VERTICES[1] + 1)
+        parts = {"face": ["face"], "skin": list(SKIN_PARTS)}[name]
+        return np.unique(topo.triangles[topo.triangle_mask(parts)])
+
+    def _canonical_position(self, gt) -> np.ndarray:
+        tri, b = gt["triangle_id"], gt["barycentric"]
+        hit = tri >= 0
+        v = self.model.neutral[self.model.topology.triangles[np.where(hit, tri, 0)]]  # (H, W, 3, 3)
+        p = (1 - b[..., :1] - b[..., 1:]) * v[..., 0, :] + b[..., :1] * v[..., 1, :] + b[..., 1:] * v[..., 2, :]
+        return np.where(hit[..., None], p, 0.0).astype(np.float32)
+
     def render(self, spec) -> RenderedSample:
-        from .render.passes import cast_ground_truth, coverage_alpha, landmark_visibility
+        from .render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts
         from .render.subsurface import apply_subsurface
 
         m, t = self.m, {}
@@ -188,6 +243,13 @@ class Worker:
         t["ground_truth"] = time.perf_counter() - t0
 
         passes = {k: gt[k] for k in GT_LAYERS if k in m.render.passes}
+        if "canonical_position" in m.render.passes:
+            passes["canonical_position"] = self._canonical_position(gt)
+        if "part_masks" in m.render.passes:
+            amodal = peel_parts(r, self.model.topology)
+            names = [p for p in m.render.parts]
+            passes["visible"] = {p: (gt["segmentation"] == PART_ID[p]).astype(np.float32) for p in names}
+            passes["amodal"] = {p: amodal.get(PART_ID[p], np.zeros_like(gt["hit"])).astype(np.float32) for p in names}
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
         if "beauty" in m.render.passes:
@@ -214,7 +276,15 @@ class Worker:
             passes["beauty"] = beauty
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
-        bad = [k for k, v in passes.items() if v.dtype.kind == "f" and not np.all(np.isfinite(v))]
+        if m.render.dense_landmarks != "none":
+            ids = self.dense_vertex_ids
+            dxy, _ = spec.camera.project(points[ids])
+            out.dense = {"vertex_ids": ids.astype(np.int32), "xy": dxy.astype(np.float32),
+                         "xyz_world": points[ids].astype(np.float32),
+                         "visible": landmark_visibility(r, points[ids])}
+        bad = [f"{k}.{c}" if c else k for k, v in passes.items()
+               for c, a in (v.items() if isinstance(v, dict) else [("", v)])
+               if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
         if bad or not np.all(np.isfinite(points)):
             out.status, out.reason = "quarantined", f"non-finite values in {bad or ['mesh points']}"
         return out
@@ -227,7 +297,10 @@ class Worker:
                "landmarks68": {"xy": rs.landmarks_2d.tolist(), "visible": rs.landmarks_visible.tolist(),
                                "xyz_world": rs.landmarks_3d.tolist()},
                "identity_assets": f"identities/{identity_name(ident.index)}",
+               "head_in_camera": head_in_camera(spec),
                "files": {}}
+        if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
+            rec["gaze"] = self.gaze(rs.points_world, spec)
         if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
             return rec
         t0 = time.perf_counter()
@@ -242,10 +315,30 @@ class Worker:
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
             material={k: f"../../{v}" for k, v in ident.relpaths.items() if k != "displacement"})
-        for key, p in (("exr", exr_path), ("usd", usd_path), ("env", env_path)):
+        files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
+        if rs.dense is not None:
+            dense_path = staging / f"{name}_dense_landmarks.npz"
+            with open(dense_path, "wb") as f:  # np.savez_compressed writes no timestamps: stable bytes
+                np.savez_compressed(f, **rs.dense)
+            files.append(("dense_landmarks", dense_path))
+        for key, p in files:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def gaze(self, points_world: np.ndarray, spec) -> dict:
+        """Per eye: eyeball centre and unit gaze direction (world and OpenCV camera axes)."""
+        topo, out = self.model.topology, {}
+        cfw = spec.camera.camera_from_world
+        for side, mat in (("left", "M_IrisLeft"), ("right", "M_IrisRight")):
+            verts = np.unique(topo.triangles[topo.tri_material == topo.material_names.index(mat)])
+            front = verts[np.nanargmin(topo.eye_angle_deg[verts])]
+            centre = points_world[verts].astype(np.float64).mean(axis=0)
+            g = points_world[front] - centre
+            g = g / np.linalg.norm(g)
+            out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
+                         "direction_camera": (cfw[:3, :3] @ g).tolist()}
+        return out
 
     def run_shard(self, shard: int, progress=None) -> Path:
         """Render and write every sample of a shard into a new staging dir; returns its path."""

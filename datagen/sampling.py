@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,8 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 }
 
 # Stage ids in the seed spawn keys. Never renumber: datasets record their seeds.
-STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES = range(8)
+STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
+    STAGE_SPLITS = range(9)
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -144,12 +146,14 @@ class SampleSpec:
     appearance: dict  # AppearanceParams as a dict (per identity)
     seeds: dict = field(default_factory=dict)
     iris: str = "brown"  # IRIS_PALETTE key (per identity)
+    split: str = "all"  # identity-disjoint split (identity.splits)
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
         return {
             "index": self.index,
             "identity_index": self.identity_index,
+            "split": self.split,
             "identity": np.asarray(self.identity).tolist(),
             "expression": {n: float(w) for n, w in zip(EXPRESSION_NAMES, self.expression) if w != 0.0},
             "expression_preset": self.expression_preset,
@@ -174,6 +178,36 @@ def identity_of(m: Manifest, index: int) -> int:
     # whenever identity.count <= job.samples. (index // samples_per_identity left the last
     # identities without samples, e.g. 5 samples of 4 identities gave identities 0, 0, 1, 1, 2.)
     return index * m.identity.count // m.job.samples
+
+
+def split_assignment(m: Manifest) -> tuple[str, ...]:
+    return _split_assignment(m.job.seed, m.identity.count, tuple(m.identity.splits.items()))
+
+
+@lru_cache(maxsize=8)
+def _split_assignment(seed: int, n: int, splits: tuple) -> tuple[str, ...]:
+    """Split name of every identity: a seeded permutation cut by the fractions (largest
+    remainder rounding, each split at least one identity), so splits are identity-disjoint."""
+    if not splits:
+        return ("all",) * n
+    names = [k for k, _ in splits]
+    fr = np.array([v for _, v in splits]) * n
+    counts = np.maximum(np.floor(fr).astype(int), 1)
+    while counts.sum() > n:
+        counts[np.argmax(counts)] -= 1
+    order = np.argsort(-(fr - np.floor(fr)), kind="stable")
+    k = 0
+    while counts.sum() < n:
+        counts[order[k % len(order)]] += 1
+        k += 1
+    perm = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(STAGE_SPLITS, 0))).permutation(n)
+    out = [""] * n
+    start = 0
+    for name, c in zip(names, counts):
+        for ident in perm[start : start + c]:
+            out[int(ident)] = name
+        start += c
+    return tuple(out)
 
 
 def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) -> np.ndarray:
@@ -308,6 +342,7 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
         expression_preset=preset, head_euler_deg=euler, head_rotation=rot, head_translation=trans,
         camera=sample_camera(m, index, target), lights=sample_lights(m, index, target),
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
+        split=split_assignment(m)[ident],
     )
 
 

@@ -141,7 +141,7 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
                 sr.errors.append("duplicate sample index")
             seen.add(rec["index"])
             try:
-                _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster)
+                _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend)
             except Exception as exc:  # a corrupt file must not stop the report
                 sr.errors.append(f"{type(exc).__name__}: {exc}")
     return rep
@@ -155,7 +155,25 @@ def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:
     return inside[topo.triangles].all(axis=1)
 
 
-def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster) -> None:
+def _check_part_masks(sr, layers, legend) -> None:
+    """Every label the legend promises is in the file; visible ⊆ amodal; visible = segmentation."""
+    for layer, spec in legend.get("part_mask_layers", {}).items():
+        got = layers.get(layer, {})
+        for ch in spec["channels"]:
+            part = ch.split(".", 1)[1]
+            if part not in got:
+                sr.errors.append(f"legend label {ch} missing from the EXR")
+    vis, amo = layers.get("visible", {}), layers.get("amodal", {})
+    for part, v in vis.items():
+        if part in amo and np.any((v > 0.5) & ~(amo[part] > 0.5)):
+            sr.errors.append(f"visible.{part} not inside amodal.{part} on {int(np.sum((v > 0.5) & ~(amo[part] > 0.5)))} px")
+        if "segmentation" in layers and part in legend["parts"]:
+            seg = layers["segmentation"] == legend["parts"][part]
+            if np.any(seg != (v > 0.5)):
+                sr.errors.append(f"visible.{part} disagrees with the segmentation")
+
+
+def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend=None) -> None:
     from .io import usd as usd_io
     from .io.exr import read_exr
 
@@ -182,13 +200,16 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster) -> Non
     except Exception as exc:
         sr.errors.append(f"{rec['files']['exr']['path']}: cannot be read as EXR: {exc}")
         return
-    want = set(manifest["render"]["passes"])
+    want = set(manifest["render"]["passes"]) - {"part_masks"}
     missing = sorted(want - set(layers))
     if missing:
         sr.errors.append(f"EXR lacks requested layers {missing}")
     for name, arr in layers.items():
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-            sr.errors.append(f"EXR layer {name}: {int(np.sum(~np.isfinite(arr)))} NaN/Inf values")
+        for sub, a in (arr.items() if isinstance(arr, dict) else [("", arr)]):
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                sr.errors.append(f"EXR layer {name}{'.' + sub if sub else ''}: "
+                                 f"{int(np.sum(~np.isfinite(a)))} NaN/Inf values")
+    _check_part_masks(sr, layers, legend)
     usd_path = sdir / rec["files"]["usd"]["path"]
     errs = usd_io.validate_usd(usd_path)
     sr.errors += [f"USD: {e}" for e in errs]

@@ -4,6 +4,7 @@
     len(ds)                     # committed samples with status "ok"
     s = ds[0]                   # position 0..len-1, in sample-index order
     s["beauty"]                 # (H, W, 3) float32, linear Rec.709
+    s["visible"]["face"]        # per-part layers (render pass part_masks): {part: (H, W)}
     s["landmarks68_xy"]         # (68, 2) pixels, origin at the top-left pixel's corner
     s["camera"]["K"]            # (3, 3), same convention as sampling.CameraSpec
     ds.get(sample_index)        # by the dataset's own sample index
@@ -24,10 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from . import exr as _exr
 from .exr import LAYERS, read_exr
 from .shards import DatasetLayout
 
 INT_LAYERS = ("triangle_id", "segmentation")
+# Layers stored as one channel per part ("visible.face", ...): read back as {part: (H, W)}.
+PART_LAYERS = tuple(getattr(_exr, "PART_LAYERS", {}))
 
 
 class Dataset:
@@ -41,9 +45,9 @@ class Dataset:
         self.header = json.loads(self.layout.dataset_json.read_text())
         if layers is not None:
             layers = list(layers)
-            unknown = [x for x in layers if x not in LAYERS]
+            unknown = [x for x in layers if x not in LAYERS and x not in PART_LAYERS]
             if unknown:
-                raise ValueError(f"unknown layers {unknown}; known: {sorted(LAYERS)}")
+                raise ValueError(f"unknown layers {unknown}; known: {sorted(LAYERS) + sorted(PART_LAYERS)}")
         self.layers = layers
         self.torch = torch
         self.records: list[dict] = []  # every record of every committed shard, in sample order
@@ -148,6 +152,10 @@ def _to_torch(sample: dict, layer_names: list[str]) -> dict:
 
     out = dict(sample)
     for name in layer_names:
+        if isinstance(sample[name], dict):  # per-part masks: {part: (1, H, W) float32}
+            out[name] = {k: torch.from_numpy(np.ascontiguousarray(np.asarray(v, np.float32)[None]))
+                         for k, v in sample[name].items()}
+            continue
         a = np.asarray(sample[name])
         if a.ndim == 2:
             a = a[None]

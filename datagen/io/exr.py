@@ -30,6 +30,14 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "triangle_id": (("id",), "uint32", "index into the USD mesh's triangle list; 4294967295 background"),
     "barycentric": (("b1", "b2"), "float32", "p = (1-b1-b2) v0 + b1 v1 + b2 v2 of the visible triangle"),
     "position": (("X", "Y", "Z"), "float32", "world-space position in cm of the visible point, 0 background"),
+    "canonical_position": (("X", "Y", "Z"), "float32",
+                           "model-space position (cm) of the visible point on the generic neutral head "
+                           "(neutral identity, neutral expression): dense correspondence across samples"),
+}
+# Layers whose channels are the rendered part names (one 0/1 float32 channel per part).
+PART_LAYERS = {
+    "visible": "1 where the part is the first surface at the pixel centre",
+    "amodal": "1 where the part lies anywhere along the pixel-centre ray (visible if nothing occluded it)",
 }
 
 
@@ -42,6 +50,10 @@ def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """(H, W[, C]) arrays keyed by layer name -> EXR channel dict."""
     channels = {}
     for layer, arr in passes.items():
+        if layer in PART_LAYERS:  # {part name: (H, W)}
+            for part, m in arr.items():
+                channels[f"{layer}.{part}"] = np.ascontiguousarray(np.asarray(m, np.float32))
+            continue
         if layer not in LAYERS:
             raise KeyError(f"unknown EXR layer {layer!r}; known: {sorted(LAYERS)}")
         names = _channel_names(layer)
@@ -62,8 +74,14 @@ def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def write_exr(path: str | os.PathLike, passes: dict[str, np.ndarray], attributes: dict | None = None) -> None:
-    meta = {"layers": {k: {"channels": _channel_names(k), "dtype": LAYERS[k][1], "meaning": LAYERS[k][2],
-                           "encoding": "linear"} for k in passes}}
+    meta = {"layers": {}}
+    for k, v in passes.items():
+        if k in PART_LAYERS:
+            meta["layers"][k] = {"channels": [f"{k}.{p}" for p in v], "dtype": "float32",
+                                 "meaning": PART_LAYERS[k], "encoding": "linear"}
+        else:
+            meta["layers"][k] = {"channels": _channel_names(k), "dtype": LAYERS[k][1], "meaning": LAYERS[k][2],
+                                 "encoding": "linear"}
     if attributes:
         meta.update(attributes)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, "datagen": json.dumps(meta)}
@@ -98,6 +116,10 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
         if layer == "triangle_id":
             stack = np.where(stack == UINT_BACKGROUND, -1, stack.astype(np.int64))
         layers[layer] = stack[..., 0] if len(names) == 1 else stack
+    for layer in PART_LAYERS:
+        parts = {n.split(".", 1)[1]: chans[n] for n in sorted(chans) if n.startswith(layer + ".")}
+        if parts:
+            layers[layer] = parts
     return layers, meta
 
 

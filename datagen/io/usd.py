@@ -628,3 +628,17 @@ def _mesh_topology_errors(stage) -> list[str]:
         if not ok:
             out.append(f"Error: (datagen:MeshTopology) {prim.GetPath()}: {why}")
     return out
+
+
+def write_identity_mesh_stage(path, *, topology_relpath, points, material=None) -> None:
+    """An identity's neutral-expression mesh (model space, unposed): ``/Identity`` referencing
+    the topology layer with its own points, so a user can re-render or refit the identity."""
+    stage = _new_stage(path, "Identity")
+    mesh = UsdGeom.Mesh.Define(stage, "/Identity")
+    mesh.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
+    mesh.CreatePointsAttr(_vec3f_array(points))
+    mesh.CreateExtentAttr(_extent(points))
+    if material:
+        mat = _write_material(stage, "/Looks/Skin", material)
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+    stage.GetRootLayer().Save()

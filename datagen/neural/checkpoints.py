@@ -173,6 +173,13 @@ def _np_reconstruct(subtype, shape, dtype_code):
     return np.ndarray.__new__(np.ndarray, shape, dtype_code)
 
 
+def _codecs_encode(text, encoding="utf-8"):
+    """Stand-in for ``_codecs.encode``: protocols 0-2 write bytes as encode(str, 'latin1')."""
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1"):
+        raise CheckpointError("refused _codecs.encode call other than str -> latin1 bytes")
+    return text.encode("latin1")
+
+
 _TORCH_DTYPES = ["float16", "float32", "float64", "bfloat16", "int8", "int16", "int32", "int64",
                  "uint8", "bool", "complex64", "complex128"]
 
@@ -186,6 +193,7 @@ _ALLOWED: dict[tuple[str, str], object] = {
     ("builtins", "slice"): slice,
     ("builtins", "complex"): complex,
     ("builtins", "bytearray"): bytearray,
+    ("_codecs", "encode"): _codecs_encode,
     ("torch._utils", "_rebuild_tensor_v2"): _rebuild_tensor_v2,
     ("torch._utils", "_rebuild_parameter"): _rebuild_parameter,
     ("torch._utils", "_rebuild_parameter_with_state"): _rebuild_parameter_with_state,

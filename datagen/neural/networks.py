@@ -184,8 +184,9 @@ def conv2d_resample(x: torch.Tensor, w: torch.Tensor, f: torch.Tensor | None = N
                     padding: int = 0, groups: int = 1, flip_weight: bool = True) -> torch.Tensor:
     """2-D convolution with optional FIR upsampling, padding applied once up front.
 
-    x: (N, groups*I, H, W); w: (groups*O, I, kh, kw) -> (N, groups*O, H*up + 2p - kh + 1 + ...)
-    i.e. (N, groups*O, H*up, W*up) for the generator's 3x3 / padding 1 layers.
+    x: (N, groups*I, H, W); w: (groups*O, I, kh, kw) -> (N, groups*O, H', W') with
+    H' = H*up + 2*padding - kh + 1, i.e. (N, groups*O, H*up, W*up) for the generator's layers
+    (3x3 with padding 1, 1x1 with padding 0).
     up > 1 uses a strided transposed convolution followed by the FIR filter with gain up^2, as
     the official implementation does. (Downsampling is not needed by the generator.)
     """

@@ -122,3 +122,39 @@ def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
             dr.eval(hit)
             acc += np.array(hit, dtype=np.float32)
     return (acc / (n * n)).reshape(h, w)
+
+
+def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float = 1e-3) -> dict[int, np.ndarray]:
+    """Amodal coverage per part: march each pixel-centre ray through every surface it crosses.
+
+    Returns {part id: (H, W) bool} where the part lies anywhere along the pixel-centre ray,
+    i.e. where it would be visible if nothing occluded it. The first surface is the visible
+    one (cast_ground_truth); later ones are found by restarting the ray just past each hit."""
+    mi = renderer.mi
+    import drjit as dr
+
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    o, d = pixel_rays(cam, w, h)
+    o = np.array(o, np.float64)
+    alive = np.ones(len(d), bool)
+    found: dict[int, np.ndarray] = {}
+    travelled = np.zeros(len(d))
+    for _ in range(max_layers):
+        idx = np.nonzero(alive)[0]
+        if idx.size == 0:
+            break
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[idx, k].astype(np.float32)) for k in range(3)]),
+                       mi.Vector3f(*[mi.Float(d[idx, k].astype(np.float32)) for k in range(3)]))
+        si = renderer.scene.ray_intersect(ray)
+        tri = si.shape.eval_attribute_1("face_tri_id", si)
+        dr.eval(si.t, tri)
+        t = np.array(si.t, np.float64)
+        hit = np.isfinite(t)
+        tri_id = np.rint(np.array(tri)).astype(np.int64)
+        for pid in np.unique(topo.tri_part[tri_id[hit]]):
+            found.setdefault(int(pid), np.zeros(len(d), bool))[idx[hit][topo.tri_part[tri_id[hit]] == pid]] = True
+        alive[idx[~hit]] = False
+        step = np.where(hit, t + eps_cm, 0.0)
+        o[idx] += d[idx] * step[:, None]
+        travelled[idx] += step
+    return {pid: m.reshape(h, w) for pid, m in found.items()}
