@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def add_bench_parsers(sub) -> None:
-    from . import spine
+    from . import render, spine
 
     spine.add_parser(sub)
+    render.add_parser(sub)

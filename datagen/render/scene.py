@@ -22,6 +22,8 @@ from .environment import environment_image
 from .materials import PART_MATERIALS, eyeball_colours, material_key, principled_dict
 
 DEFAULT_IRIS_RGB = (0.25, 0.13, 0.06)
+# Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
+MAX_LANES = 1 << 22
 from .mitsuba_env import mitsuba
 
 # Mitsuba's camera looks along +Z with +X left and +Y up: OpenCV's frame turned 180° about Z.
@@ -104,6 +106,7 @@ class SkinRenderer:
         # bit-identical at any thread count. Otherwise mi.render with a Gaussian filter.
         self.deterministic = bool(deterministic)
         self.stats = RenderStats()
+        self._sampler = None  # replaces the sensor's sampler in deterministic renders
         self.groups = build_groups(topology, self.parts)
         self._rendered_tris = np.concatenate([g.tri_ids for g in self.groups])
         self._identity_key = None
@@ -297,12 +300,27 @@ class SkinRenderer:
         pixel-major lanes with spp consecutive samples), and the per-pixel mean is taken in
         numpy in a fixed order: bit-identical results at any thread or worker count. The
         reconstruction filter is a box over the pixel."""
+        w, h = self.width, self.height
+        # Bound the wavefront (memory): chunks of whole samples per pixel, fixed order and seeds.
+        per_chunk = max(1, min(spp, MAX_LANES // (w * h)))
+        acc = np.zeros((h, w, 3), np.float64)
+        done, chunk = 0, 0
+        while done < spp:
+            n = min(per_chunk, spp - done)
+            chunk_seed = seed if chunk == 0 else (seed * 1_000_003 + chunk) & 0x7FFFFFFF
+            acc += self._trace_chunk(n, chunk_seed).sum(axis=2)
+            done += n
+            chunk += 1
+        return (acc / spp).astype(np.float32)
+
+    def _trace_chunk(self, spp: int, seed: int) -> np.ndarray:
+        """(H, W, spp, 3) float64 radiance samples of one kernel launch."""
         mi = self.mi
         import drjit as dr
 
         w, h = self.width, self.height
         sensor = self.scene.sensors()[0]
-        sampler = sensor.sampler().fork()
+        sampler = (self._sampler or sensor.sampler()).fork()
         sampler.set_sample_count(spp)
         sampler.set_samples_per_wavefront(spp)
         n = w * h * spp
@@ -316,7 +334,12 @@ class SkinRenderer:
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
         dr.eval(radiance)
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
-        return rgb.astype(np.float64).mean(axis=2).astype(np.float32)
+        return rgb.astype(np.float64)
+
+    def set_sampler(self, sampler: str) -> None:
+        """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
+        self._sampler = self.mi.load_dict({"type": sampler, "sample_count": 4})
+        self.sampler = sampler
 
     def render_beauty(self, spp: int, seed: int) -> np.ndarray:
         """(H, W, 3) linear RGB."""

@@ -1,0 +1,119 @@
+"""Shared fixtures: the face model (data the repository never carries), tiny manifests, and one
+tiny dataset generated once per session (real Mitsuba renders, real EXR/USD files) that several
+test files read. Tests that corrupt it work on `shutil.copytree` copies (see `dataset_copy`)."""
+
+from __future__ import annotations
+
+import copy
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+MODEL_FILENAME = "ict_face_model_light.npz"
+
+
+def _model_candidates() -> list[Path]:
+    cands = []
+    if os.environ.get("DATAGEN_FACE_MODEL"):
+        cands.append(Path(os.environ["DATAGEN_FACE_MODEL"]))
+    cands.append(REPO.parent / "shared" / "assets" / MODEL_FILENAME)
+    return cands
+
+
+@pytest.fixture(scope="session")
+def face_model_path() -> Path:
+    for p in _model_candidates():
+        if p.is_file():
+            return p
+    pytest.skip("ICT face model not found (looked in: " + ", ".join(map(str, _model_candidates())) + "); "
+                "set DATAGEN_FACE_MODEL or run `datagen assets import-ict` (data the repository never carries)")
+
+
+@pytest.fixture(scope="session")
+def face_model(face_model_path):
+    from datagen.facemodel import FaceModel
+
+    return FaceModel(face_model_path)
+
+
+# The smallest manifest that still exercises every stage: 3 samples of 2 identities in 2 shards
+# (one shard holds both identities' boundary, one shard has a single sample).
+TINY = {
+    "job": {"seed": 7, "samples": 3, "shard_size": 2, "name": "tiny"},
+    "identity": {"count": 2},
+    "camera": {"resolution": [64, 64]},
+    "appearance": {"texture_resolution": 128},
+    "render": {"spp": 2},
+}
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_manifest_dict(face_model_path) -> dict:
+    return _merge(TINY, {"face_model": {"path": str(face_model_path)}})
+
+
+@pytest.fixture(scope="session")
+def make_manifest(tiny_manifest_dict):
+    """make_manifest(**sections) -> Manifest: the tiny manifest with sections overridden (deep merge)."""
+    from datagen.manifest import parse_manifest
+
+    def make(over: dict | None = None):
+        return parse_manifest(_merge(tiny_manifest_dict, over or {}))
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def tiny_manifest(make_manifest):
+    return make_manifest()
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tiny_manifest, tmp_path_factory):
+    """(root, JobSummary) of the tiny manifest run once with workers=1. Treat as read-only."""
+    from datagen.executors.local import run_job
+
+    root = tmp_path_factory.mktemp("tiny") / "dataset"
+    summary = run_job(tiny_manifest, root, workers=1)
+    return root, summary
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tiny_dataset) -> Path:
+    return tiny_dataset[0]
+
+
+@pytest.fixture
+def dataset_copy(tiny_root, tmp_path) -> Path:
+    """A private copy of the session dataset, free to corrupt."""
+    dst = tmp_path / "copy"
+    shutil.copytree(tiny_root, dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
+def expected_layers():
+    """expected_layers(passes) -> the EXR layer names a pass list produces (the part_masks
+    pass is stored as per-part layers, see datagen.io.exr.PART_LAYERS)."""
+    from datagen.io import exr
+
+    def layers(passes) -> set[str]:
+        out = {p for p in passes if p != "part_masks"}
+        if "part_masks" in passes:
+            out |= set(getattr(exr, "PART_LAYERS", {}))
+        return out
+
+    return layers
