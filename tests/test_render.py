@@ -206,3 +206,21 @@ def test_subsurface_blur_is_normalised_and_red_travels_furthest():
     out = diffuse_irradiance_blur(spot, mask, px_per_mm=2.0)
     spread = [(out[..., c] > 1e-4).sum() for c in range(3)]
     assert spread[0] > spread[1] >= spread[2]
+
+
+def test_switched_off_parts_are_not_in_the_scene(face_model, make_manifest, tmp_path):
+    """Skip rule: parts the manifest leaves out are absent from the Mitsuba scene (not merely
+    hidden), and the real-time shells are never in it."""
+    from datagen.pipeline import Worker
+
+    m = make_manifest({"render": {"parts": ["face", "head_neck"], "passes": ["segmentation", "triangle_id"]}})
+    w = Worker(m, tmp_path)
+    w.ensure_dataset_files()
+    rs = w.render(plan_sample(m, 0))
+    shapes = {s.id() for s in w.renderer.scene.shapes()}
+    assert {g.part for g in w.renderer.groups} == {"face", "head_neck"}
+    assert not any(name.startswith(("teeth", "eye_", "lacrimal", "eyelashes")) for name in shapes)
+    seg = rs.passes["segmentation"]
+    assert set(np.unique(seg)) <= {0, PART_ID["face"], PART_ID["head_neck"]}
+    n_tris = sum(len(g.tri_ids) for g in w.renderer.groups)
+    assert n_tris == int(np.isin(face_model.topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]]).sum())

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 
 def add_bench_parsers(sub) -> None:
-    from . import render, spine
+    from . import pipeline, render, spine
 
     spine.add_parser(sub)
     render.add_parser(sub)
+    pipeline.add_parsers(sub)

@@ -142,15 +142,19 @@ class ServiceApp:
         dirs = [Path(os.path.realpath(d)) for d in self.config.allowed_dirs]
         allowed = (f"a path inside an allowed directory ({', '.join(str(d) for d in dirs)})" if dirs
                    else "no paths: this server has no allowed directory (--checkpoint-dir)")
-        if "\x00" in value or not dirs:
+        if "\x00" in value or value.startswith("~") or not dirs:  # no home-directory expansion
             raise ApiError(400, "path_not_allowed", f"{fpath}: {allowed}", fpath, value=value, allowed=allowed)
-        p = Path(value).expanduser()
+        p = Path(value)
         cands = [p] if p.is_absolute() else [d / p for d in dirs]
         for c in cands:
             real = Path(os.path.realpath(c))
             if any(real == d or real.is_relative_to(d) for d in dirs):
-                if not real.exists():
-                    continue
+                try:
+                    if not real.exists():
+                        continue
+                except OSError:  # name too long and the like
+                    raise ApiError(400, "invalid_path", f"{fpath}: not a usable path", fpath, value=value,
+                                   allowed=allowed) from None
                 return str(real)
         if any(Path(os.path.realpath(c)).is_relative_to(d) for c in cands for d in dirs):
             raise ApiError(400, "path_not_found", f"{fpath}: no such file or folder in the allowed directories",
@@ -299,7 +303,11 @@ class ServiceApp:
         root = Path(os.path.realpath(self.job_root(job)))
         real = Path(os.path.realpath(root / rel))
         hidden = any(part.startswith(".") for part in pp.parts)  # staging dirs, temp files
-        if hidden or not real.is_relative_to(root) or not real.is_file():
+        try:
+            is_file = real.is_file()
+        except OSError:  # name too long and the like
+            is_file = False
+        if hidden or not real.is_relative_to(root) or not is_file:
             raise ApiError(404, "not_found", f"no file {rel!r} in job {job['id']}", "path", value=rel)
         return real
 
@@ -344,6 +352,8 @@ class Handler(BaseHTTPRequestHandler):
     def version_string(self) -> str:
         return self.server_version
     timeout = 60  # seconds of silence before a connection is dropped (slow clients)
+    disable_nagle_algorithm = True  # headers and body go out without a delayed-ACK stall
+    wbufsize = 1 << 16  # one write per small response (flushed after each request)
 
     @property
     def app(self) -> ServiceApp:
@@ -540,7 +550,7 @@ class Handler(BaseHTTPRequestHandler):
             self._send_json(202, self.app.job_view(job, full=True), {"Location": f"/v1/jobs/{job['id']}"})
             return
         limit = _int_param(query, "limit", 20, 1, PAGE_MAX)
-        offset = _int_param(query, "offset", None, 0, None)
+        offset = _int_param(query, "offset", None, 0, 10**12)
         state = query.get("state", [None])[-1]
         if state is not None and state not in STATES:
             raise ApiError(400, "invalid_parameter", f"state: one of {list(STATES)}", "state", value=state,

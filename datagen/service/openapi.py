@@ -96,7 +96,7 @@ def build_openapi(max_body: int, max_samples: int) -> dict:
         {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 100, "default": 20}},
         {"name": "cursor", "in": "query", "schema": {"type": "string", "pattern": "^[0-9]{1,13}$"},
          "description": "next_cursor of the previous page (exclusive with offset)"},
-        {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0}},
+        {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": 10**12}},
     ]
     nullable_num = {"type": "number", "nullable": True}
     job_schema = {
