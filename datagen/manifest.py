@@ -178,6 +178,27 @@ class RenderSection:
 
 
 @dataclass(frozen=True)
+class ProjectionSection:
+    """Neural completion (seeded-basis projection into a StyleGAN2 S-space, then composite).
+
+    Off by default: it needs a generator the user brings (an official StyleGAN2-ADA pickle or
+    datagen's safetensors format); no bundled prior ships yet."""
+
+    enabled: bool = False
+    generator: str = ""
+    vgg16: str = ""  # VGG16 weights for the perceptual energy; empty: masked L1 + SSIM fallback
+    basis_size: int = field(default=64, metadata=_meta(min=1, max=4096))
+    psi: float = field(default=0.7, metadata=_meta(min=0.0, max=1.0))
+    segments_per_layer: int = field(default=64, metadata=_meta(min=1, max=4096))
+    iterations: int = field(default=200, metadata=_meta(min=0, max=100_000))
+    lr: float = field(default=0.1, metadata=_meta(min=1e-6, max=100.0))
+    # All samples of one identity share a basis seed (consistent eyes and hair across its images).
+    identity_consistent: bool = True
+    max_skin_fit: float = field(default=0.08, metadata=_meta(min=0.0, max=1.0))
+    max_seam: float = field(default=0.10, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -188,6 +209,7 @@ class Manifest:
     lights: LightsSection = field(default_factory=LightsSection)
     appearance: AppearanceSection = field(default_factory=AppearanceSection)
     render: RenderSection = field(default_factory=RenderSection)
+    projection: ProjectionSection = field(default_factory=ProjectionSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -365,6 +387,14 @@ def _cross_checks(m: Manifest) -> None:
                                 "an existing folder holding at least one .exr or .hdr file")
     if "beauty" not in m.render.passes and m.render.denoise:
         raise ManifestError("render.denoise", True, "false unless 'beauty' is in render.passes")
+    if m.projection.enabled:
+        if not m.projection.generator or not Path(m.projection.generator).expanduser().is_file():
+            raise ManifestError("projection.generator", m.projection.generator,
+                                "an existing generator file (StyleGAN2-ADA pickle or datagen .safetensors) "
+                                "when projection.enabled is true")
+        if "beauty" not in m.render.passes or "skin_mask" not in m.render.passes:
+            raise ManifestError("render.passes", m.render.passes, "a list with 'beauty' and 'skin_mask' "
+                                "when projection.enabled is true")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
@@ -385,6 +415,11 @@ def _resolve_paths(data: dict, base: Path) -> dict:
     fm = data.get("face_model")
     if isinstance(fm, dict) and isinstance(fm.get("path"), str) and fm["path"]:
         fm["path"] = str((base / Path(fm["path"]).expanduser()))
+    pr = data.get("projection")
+    if isinstance(pr, dict):
+        for key in ("generator", "vgg16"):
+            if isinstance(pr.get(key), str) and pr[key]:
+                pr[key] = str(base / Path(pr[key]).expanduser())
     env = data.get("lights", {}).get("environment") if isinstance(data.get("lights"), dict) else None
     if isinstance(env, dict) and isinstance(env.get("hdr_dir"), str) and env["hdr_dir"]:
         env["hdr_dir"] = str((base / Path(env["hdr_dir"]).expanduser()))

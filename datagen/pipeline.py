@@ -28,7 +28,7 @@ from .io import exr as exr_io
 from .io import usd as usd_io
 from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, write_json_atomic, commit_dir
 from .manifest import Manifest
-from .sampling import IRIS_PALETTE, STAGE_APPEARANCE, plan_sample, shard_ranges, stage_seed
+from .sampling import IRIS_PALETTE, STAGE_APPEARANCE, STAGE_PROJECTION, plan_sample, shard_ranges, stage_seed
 
 GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
 
@@ -54,6 +54,7 @@ class RenderedSample:
     status: str = "ok"
     reason: str = ""
     dense: dict | None = None  # dense landmarks (render.dense_landmarks)
+    neural: dict | None = None  # projection record (exposure, quality, basis, iterations)
 
 
 def dataset_header(m: Manifest, model: FaceModel) -> dict:
@@ -214,6 +215,57 @@ class Worker:
         p = (1 - b[..., :1] - b[..., 1:]) * v[..., 0, :] + b[..., :1] * v[..., 1, :] + b[..., 1:] * v[..., 2, :]
         return np.where(hit[..., None], p, 0.0).astype(np.float32)
 
+    # ---------------------------------------------------------------- neural completion
+    @property
+    def generator(self):
+        if getattr(self, "_generator", None) is None:
+            from .neural.checkpoints import generator_provenance, open_generator
+
+            self._generator = open_generator(self.m.projection.generator)
+            self._generator.eval()
+            self.generator_record = generator_provenance(self._generator)
+            self._bases = {}
+        return self._generator
+
+    def _basis(self, seed: int):
+        from .neural.basis import SeededBasis
+
+        G = self.generator
+        if seed not in self._bases:  # per identity: built once, reused by its samples
+            pr = self.m.projection
+            self._bases.clear()
+            self._bases[seed] = SeededBasis(G, pr.basis_size, seed=seed, psi=pr.psi,
+                                            segments_per_layer=pr.segments_per_layer)
+            self.counters["basis_builds"] = self.counters.get("basis_builds", 0) + 1
+        return self._bases[seed]
+
+    def _complete(self, spec, beauty, skin_mask, lm2) -> dict:
+        from .colour import srgb_decode
+        from .composite import QualityThresholds
+        from .neural.project import complete_sequence
+
+        pr = self.m.projection
+        key = spec.identity_index if pr.identity_consistent else spec.index
+        seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key)
+        basis = self._basis(seed)
+        vgg = pr.vgg16 or None
+        out = complete_sequence(self.generator, basis, [beauty], [skin_mask], [lm2], iterations=pr.iterations,
+                                lr=pr.lr, energy="vgg" if vgg else "fallback", vgg=vgg,
+                                noise_seed=stage_seed(self.m.job.seed, STAGE_PROJECTION, 1_000_000_000 + key),
+                                thresholds=QualityThresholds(max_skin_fit=pr.max_skin_fit, max_seam=pr.max_seam))
+        exposure = out["exposure"]
+        layers = {"projection": srgb_decode(out["projection"][0]) / exposure,
+                  "composite": srgb_decode(out["composite"][0]) / exposure,
+                  "neural_alpha": out["alpha"][0].astype(np.float32),
+                  "neural_valid": out["neural_valid"][0].astype(np.float32)}
+        res = out["result"]
+        quality = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in out["quality"][0].items()}
+        return {"layers": {k: v.astype(np.float32) for k, v in layers.items()},
+                "record": {"exposure": exposure, "basis_seed": seed, "iterations_run": res.iterations_run,
+                           "skipped": bool(res.skipped), "anchor": res.anchor_reason, "quality": quality,
+                           "generator": self.generator_record},
+                "quality": quality}
+
     def render(self, spec) -> RenderedSample:
         from .render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts
         from .render.subsurface import apply_subsurface
@@ -274,6 +326,12 @@ class Worker:
                 r.stats.denoise_calls += 1
                 t["denoise"] = time.perf_counter() - t0
             passes["beauty"] = beauty
+        neural = None
+        if m.projection.enabled:
+            t0 = time.perf_counter()
+            neural = self._complete(spec, passes["beauty"], gt["skin_mask"], lm2)
+            passes.update(neural.pop("layers"))
+            t["projection"] = time.perf_counter() - t0
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
         if m.render.dense_landmarks != "none":
@@ -282,6 +340,10 @@ class Worker:
             out.dense = {"vertex_ids": ids.astype(np.int32), "xy": dxy.astype(np.float32),
                          "xyz_world": points[ids].astype(np.float32),
                          "visible": landmark_visibility(r, points[ids])}
+        if neural is not None:
+            out.neural = neural
+            if not neural["quality"]["ok"]:
+                out.status, out.reason = "rejected", f"neural completion: {neural['quality']['reason']}"
         bad = [f"{k}.{c}" if c else k for k, v in passes.items()
                for c, a in (v.items() if isinstance(v, dict) else [("", v)])
                if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
@@ -301,6 +363,8 @@ class Worker:
                "files": {}}
         if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
             rec["gaze"] = self.gaze(rs.points_world, spec)
+        if rs.neural is not None:
+            rec["neural"] = rs.neural["record"]
         if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
             return rec
         t0 = time.perf_counter()

@@ -53,7 +53,7 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 
 # Stage ids in the seed spawn keys. Never renumber: datasets record their seeds.
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
-    STAGE_SPLITS = range(9)
+    STAGE_SPLITS, STAGE_PROJECTION = range(10)
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}

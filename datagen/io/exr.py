@@ -33,6 +33,11 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "canonical_position": (("X", "Y", "Z"), "float32",
                            "model-space position (cm) of the visible point on the generic neutral head "
                            "(neutral identity, neutral expression): dense correspondence across samples"),
+    "projection": (("R", "G", "B"), "float32", "the generator's image P warped back from its crop, linear "
+                   "(sRGB-decoded display image divided by the sample's exposure)"),
+    "composite": (("R", "G", "B"), "float32", "(G*M)·I + (1 - G*M)·P, linear (as projection)"),
+    "neural_alpha": (("A",), "float32", "composite weight of the render (1 keeps the ray-traced pixel)"),
+    "neural_valid": (("Y",), "float32", "1 where the generator's crop covers the pixel (else no inpainting)"),
 }
 # Layers whose channels are the rendered part names (one 0/1 float32 channel per part).
 PART_LAYERS = {

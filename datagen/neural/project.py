@@ -1,0 +1,358 @@
+"""Multi-frame projection into S-space with a seeded convex basis (paper §3.2–3.3).
+
+What one *iteration* counts: **one Adam step on one window**, i.e. one forward and backward pass
+of the generator for ``window`` (default 2) consecutive frames. The K frames are split into
+consecutive, non-overlapping windows [0, 1], [2, 3], ...; windows are solved one after another,
+each for ``iterations`` steps (fewer with early stopping), with a fresh Adam state. So a
+K-frame sequence costs about ``ceil(K / window) * iterations`` generator passes of ``window``
+images, i.e. ``iterations`` frame-passes per frame; the paper's 200 iterations at batch 2 are
+``iterations=200, window=2``.
+
+Anchor solve (§3.2.3): when ``anchor`` is on, λ_inpt > 0 and there is no camera motion, the same
+windowed solve is first run with C = 1 (one segment over the whole S vector; N weights per
+frame) for ``anchor_iterations`` steps per window (default ``max(1, iterations // 4)``), with
+E_rend + λ_mean + λ_temp. x̄ = the mean of its K solutions, P̄ = G(x̄) with the sequence's noise.
+The full solve is then initialised from the anchor solutions (lifted to C segments: identical x)
+and uses x̄ in λ_mean and P̄ in λ_inpt. Without the anchor (λ_inpt = 0, camera motion, or
+``anchor=False``; ``ProjectionResult.anchor_reason`` says which) x̄ in λ_mean is the running mean
+of all K current x_k, and λ_inpt is off.
+
+Warm start: the first window starts from ``init_logits`` (or the anchor solutions, or zeros =
+the basis centroid); every later window starts from the final weights of the previous window's
+last frame (per-frame anchor solutions are not used for later windows, so consecutive frames
+start from the same point).
+
+Noise: one noise-map set per sequence, drawn from ``noise_seed`` and shared by all frames;
+under ``camera_motion`` noise is off (``noise_mode='none'``).
+
+Skip: when the keep mask leaves less than ``min_inpaint_fraction`` of the valid crop to inpaint
+in every frame, nothing is optimised: the result carries the targets unchanged and
+``skipped=True``.
+
+Early stopping (option): with ``early_stop_tol`` set, a window stops when the best energy
+improved by less than ``early_stop_tol`` (relative) over the last ``early_stop_patience`` steps.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from .basis import SeededBasis
+from .energies import Lambdas, consistency_energy, make_distance, rendering_energy
+
+__all__ = ["ProjectionResult", "project"]
+
+
+@dataclass
+class ProjectionResult:
+    images: torch.Tensor                 # (K, 3, H, W) projections P_k (targets if skipped)
+    styles: list | None                  # [(K, width)] per style slot; None if skipped
+    logits: torch.Tensor | None          # (K, C, N); None if skipped
+    losses: list = field(default_factory=list)   # per step: {phase, window, step, total, rend, ...}
+    iterations_run: dict = field(default_factory=dict)  # {'anchor': [..], 'windows': [..], 'total': n}
+    anchor_used: bool = False
+    anchor_reason: str = ""
+    skipped: bool = False
+    skip_reason: str = ""
+    timings: dict = field(default_factory=dict)
+    x_bar: torch.Tensor | None = None    # (D,) the anchor mean (or the final running mean)
+    anchor_image: torch.Tensor | None = None  # (1, 3, H, W) P̄
+    energy: str = ""
+    noise_mode: str = ""
+    info: dict = field(default_factory=dict)
+
+
+def _recenter_(p: torch.Tensor) -> None:
+    """Shift logits so each segment's max is 0 (softmax-invariant) and bound the rest; keeps the
+    parameters finite under any learning rate without changing the weights."""
+    with torch.no_grad():
+        torch.nan_to_num_(p, nan=0.0, posinf=1e4, neginf=-1e4)
+        p.sub_(p.max(dim=-1, keepdim=True).values)
+        p.clamp_(min=-1e4)
+
+
+def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *,
+            iterations: int = 200, lr: float = 0.1, window: int = 2, lambdas=None,
+            ordered: bool = False, camera_motion: bool = False, anchor: bool = True,
+            anchor_iterations: int | None = None, noise_seed: int = 0, energy: str = "auto",
+            vgg=None, seg_net=None, valid: torch.Tensor | None = None,
+            init_logits: torch.Tensor | None = None, warm_start: bool = True,
+            early_stop_tol: float | None = None, early_stop_patience: int = 20,
+            min_inpaint_fraction: float = 1e-3, fused_modconv: bool = False,
+            callback=None) -> ProjectionResult:
+    """Project K display-referred targets into the generator's S-space.
+
+    G: Generator; targets (K, 3, H, W) in [-1, 1], H = W = G.img_resolution; masks (K, 1, H, W)
+    the kept (rendered, trusted) pixels M_k in [0, 1]; valid (K, 1, H, W) optional, 0 where the
+    crop has no source pixels (those are neither targets nor inpainting area).
+    basis: SeededBasis of this G. lambdas: Lambdas or dict (paper defaults). energy: 'auto' |
+    'vgg' | 'fallback' (see ``energies.make_distance``); vgg: weights path or VGG16Features.
+    seg_net: optional face-parsing network Ψ. See the module docstring for iterations, anchor,
+    windows, warm start, noise, skipping and early stopping.
+    """
+    t_start = time.perf_counter()
+    lam = Lambdas.from_any(lambdas)
+    dev = basis.B.device
+    targets = targets.to(dev, torch.float32)
+    masks = masks.to(dev, torch.float32)
+    if targets.ndim != 4 or targets.shape[1] != 3:
+        raise ValueError(f"targets must be (K, 3, H, W), got {tuple(targets.shape)}")
+    K, _, H, W = targets.shape
+    R = G.img_resolution
+    if (H, W) != (R, R):
+        raise ValueError(f"targets are {H}x{W}, the generator renders {R}x{R}: align/crop first")
+    if masks.shape != (K, 1, H, W):
+        raise ValueError(f"masks must be (K, 1, H, W) = {(K, 1, H, W)}, got {tuple(masks.shape)}")
+    valid = torch.ones_like(masks) if valid is None else valid.to(dev, torch.float32)
+    if window < 1 or iterations < 0:
+        raise ValueError("window must be >= 1 and iterations >= 0")
+    keep = masks * valid
+    inpaint = (1 - masks) * valid
+
+    frac = inpaint.mean(dim=(1, 2, 3))
+    if bool((frac < min_inpaint_fraction).all()):
+        return ProjectionResult(images=targets.clone(), styles=None, logits=None, skipped=True,
+                                skip_reason=f"nothing to inpaint in the crop (max fraction {float(frac.max()):.2e} "
+                                            f"< {min_inpaint_fraction:g})",
+                                timings={"total_s": time.perf_counter() - t_start})
+
+    dist = make_distance(energy, vgg)
+    if camera_motion:
+        noise, noise_mode = None, "none"
+    else:
+        gen = torch.Generator().manual_seed(int(noise_seed))
+        noise = {k: v.to(dev) for k, v in G.synthesis.make_noise(1, generator=gen, device="cpu").items()}
+        noise_mode = "const"
+
+    def render(b: SeededBasis, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = b.mix(logits)
+        img = G.synthesis(styles=b.split(x), noise_mode=noise_mode, noise=noise, fused_modconv=fused_modconv)
+        return img, x
+
+    windows = [list(range(i, min(i + window, K))) for i in range(0, K, window)]
+    losses: list[dict] = []
+    iters = {"anchor": [], "windows": []}
+    timings: dict = {}
+
+    def solve(b: SeededBasis, L: torch.Tensor, steps: int, phase: str, x_bar_fixed, P_bar, lam_p: Lambdas):
+        """Optimise global logits L (K, Cb, N) window by window, in place."""
+        for wi, idx in enumerate(windows):
+            if wi > 0 and warm_start:
+                L[idx] = L[windows[wi - 1][-1]].clone()
+            p = L[idx].clone().requires_grad_(True)
+            opt = torch.optim.Adam([p], lr=lr)
+            I, M, Mt = targets[idx], keep[idx], inpaint[idx]
+            x_prev = b.mix(L[idx[0] - 1: idx[0]])[0].detach() if (ordered and idx[0] > 0) else None
+            others = None
+            if x_bar_fixed is None and lam_p.mean and K > len(idx):
+                with torch.no_grad():
+                    others = b.mix(L)
+            best_hist: list[float] = []
+            n = 0
+            for step in range(steps):
+                opt.zero_grad(set_to_none=True)
+                P, x = render(b, p)
+                if x_bar_fixed is not None:
+                    xb = x_bar_fixed
+                elif others is not None:
+                    allx = others.clone()
+                    allx[idx] = x
+                    xb = allx.mean(0)
+                else:
+                    xb = x.mean(0)
+                parts = rendering_energy(dist, P, I, M, lam_p, seg_net=seg_net)
+                parts.update(consistency_energy(x, lam_p, x_bar=xb, x_prev=x_prev, ordered=ordered, dist=dist,
+                                                P=P, P_bar=P_bar, M_tilde=Mt))
+                total = sum(parts.values())
+                total.backward()
+                opt.step()
+                _recenter_(p)
+                n += 1
+                rec = {"phase": phase, "window": wi, "step": step, "total": float(total.detach())}
+                rec.update({k: float(v.detach()) for k, v in parts.items()})
+                losses.append(rec)
+                if callback is not None:
+                    callback(rec)
+                best_hist.append(min(rec["total"], best_hist[-1]) if best_hist else rec["total"])
+                if early_stop_tol is not None and len(best_hist) > early_stop_patience:
+                    old = best_hist[-1 - early_stop_patience]
+                    if (old - best_hist[-1]) <= early_stop_tol * max(abs(old), 1e-12):
+                        break
+            with torch.no_grad():
+                L[idx] = p.detach()
+            iters[phase].append(n)
+
+    # --- anchor solve (C = 1) --------------------------------------------------------------
+    anchor_reason = ""
+    if not anchor:
+        anchor_reason = "anchor disabled"
+    elif camera_motion:
+        anchor_reason = "skipped: camera motion (λ_inpt off)"
+    elif not lam.inpt:
+        anchor_reason = "skipped: λ_inpt = 0"
+    use_anchor = not anchor_reason
+    if init_logits is not None:
+        L = init_logits.to(dev, torch.float32).clone()
+        if L.shape != (K, basis.C, basis.n_basis):
+            raise ValueError(f"init_logits must be {(K, basis.C, basis.n_basis)}, got {tuple(L.shape)}")
+    else:
+        L = basis.init_logits(K)
+    x_bar = P_bar = None
+    if use_anchor:
+        t0 = time.perf_counter()
+        coarse = basis.coarse()
+        Lc = coarse.init_logits(K)
+        a_steps = max(1, iterations // 4) if anchor_iterations is None else int(anchor_iterations)
+        lam_a = Lambdas(rend=lam.rend, seg=lam.seg, mean=lam.mean, temp=lam.temp, inpt=0.0)
+        solve(coarse, Lc, a_steps, "anchor", None, None, lam_a)
+        with torch.no_grad():
+            x_bar = coarse.mix(Lc).mean(0)
+            P_bar = G.synthesis(styles=basis.split(x_bar[None]), noise_mode=noise_mode, noise=noise,
+                                fused_modconv=fused_modconv).detach()
+        if init_logits is None:
+            L = coarse.lift(Lc, basis)
+        timings["anchor_s"] = time.perf_counter() - t0
+        anchor_reason = f"used: C = 1, {a_steps} steps per window"
+    # --- full solve ------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    lam_f = lam if use_anchor else Lambdas(rend=lam.rend, seg=lam.seg, mean=lam.mean, temp=lam.temp, inpt=0.0)
+    iters["windows"] = []
+    solve(basis, L, iterations, "windows", x_bar, P_bar, lam_f)
+    timings["solve_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        imgs = []
+        for idx in windows:
+            imgs.append(render(basis, L[idx])[0])
+        images = torch.cat(imgs, 0)
+        styles = basis.styles_from_logits(L)
+        if x_bar is None:
+            x_bar = basis.mix(L).mean(0)
+    timings["final_render_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_start
+    timings["per_frame_s"] = timings["total_s"] / K
+    steps_total = sum(iters["anchor"]) + sum(iters["windows"])
+    timings["per_step_s"] = (timings.get("anchor_s", 0) + timings["solve_s"]) / max(steps_total, 1)
+    iters["total"] = steps_total
+    return ProjectionResult(images=images, styles=styles, logits=L.detach(), losses=losses,
+                            iterations_run=iters, anchor_used=use_anchor, anchor_reason=anchor_reason,
+                            timings=timings, x_bar=x_bar.detach(), anchor_image=P_bar,
+                            energy=getattr(dist, "kind", type(dist).__name__), noise_mode=noise_mode,
+                            info={"K": K, "windows": windows, "lambdas": lam.as_dict(), "lr": lr,
+                                  "iterations": iterations, "basis": basis.describe(),
+                                  "noise_seed": None if camera_motion else int(noise_seed),
+                                  "ordered": ordered, "camera_motion": camera_motion,
+                                  "inpaint_fraction": [float(f) for f in frac]})
+
+
+# ---------------------------------------------------------------------------------------------
+# One sample / sequence end to end: linear render -> display -> crop -> project -> back -> composite
+# ---------------------------------------------------------------------------------------------
+
+def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: list, landmarks68: list, *,
+                      exposure: float | None = None, thresholds=None, **project_kwargs) -> dict:
+    """Neural completion of K renders of one identity (K = 1 for a single sample).
+
+    beauty_linear: K linear Rec.709 (H, W, 3) renders; skin_masks: K (H, W) kept masks (the
+    manifest's kept parts, default skin); landmarks68: K (68, 2) exact 2D landmarks (pixel
+    centres at +0.5). exposure: one exposure for the whole sequence (default: metered on the
+    first frame's skin by ``datagen.display.meter_exposure``), so all frames see the same
+    display transform. ``project_kwargs`` go to :func:`project` (iterations, lambdas, ...).
+
+    Returns {'projection': [K (H, W, 3) display], 'composite': [K (H, W, 3) display],
+    'alpha': [K (H, W)], 'neural_valid': [K (H, W) bool], 'quality': [K dicts of
+    datagen.composite.assess], 'exposure', 'quads': (K, 4, 2), 'result': ProjectionResult}.
+    Outside the crop (neural_valid False) the composite keeps the render (alpha 1).
+    """
+    import numpy as np
+
+    from ..composite import assess, composite
+    from ..display import meter_exposure, to_display
+    from .align import ffhq_crop_quad, warp_from_crop, warp_to_crop
+
+    K = len(beauty_linear)
+    R = G.img_resolution
+    if exposure is None:
+        exposure = meter_exposure(beauty_linear[0], skin_masks[0])
+    disp = [to_display(b, exposure) for b in beauty_linear]
+    quads, crops, cmasks, cvalid = [], [], [], []
+    for k in range(K):
+        q = ffhq_crop_quad(landmarks68[k])
+        c, v = warp_to_crop(disp[k], q, R)
+        m, _ = warp_to_crop(np.asarray(skin_masks[k], np.float32), q, R)
+        quads.append(q)
+        crops.append(c)
+        cmasks.append((m > 0.5) & v)
+        cvalid.append(v)
+    t = torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2) * 2 - 1
+    m = torch.from_numpy(np.stack(cmasks)).float()[:, None]
+    v = torch.from_numpy(np.stack(cvalid)).float()[:, None]
+    res = project(G, t, m, basis, valid=v, **project_kwargs)
+    proj_c = ((res.images.clamp(-1, 1) + 1) * 0.5).permute(0, 2, 3, 1).cpu().numpy()
+    out = {"projection": [], "composite": [], "alpha": [], "neural_valid": [], "quality": [],
+           "exposure": float(exposure), "quads": np.stack(quads), "result": res}
+    for k in range(K):
+        H, W = disp[k].shape[:2]
+        if res.skipped:
+            P, nv = disp[k], np.zeros((H, W), bool)
+        else:
+            P, nv = warp_from_crop(proj_c[k], quads[k], (H, W))
+            P = np.where(nv[..., None], P, disp[k])
+        comp, alpha = composite(disp[k], P, skin_masks[k], valid=nv)
+        out["projection"].append(P.astype(np.float32))
+        out["composite"].append(comp)
+        out["alpha"].append(alpha)
+        out["neural_valid"].append(nv)
+        out["quality"].append(assess(disp[k], P, skin_masks[k], alpha, thresholds))
+    return out
+
+
+def _benchmark(argv=None) -> None:
+    """Per-frame projection time vs iterations vs error on a generator (known-answer targets).
+
+    python -m datagen.neural.project [--weights W] [--iters 0,25,50,100,200] [--frames 2]
+    """
+    import argparse
+    import json
+
+    from .checkpoints import open_generator
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--weights", default="tests/data/sg2_tiny_weights.safetensors")
+    ap.add_argument("--iters", default="0,25,50,100,200")
+    ap.add_argument("--frames", type=int, default=2)
+    ap.add_argument("--basis", type=int, default=64)
+    ap.add_argument("--spl", type=int, default=64)
+    ap.add_argument("--energy", default="fallback")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--anchor", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    G = open_generator(a.weights)
+    b = SeededBasis(G, a.basis, seed=1, psi=0.7, segments_per_layer=a.spl)
+    K, R = a.frames, G.img_resolution
+    true = 2.0 * torch.randn(K, b.C, b.n_basis, generator=torch.Generator().manual_seed(3))
+    noise = G.synthesis.make_noise(1, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        T = G.synthesis(styles=b.styles_from_logits(true), noise_mode="const", noise=noise)
+    M = torch.ones(K, 1, R, R)
+    M[:, :, 3 * R // 8: 5 * R // 8, 3 * R // 8: 5 * R // 8] = 0
+    hole = (1 - M).bool().expand_as(T)
+    project(G, T, M, b, iterations=2, energy=a.energy, anchor=False)  # warm-up
+    print(f"# {a.weights} {R}x{R}, N={b.n_basis}, C={b.C}, K={K}, window 2, energy {a.energy}, "
+          f"threads {a.threads}, anchor {a.anchor}")
+    print("iterations  per_frame_s  per_step_s  L1_all  L1_hole  range")
+    for it in [int(x) for x in a.iters.split(",")]:
+        r = project(G, T, M, b, iterations=it, energy=a.energy, anchor=a.anchor, noise_seed=0)
+        e = float((r.images - T).abs().mean())
+        eh = float((r.images - T).abs()[hole].mean())
+        print(f"{it:10d}  {r.timings['per_frame_s']:11.3f}  {r.timings['per_step_s']:10.4f}  {e:6.4f}  {eh:7.4f}"
+              f"  {float(T.abs().max()):.1f}")
+    print(json.dumps({"basis": b.describe()}))
+
+
+if __name__ == "__main__":
+    _benchmark()
