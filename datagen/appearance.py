@@ -35,13 +35,15 @@ and white-normalised so a flat 100 % spectrum maps to (1, 1, 1).
 from __future__ import annotations
 
 import hashlib
-import zlib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
+from .colour import XYZ_TO_REC709, cie1931_cmf
+from .colour import srgb_encode as linear_to_srgb
+from .display import write_png
 from .facemodel import PART_ID, SKIN_PARTS
 
 # --------------------------------------------------------------------------------------------
@@ -166,23 +168,6 @@ _FDR = -1.440 / _ETA**2 + 0.710 / _ETA + 0.668 + 0.0636 * _ETA
 _A_BOUNDARY = (1 + _FDR) / (1 - _FDR)
 
 
-def _g(x, mu, s1, s2):
-    s = np.where(x < mu, s1, s2)
-    return np.exp(-0.5 * ((x - mu) / s) ** 2)
-
-
-def cie1931_cmf(wl: np.ndarray) -> np.ndarray:
-    """Multi-lobe Gaussian fit of the CIE 1931 2-degree observer, (..., 3) = xbar, ybar, zbar."""
-    x = 1.056 * _g(wl, 599.8, 37.9, 31.0) + 0.362 * _g(wl, 442.0, 16.0, 26.7) - 0.065 * _g(wl, 501.1, 20.4, 26.2)
-    y = 0.821 * _g(wl, 568.8, 46.9, 40.5) + 0.286 * _g(wl, 530.9, 16.3, 31.1)
-    z = 1.217 * _g(wl, 437.0, 11.8, 36.0) + 0.681 * _g(wl, 459.0, 26.0, 13.8)
-    return np.stack([x, y, z], axis=-1)
-
-
-XYZ_TO_REC709 = np.array([
-    [3.2404542, -1.5371385, -0.4985314],
-    [-0.9692660, 1.8760108, 0.0415560],
-    [0.0556434, -0.2040259, 1.0572252]])
 _RGB_WEIGHTS = cie1931_cmf(WAVELENGTHS) @ XYZ_TO_REC709.T  # (L, 3)
 _RGB_WEIGHTS = _RGB_WEIGHTS / _RGB_WEIGHTS.sum(axis=0)  # flat spectrum -> (1, 1, 1)
 
@@ -787,27 +772,6 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
 # --------------------------------------------------------------------------------------------
 
 
-def linear_to_srgb(x):
-    x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
-def write_png(path, img_u8: np.ndarray) -> None:
-    """Minimal 8-bit RGB/grey PNG writer (no Pillow needed)."""
-    img = np.ascontiguousarray(img_u8, dtype=np.uint8)
-    if img.ndim == 2:
-        img = img[..., None]
-    h, w, c = img.shape
-    ctype = {1: 0, 3: 2, 4: 6}[c]
-    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(h))
-
-    def chunk(tag, data):
-        return (len(data).to_bytes(4, "big") + tag + data
-                + zlib.crc32(tag + data).to_bytes(4, "big"))
-
-    ihdr = w.to_bytes(4, "big") + h.to_bytes(4, "big") + bytes([8, ctype, 0, 0, 0])
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    Path(path).write_bytes(png)
 
 
 def write_preview_png(maps: AppearanceMaps, path) -> None:

@@ -188,13 +188,9 @@ class FaceModel:
 
     @cached_property
     def sha256(self) -> str:
-        import hashlib
+        from .hashing import sha256_file
 
-        h = hashlib.sha256()
-        with open(self.path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
+        return sha256_file(self.path)
 
     def identity_mesh(self, identity: np.ndarray) -> np.ndarray:
         """Neutral-expression mesh of an identity, (V, 3) float32. Computed once per identity."""

@@ -56,6 +56,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import AssetError, DatagenError
+from ..hashing import sha256_file as _file_sha256
 
 __all__ = [
     "ObjMesh",
@@ -552,12 +553,6 @@ def _mode_digest(delta16: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(delta16).tobytes()).hexdigest()[:16]
 
 
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def default_output_path() -> Path:

@@ -18,12 +18,13 @@ that exist.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
 import uuid
 from pathlib import Path
+
+from ..hashing import sha256_file  # noqa: F401  (re-exported for the pipeline and validate)
 
 NAME_DIGITS = 12
 STAGING = ".staging"
@@ -39,14 +40,6 @@ def shard_name(shard: int) -> str:
 
 def identity_name(identity: int) -> str:
     return f"{identity:0{NAME_DIGITS}d}"
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def fsync_tree(path: Path) -> None:
