@@ -247,3 +247,25 @@ def test_expression_names_match_the_model_file(face_model_path):
         names = [str(s) for s in data["expression_names"]]
     assert list(EXPRESSION_NAMES) == names
     assert len(EXPRESSION_NAMES) == 57
+
+
+@pytest.mark.parametrize("count, splits", [(10, {"train": 0.8, "val": 0.1, "test": 0.1}),
+                                           (7, {"train": 0.5, "test": 0.5}), (3, {"a": 0.34, "b": 0.33, "c": 0.33})])
+def test_splits_are_identity_disjoint_and_follow_the_fractions(count, splits):
+    m = parse_manifest(_m(job={"samples": count * 3}, identity={"count": count, "splits": splits}))
+    recs = [plan_sample(m, i) for i in range(m.job.samples)]
+    by_identity = {}
+    for s in recs:
+        by_identity.setdefault(s.identity_index, set()).add(s.split)
+    assert all(len(v) == 1 for v in by_identity.values())  # no identity in two splits
+    assert set().union(*by_identity.values()) == set(splits)  # every split is used
+    counts = {k: sum(1 for v in by_identity.values() if k in v) for k in splits}
+    for k, frac in splits.items():
+        assert abs(counts[k] - frac * count) <= 1
+
+
+def test_split_fractions_must_sum_to_one():
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError, match="identity.splits"):
+        parse_manifest(_m(identity={"count": 3, "splits": {"train": 0.5, "test": 0.4}}))

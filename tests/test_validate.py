@@ -155,3 +155,30 @@ def test_cli_exits_1_with_per_sample_report(dataset_copy):
     rep = json.loads(r.stdout)
     assert rep["ok"] is False
     assert {s["index"]: s["ok"] for s in rep["samples"]} == {0: True, 1: False, 2: False}
+
+
+def test_missing_legend_label_is_caught(make_manifest, tmp_path):
+    """The legend promises a visible/amodal channel per rendered part; drop one from a file."""
+    import json as _json
+
+    from datagen.executors.local import run_job
+    from datagen.io.exr import read_exr, write_exr
+
+    m = make_manifest({"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+                       "render": {"passes": ["segmentation", "triangle_id", "part_masks", "skin_mask"]}})
+    run_job(m, tmp_path)
+    assert validate_dataset(tmp_path).ok
+    sdir = tmp_path / "shards" / "000000000000"
+    index = _json.loads((sdir / "index.json").read_text())
+    rec = index["samples"][0]
+    exr = sdir / rec["files"]["exr"]["path"]
+    layers, _ = read_exr(exr)
+    del layers["amodal"]["face"]
+    write_exr(exr, layers)
+    from datagen.io.shards import sha256_file
+
+    rec["files"]["exr"].update(sha256=sha256_file(exr), bytes=exr.stat().st_size)
+    (sdir / "index.json").write_text(_json.dumps(index))
+    rep = validate_dataset(tmp_path)
+    assert not rep.ok
+    assert any("legend label amodal.face missing" in e for e in rep.samples[0].errors), rep.summary()
