@@ -21,7 +21,8 @@ def _cmd_run(args) -> int:
     out = args.out or m.job.output
     if not out:
         raise DatagenError("--out: no output directory given and job.output is empty in the manifest")
-    summary = run_job(m, Path(out), workers=args.workers, progress=not args.no_progress)
+    summary = run_job(m, Path(out), workers=args.workers, progress=not args.no_progress,
+                      executor=args.executor, address=args.address)
     print(f"{summary.root}: {summary.samples_ok} samples ok, {summary.samples_quarantined} quarantined, "
           f"{summary.shards_committed} shards written, {summary.shards_skipped} already present, "
           f"{summary.wall_s:.1f} s")
@@ -51,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="dataset directory (default: job.output)")
     r.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local worker processes (default) or Ray actors (--workers = actor count, "
+                        "0 = one per cluster GPU, else per CPU)")
+    r.add_argument("--address", default=None,
+                   help="Ray cluster to join (e.g. auto or HEAD:6379); default: start a local one")
     r.set_defaults(func=_cmd_run)
 
     v = sub.add_parser("validate", help="check a dataset against its index and re-derived ground truth")
@@ -70,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .bench import add_bench_parsers
 
     add_bench_parsers(bsub)
+
+    from .neural.prior import add_prior_parser  # `datagen prior train`
+
+    add_prior_parser(sub)
 
     s = sub.add_parser("serve", help="HTTP job endpoint: submit manifests, follow jobs, download samples")
     from .service import add_serve_arguments, cmd_serve

@@ -196,17 +196,22 @@ class FaceModel:
         """Neutral-expression mesh of an identity, (V, 3) float32. Computed once per identity."""
         identity = np.asarray(identity, dtype=np.float32)
         n = len(identity)
-        offs = identity @ self._id_flat[:n]
-        return self.neutral + offs.reshape(-1, 3)
+        return self.neutral + _blend(identity, self._id_flat[:n]).reshape(-1, 3)
 
     def expression_offsets(self, expression: np.ndarray) -> np.ndarray:
         expression = np.asarray(expression, dtype=np.float32)
-        return (expression @ self._ex_flat).reshape(-1, 3)
+        return _blend(expression, self._ex_flat).reshape(-1, 3)
 
     def evaluate(self, identity: np.ndarray, expression: np.ndarray, identity_mesh=None) -> np.ndarray:
         """Unposed model-space points (V, 3)."""
         base = self.identity_mesh(identity) if identity_mesh is None else identity_mesh
         return base + self.expression_offsets(expression)
+
+
+def _blend(weights: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """sum_i w_i B_i, bit-identical whatever the BLAS thread count (a BLAS matmul splits the
+    sum differently with OMP_NUM_THREADS; einsum without optimisation runs numpy's own loop)."""
+    return np.einsum("i,ij->j", weights, basis, optimize=False)
 
 
 def _eye_angles(neutral, tris, tri_material, material_names) -> np.ndarray:
@@ -228,4 +233,7 @@ def _eye_angles(neutral, tris, tri_material, material_names) -> np.ndarray:
 
 def pose_points(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """p_world = R p + t (row vectors)."""
-    return (points @ np.asarray(rotation, np.float64).T + np.asarray(translation, np.float64)).astype(np.float32)
+    # einsum, not a BLAS matmul: the result must not depend on the BLAS thread count.
+    r = np.asarray(rotation, np.float64)
+    return (np.einsum("vj,ij->vi", points.astype(np.float64), r, optimize=False)
+            + np.asarray(translation, np.float64)).astype(np.float32)

@@ -156,3 +156,23 @@ def test_random_weights_give_finite_points(face_model, identity, expression):
     assert p.shape == face_model.neutral.shape
     assert np.all(np.isfinite(p))
     assert np.abs(p).max() < 1e3  # cm: still a head-sized object
+
+
+def test_evaluation_does_not_depend_on_the_blas_thread_count(face_model_path):
+    """Ray actors run with OMP_NUM_THREADS set to their CPU share: the mesh must not change."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import hashlib, numpy as np; from datagen.facemodel import FaceModel, pose_points; "
+            f"m = FaceModel({str(face_model_path)!r}); "
+            "a = np.random.default_rng(0).standard_normal(100).astype(np.float32); "
+            "e = np.random.default_rng(1).uniform(size=57).astype(np.float32); "
+            "p = pose_points(m.evaluate(a, e), np.eye(3)[[1, 2, 0]], np.ones(3)); "
+            "print(hashlib.sha256(p.tobytes()).hexdigest())")
+    out = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
+        out.append(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                  check=True).stdout.strip())
+    assert out[0] == out[1] and len(out[0]) == 64

@@ -45,7 +45,16 @@ def prepare_root(m: Manifest, root: Path, header: dict) -> DatasetLayout:
     root.mkdir(parents=True, exist_ok=True)
     if layout.dataset_json.is_file():
         old = json.loads(layout.dataset_json.read_text())
-        if old.get("manifest") != header["manifest"]:
+        # Re-read the recorded manifest with today's schema, so fields added since (at their
+        # defaults) do not turn a resume into "a different manifest".
+        from ..errors import ManifestError
+        from ..manifest import parse_manifest
+
+        try:
+            same = parse_manifest(old.get("manifest", {})) == m
+        except ManifestError:
+            same = False
+        if not same:
             raise DatagenError(f"--out {root}: holds a dataset made from a different manifest; "
                                "use an empty directory or the same manifest to resume")
     else:
@@ -76,12 +85,17 @@ def _run_in_process(shard: int) -> tuple[int, str, dict]:
 
 
 def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress: bool = False,
-            threads_per_worker: int | None = None, on_shard=None, should_stop=None) -> JobSummary:
+            threads_per_worker: int | None = None, on_shard=None, should_stop=None,
+            executor: str = "local", address: str | None = None) -> JobSummary:
     """Generate (or resume) the dataset of manifest `m` under `root`.
 
     on_shard(shard, index) is called after each commit (progress for the service);
     should_stop() is polled between shards: when it returns True no new shard starts, committed
-    shards stay, and the job can be resumed later by calling run_job again."""
+    shards stay, and the job can be resumed later by calling run_job again.
+    executor="ray" runs the shards on Ray actors (datagen.executors.ray_executor; `address`
+    joins an existing cluster, None starts a local one); the commit path is the same."""
+    if executor not in ("local", "ray"):
+        raise DatagenError(f"executor {executor!r}: expected 'local' or 'ray'")
     from ..pipeline import Worker, dataset_header
     from ..facemodel import FaceModel
 
@@ -110,7 +124,12 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
             on_shard(shard, index)
 
     try:
-        if workers <= 1:
+        if executor == "ray":
+            from .ray_executor import run_pool_ray
+
+            run_pool_ray(m, root, pending, workers, threads_per_worker, commit, summary, should_stop,
+                         address=address)
+        elif workers <= 1:
             worker = Worker(m, root)
             for shard in pending:
                 if should_stop is not None and should_stop():

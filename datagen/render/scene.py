@@ -22,6 +22,10 @@ from .environment import environment_image
 from .materials import PART_MATERIALS, eyeball_colours, material_key, principled_dict
 
 DEFAULT_IRIS_RGB = (0.25, 0.13, 0.06)
+# Where unused area-light slots wait: 1 km below the head, 1 mm wide (blocks ~1e-14 sr).
+PARKED_RECTANGLE = np.diag([0.05, 0.05, 1.0, 1.0]) @ np.array(
+    [[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]]) + np.array(
+    [[0, 0, 0, 0], [0, 0, 0, -1e5], [0, 0, 0, 0], [0, 0, 0, 0]])
 # Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
 MAX_LANES = 1 << 22
 from .mitsuba_env import mitsuba
@@ -175,7 +179,7 @@ class SkinRenderer:
         for k in range(self.n_point):
             scene[f"point{k}"] = {"type": "point", "position": [0, 0, 100 + k], "intensity": {"type": "rgb", "value": 0.0}}
         for k in range(self.n_area):
-            scene[f"area{k}"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 500 + k]),
+            scene[f"area{k}"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f(PARKED_RECTANGLE),
                                  "bsdf": {"type": "diffuse", "reflectance": 0.0},
                                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 0.0}}}
         self.scene = mi.load_dict(scene)
@@ -224,18 +228,22 @@ class SkinRenderer:
         for g in self.groups:
             p[f"{g.key}.vertex_positions"] = mi.Float(points_world[g.pos_index].ravel())
             p[f"{g.key}.vertex_normals"] = mi.Float(normals[g.pos_index].ravel())
-        # The acceleration structure is rebuilt here. A multi-threaded build gives a tree that
-        # depends on the thread count, and rays grazing an edge can then hit a different
-        # triangle: build it on one thread so renders do not depend on the worker layout.
+        self._update_geometry()
+        self.points_world = points_world
+
+    def _update_geometry(self):
+        """Apply pending shape changes. The acceleration structure is rebuilt here; a
+        multi-threaded build gives a tree that depends on the thread count, and rays grazing an
+        edge can then hit another triangle: build it on one thread so renders do not depend on
+        the worker layout."""
         import drjit as dr
 
         threads = dr.thread_count()
         dr.set_thread_count(1)
         try:
-            p.update()
+            self.params.update()
         finally:
             dr.set_thread_count(threads)
-        self.points_world = points_world
 
     def set_camera(self, cam: CameraSpec):
         mi, p = self.mi, self.params
@@ -273,12 +281,20 @@ class SkinRenderer:
             if on:
                 p[f"point{k}.position"] = mi.Point3f(*points[k]["position"])
             p[f"point{k}.sampling_weight"] = 1.0 if on else 0.0
+        # Area-light rectangles are shapes: move them in an update of their own, before their
+        # emitters change (updating both at once left the renders depending on where the
+        # rectangle was in the previous sample), and park unused ones at one fixed far place
+        # (a stale rectangle would still occlude).
         for k in range(self.n_area):
-            on = k < len(areas)
-            if on:
+            if k < len(areas):
                 a = areas[k]
                 m = np.asarray(a["to_world"]) @ np.diag([a["width"] / 2, a["height"] / 2, 1.0, 1.0])
-                p[f"area{k}.to_world"] = mi.ScalarTransform4f(m)
+            else:
+                m = PARKED_RECTANGLE
+            p[f"area{k}.to_world"] = mi.ScalarTransform4f(m)
+        self._update_geometry()
+        for k in range(self.n_area):
+            on = k < len(areas)
             p[f"area{k}.emitter.radiance.value"] = mi.Color3f(*(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0)))
             p[f"area{k}.emitter.sampling_weight"] = 1.0 if on else 0.0
         p.update()
