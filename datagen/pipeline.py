@@ -429,16 +429,19 @@ class Worker:
         return staging
 
     def ensure_dataset_files(self) -> None:
-        """dataset.json, topology and rig: written once, before any shard that refers to them."""
-        lay = self.layout
-        lay.root.mkdir(parents=True, exist_ok=True)
-        if not lay.topology.is_file():
-            tmp = lay.root / f".topology.{np.random.default_rng().integers(1 << 62):x}.usdc"
-            usd_io.write_topology_stage(tmp, self.model.topology, points=self.model.neutral)
-            tmp.replace(lay.topology)
-        if not lay.rig.is_file():
-            tmp = lay.root / f".rig.{np.random.default_rng().integers(1 << 62):x}.usdc"
-            usd_io.write_rig_stage(tmp, "./topology.usdc", self.model.neutral, self.model.identity_basis,
-                                   self.model.expression_basis, self.model.identity_names,
-                                   self.model.expression_names)
-            tmp.replace(lay.rig)
+        ensure_dataset_files(self.layout, self.model)
+
+
+def ensure_dataset_files(layout: DatasetLayout, model: FaceModel) -> None:
+    """topology.usdc and rig.usdc: written once (by the driver, before any worker starts), each
+    under a temporary name and renamed, so a dataset never holds half a layer."""
+    layout.root.mkdir(parents=True, exist_ok=True)
+    if not layout.topology.is_file():
+        tmp = layout.root / f".topology.{np.random.default_rng().integers(1 << 62):x}.usdc"
+        usd_io.write_topology_stage(tmp, model.topology, points=model.neutral)
+        tmp.replace(layout.topology)
+    if not layout.rig.is_file():
+        tmp = layout.root / f".rig.{np.random.default_rng().integers(1 << 62):x}.usdc"
+        usd_io.write_rig_stage(tmp, "./topology.usdc", model.neutral, model.identity_basis,
+                               model.expression_basis, model.identity_names, model.expression_names)
+        tmp.replace(layout.rig)

@@ -9,3 +9,4 @@ def add_bench_parsers(sub) -> None:
     spine.add_parser(sub)
     render.add_parser(sub)
     pipeline.add_parsers(sub)
+    __import__("datagen.bench.project", fromlist=["add_parser"]).add_parser(sub)  # datagen bench project

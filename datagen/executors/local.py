@@ -103,6 +103,9 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
     root = Path(root)
     model = FaceModel(m.face_model.path or None)
     layout = prepare_root(m, root, dataset_header(m, model))
+    from ..pipeline import ensure_dataset_files
+
+    ensure_dataset_files(layout, model)  # before any worker: they only read these
     ranges = shard_ranges(m)
     done = set(layout.committed_shards())
     pending = [k for k in range(len(ranges)) if k not in done]

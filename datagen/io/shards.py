@@ -146,9 +146,12 @@ def verify_staged_shard(staging: Path, expected_indices: list[int]) -> dict:
 
 def clear_stale_staging(layout: DatasetLayout) -> int:
     """Remove attempts left by interrupted runs (never committed, so nothing is lost)."""
-    if not layout.shards_dir.is_dir():
-        return 0
-    stale = [p for p in layout.shards_dir.iterdir() if p.name.startswith(STAGING)]
+    stale = [p for p in layout.shards_dir.iterdir() if p.name.startswith(STAGING)] if layout.shards_dir.is_dir() else []
+    # Temporary dataset-level layers of an interrupted first run (see pipeline.ensure_dataset_files).
+    stale += [p for p in layout.root.glob(".topology.*.usdc")] + [p for p in layout.root.glob(".rig.*.usdc")]
     for p in stale:
-        shutil.rmtree(p, ignore_errors=True)
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
     return len(stale)
