@@ -4,9 +4,10 @@ from __future__ import annotations
 
 
 def add_bench_parsers(sub) -> None:
-    from . import pipeline, render, spine
+    from . import executors, pipeline, render, spine
 
     spine.add_parser(sub)
     render.add_parser(sub)
     pipeline.add_parsers(sub)
+    executors.add_parser(sub)
     __import__("datagen.bench.project", fromlist=["add_parser"]).add_parser(sub)  # datagen bench project
