@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_bench_parsers(bsub)
 
+    from .neural.prior import add_prior_parser  # `datagen prior train`
+
+    add_prior_parser(sub)
 
     s = sub.add_parser("serve", help="HTTP job endpoint: submit manifests, follow jobs, download samples")
     from .service import add_serve_arguments, cmd_serve

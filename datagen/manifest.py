@@ -181,8 +181,9 @@ class RenderSection:
 class ProjectionSection:
     """Neural completion (seeded-basis projection into a StyleGAN2 S-space, then composite).
 
-    Off by default: it needs a generator the user brings (an official StyleGAN2-ADA pickle or
-    datagen's safetensors format); no bundled prior ships yet."""
+    `generator` empty means the bundled prior (datagen/assets/prior/prior64.safetensors: 64x64,
+    trained by `datagen prior train` on datagen's own ICT renders; it has never seen hair or
+    real backgrounds). For photoreal completion name an official StyleGAN2-ADA FFHQ pickle."""
 
     enabled: bool = False
     generator: str = ""
@@ -388,10 +389,10 @@ def _cross_checks(m: Manifest) -> None:
     if "beauty" not in m.render.passes and m.render.denoise:
         raise ManifestError("render.denoise", True, "false unless 'beauty' is in render.passes")
     if m.projection.enabled:
-        if not m.projection.generator or not Path(m.projection.generator).expanduser().is_file():
+        if m.projection.generator and not Path(m.projection.generator).expanduser().is_file():
             raise ManifestError("projection.generator", m.projection.generator,
-                                "an existing generator file (StyleGAN2-ADA pickle or datagen .safetensors) "
-                                "when projection.enabled is true")
+                                "empty (the bundled prior) or an existing generator file (StyleGAN2-ADA "
+                                "pickle or datagen .safetensors)")
         if "beauty" not in m.render.passes or "skin_mask" not in m.render.passes:
             raise ManifestError("render.passes", m.render.passes, "a list with 'beauty' and 'skin_mask' "
                                 "when projection.enabled is true")

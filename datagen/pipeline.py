@@ -30,6 +30,7 @@ from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, w
 from .manifest import Manifest
 from .sampling import IRIS_PALETTE, STAGE_APPEARANCE, STAGE_PROJECTION, plan_sample, shard_ranges, stage_seed
 
+BUNDLED_PRIOR = Path(__file__).resolve().parent / "assets" / "prior" / "prior64.safetensors"
 GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
 
 
@@ -221,7 +222,7 @@ class Worker:
         if getattr(self, "_generator", None) is None:
             from .neural.checkpoints import generator_provenance, open_generator
 
-            self._generator = open_generator(self.m.projection.generator)
+            self._generator = open_generator(self.m.projection.generator or BUNDLED_PRIOR)
             self._generator.eval()
             self.generator_record = generator_provenance(self._generator)
             self._bases = {}

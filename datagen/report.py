@@ -66,6 +66,10 @@ def write_job_reports(layout: DatasetLayout, max_sheet: int = 16) -> None:
         if "beauty" not in layers:
             continue
         mask = layers.get("skin_mask")
-        tiles.append(to_uint8(to_display(layers["beauty"], meter_exposure(layers["beauty"], mask))))
+        exposure = meter_exposure(layers["beauty"], mask)
+        tile = to_uint8(to_display(layers["beauty"], exposure))
+        if "composite" in layers:  # render | composite side by side
+            tile = np.concatenate([tile, to_uint8(to_display(layers["composite"], exposure))], axis=1)
+        tiles.append(tile)
     if tiles:
         write_png(layout.root / "contact_sheet.png", contact_sheet(tiles))

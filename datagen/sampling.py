@@ -289,8 +289,30 @@ def list_hdr_maps(hdr_dir: str) -> list[Path]:
     return sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr"))
 
 
-def sample_lights(m: Manifest, index: int, target_world: np.ndarray) -> list[dict]:
-    """Light records in world space. Colours are linear Rec.709 of luminance 1 times a scale."""
+def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,
+                          target: np.ndarray, margin: float = 15.0) -> bool:
+    """Whether a light panel crosses the sight line from the camera to the face (grown by a head
+    radius `margin`, cm): such a panel would hide the face behind its unlit back."""
+    c, u, v, n = to_world[:3, 3], to_world[:3, 0], to_world[:3, 1], to_world[:3, 2]
+    d = target - eye
+    denom = float(n @ d)
+    if abs(denom) < 1e-9:
+        return False
+    t = float(n @ (c - eye)) / denom
+    if not 0.0 < t < 1.0:
+        return False
+    q = eye + t * d - c
+    return abs(float(u @ q)) < width / 2 + margin and abs(float(v @ q)) < height / 2 + margin
+
+
+MAX_LIGHT_PLACEMENT_TRIES = 32
+
+
+def sample_lights(m: Manifest, index: int, target_world: np.ndarray, eye: np.ndarray | None = None) -> list[dict]:
+    """Light records in world space. Colours are linear Rec.709 of luminance 1 times a scale.
+
+    Area lights are redrawn (up to MAX_LIGHT_PLACEMENT_TRIES, from the same seeded stream) while
+    they would stand between the camera at `eye` and the face."""
     L = m.lights
     rng = stage_rng(m.job.seed, STAGE_LIGHTS, index)
     env = L.environment
@@ -312,12 +334,15 @@ def sample_lights(m: Manifest, index: int, target_world: np.ndarray) -> list[dic
                        "intensity_rgb": col.tolist()})
     n_area = int(rng.integers(L.area.count[0], L.area.count[1] + 1))
     for _ in range(n_area):
-        d = orbit_direction(_u(rng, L.area.azimuth_deg), _u(rng, L.area.elevation_deg))
-        pos = target_world + d * _u(rng, L.area.distance_cm)
-        size = _u(rng, L.area.size_cm)
-        # A rectangle in its local XY plane emitting along +Z: the look-at frame (rigid,
-        # right-handed) has +Z towards the target.
-        to_world = look_at(pos, target_world, 0.0)
+        for _try in range(MAX_LIGHT_PLACEMENT_TRIES):
+            d = orbit_direction(_u(rng, L.area.azimuth_deg), _u(rng, L.area.elevation_deg))
+            pos = target_world + d * _u(rng, L.area.distance_cm)
+            size = _u(rng, L.area.size_cm)
+            # A rectangle in its local XY plane emitting along +Z: the look-at frame (rigid,
+            # right-handed) has +Z towards the target.
+            to_world = look_at(pos, target_world, 0.0)
+            if eye is None or not rectangle_blocks_view(to_world, size, size, eye, target_world):
+                break
         col = blackbody_rgb(_u(rng, L.area.color_temperature_k)) * _u(rng, L.area.radiance)
         lights.append({"type": "area", "to_world": to_world.tolist(), "width": size, "height": size,
                        "radiance_rgb": col.tolist()})
@@ -335,12 +360,13 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
     rot = euler_yxz_deg(*euler)
     trans = rng.uniform(hp.translation_cm[0], hp.translation_cm[1], size=3)
     target = rot @ FACE_CENTRE_CM + trans
+    camera = sample_camera(m, index, target)
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
     return SampleSpec(
         index=index, identity_index=ident, identity=sample_identity(m, ident), expression=expression,
         expression_preset=preset, head_euler_deg=euler, head_rotation=rot, head_translation=trans,
-        camera=sample_camera(m, index, target), lights=sample_lights(m, index, target),
+        camera=camera, lights=sample_lights(m, index, target, eye=camera.world_from_camera[:3, 3]),
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident],
     )

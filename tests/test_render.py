@@ -224,3 +224,24 @@ def test_switched_off_parts_are_not_in_the_scene(face_model, make_manifest, tmp_
     assert set(np.unique(seg)) <= {0, PART_ID["face"], PART_ID["head_neck"]}
     n_tris = sum(len(g.tri_ids) for g in w.renderer.groups)
     assert n_tris == int(np.isin(face_model.topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]]).sum())
+
+
+def test_a_light_panel_in_front_of_the_face_is_an_occluder_not_a_part(scene):
+    """Ground truth casts only count head meshes: a panel between camera and head hides the head
+    (no triangle ids, empty skin mask) while the amodal masks still see the head behind it."""
+    from datagen.render.passes import cast_ground_truth, peel_parts
+
+    w, spec = scene
+    _load(w, spec)
+    r = w.renderer
+    cam = spec.camera
+    eye, fwd = cam.world_from_camera[:3, 3], cam.world_from_camera[:3, 2]
+    panel = cam.world_from_camera.copy()
+    panel[:3, 3] = eye + 20.0 * fwd  # 20 cm in front of the lens, facing away from it
+    r.set_lights([spec.lights[0], {"type": "area", "to_world": panel.tolist(), "width": 200.0, "height": 200.0,
+                                   "radiance_rgb": [1.0, 1.0, 1.0]}])
+    gt = cast_ground_truth(r, w.model.topology, w.keep_triangles)
+    assert not gt["hit"].any() and gt["skin_mask"].sum() == 0 and np.all(gt["triangle_id"] == -1)
+    amodal = peel_parts(r, w.model.topology)
+    assert amodal[PART_ID["face"]].sum() > 100
+    r.set_lights(spec.lights)

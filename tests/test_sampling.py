@@ -269,3 +269,19 @@ def test_split_fractions_must_sum_to_one():
 
     with pytest.raises(ManifestError, match="identity.splits"):
         parse_manifest(_m(identity={"count": 3, "splits": {"train": 0.5, "test": 0.4}}))
+
+
+def test_area_lights_never_stand_between_camera_and_face():
+    from datagen.sampling import FACE_CENTRE_CM, rectangle_blocks_view
+
+    m = parse_manifest(_m(job={"samples": 200}, lights={"area": {"count": [1, 2], "size_cm": [60.0, 100.0],
+                                                                  "azimuth_deg": [-60.0, 60.0],
+                                                                  "distance_cm": [40.0, 90.0]}}))
+    for i in range(m.job.samples):
+        s = plan_sample(m, i)
+        eye = s.camera.world_from_camera[:3, 3]
+        target = s.head_rotation @ FACE_CENTRE_CM + s.head_translation
+        for light in s.lights:
+            if light["type"] == "area":
+                assert not rectangle_blocks_view(np.array(light["to_world"]), light["width"], light["height"],
+                                                 eye, target)

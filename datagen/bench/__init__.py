@@ -10,3 +10,4 @@ def add_bench_parsers(sub) -> None:
     render.add_parser(sub)
     pipeline.add_parsers(sub)
     executors.add_parser(sub)
+    __import__("datagen.bench.project", fromlist=["add_parser"]).add_parser(sub)  # datagen bench project

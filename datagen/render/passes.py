@@ -41,7 +41,9 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
                    mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)
     si = pi.compute_surface_interaction(ray)
-    valid = si.is_valid()
+    # Only head meshes count: an area-light panel in front of the head is an occluder, not a
+    # part (it has no triangle ids; reading the attribute there would give triangle 0).
+    valid = si.is_valid() & ~si.shape.is_emitter()
     tri = si.shape.eval_attribute_1("face_tri_id", si)
     albedo = si.bsdf().eval_diffuse_reflectance(si)
     dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo)
@@ -147,12 +149,14 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
                        mi.Vector3f(*[mi.Float(d[idx, k].astype(np.float32)) for k in range(3)]))
         si = renderer.scene.ray_intersect(ray)
         tri = si.shape.eval_attribute_1("face_tri_id", si)
-        dr.eval(si.t, tri)
+        light = si.shape.is_emitter()
+        dr.eval(si.t, tri, light)
         t = np.array(si.t, np.float64)
         hit = np.isfinite(t)
+        part_hit = hit & ~np.array(light, dtype=bool)  # light panels are passed through
         tri_id = np.rint(np.array(tri)).astype(np.int64)
-        for pid in np.unique(topo.tri_part[tri_id[hit]]):
-            found.setdefault(int(pid), np.zeros(len(d), bool))[idx[hit][topo.tri_part[tri_id[hit]] == pid]] = True
+        for pid in np.unique(topo.tri_part[tri_id[part_hit]]):
+            found.setdefault(int(pid), np.zeros(len(d), bool))[idx[part_hit][topo.tri_part[tri_id[part_hit]] == pid]] = True
         alive[idx[~hit]] = False
         step = np.where(hit, t + eps_cm, 0.0)
         o[idx] += d[idx] * step[:, None]

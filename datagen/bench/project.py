@@ -1,0 +1,225 @@
+"""`datagen bench project`: inpainting accuracy of the projection where the truth is known.
+
+Held-out identities (the 'test' split of a dataset rendered with every ICT part on, e.g.
+``manifests/prior_training.toml``; the bundled prior never saw them): the full render is the
+truth, its ``skin_mask`` the kept mask. Each sample is display-encoded (exposure metered on the
+skin), warped to the generator's FFHQ crop from its 68 landmarks, and the pixels outside the
+kept mask are blanked before anything sees them. Then
+
+* the projection (seeded basis, fallback energy: multi-scale masked L1 + SSIM, one frame per
+  solve) fills them; and
+* OpenCV's Telea inpainting (``cv2.inpaint``, radius 3) fills them, as the classical baseline.
+
+All figures are in the crop (G.img_resolution², display-referred values in [0, 1]):
+kept-region mean absolute error (the fit, where the render is kept), inpainted-region PSNR
+(over the hole pixels inside the crop) and SSIM (11-tap Gaussian SSIM map of the whole crop,
+averaged over the hole pixels). Per-frame wall time against iterations, and ablations of the
+basis size N and segments per layer at a fixed iteration count. It prints tables and writes
+JSON; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("project", help="projection inpainting accuracy vs Telea on held-out identities")
+    p.add_argument("--data", default="/tmp/prior_data", help="dataset with every part rendered and a 'test' split")
+    p.add_argument("--generator", default=None, help="generator (default: the bundled prior)")
+    p.add_argument("--split", default="test")
+    p.add_argument("--samples", type=int, default=12, help="at most this many held-out samples")
+    p.add_argument("--iters", default="0,10,30,100")
+    p.add_argument("--ablation-iters", type=int, default=30)
+    p.add_argument("--basis-sizes", default="4,16,64")
+    p.add_argument("--segments", default="1,8,64")
+    p.add_argument("--basis", type=int, default=64, help="N for the iterations table")
+    p.add_argument("--spl", type=int, default=64, help="segments per layer for the iterations table")
+    p.add_argument("--psi", type=float, default=0.7)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", default="bench_project.json")
+    p.set_defaults(func=run)
+
+
+def _ssim_map(a, b):
+    """(B, C, H, W) in [0, 1] -> SSIM map (B, 1, H, W), 11-tap Gaussian σ 1.5."""
+    import torch
+
+    from ..neural.energies import _blur, _gauss_kernel
+
+    g = _gauss_kernel(1.5, 11)
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    ones = torch.ones_like(a[:, :1])
+    norm = _blur(ones, g).clamp_min(1e-6)  # zero padding: renormalise at the borders
+
+    def loc(x):
+        return _blur(x, g) / norm
+
+    ma, mb = loc(a), loc(b)
+    saa, sbb, sab = loc(a * a) - ma * ma, loc(b * b) - mb * mb, loc(a * b) - ma * mb
+    s = ((2 * ma * mb + c1) * (2 * sab + c2)) / ((ma * ma + mb * mb + c1) * (saa + sbb + c2))
+    return s.mean(1, keepdim=True)
+
+
+def metrics(pred, truth, keep, hole) -> dict:
+    """pred, truth (1, 3, R, R) in [0, 1]; keep, hole (1, 1, R, R) bool."""
+    err = (pred - truth).abs().mean(1, keepdim=True)
+    se = (pred - truth).square().mean(1, keepdim=True)
+    mse = float(se[hole].mean()) if hole.any() else float("nan")
+    ssim = _ssim_map(pred, truth)
+    return {"kept_mae": float(err[keep].mean()) if keep.any() else float("nan"),
+            "hole_psnr": 10 * math.log10(1.0 / max(mse, 1e-12)),
+            "hole_ssim": float(ssim[hole].mean()) if hole.any() else float("nan"),
+            "hole_mae": float(err[hole].mean()) if hole.any() else float("nan")}
+
+
+def load_heldout(data, split, R, limit):
+    from ..display import meter_exposure, to_display
+    from ..io.dataset import Dataset
+    from ..neural.align import ffhq_crop_quad, warp_to_crop
+
+    ds = Dataset(data, layers=["beauty", "skin_mask"])
+    out = []
+    for pos in range(len(ds)):
+        s = ds[pos]
+        if s["params"].get("split") != split:
+            continue
+        if float(np.max(s["beauty"])) <= 0 or float(np.mean(s["skin_mask"] > 0.5)) > 0.9:
+            continue  # degenerate render (empty beauty): no truth to measure against
+        exp = meter_exposure(s["beauty"], s["skin_mask"])
+        q = ffhq_crop_quad(s["landmarks68_xy"])
+        crop, valid = warp_to_crop(to_display(s["beauty"], exp), q, R)
+        m, _ = warp_to_crop(np.asarray(s["skin_mask"], np.float32), q, R)
+        out.append({"index": s["index"], "identity": s["params"].get("identity_index"),
+                    "truth": crop, "keep": (m > 0.5) & valid, "valid": valid})
+        if len(out) >= limit:
+            break
+    return out
+
+
+def telea(truth, keep, valid):
+    import cv2
+
+    u8 = np.clip(np.round(truth * 255), 0, 255).astype(np.uint8)
+    hole = (~keep).astype(np.uint8)
+    u8 = u8 * keep[..., None]  # the baseline sees the kept pixels only
+    t = time.perf_counter()
+    res = cv2.inpaint(np.ascontiguousarray(u8[..., ::-1]), hole, 3, cv2.INPAINT_TELEA)[..., ::-1]
+    return res.astype(np.float32) / 255.0, time.perf_counter() - t
+
+
+def run(args) -> int:
+    import torch
+
+    from ..neural.basis import SeededBasis
+    from ..neural.checkpoints import generator_fingerprint, open_generator
+    from ..neural.prior import BUNDLED_PRIOR
+    from ..neural.project import project
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    gpath = Path(args.generator) if args.generator else BUNDLED_PRIOR
+    G = open_generator(gpath)
+    G.eval()
+    R = G.img_resolution
+    samples = load_heldout(args.data, args.split, R, args.samples)
+    if not samples:
+        print(f"no samples of split {args.split!r} in {args.data}")
+        return 1
+    idents = sorted({s["identity"] for s in samples})
+    print(f"# bench project: {gpath.name} ({R}², fingerprint {generator_fingerprint(G)[:12]}), "
+          f"{len(samples)} held-out samples of {len(idents)} identities (split {args.split!r}), "
+          f"torch threads {torch.get_num_threads()}, energy fallback (no VGG)")
+
+    def tens(s):
+        t = torch.from_numpy(s["truth"]).permute(2, 0, 1)[None]
+        k = torch.from_numpy(s["keep"])[None, None]
+        v = torch.from_numpy(s["valid"])[None, None]
+        return t, k, v
+
+    bases: dict = {}
+
+    def basis(n, spl, seed):
+        key = (n, spl, seed)
+        if key not in bases:
+            bases.clear()
+            bases[key] = SeededBasis(G, n, seed=seed, psi=args.psi, segments_per_layer=spl)
+        return bases[key]
+
+    def solve(n, spl, iters):
+        rows = []
+        for s in samples:
+            t, k, v = tens(s)
+            hole = (~k) & v
+            target = (t * k) * 2 - 1  # the projection never sees the hole's truth
+            b = basis(n, spl, 1000 + int(s["identity"] or 0))
+            r = project(G, target, k.float(), b, valid=v.float(), iterations=iters, energy="fallback",
+                        noise_seed=int(s["index"]))
+            pred = ((r.images.clamp(-1, 1) + 1) / 2).detach()
+            m = metrics(pred, t, k & v, hole)
+            m["per_frame_s"] = r.timings.get("per_frame_s", float("nan"))
+            m["steps"] = r.iterations_run.get("total", 0) if r.iterations_run else 0
+            rows.append(m)
+        return {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
+
+    # Classical baseline.
+    tel = []
+    for s in samples:
+        t, k, v = tens(s)
+        pred, dt = telea(s["truth"], s["keep"], s["valid"])
+        m = metrics(torch.from_numpy(pred).permute(2, 0, 1)[None], t, k & v, (~k) & v)
+        m["per_frame_s"] = dt
+        tel.append(m)
+    telea_row = {k: float(np.mean([r[k] for r in tel])) for k in tel[0]}
+    hole_frac = float(np.mean([((~s["keep"]) & s["valid"]).mean() for s in samples]))
+    solve(4, 1, 2)  # warm-up
+
+    results = {"generator": str(gpath), "fingerprint": generator_fingerprint(G), "resolution": R,
+               "samples": len(samples), "identities": idents, "hole_fraction": hole_frac,
+               "machine": f"{platform.machine()} {os.cpu_count()} cores, torch threads {torch.get_num_threads()}",
+               "telea": telea_row, "iterations": [], "basis_size": [], "segments": []}
+    hdr = f"{'':>22}  {'kept MAE':>8}  {'hole PSNR':>9}  {'hole SSIM':>9}  {'hole MAE':>8}  {'s/frame':>8}"
+
+    def line(name, r):
+        return (f"{name:>22}  {r['kept_mae']:8.4f}  {r['hole_psnr']:9.2f}  {r['hole_ssim']:9.4f}  "
+                f"{r['hole_mae']:8.4f}  {r['per_frame_s']:8.3f}")
+
+    print(f"\n## iterations (N={args.basis}, segments/layer={args.spl}, ψ={args.psi}); hole = "
+          f"{100 * hole_frac:.0f}% of the crop")
+    print(hdr)
+    print(line("OpenCV Telea", telea_row))
+    for it in [int(x) for x in args.iters.split(",")]:
+        r = solve(args.basis, args.spl, it)
+        r["iterations"] = it
+        results["iterations"].append(r)
+        print(line(f"projection {it} it", r), flush=True)
+
+    A = args.ablation_iters
+    print(f"\n## basis size N (segments/layer={args.spl}, {A} iterations)")
+    print(hdr)
+    for n in [int(x) for x in args.basis_sizes.split(",")]:
+        r = solve(n, args.spl, A)
+        r["N"] = n
+        results["basis_size"].append(r)
+        print(line(f"N={n}", r), flush=True)
+
+    print(f"\n## segments per layer (N={args.basis}, {A} iterations)")
+    print(hdr)
+    for spl in [int(x) for x in args.segments.split(",")]:
+        r = solve(args.basis, spl, A)
+        r["segments_per_layer"] = spl
+        r["C"] = basis(args.basis, spl, 0).C
+        results["segments"].append(r)
+        print(line(f"{spl}/layer (C={r['C']})", r), flush=True)
+
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+        print(f"\nwrote {args.json}")
+    return 0
