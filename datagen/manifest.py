@@ -9,6 +9,7 @@ only states what it changes; `Manifest.to_dict()` gives the fully resolved manif
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
@@ -37,6 +38,25 @@ ALL_PASSES = (
 DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
 RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
 SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
+
+
+@functools.lru_cache(maxsize=64)
+def sampler_sample_count(sampler: str, spp: int) -> int:
+    """The sample count Mitsuba's sampler actually uses when asked for `spp` (it rounds some
+    counts up, e.g. multijitter 32 -> 35, stratified 2 -> 4): Mitsuba itself is the authority."""
+    if sampler == "independent":
+        return spp
+    from .render.mitsuba_env import mitsuba
+
+    mi = mitsuba()
+    level = mi.log_level()
+    mi.set_log_level(mi.LogLevel.Error)  # the probe's rounding warning is our answer, not news
+    try:
+        probe = mi.load_dict({"type": sampler, "sample_count": 4}).fork()
+        probe.set_sample_count(spp)
+        return int(probe.sample_count())
+    finally:
+        mi.set_log_level(level)
 
 
 def _range(lo, hi):
@@ -386,6 +406,11 @@ def _cross_checks(m: Manifest) -> None:
         if not maps:
             raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
                                 "an existing folder holding at least one .exr or .hdr file")
+    used = sampler_sample_count(m.render.sampler, m.render.spp)
+    if used != m.render.spp:
+        raise ManifestError("render.spp", m.render.spp,
+                            f"a count the {m.render.sampler!r} sampler takes as given (it would use {used}), "
+                            "or render.sampler = 'independent'")
     if "beauty" not in m.render.passes and m.render.denoise:
         raise ManifestError("render.denoise", True, "false unless 'beauty' is in render.passes")
     if m.projection.enabled:

@@ -220,8 +220,14 @@ class Worker:
     @property
     def generator(self):
         if getattr(self, "_generator", None) is None:
+            import torch
+
             from .neural.checkpoints import generator_provenance, open_generator
 
+            # One torch thread: Dr.Jit's render threads stay hot between samples, and two torch
+            # threads competing with them made the projection slower, not faster (measured on 2
+            # cores: 4.3-5.9 s against 7.1-8.8 s per sample at 30 iterations).
+            torch.set_num_threads(1)
             self._generator = open_generator(self.m.projection.generator or BUNDLED_PRIOR)
             self._generator.eval()
             self.generator_record = generator_provenance(self._generator)

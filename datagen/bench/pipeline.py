@@ -38,6 +38,7 @@ def add_parsers(sub) -> None:
     s.add_argument("--samples", type=int, default=200)
     s.add_argument("--resolution", type=int, default=64)
     s.add_argument("--spp", type=int, default=2)
+    s.add_argument("--projection", action="store_true", help="keep the manifest's neural stage on (slow)")
     s.add_argument("--json")
     s.set_defaults(func=run_soak)
 
@@ -101,7 +102,8 @@ def run_soak(args) -> int:
         m, job=dataclasses.replace(m.job, samples=args.samples, shard_size=min(args.samples, 50)),
         identity=dataclasses.replace(m.identity, count=max(1, args.samples // 50)),
         camera=dataclasses.replace(m.camera, resolution=[args.resolution] * 2),
-        render=dataclasses.replace(m.render, spp=args.spp))
+        render=dataclasses.replace(m.render, spp=args.spp),
+        projection=dataclasses.replace(m.projection, enabled=m.projection.enabled and args.projection))
     tmp = Path(tempfile.mkdtemp(prefix="datagen-soak-"))
     times, rss = [], []
     try:

@@ -318,7 +318,7 @@ class SkinRenderer:
         reconstruction filter is a box over the pixel."""
         w, h = self.width, self.height
         # Bound the wavefront (memory): chunks of whole samples per pixel, fixed order and seeds.
-        per_chunk = max(1, min(spp, MAX_LANES // (w * h)))
+        per_chunk = self._chunk_size(spp, max(1, MAX_LANES // (w * h)))
         acc = np.zeros((h, w, 3), np.float64)
         done, chunk = 0, 0
         while done < spp:
@@ -328,6 +328,15 @@ class SkinRenderer:
             done += n
             chunk += 1
         return (acc / spp).astype(np.float32)
+
+    def _chunk_size(self, spp: int, limit: int) -> int:
+        """Largest chunk <= limit that divides spp and that the sampler takes as given."""
+        from ..manifest import sampler_sample_count
+
+        if sampler_sample_count(self.sampler, spp) != spp:
+            raise ValueError(f"render.spp: the {self.sampler!r} sampler cannot take {spp} samples per pixel")
+        return max(d for d in range(1, min(spp, limit) + 1)
+                   if spp % d == 0 and sampler_sample_count(self.sampler, d) == d)
 
     def _trace_chunk(self, spp: int, seed: int) -> np.ndarray:
         """(H, W, spp, 3) float64 radiance samples of one kernel launch."""
