@@ -107,3 +107,32 @@ def test_a_sample_that_goes_bad_is_quarantined_not_written_and_not_redrawn(make_
     assert rep.samples[1].checks["quarantined"].startswith("non-finite")
     index = json.loads((DatasetLayout(tmp_path).shard_dir(0) / "index.json").read_text())
     assert [s["index"] for s in index["samples"]] == [0, 1]
+
+
+@pytest.mark.parametrize("dtype", ["bfloat16", "float16"])
+def test_reduced_precision_generator_stays_finite_on_extreme_styles(dtype):
+    """The bundled prior with its weights in reduced precision (on the CPU the synthesis layers
+    then compute in float32 from the rounded weights, as the official code does off-GPU) on
+    styles far outside the seeded basis (a hard simplex corner, and 10x outside the hull)
+    writes no NaN or Inf."""
+    import torch
+
+    from datagen.neural.basis import SeededBasis
+    from datagen.neural.checkpoints import open_generator
+    from datagen.pipeline import BUNDLED_PRIOR
+
+    G = open_generator(BUNDLED_PRIOR).eval()
+    basis = SeededBasis(G, 16, seed=3, psi=0.7)
+    logits = torch.zeros(2, basis.C, 16)
+    logits[0, :, 0] = 1e4  # a hard corner of the simplex
+    styles = basis.styles_from_logits(logits)
+    styles = [torch.cat([s[:1], 10.0 * s[1:]]) for s in styles]  # and a style 10x outside the hull
+    dt = getattr(torch, dtype)
+    Gr = G.to(dt)
+    with torch.no_grad():
+        img = Gr.synthesis(styles=[s.to(dt) for s in styles], noise_mode="const")
+    assert all(p.dtype == dt for p in Gr.parameters())
+    assert torch.isfinite(img.float()).all()
+    ref = G.float().synthesis(styles=styles, noise_mode="const")
+    # bf16/fp16 keep the image close to the fp32 one on the in-hull style
+    assert (img[0].float() - ref[0]).abs().mean() < 0.05
