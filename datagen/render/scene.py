@@ -160,7 +160,7 @@ class SkinRenderer:
         others = {}
         scene = {"type": "scene",
                  "integrator": {"type": "path", "max_depth": self.max_depth},
-                 "sensor": {"type": "perspective", "fov": 20.0, "fov_axis": "x",
+                 "sensor": {"type": "perspective", "fov": 20.0, "fov_axis": "x", "near_clip": 0.1, "far_clip": 1e6,
                             "sampler": {"type": self.sampler, "sample_count": 4},
                             "film": {"type": "hdrfilm", "width": self.width, "height": self.height,
                                      "pixel_format": "rgb",
@@ -231,6 +231,13 @@ class SkinRenderer:
         self._update_geometry()
         self.points_world = points_world
 
+    @staticmethod
+    def _opaque(value):
+        import drjit as dr
+
+        dr.make_opaque(value)
+        return value
+
     def _update_geometry(self):
         """Apply pending shape changes. The acceleration structure is rebuilt here; a
         multi-threaded build gives a tree that depends on the thread count, and rays grazing an
@@ -251,14 +258,16 @@ class SkinRenderer:
             raise ValueError(f"camera {cam.width}x{cam.height} does not match the scene film {self.width}x{self.height}")
         if not math.isclose(cam.fx, cam.fy, rel_tol=1e-9):
             raise ValueError("Mitsuba's perspective sensor needs square pixels (fx == fy)")
-        p["sensor.x_fov"] = math.degrees(2 * math.atan(cam.width / (2 * cam.fx)))
+        # Every per-sample value goes in as an opaque Dr.Jit variable: a Python scalar would be
+        # baked into the kernel as a literal and cost a recompile (about 2 s) per sample.
+        o = self._opaque
+        p["sensor.x_fov"] = o(mi.Float(math.degrees(2 * math.atan(cam.width / (2 * cam.fx)))))
         # Mitsuba's offsets are fractions of the film, positive towards its own +X (left) and
         # +Y (up): the opposite of OpenCV's pixel axes (checked against the pixel-centre rays).
-        p["sensor.principal_point_offset_x"] = -(cam.cx - cam.width / 2) / cam.width
-        p["sensor.principal_point_offset_y"] = -(cam.cy - cam.height / 2) / cam.height
-        p["sensor.near_clip"] = float(cam.near)
-        p["sensor.far_clip"] = float(cam.far)
-        p["sensor.to_world"] = mi.ScalarTransform4f(np.asarray(cam.world_from_camera) @ CV_TO_MITSUBA_CAMERA)
+        p["sensor.principal_point_offset_x"] = o(mi.Float(-(cam.cx - cam.width / 2) / cam.width))
+        p["sensor.principal_point_offset_y"] = o(mi.Float(-(cam.cy - cam.height / 2) / cam.height))
+        # Clip planes are scalars in Mitsuba (kernel literals): fixed wide values, never per sample.
+        p["sensor.to_world"] = o(mi.Transform4f(np.asarray(cam.world_from_camera) @ CV_TO_MITSUBA_CAMERA))
         p.update()
         self.camera = cam
 
@@ -270,16 +279,17 @@ class SkinRenderer:
         ew, eh = self.env_resolution
         img = environment_image(env, ew, eh)
         p["env.data"] = mi.TensorXf(img)
-        p["env.to_world"] = mi.ScalarTransform4f().rotate([0, 1, 0], float(env["rotation_deg"]))
+        o = self._opaque
+        p["env.to_world"] = o(mi.Transform4f(np.array(mi.ScalarTransform4f().rotate([0, 1, 0], float(env["rotation_deg"])).matrix)))
         points = [l for l in lights if l["type"] == "point"]
         areas = [l for l in lights if l["type"] == "area"]
         if len(points) > self.n_point or len(areas) > self.n_area:
             raise ValueError("more lights than the scene has slots")
         for k in range(self.n_point):
             on = k < len(points)
-            p[f"point{k}.intensity.value"] = mi.Color3f(*(points[k]["intensity_rgb"] if on else (0.0, 0.0, 0.0)))
+            p[f"point{k}.intensity.value"] = o(mi.Color3f(*(points[k]["intensity_rgb"] if on else (0.0, 0.0, 0.0))))
             if on:
-                p[f"point{k}.position"] = mi.Point3f(*points[k]["position"])
+                p[f"point{k}.position"] = o(mi.Point3f(*points[k]["position"]))
             p[f"point{k}.sampling_weight"] = 1.0 if on else 0.0
         # Area-light rectangles are shapes: move them in an update of their own, before their
         # emitters change (updating both at once left the renders depending on where the
@@ -291,11 +301,11 @@ class SkinRenderer:
                 m = np.asarray(a["to_world"]) @ np.diag([a["width"] / 2, a["height"] / 2, 1.0, 1.0])
             else:
                 m = PARKED_RECTANGLE
-            p[f"area{k}.to_world"] = mi.ScalarTransform4f(m)
+            p[f"area{k}.to_world"] = o(mi.Transform4f(m))
         self._update_geometry()
         for k in range(self.n_area):
             on = k < len(areas)
-            p[f"area{k}.emitter.radiance.value"] = mi.Color3f(*(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0)))
+            p[f"area{k}.emitter.radiance.value"] = o(mi.Color3f(*(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0))))
             p[f"area{k}.emitter.sampling_weight"] = 1.0 if on else 0.0
         p.update()
         return img
@@ -349,7 +359,11 @@ class SkinRenderer:
         sampler.set_sample_count(spp)
         sampler.set_samples_per_wavefront(spp)
         n = w * h * spp
-        sampler.seed(seed, n)
+        # An opaque seed: a literal one would be baked into the kernel and force a recompile
+        # (about a second) for every sample.
+        seed_var = mi.UInt32(seed & 0xFFFFFFFF)
+        dr.make_opaque(seed_var)
+        sampler.seed(seed_var, n)
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
