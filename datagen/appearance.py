@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import asdict, dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -637,7 +636,6 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
     rng = np.random.default_rng(seed)
     rngs = rng.spawn(8)
     H, W = atlas.shape
-    R = atlas.resolution
     cov = atlas.coverage
     flat_cov = np.nonzero(cov.reshape(-1))[0]
     pos = atlas.position.reshape(-1, 3)[flat_cov].astype(np.float64)

@@ -15,7 +15,6 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
@@ -278,7 +277,7 @@ def _shape_names():
     return EXPRESSION_NAMES
 
 
-def _check_kind(path, value, meta, default):
+def _check_kind(path, value, meta):
     kind = meta["kind"]
     if kind == "range":
         return _check_range(path, value, meta)
@@ -361,7 +360,7 @@ def _parse_section(cls, data, path):
         if dataclasses.is_dataclass(default):
             kwargs[name] = _parse_section(type(default), value, fpath)
         elif "kind" in f.metadata:
-            kwargs[name] = _check_kind(fpath, value, f.metadata, default)
+            kwargs[name] = _check_kind(fpath, value, f.metadata)
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ManifestError(fpath, value, "true or false")
@@ -389,6 +388,12 @@ def _parse_section(cls, data, path):
     return cls(**kwargs)
 
 
+def list_hdr_maps(hdr_dir: str) -> list[Path]:
+    """The user's environment maps in a folder, sorted (sample i picks by index)."""
+    d = Path(hdr_dir).expanduser()
+    return sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr")) if d.is_dir() else []
+
+
 def _cross_checks(m: Manifest) -> None:
     if m.identity.splits and len(m.identity.splits) > m.identity.count:
         raise ManifestError("identity.splits", m.identity.splits,
@@ -401,9 +406,7 @@ def _cross_checks(m: Manifest) -> None:
         if not env.hdr_dir:
             raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
                                 "a folder of .exr/.hdr environment maps when 'hdr' is in sources")
-        d = Path(env.hdr_dir).expanduser()
-        maps = sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr")) if d.is_dir() else []
-        if not maps:
+        if not list_hdr_maps(env.hdr_dir):
             raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
                                 "an existing folder holding at least one .exr or .hdr file")
     used = sampler_sample_count(m.render.sampler, m.render.spp)
@@ -475,6 +478,3 @@ def loads_manifest_text(text: str, fmt: str) -> dict:
         raise ManifestError("<document>", data, "a table/object at the top level")
     return data
 
-
-def manifest_from_dict(data: dict[str, Any]) -> Manifest:
-    return parse_manifest(data)

@@ -22,7 +22,6 @@ import numpy as np
 
 from . import SCHEMA_VERSION, __version__
 from .appearance import AppearanceParams, UVAtlas, make_appearance_maps
-from .display import meter_exposure, to_display, to_uint8, write_png
 from .facemodel import NARROW_FACE_VERTICES, PART_ID, SKIN_PARTS, FaceModel, pose_points
 from .io import exr as exr_io
 from .io import usd as usd_io
@@ -100,6 +99,13 @@ def dataset_header(m: Manifest, model: FaceModel) -> dict:
                          "camera centre",
         },
     }
+
+
+def nonfinite_layers(passes: dict) -> list[str]:
+    """Names of float layers (or part channels) holding NaN or Inf."""
+    return [f"{k}.{c}" if c else k for k, v in passes.items()
+            for c, a in (v.items() if isinstance(v, dict) else [("", v)])
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
 
 
 # A head facing the camera, in OpenCV camera axes: model +X -> +X, +Y (up) -> -Y, +Z (face) -> -Z.
@@ -351,9 +357,7 @@ class Worker:
             out.neural = neural
             if not neural["quality"]["ok"]:
                 out.status, out.reason = "rejected", f"neural completion: {neural['quality']['reason']}"
-        bad = [f"{k}.{c}" if c else k for k, v in passes.items()
-               for c, a in (v.items() if isinstance(v, dict) else [("", v)])
-               if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
+        bad = nonfinite_layers(passes)
         if bad or not np.all(np.isfinite(points)):
             out.status, out.reason = "quarantined", f"non-finite values in {bad or ['mesh points']}"
         return out

@@ -12,16 +12,14 @@ Cameras use the OpenCV convention (x right, y down, z forward); see CameraSpec.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
 from .colour import blackbody_rgb
-from .manifest import Manifest
+from .manifest import Manifest, list_hdr_maps
 
 # The 57 ICT expression shapes in model order (a test keeps this in sync with the model file).
 EXPRESSION_NAMES = (
@@ -283,10 +281,6 @@ def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSp
     return CameraSpec(width=w, height=h, fx=fx, fy=fx, cx=w / 2 + float(jitter[0]), cy=h / 2 + float(jitter[1]),
                       world_from_camera=look_at(pos, target_world, roll), near=max(0.1, dist * 0.05), far=dist * 20 + 1000)
 
-
-def list_hdr_maps(hdr_dir: str) -> list[Path]:
-    d = Path(hdr_dir).expanduser()
-    return sorted(p for p in d.glob("*") if p.suffix.lower() in (".exr", ".hdr"))
 
 
 def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,

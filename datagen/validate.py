@@ -82,7 +82,6 @@ class _Topology:
         if not np.all(counts == 3):
             raise ValueError("topology mesh is not all triangles")
         self.triangles = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
-        self.part_of = np.zeros(len(self.triangles), np.int32)
         self.subsets = {}
         for sub in UsdGeom.Subset.GetGeomSubsets(mesh):
             self.subsets[sub.GetPrim().GetName()] = np.asarray(sub.GetIndicesAttr().Get(), np.int64)

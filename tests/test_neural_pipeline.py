@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.sampling import plan_sample
 
 TINY_G = Path(__file__).parent / "data" / "sg2_tiny_weights.safetensors"
 

@@ -17,13 +17,6 @@ EXTREME = settings(max_examples=6, deadline=None, derandomize=True,
                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
-def _finite(passes) -> bool:
-    for v in passes.values():
-        for a in (v.values() if isinstance(v, dict) else [v]):
-            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-                return False
-    return True
-
 
 @EXTREME
 @given(spread=st.sampled_from([0.0, 5.0]),
@@ -61,7 +54,9 @@ def test_extreme_draws_write_no_nan_or_inf(make_manifest, tmp_path_factory, spre
     w.ensure_dataset_files()
     rs = w.render(spec)
     assert rs.status == "ok", rs.reason
-    assert _finite(rs.passes)
+    from datagen.pipeline import nonfinite_layers
+
+    assert nonfinite_layers(rs.passes) == []
     assert np.all(np.isfinite(rs.landmarks_2d[rs.landmarks_visible]))
 
 

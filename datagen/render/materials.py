@@ -10,6 +10,8 @@ irradiance (render/subsurface.py).
 
 from __future__ import annotations
 
+import numpy as np
+
 # Principled parameters per (part, ICT material). Plausible, not measured.
 PART_MATERIALS: dict[str, dict] = {
     "mouth_socket": {"base_color": [0.42, 0.12, 0.12], "roughness": 0.45, "specular": 0.4},
@@ -33,9 +35,7 @@ PUPIL_DEG, IRIS_DEG, LIMBUS_DEG = 10.0, 30.0, 34.0
 SCLERA_RGB = (0.75, 0.72, 0.68)
 
 
-def eyeball_colours(angle_deg, iris_rgb) -> "np.ndarray":
-    import numpy as np
-
+def eyeball_colours(angle_deg, iris_rgb) -> np.ndarray:
     a = np.nan_to_num(np.asarray(angle_deg, np.float64), nan=180.0)[:, None]
     iris = np.asarray(iris_rgb, np.float64)[None, :]
     sclera = np.asarray(SCLERA_RGB)[None, :]

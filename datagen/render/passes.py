@@ -140,7 +140,6 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
     o = np.array(o, np.float64)
     alive = np.ones(len(d), bool)
     found: dict[int, np.ndarray] = {}
-    travelled = np.zeros(len(d))
     for _ in range(max_layers):
         idx = np.nonzero(alive)[0]
         if idx.size == 0:
@@ -160,5 +159,4 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
         alive[idx[~hit]] = False
         step = np.where(hit, t + eps_cm, 0.0)
         o[idx] += d[idx] * step[:, None]
-        travelled[idx] += step
     return {pid: m.reshape(h, w) for pid, m in found.items()}
