@@ -216,6 +216,32 @@ class ProjectionSection:
     identity_consistent: bool = True
     max_skin_fit: float = field(default=0.08, metadata=_meta(min=0.0, max=1.0))
     max_seam: float = field(default=0.10, metadata=_meta(min=0.0, max=1.0))
+    # k inpainting variants per sample from k basis seeds, all on one skin render (paper §4.3):
+    # variant 0 fills `projection`/`composite`, variant v > 0 `projection_v<v>`/`composite_v<v>`.
+    variants: int = field(default=1, metadata=_meta(min=1, max=64))
+    # User-supplied face-parsing network Psi (TorchScript, see datagen.neural.parsing) for the
+    # lambda_seg term; empty: the term is off.
+    face_parser: str = ""
+    # Paper §3.2.2: environment pixels behind the head in the top corners of the aligned crop are
+    # soft targets, so the inpainted background agrees with the light on the skin (λ_inpt then off).
+    background_targets: bool = False
+
+
+SEQUENCE_VARY = ("expression", "head_pose", "camera", "lights")
+
+
+@dataclass(frozen=True)
+class SequenceSection:
+    """Sequence jobs (paper §3.2, §4.1): consecutive blocks of `frames` samples show one identity
+    along a trajectory through `keyframes` seeded draws of what `vary` names (eased piecewise-
+    linear interpolation); everything else is drawn once per sequence. frames = 1: independent
+    samples. With projection on, a sequence's frames are projected jointly (λ_temp, λ_mean,
+    shared noise; camera or head motion turns noise and λ_inpt off) unless joint = false."""
+
+    frames: int = field(default=1, metadata=_meta(min=1, max=100_000))
+    vary: list = field(default_factory=lambda: ["expression"], metadata=_meta(kind="sequence_vary"))
+    keyframes: int = field(default=2, metadata=_meta(min=2, max=1000))
+    joint: bool = True
 
 
 @dataclass(frozen=True)
@@ -230,6 +256,7 @@ class Manifest:
     appearance: AppearanceSection = field(default_factory=AppearanceSection)
     render: RenderSection = field(default_factory=RenderSection)
     projection: ProjectionSection = field(default_factory=ProjectionSection)
+    sequence: SequenceSection = field(default_factory=SequenceSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -237,6 +264,10 @@ class Manifest:
     @property
     def samples_per_identity(self) -> int:
         return math.ceil(self.job.samples / self.identity.count)
+
+    @property
+    def n_sequences(self) -> int:
+        return math.ceil(self.job.samples / self.sequence.frames)
 
     @property
     def n_shards(self) -> int:
@@ -291,10 +322,10 @@ def _check_kind(path, value, meta):
         if not all(16 <= x <= 8192 for x in value):
             raise ManifestError(path, value, "width and height in [16, 8192]")
         return list(value)
-    if kind in ("passes", "parts", "env_sources", "presets"):
+    if kind in ("passes", "parts", "env_sources", "presets", "sequence_vary"):
         from .sampling import EXPRESSION_PRESETS
 
-        allowed = {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS,
+        allowed = {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
                    "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise ManifestError(path, value, f"a list of names from {list(allowed)}")
@@ -424,6 +455,23 @@ def _cross_checks(m: Manifest) -> None:
         if "beauty" not in m.render.passes or "skin_mask" not in m.render.passes:
             raise ManifestError("render.passes", m.render.passes, "a list with 'beauty' and 'skin_mask' "
                                 "when projection.enabled is true")
+    if m.projection.face_parser and not Path(m.projection.face_parser).expanduser().is_file():
+        raise ManifestError("projection.face_parser", m.projection.face_parser,
+                            "empty (λ_seg off) or an existing TorchScript face-parsing network")
+    sq = m.sequence
+    if sq.frames > 1:
+        if m.job.samples % sq.frames:
+            raise ManifestError("job.samples", m.job.samples,
+                                f"a multiple of sequence.frames ({sq.frames}): every sequence is complete")
+        if m.job.shard_size % sq.frames:
+            raise ManifestError("job.shard_size", m.job.shard_size,
+                                f"a multiple of sequence.frames ({sq.frames}): a sequence is projected jointly "
+                                "inside one shard")
+        if m.identity.count > m.n_sequences:
+            raise ManifestError("identity.count", m.identity.count,
+                                f"at most the number of sequences ({m.n_sequences}): a sequence shows one identity")
+        if not sq.vary:
+            raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
@@ -446,7 +494,7 @@ def _resolve_paths(data: dict, base: Path) -> dict:
         fm["path"] = str((base / Path(fm["path"]).expanduser()))
     pr = data.get("projection")
     if isinstance(pr, dict):
-        for key in ("generator", "vgg16"):
+        for key in ("generator", "vgg16", "face_parser"):
             if isinstance(pr.get(key), str) and pr[key]:
                 pr[key] = str(base / Path(pr[key]).expanduser())
     env = data.get("lights", {}).get("environment") if isinstance(data.get("lights"), dict) else None

@@ -27,6 +27,7 @@ from .io import exr as exr_io
 from .io import usd as usd_io
 from .io.shards import DatasetLayout, identity_name, sample_name, sha256_file, write_json_atomic, commit_dir
 from .manifest import Manifest
+from .memory import trim_heap
 from .sampling import IRIS_PALETTE, STAGE_APPEARANCE, STAGE_PROJECTION, plan_sample, shard_ranges, stage_seed
 
 BUNDLED_PRIOR = Path(__file__).resolve().parent / "assets" / "prior" / "prior64.safetensors"
@@ -240,46 +241,135 @@ class Worker:
             self._bases = {}
         return self._generator
 
+    @property
+    def face_parser(self):
+        """Ψ for λ_seg (projection.face_parser), loaded once; None when not configured."""
+        if not self.m.projection.face_parser:
+            return None
+        if getattr(self, "_face_parser", None) is None:
+            from .neural.parsing import load_face_parser, parser_provenance
+
+            self._face_parser = load_face_parser(self.m.projection.face_parser)
+            self.face_parser_record = parser_provenance(self._face_parser)
+        return self._face_parser
+
     def _basis(self, seed: int):
         from .neural.basis import SeededBasis
 
         G = self.generator
-        if seed not in self._bases:  # per identity: built once, reused by its samples
+        if seed not in self._bases:  # built once per seed; the cache holds one per variant
             pr = self.m.projection
-            self._bases.clear()
+            while len(self._bases) >= pr.variants:
+                self._bases.pop(next(iter(self._bases)))
             self._bases[seed] = SeededBasis(G, pr.basis_size, seed=seed, psi=pr.psi,
                                             segments_per_layer=pr.segments_per_layer)
             self.counters["basis_builds"] = self.counters.get("basis_builds", 0) + 1
         return self._bases[seed]
 
-    def _complete(self, spec, beauty, skin_mask, lm2) -> dict:
+    def _projection_key(self, spec) -> int:
+        """What a basis seed is drawn for: the identity (identity_consistent), else the sequence
+        (all its frames share one basis), else the sample."""
+        if self.m.projection.identity_consistent:
+            return spec.identity_index
+        return spec.sequence["index"] if spec.sequence is not None else spec.index
+
+    def projection_groups(self, specs: list) -> list[list]:
+        """Samples projected together: a sequence's frames (sequence.joint), or the samples of one
+        identity inside a shard (identity_consistent: they share λ_mean's x̄ and P̄), else one by one."""
+        m, groups = self.m, []
+        if m.sequence.frames > 1:
+            key = (lambda s: s.sequence["index"]) if m.sequence.joint else (lambda s: s.index)
+        elif m.projection.identity_consistent:
+            key = lambda s: s.identity_index  # noqa: E731
+        else:
+            key = lambda s: s.index  # noqa: E731
+        for spec in specs:
+            if groups and key(groups[-1][-1]) == key(spec):
+                groups[-1].append(spec)
+            else:
+                groups.append([spec])
+        return groups
+
+    def complete(self, samples: list) -> None:
+        """Neural completion of rendered samples projected as one group (see projection_groups):
+        every variant solves the group jointly with its own basis and noise seed; one exposure
+        (metered on the group's first frame) for all, so the frames share one display transform."""
         from .colour import srgb_decode
         from .composite import QualityThresholds
+        from .display import meter_exposure
         from .neural.project import complete_sequence
 
-        pr = self.m.projection
-        key = spec.identity_index if pr.identity_consistent else spec.index
-        seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key)
-        basis = self._basis(seed)
-        vgg = pr.vgg16 or None
-        out = complete_sequence(self.generator, basis, [beauty], [skin_mask], [lm2], iterations=pr.iterations,
-                                lr=pr.lr, energy="vgg" if vgg else "fallback", vgg=vgg,
-                                noise_seed=stage_seed(self.m.job.seed, STAGE_PROJECTION, 1_000_000_000 + key),
-                                thresholds=QualityThresholds(max_skin_fit=pr.max_skin_fit, max_seam=pr.max_seam))
-        exposure = out["exposure"]
-        layers = {"projection": srgb_decode(out["projection"][0]) / exposure,
-                  "composite": srgb_decode(out["composite"][0]) / exposure,
-                  "neural_alpha": out["alpha"][0].astype(np.float32),
-                  "neural_valid": out["neural_valid"][0].astype(np.float32)}
-        res = out["result"]
-        quality = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in out["quality"][0].items()}
-        return {"layers": {k: v.astype(np.float32) for k, v in layers.items()},
-                "record": {"exposure": exposure, "basis_seed": seed, "iterations_run": res.iterations_run,
-                           "skipped": bool(res.skipped), "anchor": res.anchor_reason, "quality": quality,
-                           "generator": self.generator_record},
-                "quality": quality}
+        pr, sq = self.m.projection, self.m.sequence
+        t0 = time.perf_counter()
+        first = samples[0]
+        key = self._projection_key(first.spec)
+        exposure = meter_exposure(first.passes["beauty"], first.passes["skin_mask"])
+        sequence = sq.frames > 1 and sq.joint
+        # The view changes between frames (camera or head motion, or another sample of the
+        # identity): noise maps would stick to the image, and P̄ is not one image -> off.
+        motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary)))
+        records = [[] for _ in samples]
+        for v in range(pr.variants):
+            seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
+            noise_seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, 1_000_000_000 + key, *((v,) if v else ()))
+            out = complete_sequence(
+                self.generator, self._basis(seed), [s.passes["beauty"] for s in samples],
+                [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples],
+                exposure=exposure, iterations=pr.iterations, lr=pr.lr, energy="vgg" if pr.vgg16 else "fallback",
+                vgg=pr.vgg16 or None, seg_net=self.face_parser, noise_seed=noise_seed,
+                ordered=sequence, camera_motion=motion,
+                background_targets=pr.background_targets,
+                background_masks=[s.passes["segmentation"] == 0 if "segmentation" in s.passes else None
+                                  for s in samples] if pr.background_targets else None,
+                thresholds=QualityThresholds(max_skin_fit=pr.max_skin_fit, max_seam=pr.max_seam))
+            res = out["result"]
+            for k, s in enumerate(samples):
+                s.passes[exr_io.variant_layer("projection", v)] = (srgb_decode(out["projection"][k]) / exposure).astype(np.float32)
+                s.passes[exr_io.variant_layer("composite", v)] = (srgb_decode(out["composite"][k]) / exposure).astype(np.float32)
+                if v == 0:
+                    s.passes["neural_alpha"] = out["alpha"][k].astype(np.float32)
+                    s.passes["neural_valid"] = out["neural_valid"][k].astype(np.float32)
+                quality = {q: (float(x) if isinstance(x, (float, np.floating)) else x)
+                           for q, x in out["quality"][k].items()}
+                records[k].append({"variant": v, "basis_seed": seed, "noise_seed": None if motion else noise_seed,
+                                   "quality": quality, "skipped": bool(res.skipped),
+                                   "background_fraction": out.get("background_fraction", [0.0] * len(samples))[k]})
+        dt = (time.perf_counter() - t0) / len(samples)
+        group = {"samples": [s.spec.index for s in samples], "joint": len(samples) > 1, "ordered": sequence,
+                 "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
+                 "noise": res.noise_mode}
+        for s, recs in zip(samples, records):
+            s.timings["projection"] = dt
+            s.neural = {"exposure": exposure, "generator": self.generator_record, "group": group,
+                        "face_parser": getattr(self, "face_parser_record", None),
+                        "variants": recs, **{k: recs[0][k] for k in ("basis_seed", "quality", "skipped")}}
+            failed = [r for r in recs if not r["quality"]["ok"]]
+            if failed and s.status == "ok":
+                s.status = "rejected"
+                s.reason = "neural completion: " + "; ".join(
+                    f"variant {r['variant']}: {r['quality']['reason']}" for r in failed)
+            self._check_finite(s)
 
-    def render(self, spec) -> RenderedSample:
+    def render_group(self, specs: list) -> list:
+        """Render samples, then complete them group by group (projection_groups)."""
+        by_index = {}
+        for group in self.projection_groups(specs):
+            rendered = [self.render(spec, complete=False) for spec in group]
+            good = [r for r in rendered if r.status == "ok"]  # a quarantined render is no target
+            if self.m.projection.enabled and good:
+                self.complete(good)
+            by_index.update({r.spec.index: r for r in rendered})
+        return [by_index[s.index] for s in specs]
+
+    @staticmethod
+    def _check_finite(rs) -> None:
+        bad = nonfinite_layers(rs.passes)
+        if bad or not np.all(np.isfinite(rs.points_world)):
+            rs.status, rs.reason = "quarantined", f"non-finite values in {bad or ['mesh points']}"
+
+    def render(self, spec, complete: bool = True) -> RenderedSample:
+        """One sample's skin render and ground truth; with `complete` (and projection on) also its
+        neural completion on its own (run_shard completes groups instead, see render_group)."""
         from .render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts
         from .render.subsurface import apply_subsurface
 
@@ -339,12 +429,6 @@ class Worker:
                 r.stats.denoise_calls += 1
                 t["denoise"] = time.perf_counter() - t0
             passes["beauty"] = beauty
-        neural = None
-        if m.projection.enabled:
-            t0 = time.perf_counter()
-            neural = self._complete(spec, passes["beauty"], gt["skin_mask"], lm2)
-            passes.update(neural.pop("layers"))
-            t["projection"] = time.perf_counter() - t0
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
         if m.render.dense_landmarks != "none":
@@ -353,13 +437,9 @@ class Worker:
             out.dense = {"vertex_ids": ids.astype(np.int32), "xy": dxy.astype(np.float32),
                          "xyz_world": points[ids].astype(np.float32),
                          "visible": landmark_visibility(r, points[ids])}
-        if neural is not None:
-            out.neural = neural
-            if not neural["quality"]["ok"]:
-                out.status, out.reason = "rejected", f"neural completion: {neural['quality']['reason']}"
-        bad = nonfinite_layers(passes)
-        if bad or not np.all(np.isfinite(points)):
-            out.status, out.reason = "quarantined", f"non-finite values in {bad or ['mesh points']}"
+        self._check_finite(out)
+        if complete and m.projection.enabled and out.status == "ok":
+            self.complete([out])
         return out
 
     # ---------------------------------------------------------------- writing
@@ -375,7 +455,7 @@ class Worker:
         if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
             rec["gaze"] = self.gaze(rs.points_world, spec)
         if rs.neural is not None:
-            rec["neural"] = rs.neural["record"]
+            rec["neural"] = rs.neural
         if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
             return rec
         t0 = time.perf_counter()
@@ -399,6 +479,9 @@ class Worker:
         for key, p in files:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        trim_heap()  # see datagen.memory: keeps a long-running worker's resident memory flat
+        rs.timings["release"] = time.perf_counter() - t0
         return rec
 
     def gaze(self, points_world: np.ndarray, spec) -> dict:
@@ -421,17 +504,20 @@ class Worker:
         indices = shard_ranges(self.m)[shard]
         staging = self.layout.new_staging(shard)
         records, timings = [], []
+        t_plan = {}
+        specs = []
         for i in indices:
             t0 = time.perf_counter()
-            spec = plan_sample(self.m, i)
-            t_plan = time.perf_counter() - t0
-            rs = self.render(spec)
-            rs.timings["sampling"] = t_plan
-            records.append(self.write_sample(staging, rs, self._identity))
-            timings.append({"index": i, **rs.timings})
-            self.counters["samples"] += 1
-            if progress is not None:
-                progress(1)
+            specs.append(plan_sample(self.m, i))
+            t_plan[i] = time.perf_counter() - t0
+        for group in self.projection_groups(specs):
+            for rs in self.render_group(group):
+                rs.timings["sampling"] = t_plan[rs.spec.index]
+                records.append(self.write_sample(staging, rs, self.identity_assets(rs.spec)))
+                timings.append({"index": rs.spec.index, **rs.timings})
+                self.counters["samples"] += 1
+                if progress is not None:
+                    progress(1)
         write_json_atomic(staging / "index.json", {"shard": shard, "schema_version": SCHEMA_VERSION,
                                                    "samples": records})
         # Timings vary run to run: kept apart from the index so checksummed content stays fixed.

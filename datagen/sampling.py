@@ -63,9 +63,10 @@ def stage_rng(job_seed: int, stage: int, key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(job_seed, spawn_key=(stage, key)))
 
 
-def stage_seed(job_seed: int, stage: int, key: int) -> int:
-    """A 31-bit seed for libraries that take an int (Mitsuba's sampler, torch)."""
-    return int(np.random.SeedSequence(job_seed, spawn_key=(stage, key)).generate_state(1)[0] & 0x7FFFFFFF)
+def stage_seed(job_seed: int, stage: int, key: int, *sub: int) -> int:
+    """A 31-bit seed for libraries that take an int (Mitsuba's sampler, torch); `sub` keys
+    extend the spawn key (e.g. the inpainting variant), none = the original two-part key."""
+    return int(np.random.SeedSequence(job_seed, spawn_key=(stage, key, *sub)).generate_state(1)[0] & 0x7FFFFFFF)
 
 
 def euler_yxz_deg(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -145,6 +146,7 @@ class SampleSpec:
     seeds: dict = field(default_factory=dict)
     iris: str = "brown"  # IRIS_PALETTE key (per identity)
     split: str = "all"  # identity-disjoint split (identity.splits)
+    sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -163,6 +165,7 @@ class SampleSpec:
             "appearance": self.appearance,
             "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris])},
             "seeds": self.seeds,
+            **({"sequence": self.sequence} if self.sequence is not None else {}),
         }
 
 
@@ -172,6 +175,8 @@ def _u(rng, r):
 
 
 def identity_of(m: Manifest, index: int) -> int:
+    if m.sequence.frames > 1:  # whole sequences per identity, balanced the same way
+        return (index // m.sequence.frames) * m.identity.count // m.n_sequences
     # Balanced contiguous blocks (sizes differ by at most one): every identity gets a sample
     # whenever identity.count <= job.samples. (index // samples_per_identity left the last
     # identities without samples, e.g. 5 samples of 4 identities gave identities 0, 0, 1, 1, 2.)
@@ -223,8 +228,11 @@ def sample_appearance(m: Manifest, identity_index: int) -> dict:
 
 
 def sample_expression(m: Manifest, index: int) -> tuple[np.ndarray, str]:
+    return _draw_expression(m, stage_rng(m.job.seed, STAGE_EXPRESSION, index))
+
+
+def _draw_expression(m: Manifest, rng: np.random.Generator) -> tuple[np.ndarray, str]:
     ex = m.expression
-    rng = stage_rng(m.job.seed, STAGE_EXPRESSION, index)
     w = np.zeros(len(EXPRESSION_NAMES), dtype=np.float32)
     use_preset = bool(ex.presets) and rng.uniform() < ex.preset_probability
     preset = ex.presets[int(rng.integers(len(ex.presets)))] if ex.presets else "neutral"
@@ -265,9 +273,13 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 
 
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
+    return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world)
+
+
+def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
+    """The camera's free parameters (numbers only, so sequences can interpolate them)."""
     c = m.camera
-    rng = stage_rng(m.job.seed, STAGE_CAMERA, index)
-    w, h = c.resolution
+    w = c.resolution[0]
     if c.focal_length_mm:
         fx = _u(rng, c.focal_length_mm) / 36.0 * w
     else:
@@ -277,10 +289,17 @@ def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSp
         dist = max(dist, fx * 24.0 / (c.framing * w))
     yaw, pitch, roll = _u(rng, c.yaw_deg), _u(rng, c.pitch_deg), _u(rng, c.roll_deg)
     jitter = rng.uniform(-1, 1, size=2) * c.principal_point_jitter_px
-    pos = target_world + dist * orbit_direction(yaw, pitch)
-    return CameraSpec(width=w, height=h, fx=fx, fy=fx, cx=w / 2 + float(jitter[0]), cy=h / 2 + float(jitter[1]),
-                      world_from_camera=look_at(pos, target_world, roll), near=max(0.1, dist * 0.05), far=dist * 20 + 1000)
+    return {"fx": fx, "distance": dist, "yaw": yaw, "pitch": pitch, "roll": roll,
+            "jitter_x": float(jitter[0]), "jitter_y": float(jitter[1])}
 
+
+def build_camera(m: Manifest, p: dict, target_world: np.ndarray) -> CameraSpec:
+    w, h = m.camera.resolution
+    dist = p["distance"]
+    pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
+    return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
+                      world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
+                      far=dist * 20 + 1000)
 
 
 def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,
@@ -307,26 +326,38 @@ def sample_lights(m: Manifest, index: int, target_world: np.ndarray, eye: np.nda
 
     Area lights are redrawn (up to MAX_LIGHT_PLACEMENT_TRIES, from the same seeded stream) while
     they would stand between the camera at `eye` and the face."""
+    return draw_lights(m, stage_rng(m.job.seed, STAGE_LIGHTS, index), target_world, eye)
+
+
+def draw_lights(m: Manifest, rng: np.random.Generator, target_world: np.ndarray, eye: np.ndarray | None = None,
+                like: list[dict] | None = None) -> list[dict]:
+    """See sample_lights. `like`: a light list whose environment source and light counts this
+    draw keeps (a sequence's later keyframes keep the first keyframe's rig)."""
     L = m.lights
-    rng = stage_rng(m.job.seed, STAGE_LIGHTS, index)
     env = L.environment
     source = env.sources[int(rng.integers(len(env.sources)))]
+    if like is not None:
+        source = like[0]["source"]
     rec = {"type": "environment", "source": source, "radiance_scale": _u(rng, env.intensity),
            "rotation_deg": _u(rng, env.rotation_deg), "tint_rgb": blackbody_rgb(_u(rng, env.color_temperature_k)).tolist(),
            "sun_elevation_deg": _u(rng, [15.0, 70.0]), "sun_azimuth_deg": _u(rng, [-180.0, 180.0]),
            "sun_strength": _u(rng, [5.0, 40.0]), "texture": None}
     if source == "hdr":
         maps = list_hdr_maps(env.hdr_dir)
-        rec["hdr_path"] = str(maps[int(rng.integers(len(maps)))])
+        rec["hdr_path"] = str(maps[int(rng.integers(len(maps)))]) if like is None else like[0]["hdr_path"]
         rec["tint_rgb"] = [1.0, 1.0, 1.0]
     lights = [rec]
     n_point = int(rng.integers(L.point.count[0], L.point.count[1] + 1))
+    if like is not None:
+        n_point = sum(l["type"] == "point" for l in like)
     for _ in range(n_point):
         d = orbit_direction(_u(rng, L.point.azimuth_deg), _u(rng, L.point.elevation_deg))
         col = blackbody_rgb(_u(rng, L.point.color_temperature_k)) * _u(rng, L.point.intensity)
         lights.append({"type": "point", "position": (target_world + d * _u(rng, L.point.distance_cm)).tolist(),
                        "intensity_rgb": col.tolist()})
     n_area = int(rng.integers(L.area.count[0], L.area.count[1] + 1))
+    if like is not None:
+        n_area = sum(l["type"] == "area" for l in like)
     for _ in range(n_area):
         for _try in range(MAX_LIGHT_PLACEMENT_TRIES):
             d = orbit_direction(_u(rng, L.area.azimuth_deg), _u(rng, L.area.elevation_deg))
@@ -346,24 +377,140 @@ def sample_lights(m: Manifest, index: int, target_world: np.ndarray, eye: np.nda
 def plan_sample(m: Manifest, index: int) -> SampleSpec:
     if not 0 <= index < m.job.samples:
         raise IndexError(f"sample index {index} outside [0, {m.job.samples})")
+    if m.sequence.frames > 1:
+        return _plan_sequence_frame(m, index)
     ident = identity_of(m, index)
     expression, preset = sample_expression(m, index)
-    rng = stage_rng(m.job.seed, STAGE_POSE, index)
-    hp = m.head_pose
-    euler = (_u(rng, hp.yaw_deg), _u(rng, hp.pitch_deg), _u(rng, hp.roll_deg))
+    euler, trans = _draw_head_pose(m, stage_rng(m.job.seed, STAGE_POSE, index))
     rot = euler_yxz_deg(*euler)
-    trans = rng.uniform(hp.translation_cm[0], hp.translation_cm[1], size=3)
     target = rot @ FACE_CENTRE_CM + trans
     camera = sample_camera(m, index, target)
+    lights = sample_lights(m, index, target, eye=camera.world_from_camera[:3, 3])
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights)
+
+
+def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None) -> SampleSpec:
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
+    if sequence is not None:
+        seeds["sequence_spawn_key_convention"] = \
+            f"SeedSequence(job_seed, spawn_key=(stage, {SEQUENCE_TAG}, sequence_index, keyframe))"
     return SampleSpec(
         index=index, identity_index=ident, identity=sample_identity(m, ident), expression=expression,
-        expression_preset=preset, head_euler_deg=euler, head_rotation=rot, head_translation=trans,
-        camera=camera, lights=sample_lights(m, index, target, eye=camera.world_from_camera[:3, 3]),
+        expression_preset=preset, head_euler_deg=tuple(euler), head_rotation=euler_yxz_deg(*euler),
+        head_translation=np.asarray(trans), camera=camera, lights=lights,
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
-        split=split_assignment(m)[ident],
+        split=split_assignment(m)[ident], sequence=sequence,
     )
+
+
+def _draw_head_pose(m: Manifest, rng: np.random.Generator) -> tuple[tuple, np.ndarray]:
+    hp = m.head_pose
+    euler = (_u(rng, hp.yaw_deg), _u(rng, hp.pitch_deg), _u(rng, hp.roll_deg))
+    trans = rng.uniform(hp.translation_cm[0], hp.translation_cm[1], size=3)
+    return euler, trans
+
+
+# ------------------------------------------------------------------------------------ sequences
+# Keyframe draws use 4-element spawn keys (stage, SEQUENCE_TAG, sequence, keyframe): never equal
+# to a per-sample key (stage, index), so sequence and independent jobs never share a stream.
+SEQUENCE_TAG = 0x5E0
+
+
+def sequence_of(m: Manifest, index: int) -> int:
+    return index // m.sequence.frames
+
+
+def sequence_position(m: Manifest, index: int) -> dict:
+    """Where frame `index` sits on its sequence's trajectory: keyframe segment j and the eased
+    weight a of keyframe j + 1 (smoothstep: the motion slows into and out of every keyframe)."""
+    sq = m.sequence
+    f = index % sq.frames
+    t = f / (sq.frames - 1)
+    u = t * (sq.keyframes - 1)
+    j = min(int(u), sq.keyframes - 2)
+    a = u - j
+    return {"index": sequence_of(m, index), "frame": f, "frames": sq.frames, "t": t, "keyframe": j,
+            "weight": float(a * a * (3 - 2 * a)), "vary": list(sq.vary), "joint": sq.joint}
+
+
+def _keyframe_rng(m: Manifest, stage: int, sequence: int, keyframe: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(m.job.seed, spawn_key=(stage, SEQUENCE_TAG, sequence, keyframe)))
+
+
+def _lerp(a, b, w):
+    return (1.0 - w) * np.asarray(a, np.float64) + w * np.asarray(b, np.float64)
+
+
+def _lerp_angle_deg(a: float, b: float, w: float) -> float:
+    """Blend along the shorter arc (350 -> 10 passes through 0, not 180)."""
+    return float(a + w * ((b - a + 180.0) % 360.0 - 180.0))
+
+
+def _lerp_lights(a: list[dict], b: list[dict], w: float, target: np.ndarray) -> list[dict]:
+    """Interpolate two light rigs of the same shape: numbers blend, names come from `a`; a
+    panel keeps facing the target from its blended position."""
+    out = []
+    for la, lb in zip(a, b):
+        l = dict(la)
+        if la["type"] == "environment":
+            for k in ("radiance_scale", "sun_elevation_deg", "sun_strength"):
+                l[k] = float(_lerp(la[k], lb[k], w))
+            for k in ("rotation_deg", "sun_azimuth_deg"):
+                l[k] = _lerp_angle_deg(la[k], lb[k], w)
+            l["tint_rgb"] = _lerp(la["tint_rgb"], lb["tint_rgb"], w).tolist()
+        elif la["type"] == "point":
+            l["position"] = _lerp(la["position"], lb["position"], w).tolist()
+            l["intensity_rgb"] = _lerp(la["intensity_rgb"], lb["intensity_rgb"], w).tolist()
+        else:
+            pos = _lerp(np.asarray(la["to_world"])[:3, 3], np.asarray(lb["to_world"])[:3, 3], w)
+            l["to_world"] = look_at(pos, target, 0.0).tolist()
+            for k in ("width", "height"):
+                l[k] = float(_lerp(la[k], lb[k], w))
+            l["radiance_rgb"] = _lerp(la["radiance_rgb"], lb["radiance_rgb"], w).tolist()
+        out.append(l)
+    return out
+
+
+def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
+    """Frame of a sequence: what `sequence.vary` names blends between two keyframe draws, the
+    rest is keyframe 0's draw. The camera and the lights are placed around the head's keyframe-0
+    position, so a head that moves does not drag a fixed camera with it."""
+    pos = sequence_position(m, index)
+    s, j, w, vary = pos["index"], pos["keyframe"], pos["weight"], set(m.sequence.vary)
+    ident = identity_of(m, index)
+    keys = (j, j + 1)
+
+    def draw(stage, name, fn):
+        if name not in vary:
+            return fn(_keyframe_rng(m, stage, s, 0)), None
+        return fn(_keyframe_rng(m, stage, s, keys[0])), fn(_keyframe_rng(m, stage, s, keys[1]))
+
+    (e0, p0), e1 = draw(STAGE_EXPRESSION, "expression", lambda r: _draw_expression(m, r))
+    expression = e0 if e1 is None else _lerp(e0, e1[0], w).astype(np.float32)
+    preset = p0 if e1 is None or e1[1] == p0 else f"{p0} -> {e1[1]}"
+    ref_euler, ref_trans = _draw_head_pose(m, _keyframe_rng(m, STAGE_POSE, s, 0))
+    (h0, t0), h1 = draw(STAGE_POSE, "head_pose", lambda r: _draw_head_pose(m, r))
+    euler, trans = (h0, t0) if h1 is None else (tuple(_lerp(h0, h1[0], w).tolist()), _lerp(t0, h1[1], w))
+    target = euler_yxz_deg(*ref_euler) @ FACE_CENTRE_CM + ref_trans
+    def keyframe_camera(k):
+        return build_camera(m, draw_camera(m, _keyframe_rng(m, STAGE_CAMERA, s, k if "camera" in vary else 0)), target)
+
+    c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
+    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target)
+    # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
+    # first one's environment source and light counts, so the rigs can blend.
+    first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])
+    if "lights" not in vary:
+        lights = first
+    else:
+        def rig(k):
+            if k == 0:
+                return first
+            return draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, k), target,
+                               eye=keyframe_camera(k).world_from_camera[:3, 3], like=first)
+        lights = _lerp_lights(rig(keys[0]), rig(keys[1]), w, target)
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
 
 
 def sample_iris(m: Manifest, identity_index: int) -> str:

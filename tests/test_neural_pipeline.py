@@ -31,7 +31,7 @@ def test_projection_layers_and_composite_keep_the_render_inside_the_skin(make_ma
     assert summary.worker_counters["basis_builds"] == 1  # one identity: one basis
     index = json.loads((tmp_path / "shards" / "000000000000" / "index.json").read_text())
     rec = index["samples"][0]
-    assert rec["neural"]["iterations_run"]["windows"] == [3] and rec["neural"]["generator"]["fingerprint"]
+    assert rec["neural"]["group"]["iterations_run"]["windows"] == [3] and rec["neural"]["generator"]["fingerprint"]
     layers, _ = read_exr(tmp_path / "shards" / "000000000000" / rec["files"]["exr"]["path"])
     for name in ("projection", "composite", "neural_alpha", "neural_valid"):
         assert name in layers and np.all(np.isfinite(layers[name]))

@@ -191,6 +191,53 @@ def test_anchor_skipped_under_camera_motion_and_without_inpt(G, basis):
     assert not r.anchor_used and "λ_inpt = 0" in r.anchor_reason and r.noise_mode == "const"
 
 
+def _corner_targets(K=2, R=64, s=8):
+    S = torch.zeros(K, 1, R, R)
+    S[:, :, :s, :s] = 1
+    S[:, :, :s, R - s:] = 1
+    return S
+
+
+def test_background_soft_targets_guide_the_background(G, basis):
+    """Known answer: target G(x*); kept = a central face box; soft targets = the two top corners.
+    After 20 iterations the corner error is clearly lower with them (≈ 0.135 vs 0.185 here, and
+    ≈ 0.72–0.80 of it for other target seeds); the anchor is skipped with the paper's reason and
+    λ_inpt is 0 at every step."""
+    g = torch.Generator().manual_seed(3)
+    true = 2.0 * torch.randn(2, basis.C, basis.n_basis, generator=g)
+    noise = G.synthesis.make_noise(1, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        T = G.synthesis(styles=basis.styles_from_logits(true), noise_mode="const", noise=noise)
+    M = torch.zeros(2, 1, 64, 64)
+    M[:, :, 20:52, 16:48] = 1
+    S = _corner_targets()
+    region = S.bool().expand_as(T)
+    r0 = project(G, T, M, basis, iterations=20, energy="fallback", anchor=False, noise_seed=0)
+    r1 = project(G, T, M, basis, iterations=20, energy="fallback", noise_seed=0, soft_targets=S)
+    e0 = float((r0.images - T).abs()[region].mean())
+    e1 = float((r1.images - T).abs()[region].mean())
+    assert e1 < 0.85 * e0, (e0, e1)
+    assert not r1.anchor_used and r1.anchor_reason == "skipped: frames carry background targets"
+    assert r1.iterations_run["anchor"] == [] and r1.anchor_image is None
+    assert all(rec["inpt"] == 0 and rec["bg"] > 0 for rec in r1.losses)
+    assert all(rec["bg"] == 0 for rec in r0.losses)
+    assert r1.info["soft_target_fraction"] == [pytest.approx(128 / 64 ** 2)] * 2
+    assert r1.info["lambdas"]["bg"] == 0.1
+
+
+def test_soft_targets_on_kept_or_invalid_pixels_count_as_none(G, basis):
+    T = torch.zeros(2, 3, 64, 64)
+    M = _hole_mask()
+    S = torch.zeros(2, 1, 64, 64)
+    S[:, :, :4] = 1  # all kept pixels
+    r = project(G, T, M, basis, iterations=1, anchor_iterations=1, energy="fallback", soft_targets=S)
+    assert r.anchor_used and all(rec["bg"] == 0 for rec in r.losses)
+    with pytest.raises(ValueError, match="soft_targets"):
+        project(G, T, M, basis, iterations=1, energy="fallback", soft_targets=S[:1])
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        project(G, T, M, basis, iterations=1, energy="fallback", soft_targets=2 * S)
+
+
 def test_noise_is_shared_by_the_frames(G, basis):
     """Identical targets and logits in both frames give identical projections (one noise set)."""
     T = torch.zeros(2, 3, 64, 64)
@@ -305,6 +352,7 @@ def test_fallback_zero_for_identical_images():
 def test_consistency_terms():
     lam = Lambdas()
     assert (lam.rend, lam.seg, lam.mean, lam.temp, lam.inpt) == (1, 0.01, 1e-4, 1e-4, 0.1)
+    assert lam.bg == 0.1  # ours, not the paper's
     x = torch.tensor([[0.0, 0.0], [1.0, 2.0]])
     unordered = consistency_energy(x, lam, x_bar=x.mean(0), ordered=False)
     assert float(unordered["temp"]) == 0.0
@@ -398,3 +446,60 @@ def test_complete_sequence_end_to_end(G, basis):
     assert (a[~nv] == 1).all() and (a[nv & ~skin] == 0).all()
     assert set(out["quality"][0]) >= {"skin_fit_error", "seam_error", "ok", "reason"}
     assert out["quads"].shape == (1, 4, 2) and not out["result"].skipped
+
+
+def _background_scene(H=200, centre=(100.0, 100.0)):
+    """A skin ellipse on an environment that varies across the image (what the render shows where
+    no part is hit); the crop's top corners land on environment, slightly past the image top."""
+    lm = _synthetic_landmarks(10.0, scale=22.0, centre=centre)
+    yy, xx = np.mgrid[0:H, 0:H] + 0.5
+    skin = ((xx - centre[0]) ** 2 / 40 ** 2 + (yy - centre[1] - 15) ** 2 / 55 ** 2) <= 1
+    beauty = np.zeros((H, H, 3), np.float32)
+    beauty[..., 2] = 0.3 * (1 + np.sin(xx / 15.0))
+    beauty[..., 1] = 0.1
+    beauty[skin] = [0.4, 0.25, 0.2]
+    return beauty, skin, lm
+
+
+def test_complete_sequence_background_targets(G, basis):
+    """Top-corner patches ∩ environment ∩ crop-valid become soft targets; an all-False background
+    mask gives none and the run is the one without background targets."""
+    from datagen.neural.project import complete_sequence
+
+    beauty, skin, lm = _background_scene()
+    kw = {"iterations": 2, "anchor_iterations": 1, "energy": "fallback"}
+    on = complete_sequence(G, basis, [beauty], [skin], [lm], background_targets=True,
+                           background_masks=[~skin], **kw)
+    frac = on["background_fraction"][0]
+    assert 0 < frac <= 2 * round(0.125 * 64) ** 2 / 64 ** 2
+    assert on["result"].anchor_reason == "skipped: frames carry background targets"
+    assert all(rec["bg"] > 0 and rec["inpt"] == 0 for rec in on["result"].losses)
+    assert on["result"].info["soft_target_fraction"] == [pytest.approx(frac)]
+
+    empty = complete_sequence(G, basis, [beauty], [skin], [lm], background_targets=True,
+                              background_masks=[np.zeros_like(skin)], **kw)
+    off = complete_sequence(G, basis, [beauty], [skin], [lm], **kw)
+    assert empty["background_fraction"] == [0.0] and off["background_fraction"] == [0.0]
+    assert empty["result"].anchor_used and empty["result"].anchor_reason == off["result"].anchor_reason
+    assert all(rec["bg"] == 0 for rec in empty["result"].losses)
+    assert np.array_equal(empty["projection"][0], off["projection"][0])
+    unknown = complete_sequence(G, basis, [beauty], [skin], [lm], background_targets=True,
+                                background_masks=[None], **kw)  # a frame without a segmentation
+    assert unknown["background_fraction"] == [0.0]
+    assert np.array_equal(unknown["projection"][0], off["projection"][0])
+    with pytest.raises(ValueError, match="background_masks"):
+        complete_sequence(G, basis, [beauty], [skin], [lm], background_targets=True, **kw)
+
+
+def test_background_soft_targets_mask():
+    from datagen.neural.project import background_soft_targets
+
+    R = 64
+    bg = np.ones((R, R), np.float32)
+    valid = np.ones((R, R), bool)
+    s = background_soft_targets(bg, valid, 0.125)
+    assert s.sum() == 2 * 8 * 8 and s[:8, :8].all() and s[:8, -8:].all() and not s[8:].any()
+    valid[:2] = False
+    bg[:, :4] = 0.4  # not environment (<= 0.5)
+    s = background_soft_targets(bg, valid, 0.125)
+    assert s.sum() == 2 * 6 * 8 - 6 * 4 and not s[:2].any() and not s[:, :4].any()

@@ -11,3 +11,4 @@ def add_bench_parsers(sub) -> None:
     pipeline.add_parsers(sub)
     executors.add_parser(sub)
     __import__("datagen.bench.project", fromlist=["add_parser"]).add_parser(sub)  # datagen bench project
+    __import__("datagen.bench.sequence", fromlist=["add_parser"]).add_parser(sub)  # datagen bench sequence

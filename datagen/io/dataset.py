@@ -34,6 +34,13 @@ INT_LAYERS = ("triangle_id", "segmentation")
 PART_LAYERS = tuple(getattr(_exr, "PART_LAYERS", {}))
 
 
+def _is_variant(layer: str) -> bool:
+    try:
+        return layer not in LAYERS and bool(_exr.layer_spec(layer))
+    except KeyError:
+        return False
+
+
 class Dataset:
     """Committed samples of a dataset directory (shards being written or quarantined are skipped)."""
 
@@ -45,7 +52,7 @@ class Dataset:
         self.header = json.loads(self.layout.dataset_json.read_text())
         if layers is not None:
             layers = list(layers)
-            unknown = [x for x in layers if x not in LAYERS and x not in PART_LAYERS]
+            unknown = [x for x in layers if x not in LAYERS and x not in PART_LAYERS and not _is_variant(x)]
             if unknown:
                 raise ValueError(f"unknown layers {unknown}; known: {sorted(LAYERS) + sorted(PART_LAYERS)}")
         self.layers = layers

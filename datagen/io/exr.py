@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -46,9 +47,30 @@ PART_LAYERS = {
 }
 
 
+# Inpainting variants v >= 1 (projection.variants) add "projection_v<v>" and "composite_v<v>",
+# described like their variant-0 layers.
+VARIANT_LAYERS = ("projection", "composite")
+_VARIANT = re.compile(r"^(%s)_v([1-9][0-9]*)$" % "|".join(VARIANT_LAYERS))
+
+
+def variant_layer(name: str, v: int) -> str:
+    return name if v == 0 else f"{name}_v{v}"
+
+
+def layer_spec(layer: str) -> tuple[tuple[str, ...], str, str]:
+    """(channel suffixes, dtype, meaning) of a layer, variant layers included; KeyError if unknown."""
+    if layer in LAYERS:
+        return LAYERS[layer]
+    m = _VARIANT.match(layer)
+    if m is None:
+        raise KeyError(f"unknown EXR layer {layer!r}; known: {sorted(LAYERS)} and "
+                       f"{[n + '_v<k>' for n in VARIANT_LAYERS]}")
+    suffixes, dtype, meaning = LAYERS[m.group(1)]
+    return suffixes, dtype, f"inpainting variant {m.group(2)} (own basis seed): {meaning}"
+
+
 def _channel_names(layer: str) -> list[str]:
-    suffixes = LAYERS[layer][0]
-    return [f"{layer}.{s}" for s in suffixes]
+    return [f"{layer}.{s}" for s in layer_spec(layer)[0]]
 
 
 def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -59,10 +81,8 @@ def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             for part, m in arr.items():
                 channels[f"{layer}.{part}"] = np.ascontiguousarray(np.asarray(m, np.float32))
             continue
-        if layer not in LAYERS:
-            raise KeyError(f"unknown EXR layer {layer!r}; known: {sorted(LAYERS)}")
         names = _channel_names(layer)
-        dtype = LAYERS[layer][1]
+        dtype = layer_spec(layer)[1]
         a = np.asarray(arr)
         if a.ndim == 2:
             a = a[..., None]
@@ -85,7 +105,8 @@ def write_exr(path: str | os.PathLike, passes: dict[str, np.ndarray], attributes
             meta["layers"][k] = {"channels": [f"{k}.{p}" for p in v], "dtype": "float32",
                                  "meaning": PART_LAYERS[k], "encoding": "linear"}
         else:
-            meta["layers"][k] = {"channels": _channel_names(k), "dtype": LAYERS[k][1], "meaning": LAYERS[k][2],
+            _, dtype, meaning = layer_spec(k)
+            meta["layers"][k] = {"channels": _channel_names(k), "dtype": dtype, "meaning": meaning,
                                  "encoding": "linear"}
     if attributes:
         meta.update(attributes)
@@ -121,6 +142,10 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
         if layer == "triangle_id":
             stack = np.where(stack == UINT_BACKGROUND, -1, stack.astype(np.int64))
         layers[layer] = stack[..., 0] if len(names) == 1 else stack
+    for layer in sorted({n.split(".", 1)[0] for n in chans if _VARIANT.match(n.split(".", 1)[0])}):
+        names = _channel_names(layer)
+        if all(n in chans for n in names):
+            layers[layer] = np.stack([chans[n] for n in names], axis=-1)
     for layer in PART_LAYERS:
         parts = {n.split(".", 1)[1]: chans[n] for n in sorted(chans) if n.startswith(layer + ".")}
         if parts:

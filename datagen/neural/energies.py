@@ -1,6 +1,7 @@
 """Projection energies (paper §3.2.2–3.2.3).
 
     E_rend = λ_rend Σ_k d(I_k, P_k; M_k) + λ_seg Σ_k ‖M_k(Ψ(I_k) − Ψ(P_k))‖²
+             + λ_bg Σ_k d(I_k, P_k; S_k)
     E_cons = λ_mean Σ_k ‖x_k − x̄‖² + λ_temp Σ_k ‖x_k − x_{k−1}‖² + λ_inpt Σ_k d(P̄, P_k; M̃_k)
 
 Images are display-referred RGB in [-1, 1], (B, 3, H, W); masks (B, 1, H, W) in [0, 1].
@@ -22,9 +23,18 @@ M = 0 have no influence at all (neither on the value nor on the gradient):
   as weight. Constants C1 = (0.01·2)², C2 = (0.03·2)² for the [-1, 1] range. Zero for identical
   images.
 
-λ_seg needs a face-parsing network Ψ (a callable image -> (B, classes, h, w) logits); without
-one the term is off. λ_temp is only used for ordered sequences. Paper weights are the defaults
-of :class:`Lambdas`.
+λ_seg needs a face-parsing network Ψ (a callable image -> (B, classes, h, w), e.g. the class
+probabilities of ``datagen.neural.parsing.FaceParser``); without one the term is off.
+
+λ_bg: optional soft render targets S_k (§3.2.2 "small areas with render targets for background
+pixels", e.g. patches of the environment that lit the skin): pixels outside the kept mask that
+the projection should match but the composite does not keep. The paper folds them into the
+first rendering term; we give them their own weight λ_bg (0.1 by default, ours, not the
+paper's) so they guide rather than dominate: d normalises by mask area, so at λ_bg = 1 a few
+corner pixels would weigh as much as all the skin. Frames without soft targets add 0.
+
+λ_temp is only used for ordered sequences. Paper weights are the defaults of :class:`Lambdas`
+(except λ_bg, see above).
 """
 
 from __future__ import annotations
@@ -40,12 +50,13 @@ __all__ = ["Lambdas", "PerceptualDistance", "FallbackDistance", "masked_ssim", "
 
 @dataclass
 class Lambdas:
-    """Energy weights; defaults are the paper's (§3.3)."""
+    """Energy weights; defaults are the paper's (§3.3), except ``bg`` (ours, see module docstring)."""
     rend: float = 1.0
     seg: float = 0.01
     mean: float = 1e-4
     temp: float = 1e-4
     inpt: float = 0.1
+    bg: float = 0.1
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -188,9 +199,16 @@ def make_distance(energy: str = "auto", vgg=None):
 
 
 def rendering_energy(dist, P: torch.Tensor, I: torch.Tensor, M: torch.Tensor, lam: Lambdas,
-                     seg_net=None, seg_target=None) -> dict:
-    """E_rend terms summed over the batch: {'rend': ..., 'seg': ...} (seg is 0 without Ψ)."""
+                     seg_net=None, seg_target=None, soft: torch.Tensor | None = None) -> dict:
+    """E_rend terms summed over the batch: {'rend', 'seg', 'bg'} (seg is 0 without Ψ, bg is 0
+    without soft targets ``soft`` (B, 1, H, W)). ``seg_target``: precomputed Ψ(I), detached."""
     out = {"rend": lam.rend * dist(I, P, M).sum() if lam.rend else P.new_zeros(())}
+    if soft is not None and lam.bg:
+        # an empty mask is not "distance 0" for every d (1 − SSIM of nothing is 1): drop those frames
+        has = (soft.sum(dim=(1, 2, 3)) > 0).to(P.dtype)
+        out["bg"] = lam.bg * (dist(I, P, soft) * has).sum()
+    else:
+        out["bg"] = P.new_zeros(())
     if seg_net is not None and lam.seg:
         t = seg_target if seg_target is not None else seg_net(I).detach()
         p = seg_net(P)

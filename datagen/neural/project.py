@@ -8,14 +8,26 @@ K-frame sequence costs about ``ceil(K / window) * iterations`` generator passes 
 images, i.e. ``iterations`` frame-passes per frame; the paper's 200 iterations at batch 2 are
 ``iterations=200, window=2``.
 
-Anchor solve (§3.2.3): when ``anchor`` is on, λ_inpt > 0 and there is no camera motion, the same
-windowed solve is first run with C = 1 (one segment over the whole S vector; N weights per
-frame) for ``anchor_iterations`` steps per window (default ``max(1, iterations // 4)``), with
-E_rend + λ_mean + λ_temp. x̄ = the mean of its K solutions, P̄ = G(x̄) with the sequence's noise.
-The full solve is then initialised from the anchor solutions (lifted to C segments: identical x)
-and uses x̄ in λ_mean and P̄ in λ_inpt. Without the anchor (λ_inpt = 0, camera motion, or
-``anchor=False``; ``ProjectionResult.anchor_reason`` says which) x̄ in λ_mean is the running mean
-of all K current x_k, and λ_inpt is off.
+Anchor solve (§3.2.3): when ``anchor`` is on, λ_inpt > 0 and there is neither camera motion nor
+a background target, the same windowed solve is first run with C = 1 (one segment over the
+whole S vector; N weights per frame) for ``anchor_iterations`` steps per window (default
+``max(1, iterations // 4)``), with E_rend + λ_mean + λ_temp. x̄ = the mean of its K solutions,
+P̄ = G(x̄) with the sequence's noise. The full solve is then initialised from the anchor
+solutions (lifted to C segments: identical x) and uses x̄ in λ_mean and P̄ in λ_inpt. Without
+the anchor (λ_inpt = 0, camera motion, background targets, or ``anchor=False``;
+``ProjectionResult.anchor_reason`` says which) x̄ in λ_mean is the running mean of all K
+current x_k, and λ_inpt is off.
+
+Background targets (§3.2.2): ``soft_targets`` (K, 1, H, W) in [0, 1] marks pixels outside the
+kept mask (e.g. patches of the environment that lit the skin) that the projection should match,
+with weight λ_bg, but the composite does not keep; they stay part of the inpainting area M̃.
+With per-frame targets the frames' backgrounds may legitimately differ, so, as the paper says,
+λ_inpt is then off and the anchor solve is not run (``anchor_reason`` "skipped: frames carry
+background targets"). Soft targets that are empty after masking (kept or invalid pixels only)
+count as none.
+
+Ψ: ``seg_net`` is a callable image -> (B, classes, h, w) or the path of a TorchScript face
+parser (loaded by ``datagen.neural.parsing.load_face_parser``); Ψ(I_k) is computed once per window.
 
 Warm start: the first window starts from ``init_logits`` (or the anchor solutions, or zeros =
 the basis centroid); every later window starts from the final weights of the previous window's
@@ -36,14 +48,16 @@ improved by less than ``early_stop_tol`` (relative) over the last ``early_stop_p
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
+import numpy as np
 import torch
 
 from .basis import SeededBasis
 from .energies import Lambdas, consistency_energy, make_distance, rendering_energy
 
-__all__ = ["ProjectionResult", "project"]
+__all__ = ["ProjectionResult", "project", "complete_sequence", "background_soft_targets"]
 
 
 @dataclass
@@ -82,7 +96,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
             init_logits: torch.Tensor | None = None, warm_start: bool = True,
             early_stop_tol: float | None = None, early_stop_patience: int = 20,
             min_inpaint_fraction: float = 1e-3, fused_modconv: bool = False,
-            callback=None) -> ProjectionResult:
+            soft_targets: torch.Tensor | None = None, callback=None) -> ProjectionResult:
     """Project K display-referred targets into the generator's S-space.
 
     G: Generator; targets (K, 3, H, W) in [-1, 1], H = W = G.img_resolution; masks (K, 1, H, W)
@@ -90,8 +104,9 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
     crop has no source pixels (those are neither targets nor inpainting area).
     basis: SeededBasis of this G. lambdas: Lambdas or dict (paper defaults). energy: 'auto' |
     'vgg' | 'fallback' (see ``energies.make_distance``); vgg: weights path or VGG16Features.
-    seg_net: optional face-parsing network Ψ. See the module docstring for iterations, anchor,
-    windows, warm start, noise, skipping and early stopping.
+    seg_net: optional face-parsing network Ψ, a callable or a TorchScript path. soft_targets
+    (K, 1, H, W): optional background render targets (λ_bg). See the module docstring for
+    iterations, anchor, windows, warm start, noise, skipping, early stopping, Ψ and soft targets.
     """
     t_start = time.perf_counter()
     lam = Lambdas.from_any(lambdas)
@@ -111,6 +126,24 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
         raise ValueError("window must be >= 1 and iterations >= 0")
     keep = masks * valid
     inpaint = (1 - masks) * valid
+    soft = None
+    if soft_targets is not None:
+        soft = soft_targets.to(dev, torch.float32)
+        if soft.shape != (K, 1, H, W):
+            raise ValueError(f"soft_targets must be (K, 1, H, W) = {(K, 1, H, W)}, got {tuple(soft.shape)}")
+        if not bool(torch.isfinite(soft).all()) or float(soft.min()) < 0 or float(soft.max()) > 1:
+            raise ValueError("soft_targets must be weights in [0, 1]")
+        soft = soft * inpaint  # only where nothing is kept and the crop has pixels
+        if not bool((soft > 0).any()):
+            soft = None
+    seg_info = None
+    if isinstance(seg_net, (str, Path)):
+        from .parsing import load_face_parser, parser_provenance
+
+        seg_net = load_face_parser(seg_net, device=dev)
+        seg_info = parser_provenance(seg_net)
+    elif seg_net is not None:
+        seg_info = {"callable": type(seg_net).__name__}
 
     frac = inpaint.mean(dim=(1, 2, 3))
     if bool((frac < min_inpaint_fraction).all()):
@@ -145,6 +178,11 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
             p = L[idx].clone().requires_grad_(True)
             opt = torch.optim.Adam([p], lr=lr)
             I, M, Mt = targets[idx], keep[idx], inpaint[idx]
+            S = soft[idx] if soft is not None else None
+            seg_t = None
+            if seg_net is not None and lam_p.seg:
+                with torch.no_grad():  # Ψ(I) is fixed: once per window, not per step
+                    seg_t = seg_net(I).detach()
             x_prev = b.mix(L[idx[0] - 1: idx[0]])[0].detach() if (ordered and idx[0] > 0) else None
             others = None
             if x_bar_fixed is None and lam_p.mean and K > len(idx):
@@ -163,7 +201,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
                     xb = allx.mean(0)
                 else:
                     xb = x.mean(0)
-                parts = rendering_energy(dist, P, I, M, lam_p, seg_net=seg_net)
+                parts = rendering_energy(dist, P, I, M, lam_p, seg_net=seg_net, seg_target=seg_t, soft=S)
                 parts.update(consistency_energy(x, lam_p, x_bar=xb, x_prev=x_prev, ordered=ordered, dist=dist,
                                                 P=P, P_bar=P_bar, M_tilde=Mt))
                 total = sum(parts.values())
@@ -193,6 +231,8 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
         anchor_reason = "skipped: camera motion (λ_inpt off)"
     elif not lam.inpt:
         anchor_reason = "skipped: λ_inpt = 0"
+    elif soft is not None:
+        anchor_reason = "skipped: frames carry background targets"
     use_anchor = not anchor_reason
     if init_logits is not None:
         L = init_logits.to(dev, torch.float32).clone()
@@ -206,7 +246,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
         coarse = basis.coarse()
         Lc = coarse.init_logits(K)
         a_steps = max(1, iterations // 4) if anchor_iterations is None else int(anchor_iterations)
-        lam_a = Lambdas(rend=lam.rend, seg=lam.seg, mean=lam.mean, temp=lam.temp, inpt=0.0)
+        lam_a = replace(lam, inpt=0.0)
         solve(coarse, Lc, a_steps, "anchor", None, None, lam_a)
         with torch.no_grad():
             x_bar = coarse.mix(Lc).mean(0)
@@ -218,7 +258,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
         anchor_reason = f"used: C = 1, {a_steps} steps per window"
     # --- full solve ------------------------------------------------------------------------
     t0 = time.perf_counter()
-    lam_f = lam if use_anchor else Lambdas(rend=lam.rend, seg=lam.seg, mean=lam.mean, temp=lam.temp, inpt=0.0)
+    lam_f = lam if use_anchor else replace(lam, inpt=0.0)
     iters["windows"] = []
     solve(basis, L, iterations, "windows", x_bar, P_bar, lam_f)
     timings["solve_s"] = time.perf_counter() - t0
@@ -245,15 +285,32 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *
                                   "iterations": iterations, "basis": basis.describe(),
                                   "noise_seed": None if camera_motion else int(noise_seed),
                                   "ordered": ordered, "camera_motion": camera_motion,
-                                  "inpaint_fraction": [float(f) for f in frac]})
+                                  "inpaint_fraction": [float(f) for f in frac],
+                                  "soft_target_fraction": ([0.0] * K if soft is None else
+                                                           [float(f) for f in soft.mean(dim=(1, 2, 3))]),
+                                  "seg_net": seg_info})
 
 
 # ---------------------------------------------------------------------------------------------
 # One sample / sequence end to end: linear render -> display -> crop -> project -> back -> composite
 # ---------------------------------------------------------------------------------------------
 
+def background_soft_targets(background_crop: np.ndarray, valid_crop: np.ndarray, patch: float) -> np.ndarray:
+    """(R, R) soft-target mask in crop space: the two top-corner squares of side
+    round(patch·R), where the warped background mask is > 0.5 and the crop has pixels."""
+    R = valid_crop.shape[0]
+    s = round(patch * R)
+    corners = np.zeros((R, R), bool)
+    if s > 0:
+        corners[:s, :s] = True
+        corners[:s, R - s:] = True
+    return corners & (np.asarray(background_crop) > 0.5) & np.asarray(valid_crop, bool)
+
+
 def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: list, landmarks68: list, *,
-                      exposure: float | None = None, thresholds=None, **project_kwargs) -> dict:
+                      exposure: float | None = None, thresholds=None, background_targets: bool = False,
+                      background_patch: float = 0.125, background_masks: list | None = None,
+                      **project_kwargs) -> dict:
     """Neural completion of K renders of one identity (K = 1 for a single sample).
 
     beauty_linear: K linear Rec.709 (H, W, 3) renders; skin_masks: K (H, W) kept masks (the
@@ -262,23 +319,41 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
     first frame's skin by ``datagen.display.meter_exposure``), so all frames see the same
     display transform. ``project_kwargs`` go to :func:`project` (iterations, lambdas, ...).
 
+    Background targets (§3.2.2, off by default): with ``background_targets``, small patches of
+    the environment map the render shows behind the head become soft targets (``project``'s
+    ``soft_targets``, weight λ_bg), so the inpainted background agrees with the light on the
+    skin. ``background_masks``: K (H, W) bool, True where the render shows the environment (no
+    part hit); an entry may be None (unknown: no targets in that frame). Used per frame: the two
+    top-corner squares of the aligned crop, side round(background_patch · R) — in an FFHQ crop
+    they are the farthest from the face and usually environment (the bottom corners are usually
+    shoulders, the sides hair or ears) — intersected with the warped background mask (> 0.5),
+    the crop-valid mask and the complement of the kept mask. A frame whose corners show no
+    environment contributes none; when no frame has any, the projection runs exactly as without
+    (λ_inpt and the anchor stay on).
+
     Returns {'projection': [K (H, W, 3) display], 'composite': [K (H, W, 3) display],
     'alpha': [K (H, W)], 'neural_valid': [K (H, W) bool], 'quality': [K dicts of
-    datagen.composite.assess], 'exposure', 'quads': (K, 4, 2), 'result': ProjectionResult}.
+    datagen.composite.assess], 'exposure', 'quads': (K, 4, 2), 'background_fraction': [K floats,
+    soft-target share of the crop, 0 when off], 'result': ProjectionResult}.
     Outside the crop (neural_valid False) the composite keeps the render (alpha 1).
     """
-    import numpy as np
-
     from ..composite import assess, composite
     from ..display import meter_exposure, to_display
     from .align import ffhq_crop_quad, warp_from_crop, warp_to_crop
 
     K = len(beauty_linear)
     R = G.img_resolution
+    if background_targets:
+        if background_masks is None or len(background_masks) != K:
+            raise ValueError("background_targets=True needs background_masks: one (H, W) bool mask per frame "
+                             "(True where the render shows the environment)")
+        if not 0 < background_patch <= 0.5:
+            raise ValueError(f"background_patch must be in (0, 0.5] (a fraction of the crop side), "
+                             f"got {background_patch!r}")
     if exposure is None:
         exposure = meter_exposure(beauty_linear[0], skin_masks[0])
     disp = [to_display(b, exposure) for b in beauty_linear]
-    quads, crops, cmasks, cvalid = [], [], [], []
+    quads, crops, cmasks, cvalid, csoft = [], [], [], [], []
     for k in range(K):
         q = ffhq_crop_quad(landmarks68[k])
         c, v = warp_to_crop(disp[k], q, R)
@@ -287,13 +362,21 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
         crops.append(c)
         cmasks.append((m > 0.5) & v)
         cvalid.append(v)
+        if background_targets and background_masks[k] is not None:
+            bg, _ = warp_to_crop(np.asarray(background_masks[k], np.float32), q, R)
+            csoft.append(background_soft_targets(bg, v, background_patch) & ~cmasks[-1])
+        else:
+            csoft.append(np.zeros((R, R), bool))
     t = torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2) * 2 - 1
     m = torch.from_numpy(np.stack(cmasks)).float()[:, None]
     v = torch.from_numpy(np.stack(cvalid)).float()[:, None]
-    res = project(G, t, m, basis, valid=v, **project_kwargs)
+    bg_frac = [float(s.mean()) for s in csoft]
+    soft = torch.from_numpy(np.stack(csoft)).float()[:, None] if any(bg_frac) else None
+    res = project(G, t, m, basis, valid=v, soft_targets=soft, **project_kwargs)
     proj_c = ((res.images.clamp(-1, 1) + 1) * 0.5).permute(0, 2, 3, 1).cpu().numpy()
     out = {"projection": [], "composite": [], "alpha": [], "neural_valid": [], "quality": [],
-           "exposure": float(exposure), "quads": np.stack(quads), "result": res}
+           "exposure": float(exposure), "quads": np.stack(quads), "background_fraction": bg_frac,
+           "result": res}
     for k in range(K):
         H, W = disp[k].shape[:2]
         if res.skipped:
