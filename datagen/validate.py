@@ -12,6 +12,8 @@ Per sample, in order (a sample stops at its first failing file check):
             - depth at visible landmarks matches the landmark's depth
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
               through the USD camera at a mesh built from the USD points (a fresh scene)
+  neural    every recorded inpainting variant has its layers; each composite is the render
+            where the composite alpha is 1
 Quarantined samples must have no files. Exit status 1 and a per-sample report on any failure.
 """
 
@@ -172,6 +174,34 @@ def _check_part_masks(sr, layers, legend) -> None:
                 sr.errors.append(f"visible.{part} disagrees with the segmentation")
 
 
+def _check_neural(sr, layers, rec) -> None:
+    """Each recorded inpainting variant has its projection and composite, and every composite is
+    the render wherever the composite alpha keeps it fully (alpha = 1), up to the display
+    transform: pixels the sRGB clip changed (exposed value >= 1) are not comparable."""
+    from .io.exr import variant_layer
+
+    neural = rec.get("neural")
+    if not neural:
+        return
+    variants = [v["variant"] for v in neural.get("variants", [{"variant": 0}])]
+    beauty, alpha = layers.get("beauty"), layers.get("neural_alpha")
+    worst = 0.0
+    for v in variants:
+        for base in ("projection", "composite"):
+            if variant_layer(base, v) not in layers:
+                sr.errors.append(f"variant {v}: EXR lacks {variant_layer(base, v)}")
+        comp = layers.get(variant_layer("composite", v))
+        if comp is None or beauty is None or alpha is None:
+            continue
+        kept = (alpha >= 1.0) & np.all(beauty * neural["exposure"] < 0.999, axis=-1)
+        if kept.any():
+            rel = np.abs(comp[kept] - beauty[kept]) / np.maximum(np.abs(beauty[kept]), 1e-4)
+            worst = max(worst, float(rel.max()))
+    sr.checks["composite_kept_max_rel_err"] = worst
+    if worst > 5e-3:  # float32 sRGB encode/decode round trip is ~1e-6
+        sr.errors.append(f"composite differs from the render where alpha = 1 (max relative error {worst:.2e})")
+
+
 def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend=None) -> None:
     from .io import usd as usd_io
     from .io.exr import read_exr
@@ -209,6 +239,7 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
                 sr.errors.append(f"EXR layer {name}{'.' + sub if sub else ''}: "
                                  f"{int(np.sum(~np.isfinite(a)))} NaN/Inf values")
     _check_part_masks(sr, layers, legend)
+    _check_neural(sr, layers, rec)
     usd_path = sdir / rec["files"]["usd"]["path"]
     errs = usd_io.validate_usd(usd_path)
     sr.errors += [f"USD: {e}" for e in errs]

@@ -131,6 +131,26 @@ def test_sequence_frames_are_projected_jointly_and_variants_get_their_own_layers
     assert keep.sum() > 20
     assert np.array_equal(s["composite"][keep], s["composite_v1"][keep])
     assert validate_dataset(tmp_path).ok
+    # validate's neural check catches a variant that lost its layer or repainted kept skin.
+    from datagen.io.exr import read_exr
+    from datagen.validate import SampleReport, _check_neural
+
+    rec = recs[0]
+    layers, _ = read_exr(next((tmp_path / "shards").glob("*")) / rec["files"]["exr"]["path"])
+    sr = SampleReport(0, 0)
+    _check_neural(sr, layers, rec)
+    assert sr.ok and sr.checks["composite_kept_max_rel_err"] < 1e-5
+    bad = dict(layers)
+    bad["composite_v1"] = layers["composite_v1"].copy()
+    y, x = np.argwhere(keep & np.all(layers["beauty"] * rec["neural"]["exposure"] < 0.9, axis=-1))[0]
+    bad["composite_v1"][y, x] += 0.5
+    sr = SampleReport(0, 0)
+    _check_neural(sr, bad, rec)
+    assert any("alpha = 1" in e for e in sr.errors)
+    del bad["composite_v1"]
+    sr = SampleReport(0, 0)
+    _check_neural(sr, bad, rec)
+    assert any("lacks composite_v1" in e for e in sr.errors)
 
 
 def test_camera_motion_turns_noise_off_and_independent_mode_solves_frames_alone(make_manifest, tmp_path):

@@ -17,7 +17,10 @@ hole PSNR / SSIM against the truth (per frame, averaged), kept-region MAE, and t
 measures over consecutive frames: *flicker* = mean |ΔP − ΔT| (change the method adds beyond the
 truth's own change, ΔX = X_k − X_{k−1}) and *change* = mean |ΔP|. Diversity: the same first frame
 projected with S basis seeds; mean pairwise |P_a − P_b| over the hole (and each seed's hole PSNR).
-It prints tables and writes JSON; it asserts nothing.
+Optional rows: the joint solve with λ_mean and λ_temp scaled (``--lambda-scales 10,100``), and
+the paper's N and C ablations (Figs. 16–17) measured on the same sequences, so each setting's
+inpainted-region consistency (flicker) stands beside its fit (``--basis-sizes 4,16
+--segments 1,8``). It prints tables and writes JSON; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -49,8 +52,15 @@ def add_parser(sub) -> None:
     p.add_argument("--iterations", type=int, default=60)
     p.add_argument("--seeds", type=int, default=4, help="basis seeds for the diversity table")
     p.add_argument("--basis", type=int, default=64)
+    p.add_argument("--lambda-scales", default="1", help="joint solves with λ_mean and λ_temp times these")
+    p.add_argument("--basis-sizes", default="", help="N ablation of the joint solve, e.g. 4,16")
+    p.add_argument("--segments", default="", help="segments-per-layer ablation of the joint solve, e.g. 1,8")
     p.add_argument("--json", default="bench_sequence.json")
     p.set_defaults(func=run)
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
 
 
 def render_sequences(manifest_path: str, seed: int, n_seq: int, frames: int) -> list[list[dict]]:
@@ -70,6 +80,7 @@ def render_sequences(manifest_path: str, seed: int, n_seq: int, frames: int) -> 
     tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-seq-"))
     try:
         w = Worker(m, tmp)
+        w.ensure_dataset_files()  # the identity stages reference topology.usdc
         out = []
         for s in range(n_seq):
             rs = [w.render(plan_sample(m, s * frames + k)) for k in range(frames)]
@@ -88,6 +99,7 @@ def run(args) -> int:
     from ..neural.align import ffhq_crop_quad, warp_to_crop
     from ..neural.basis import SeededBasis
     from ..neural.checkpoints import generator_fingerprint, open_generator
+    from ..neural.energies import Lambdas
     from ..neural.prior import BUNDLED_PRIOR
     from ..neural.project import project
 
@@ -104,9 +116,15 @@ def run(args) -> int:
           f"job seed {args.seed}; {args.iterations} iterations, N={args.basis}, fallback energy, "
           f"1 torch thread; renders took {t_render:.1f} s")
 
-    rows = {"joint": [], "independent": [], "telea": []}
-    temporal = {k: {"flicker": [], "change": []} for k in rows}
-    times = {k: 0.0 for k in rows}
+    lam_scales = [float(x) for x in args.lambda_scales.split(",") if x]
+    configs = [("joint", "joint", args.basis, 64, 1.0), ("independent", "independent", args.basis, 64, 1.0),
+               ("telea", "telea", 0, 0, 0.0)]
+    configs += [(f"joint λ_mean,temp x{x:g}", "joint", args.basis, 64, x) for x in lam_scales if x != 1.0]
+    configs += [(f"joint N={n}", "joint", n, 64, 1.0) for n in _ints(args.basis_sizes) if n != args.basis]
+    configs += [(f"joint {c}/layer", "joint", args.basis, c, 1.0) for c in _ints(args.segments) if c != 64]
+    rows = {c[0]: [] for c in configs}
+    temporal = {c[0]: {"flicker": [], "change": []} for c in configs}
+    times = {c[0]: 0.0 for c in configs}
     diversity, truth_change = [], []
     for si, frames in enumerate(seqs):
         quad = ffhq_crop_quad(frames[0]["landmarks"])  # static view: one crop for the sequence
@@ -120,27 +138,30 @@ def run(args) -> int:
         valid = torch.from_numpy(np.stack(V))[:, None]
         hole = (~keep) & valid
         target = (truth * keep) * 2 - 1  # the projection never sees the hole's truth
-        basis = SeededBasis(G, args.basis, seed=1000 + si, psi=0.7, segments_per_layer=64)
-        common = dict(iterations=args.iterations, energy="fallback", noise_seed=si, valid=valid.float())
-
-        t = time.perf_counter()
-        r = project(G, target, keep.float(), basis, ordered=True, **common)
-        times["joint"] += time.perf_counter() - t
-        preds = {"joint": ((r.images.clamp(-1, 1) + 1) / 2).detach()}
-        t = time.perf_counter()
-        ind = [project(G, target[k:k + 1], keep[k:k + 1].float(), basis, **{**common, "valid": valid[k:k + 1].float()})
-               for k in range(len(frames))]
-        times["independent"] += time.perf_counter() - t
-        preds["independent"] = torch.cat([((x.images.clamp(-1, 1) + 1) / 2).detach() for x in ind])
-        t = time.perf_counter()
-        preds["telea"] = torch.stack([torch.from_numpy(telea(T[k], Kp[k], V[k])[0]).permute(2, 0, 1)
-                                      for k in range(len(frames))])
-        times["telea"] += time.perf_counter() - t
-
         both = hole[1:] & hole[:-1]
         dT = truth[1:] - truth[:-1]
         truth_change.append(float(dT.abs()[both.expand_as(dT)].mean()))
-        for name, P in preds.items():
+
+        def solve(kind, n, spl, scale, iterations=args.iterations):
+            basis = SeededBasis(G, n, seed=1000 + si, psi=0.7, segments_per_layer=spl)
+            lam = Lambdas(mean=Lambdas().mean * scale, temp=Lambdas().temp * scale)
+            common = dict(iterations=iterations, energy="fallback", noise_seed=si, lambdas=lam)
+            if kind == "joint":
+                r = project(G, target, keep.float(), basis, ordered=True, valid=valid.float(), **common)
+                return ((r.images.clamp(-1, 1) + 1) / 2).detach()
+            return torch.cat([((project(G, target[k:k + 1], keep[k:k + 1].float(), basis, valid=valid[k:k + 1].float(),
+                                        **common).images.clamp(-1, 1) + 1) / 2).detach() for k in range(len(frames))])
+
+        if si == 0:
+            solve("joint", args.basis, 64, 1.0, iterations=2)  # warm-up: first-call costs out of the timings
+        for name, kind, n, spl, scale in configs:
+            t = time.perf_counter()
+            if kind == "telea":
+                P = torch.stack([torch.from_numpy(telea(T[k], Kp[k], V[k])[0]).permute(2, 0, 1)
+                                 for k in range(len(frames))])
+            else:
+                P = solve(kind, n, spl, scale)
+            times[name] += time.perf_counter() - t
             for k in range(len(frames)):
                 rows[name].append(metrics(P[k:k + 1], truth[k:k + 1], keep[k:k + 1] & valid[k:k + 1], hole[k:k + 1]))
             dP = P[1:] - P[:-1]
@@ -152,7 +173,8 @@ def run(args) -> int:
         outs = []
         for v in range(args.seeds):
             b = SeededBasis(G, args.basis, seed=5000 + 97 * si + v, psi=0.7, segments_per_layer=64)
-            x = project(G, target[:1], keep[:1].float(), b, **{**common, "valid": valid[:1].float()})
+            x = project(G, target[:1], keep[:1].float(), b, valid=valid[:1].float(), iterations=args.iterations,
+                        energy="fallback", noise_seed=si)
             P = ((x.images.clamp(-1, 1) + 1) / 2).detach()
             outs.append((P, metrics(P, truth[:1], keep[:1] & valid[:1], hole[:1])))
         pair = [float((a[0] - b[0]).abs().mean(1, keepdim=True)[hole[:1]].mean())
@@ -167,17 +189,16 @@ def run(args) -> int:
               "machine": f"{platform.machine()} {os.cpu_count()} cores", "sequences": args.sequences,
               "frames": args.frames, "iterations": args.iterations, "job_seed": args.seed,
               "hole_fraction": float(np.mean([((~np.stack([f["keep"] for f in s]))).mean() for s in seqs])),
-              "methods": {}, "diversity": diversity}
-    print(f"\n{'':>12}  {'kept MAE':>8}  {'hole PSNR':>9}  {'hole SSIM':>9}  {'flicker':>8}  {'change':>8}  {'s/frame':>8}")
+              "methods": {}, "diversity": diversity, "truth_change": float(np.mean(truth_change))}
+    print(f"\n{'':>24}  {'kept MAE':>8}  {'hole PSNR':>9}  {'hole SSIM':>9}  {'flicker':>8}  {'change':>8}  {'s/frame':>8}")
     for name in rows:
         agg = {k: float(np.nanmean([r[k] for r in rows[name]])) for k in rows[name][0]}
         agg.update({k: float(np.mean(v)) for k, v in temporal[name].items()})
         agg["per_frame_s"] = times[name] / n_frames
         result["methods"][name] = agg
-        print(f"{name:>12}  {agg['kept_mae']:8.4f}  {agg['hole_psnr']:9.2f}  {agg['hole_ssim']:9.4f}  "
+        print(f"{name:>24}  {agg['kept_mae']:8.4f}  {agg['hole_psnr']:9.2f}  {agg['hole_ssim']:9.4f}  "
               f"{agg['flicker']:8.4f}  {agg['change']:8.4f}  {agg['per_frame_s']:8.3f}")
-    print(f"{'truth':>12}  {'':8}  {'':9}  {'':9}  {0.0:8.4f}  {np.mean(truth_change):8.4f}")
-    result["truth_change"] = float(np.mean(truth_change))
+    print(f"{'truth':>24}  {'':8}  {'':9}  {'':9}  {0.0:8.4f}  {np.mean(truth_change):8.4f}")
     print(f"\ndiversity over {args.seeds} basis seeds (frame 0): pairwise hole MAD "
           f"{np.mean([d['pairwise_hole_mad'] for d in diversity]):.4f}; hole PSNR per seed "
           f"{np.mean([np.mean(d['hole_psnr_per_seed']) for d in diversity]):.2f} dB "
