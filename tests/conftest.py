@@ -117,3 +117,14 @@ def expected_layers():
         return out
 
     return layers
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """Tiny convolutions run fastest single-threaded (and do not fight parallel test runs)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -24,12 +24,8 @@ WEIGHTS = Path(__file__).parent / "data" / "sg2_tiny_weights.safetensors"
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny convolutions run fastest single-threaded (and do not fight parallel test runs)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
+def one_thread(torch_one_thread):
     yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
