@@ -308,6 +308,17 @@ def _shape_names():
     return EXPRESSION_NAMES
 
 
+NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary")
+
+
+def allowed_names(kind: str) -> tuple[str, ...]:
+    """The names a list field of this kind may hold (manifest checks and the OpenAPI schema)."""
+    from .sampling import EXPRESSION_PRESETS
+
+    return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
+            "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
+
+
 def _check_kind(path, value, meta):
     kind = meta["kind"]
     if kind == "range":
@@ -322,11 +333,8 @@ def _check_kind(path, value, meta):
         if not all(16 <= x <= 8192 for x in value):
             raise ManifestError(path, value, "width and height in [16, 8192]")
         return list(value)
-    if kind in ("passes", "parts", "env_sources", "presets", "sequence_vary"):
-        from .sampling import EXPRESSION_PRESETS
-
-        allowed = {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
-                   "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
+    if kind in NAME_LIST_KINDS:
+        allowed = allowed_names(kind)
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise ManifestError(path, value, f"a list of names from {list(allowed)}")
         for k, x in enumerate(value):
@@ -485,22 +493,30 @@ def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:
     return m
 
 
-def _resolve_paths(data: dict, base: Path) -> dict:
+# Every manifest field that names a file or folder to read (relative values resolve from the
+# manifest's folder; the HTTP service confines them to its allowed directories).
+PATH_FIELDS = ("face_model.path", "lights.environment.hdr_dir", "projection.generator", "projection.vgg16",
+               "projection.face_parser")
+
+
+def map_path_fields(data: dict, fn) -> dict:
+    """A deep copy of a manifest dict with fn(field_path, value) applied to every non-empty
+    string in PATH_FIELDS (other values and malformed sections are left for validation)."""
     import copy
 
     data = copy.deepcopy(data)
-    fm = data.get("face_model")
-    if isinstance(fm, dict) and isinstance(fm.get("path"), str) and fm["path"]:
-        fm["path"] = str((base / Path(fm["path"]).expanduser()))
-    pr = data.get("projection")
-    if isinstance(pr, dict):
-        for key in ("generator", "vgg16", "face_parser"):
-            if isinstance(pr.get(key), str) and pr[key]:
-                pr[key] = str(base / Path(pr[key]).expanduser())
-    env = data.get("lights", {}).get("environment") if isinstance(data.get("lights"), dict) else None
-    if isinstance(env, dict) and isinstance(env.get("hdr_dir"), str) and env["hdr_dir"]:
-        env["hdr_dir"] = str((base / Path(env["hdr_dir"]).expanduser()))
+    for fpath in PATH_FIELDS:
+        *sections, key = fpath.split(".")
+        node = data
+        for sec in sections:
+            node = node.get(sec) if isinstance(node, dict) else None
+        if isinstance(node, dict) and isinstance(node.get(key), str) and node[key]:
+            node[key] = fn(fpath, node[key])
     return data
+
+
+def _resolve_paths(data: dict, base: Path) -> dict:
+    return map_path_fields(data, lambda _f, v: str(base / Path(v).expanduser()))
 
 
 def load_manifest(path: str | Path) -> Manifest:

@@ -208,6 +208,10 @@ def test_auth_required_on_mutations(idle):
     ({"job": {"output": "~/x"}}, "job.output", "path_escape"),
     ({"lights": {"environment": {"sources": ["hdr"], "hdr_dir": "/usr/share"}}},
      "lights.environment.hdr_dir", "path_not_allowed"),
+    # Every weights file a manifest names is confined too (the server would read it).
+    ({"projection": {"enabled": True, "generator": "/etc/passwd"}}, "projection.generator", "path_not_allowed"),
+    ({"projection": {"vgg16": "/etc/passwd"}}, "projection.vgg16", "path_not_allowed"),
+    ({"projection": {"face_parser": "/etc/passwd"}}, "projection.face_parser", "path_not_allowed"),
 ])
 def test_bad_manifest_names_the_field(idle, manifest, field, code):
     err = assert_error(idle.submit(manifest), 400, field=field, code=code)

@@ -129,14 +129,19 @@ def run_soak(args) -> int:
     skip = min(10, len(times) // 5)  # warm-up (kernel compilation, first identity) excluded
     t_slope = float(np.polyfit(x[skip:], np.asarray(times[skip:]) * 1000, 1)[0])
     r_slope = float(np.polyfit(x[skip:], rss[skip:], 1)[0])
+    half = len(times) // 2  # steady state: the second half, long after warm-up and first identities
+    r_slope_2 = float(np.polyfit(x[half:], rss[half:], 1)[0]) if len(times) - half >= 2 else float("nan")
     result = {"machine": _machine(), "samples": args.samples, "resolution": args.resolution, "spp": args.spp,
               "ms_per_sample_first_last_50": [float(np.mean(times[skip:skip + 50]) * 1000),
                                               float(np.mean(times[-50:]) * 1000)],
               "rss_mb_first_last": [rss[skip], rss[-1]],
-              "time_slope_ms_per_1000_samples": t_slope * 1000, "rss_slope_mb_per_1000_samples": r_slope * 1000}
+              "time_slope_ms_per_1000_samples": t_slope * 1000, "rss_slope_mb_per_1000_samples": r_slope * 1000,
+              "rss_slope_second_half_mb_per_1000_samples": r_slope_2 * 1000,
+              "identities": m.identity.count, "peak_rss_mb": _peak_rss_mb()}
     print(f"soak: {args.samples} samples at {args.resolution}^2, {args.spp} spp: time slope "
           f"{t_slope * 1000:+.1f} ms per 1000 samples, RSS slope {r_slope * 1000:+.1f} MB per 1000 samples "
-          f"(RSS {rss[skip]:.0f} -> {rss[-1]:.0f} MB)")
+          f"(RSS {rss[skip]:.0f} -> {rss[-1]:.0f} MB; second half {r_slope_2 * 1000:+.1f} MB per 1000 samples; "
+          f"{m.identity.count} identities, one per {m.job.shard_size} samples)")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

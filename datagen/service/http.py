@@ -116,25 +116,12 @@ class ServiceApp:
 
     # ---------------------------------------------------------------- manifest
     def check_paths(self, data: dict) -> dict:
-        """Allow-list every path-like manifest field except job.output (face model, checkpoints,
-        HDR folders); relative values resolve from the first allowed directory."""
-        import copy
+        """Allow-list every manifest field that names something to read (manifest.PATH_FIELDS:
+        face model, generator, VGG16 and face-parser weights, HDR folder); relative values
+        resolve from the first allowed directory."""
+        from ..manifest import map_path_fields
 
-        data = copy.deepcopy(data)
-
-        def walk(node, path):
-            if not isinstance(node, dict):
-                return
-            for key, value in node.items():
-                fpath = f"{path}.{key}" if path else str(key)
-                if isinstance(value, dict):
-                    walk(value, fpath)
-                elif (isinstance(value, str) and value and fpath != "job.output"
-                      and _is_path_key(str(key))):
-                    node[key] = self._allowed_path(fpath, value)
-
-        walk(data, "")
-        return data
+        return map_path_fields(data, self._allowed_path)
 
     def _allowed_path(self, fpath: str, value: str) -> str:
         dirs = [Path(os.path.realpath(d)) for d in self.config.allowed_dirs]
@@ -308,11 +295,6 @@ class ServiceApp:
         if hidden or not real.is_relative_to(root) or not is_file:
             raise ApiError(404, "not_found", f"no file {rel!r} in job {job['id']}", "path", value=rel)
         return real
-
-
-def _is_path_key(key: str) -> bool:
-    k = key.lower()
-    return k == "path" or k.endswith("_path") or k.endswith("_dir") or "checkpoint" in k
 
 
 # ---------------------------------------------------------------------- routing

@@ -23,12 +23,10 @@ def _field_schema(f, default) -> dict:
     if kind == "resolution":
         return {"type": "array", "items": {"type": "integer", "minimum": 16, "maximum": 8192},
                 "minItems": 2, "maxItems": 2, "description": "[width, height]"}
-    if kind in ("passes", "parts", "env_sources", "presets"):
-        from ..manifest import ALL_PASSES, RENDERABLE_PARTS
-        from ..sampling import EXPRESSION_PRESETS
+    from ..manifest import NAME_LIST_KINDS, allowed_names
 
-        allowed = {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS,
-                   "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
+    if kind in NAME_LIST_KINDS:
+        allowed = allowed_names(kind)
         return {"type": "array", "items": {"type": "string", "enum": list(allowed)}, "uniqueItems": True}
     if kind in ("shape_ranges", "float_ranges"):
         return {"type": "object", "additionalProperties": {"type": "array", "items": num, "minItems": 2,
