@@ -225,6 +225,14 @@ class ProjectionSection:
     # Paper §3.2.2: environment pixels behind the head in the top corners of the aligned crop are
     # soft targets, so the inpainted background agrees with the light on the skin (λ_inpt then off).
     background_targets: bool = False
+    # Energy weights (paper §3.3 defaults; λ_bg is ours). `datagen bench sequence --lambda-scales`
+    # measures the trade-off of λ_mean/λ_temp between flicker and fit on held-out sequences.
+    lambda_rend: float = field(default=1.0, metadata=_meta(min=0.0, max=1e6))
+    lambda_seg: float = field(default=0.01, metadata=_meta(min=0.0, max=1e6))
+    lambda_mean: float = field(default=1e-4, metadata=_meta(min=0.0, max=1e6))
+    lambda_temp: float = field(default=1e-4, metadata=_meta(min=0.0, max=1e6))
+    lambda_inpt: float = field(default=0.1, metadata=_meta(min=0.0, max=1e6))
+    lambda_bg: float = field(default=0.1, metadata=_meta(min=0.0, max=1e6))
 
 
 SEQUENCE_VARY = ("expression", "head_pose", "camera", "lights")

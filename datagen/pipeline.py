@@ -266,6 +266,14 @@ class Worker:
             self.counters["basis_builds"] = self.counters.get("basis_builds", 0) + 1
         return self._bases[seed]
 
+    @property
+    def lambdas(self):
+        from .neural.energies import Lambdas
+
+        pr = self.m.projection
+        return Lambdas(rend=pr.lambda_rend, seg=pr.lambda_seg, mean=pr.lambda_mean, temp=pr.lambda_temp,
+                       inpt=pr.lambda_inpt, bg=pr.lambda_bg)
+
     def _projection_key(self, spec) -> int:
         """What a basis seed is drawn for: the identity (identity_consistent), else the sequence
         (all its frames share one basis), else the sample."""
@@ -317,7 +325,7 @@ class Worker:
                 [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples],
                 exposure=exposure, iterations=pr.iterations, lr=pr.lr, energy="vgg" if pr.vgg16 else "fallback",
                 vgg=pr.vgg16 or None, seg_net=self.face_parser, noise_seed=noise_seed,
-                ordered=sequence, camera_motion=motion,
+                ordered=sequence, camera_motion=motion, lambdas=self.lambdas,
                 background_targets=pr.background_targets,
                 background_masks=[s.passes["segmentation"] == 0 if "segmentation" in s.passes else None
                                   for s in samples] if pr.background_targets else None,
@@ -336,6 +344,7 @@ class Worker:
                                    "background_fraction": out.get("background_fraction", [0.0] * len(samples))[k]})
         dt = (time.perf_counter() - t0) / len(samples)
         group = {"samples": [s.spec.index for s in samples], "joint": len(samples) > 1, "ordered": sequence,
+                 "lambdas": self.lambdas.as_dict(),
                  "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
                  "noise": res.noise_mode}
         for s, recs in zip(samples, records):

@@ -79,6 +79,8 @@ def test_single_frame_jobs_are_unchanged_by_the_sequence_code():
     ({"sequence": {"frames": 6, "vary": []}}, "sequence.vary"),
     ({"sequence": {"frames": 6, "vary": ["hair"]}}, "sequence.vary[0]"),
     ({"sequence": {"frames": 6, "keyframes": 1}}, "sequence.keyframes"),
+    ({"projection": {"lambda_temp": -1.0}}, "projection.lambda_temp"),
+    ({"projection": {"variants": 0}}, "projection.variants"),
 ])
 def test_bad_sequence_settings_name_the_field(over, field):
     d = {"job": {"samples": 12, "shard_size": 12}, "identity": {"count": 2}, "sequence": {"frames": 6}}
@@ -110,7 +112,8 @@ def test_sequence_frames_are_projected_jointly_and_variants_get_their_own_layers
     from datagen.io.dataset import Dataset
     from datagen.validate import validate_dataset
 
-    m = _neural(make_manifest, seq={"frames": 4, "vary": ["expression"]}, variants=2, identity_consistent=False)
+    m = _neural(make_manifest, seq={"frames": 4, "vary": ["expression"]}, variants=2, identity_consistent=False,
+                lambda_temp=1e-3)
     summary = run_job(m, tmp_path)
     assert summary.samples_ok == 4
     recs = _records(tmp_path)
@@ -118,6 +121,7 @@ def test_sequence_frames_are_projected_jointly_and_variants_get_their_own_layers
     assert group["samples"] == [0, 1, 2, 3] and group["ordered"] and not group["camera_motion"]
     assert group["iterations_run"]["windows"] == [2, 2]  # two windows of two frames
     assert group["noise"] == "const"
+    assert group["lambdas"] == {"rend": 1.0, "seg": 0.01, "mean": 1e-4, "temp": 1e-3, "inpt": 0.1, "bg": 0.1}
     seeds = [[v["basis_seed"] for v in r["neural"]["variants"]] for r in recs]
     assert all(s == seeds[0] for s in seeds) and len(set(seeds[0])) == 2  # per sequence, per variant
     ds = Dataset(tmp_path, layers=["composite", "composite_v1", "neural_alpha", "skin_mask", "beauty"])
