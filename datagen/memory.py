@@ -30,3 +30,15 @@ def trim_heap() -> bool:
     """malloc_trim(0) on glibc; a no-op elsewhere (musl, macOS). True when memory was released."""
     lib = _libc()
     return bool(lib.malloc_trim(0)) if lib is not None else False
+
+
+def resident_mb() -> float:
+    """This process's resident set size (VmRSS) in MB; NaN where /proc is not there."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")

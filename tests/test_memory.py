@@ -4,15 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from datagen.memory import _libc, trim_heap
-
-
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    raise RuntimeError("no VmRSS")
+from datagen.memory import _libc, resident_mb as _rss_mb, trim_heap
 
 
 @pytest.mark.skipif(_libc() is None, reason="malloc_trim is glibc's")

@@ -44,11 +44,9 @@ def add_parsers(sub) -> None:
 
 
 def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    return float("nan")
+    from ..memory import resident_mb
+
+    return resident_mb()
 
 
 def _peak_rss_mb() -> float:
