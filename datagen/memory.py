@@ -1,7 +1,7 @@
 """Give freed heap memory back to the operating system between samples.
 
 Measured with `datagen bench soak` (64², 2 spp, a new identity every 10 samples): without this,
-resident memory rose 741 -> 934 MB over 150 samples in steps at identity switches, and fell back
+resident memory rose 741 -> 938 MB over 150 samples in steps at identity switches, and fell back
 only by chance; with `malloc_trim(0)` after every sample it stayed at 649-675 MB. Nothing leaked:
 glibc keeps freed blocks in the per-thread arenas of the render, denoiser and torch threads,
 whose allocation sizes change with every identity (texture uploads, maps), so the arenas grow

@@ -316,6 +316,7 @@ class Worker:
         # The view changes between frames (camera or head motion, or another sample of the
         # identity): noise maps would stick to the image, and P̄ is not one image -> off.
         motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary)))
+        lambdas = self.lambdas
         records = [[] for _ in samples]
         for v in range(pr.variants):
             seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
@@ -325,7 +326,7 @@ class Worker:
                 [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples],
                 exposure=exposure, iterations=pr.iterations, lr=pr.lr, energy="vgg" if pr.vgg16 else "fallback",
                 vgg=pr.vgg16 or None, seg_net=self.face_parser, noise_seed=noise_seed,
-                ordered=sequence, camera_motion=motion, lambdas=self.lambdas,
+                ordered=sequence, camera_motion=motion, lambdas=lambdas,
                 background_targets=pr.background_targets,
                 background_masks=[s.passes["segmentation"] == 0 if "segmentation" in s.passes else None
                                   for s in samples] if pr.background_targets else None,
@@ -341,10 +342,10 @@ class Worker:
                            for q, x in out["quality"][k].items()}
                 records[k].append({"variant": v, "basis_seed": seed, "noise_seed": None if motion else noise_seed,
                                    "quality": quality, "skipped": bool(res.skipped),
-                                   "background_fraction": out.get("background_fraction", [0.0] * len(samples))[k]})
+                                   "background_fraction": out["background_fraction"][k]})
         dt = (time.perf_counter() - t0) / len(samples)
         group = {"samples": [s.spec.index for s in samples], "joint": len(samples) > 1, "ordered": sequence,
-                 "lambdas": self.lambdas.as_dict(),
+                 "lambdas": lambdas.as_dict(),
                  "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
                  "noise": res.noise_mode}
         for s, recs in zip(samples, records):
@@ -359,16 +360,13 @@ class Worker:
                     f"variant {r['variant']}: {r['quality']['reason']}" for r in failed)
             self._check_finite(s)
 
-    def render_group(self, specs: list) -> list:
-        """Render samples, then complete them group by group (projection_groups)."""
-        by_index = {}
-        for group in self.projection_groups(specs):
-            rendered = [self.render(spec, complete=False) for spec in group]
-            good = [r for r in rendered if r.status == "ok"]  # a quarantined render is no target
-            if self.m.projection.enabled and good:
-                self.complete(good)
-            by_index.update({r.spec.index: r for r in rendered})
-        return [by_index[s.index] for s in specs]
+    def render_group(self, group: list) -> list:
+        """Render one projection group (see projection_groups), then complete it jointly."""
+        rendered = [self.render(spec, complete=False) for spec in group]
+        good = [r for r in rendered if r.status == "ok"]  # a quarantined render is no target
+        if self.m.projection.enabled and good:
+            self.complete(good)
+        return rendered
 
     @staticmethod
     def _check_finite(rs) -> None:
