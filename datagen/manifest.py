@@ -9,15 +9,16 @@ only states what it changes; `Manifest.to_dict()` gives the fully resolved manif
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
+from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
 ALL_PASSES = (
     "beauty",  # linear HDR render (RGB)
@@ -36,26 +37,6 @@ ALL_PASSES = (
 )
 DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
 RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
-SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
-
-
-@functools.lru_cache(maxsize=64)
-def sampler_sample_count(sampler: str, spp: int) -> int:
-    """The sample count Mitsuba's sampler actually uses when asked for `spp` (it rounds some
-    counts up, e.g. multijitter 32 -> 35, stratified 2 -> 4): Mitsuba itself is the authority."""
-    if sampler == "independent":
-        return spp
-    from .render.mitsuba_env import mitsuba
-
-    mi = mitsuba()
-    level = mi.log_level()
-    mi.set_log_level(mi.LogLevel.Error)  # the probe's rounding warning is our answer, not news
-    try:
-        probe = mi.load_dict({"type": sampler, "sample_count": 4}).fork()
-        probe.set_sample_count(spp)
-        return int(probe.sample_count())
-    finally:
-        mi.set_log_level(level)
 
 
 def _range(lo, hi):
@@ -309,20 +290,11 @@ def _check_range(path, v, meta, integer=False):
     return [int(x) if integer else float(x) for x in v]
 
 
-def _shape_names():
-    # The 57 ICT expression names, without loading the model (kept in sync by a test).
-    from .sampling import EXPRESSION_NAMES
-
-    return EXPRESSION_NAMES
-
-
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary")
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
     """The names a list field of this kind may hold (manifest checks and the OpenAPI schema)."""
-    from .sampling import EXPRESSION_PRESETS
-
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
 
@@ -357,7 +329,7 @@ def _check_kind(path, value, meta):
         if not isinstance(value, dict):
             raise ManifestError(path, value, "a table of name = [lo, hi]")
         out = {}
-        names = _shape_names() if kind == "shape_ranges" else None
+        names = EXPRESSION_NAMES if kind == "shape_ranges" else None
         if kind == "float_ranges":
             from .appearance import AppearanceParams
 

@@ -58,13 +58,13 @@ def _manifest(args):
 def _cold_probe(manifest, root: str, threads: int, q) -> None:
     """In a fresh process: start-up, first (cold) and second (warm) shard, peak RSS."""
     t0 = time.perf_counter()
-    from datagen.executors import local
+    from datagen.executors.common import init_worker, run_shard_here
 
-    local._init_process(manifest, root, threads)
+    init_worker(manifest, root, threads)
     t1 = time.perf_counter()
-    local._WORKER.run_shard(0)
+    run_shard_here(0)
     t2 = time.perf_counter()
-    local._WORKER.run_shard(1)
+    run_shard_here(1)
     t3 = time.perf_counter()
     q.put({"init_s": t1 - t0, "first_shard_s": t2 - t1, "warm_shard_s": t3 - t2,
            "maxrss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})

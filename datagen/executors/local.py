@@ -21,9 +21,7 @@ from ..io.shards import (DatasetLayout, clear_stale_staging, commit_dir, verify_
                          write_json_atomic)
 from ..manifest import Manifest
 from ..sampling import shard_ranges
-
-MAX_SHARD_ATTEMPTS = 3
-
+from .common import MAX_SHARD_ATTEMPTS, ShardQueue, init_worker, run_shard_here  # noqa: F401
 
 @dataclass
 class JobSummary:
@@ -63,27 +61,6 @@ def prepare_root(m: Manifest, root: Path, header: dict) -> DatasetLayout:
     return layout
 
 
-# Worker process state (one Worker per process, warm across shards).
-_WORKER = None
-
-
-def _init_process(manifest: Manifest, root: str, threads: int) -> None:
-    global _WORKER
-    from ..pipeline import Worker
-    from ..render.mitsuba_env import mitsuba
-
-    mitsuba(manifest.render.device)
-    import drjit as dr
-
-    dr.set_thread_count(threads)
-    _WORKER = Worker(manifest, root)
-
-
-def _run_in_process(shard: int) -> tuple[int, str, dict]:
-    staging = _WORKER.run_shard(shard)
-    return shard, str(staging), dict(_WORKER.counters)
-
-
 def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress: bool = False,
             threads_per_worker: int | None = None, on_shard=None, should_stop=None,
             executor: str = "local", address: str | None = None) -> JobSummary:
@@ -96,15 +73,14 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
     joins an existing cluster, None starts a local one); the commit path is the same."""
     if executor not in ("local", "ray"):
         raise DatagenError(f"executor {executor!r}: expected 'local' or 'ray'")
-    from ..pipeline import Worker, dataset_header
     from ..facemodel import FaceModel
+    from ..pipeline import Worker
+    from ..stages import build_registry, dataset_header, ensure_dataset_files
 
     t_start = time.perf_counter()
     root = Path(root)
     model = FaceModel(m.face_model.path or None)
-    layout = prepare_root(m, root, dataset_header(m, model))
-    from ..pipeline import ensure_dataset_files
-
+    layout = prepare_root(m, root, dataset_header(m, model, build_registry(m, model.topology)))
     ensure_dataset_files(layout, model)  # before any worker: they only read these
     ranges = shard_ranges(m)
     done = set(layout.committed_shards())
@@ -154,14 +130,12 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
 
 def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary, should_stop=None) -> None:
     threads = threads_per_worker or max(1, (os.cpu_count() or 1) // workers)
-    attempts = {k: 0 for k in pending}
-    todo = list(pending)
+    queue = ShardQueue(pending)
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked Dr.Jit/LLVM state
-    while todo:
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_process,
+    while queue:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
                                     initargs=(m, str(root), threads)) as pool:
-            futures = {pool.submit(_run_in_process, k): k for k in todo}
-            todo = []
+            futures = {pool.submit(run_shard_here, k): k for k in queue.take_all()}
             for fut in cf.as_completed(futures):
                 shard = futures[fut]
                 if should_stop is not None and should_stop():
@@ -171,10 +145,7 @@ def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary, sh
                 try:
                     _, staging, counters = fut.result()
                 except cf.process.BrokenProcessPool:
-                    attempts[shard] += 1
-                    if attempts[shard] >= MAX_SHARD_ATTEMPTS:
-                        raise RuntimeError(f"shard {shard}: worker died {attempts[shard]} times")
-                    todo.append(shard)
+                    queue.worker_died(shard, "worker")
                     summary.retries += 1
                     continue
                 commit(shard, Path(staging))

@@ -34,8 +34,7 @@ from pathlib import Path
 
 from ..errors import DatagenError
 from ..io.shards import STAGING, DatasetLayout, shard_name
-
-MAX_SHARD_ATTEMPTS = 3
+from .common import MAX_SHARD_ATTEMPTS, ShardQueue, current_worker, init_worker
 
 
 def _import_ray():
@@ -51,9 +50,7 @@ class ShardActor:
 
     def __init__(self, manifest, root: str, threads: int):
         t0 = time.perf_counter()
-        from .local import _init_process
-
-        _init_process(manifest, root, threads)
+        init_worker(manifest, root, threads)
         self.init_s = time.perf_counter() - t0
 
     def info(self) -> dict:
@@ -63,13 +60,12 @@ class ShardActor:
         return {"pid": os.getpid(), "host": socket.gethostname(), "init_s": self.init_s}
 
     def run_shard(self, shard: int) -> tuple[int, str, dict, dict]:
-        from . import local
-
         t0 = time.perf_counter()
-        staging = local._WORKER.run_shard(shard)
+        worker = current_worker()
+        staging = worker.run_shard(shard)
         stats = {"pid": os.getpid(), "shard_s": time.perf_counter() - t0,
                  "maxrss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}
-        return shard, str(staging), dict(local._WORKER.counters), stats
+        return shard, str(staging), dict(worker.counters), stats
 
 
 _REMOTE = None
@@ -144,13 +140,11 @@ def run_pool_ray(m, root: Path, pending: list[int], workers: int, threads_per_wo
     started = _ensure_ray(ray, address, workers)
     figures = {"actor_init_s": [], "maxrss_kib": {}, "ray_started_here": started}
     summary.ray_figures = figures  # read by datagen.bench.executors
-    retried: set[int] = set()
+    queue = ShardQueue(pending)
     try:
         n, opts, threads = _actor_plan(ray, workers, threads_per_worker)
         n = max(1, min(n, len(pending))) if pending else 0
         cls = _remote_actor_class(ray)
-        attempts = {k: 0 for k in pending}
-        todo = list(pending)
         slots: dict[int, object] = {}
         ready: dict[object, int] = {}  # info ref -> slot
 
@@ -166,14 +160,14 @@ def run_pool_ray(m, root: Path, pending: list[int], workers: int, threads_per_wo
         idle: list[int] = []
 
         def dispatch() -> None:
-            while idle and todo and not summary.stopped:
+            while idle and queue and not summary.stopped:
                 if should_stop is not None and should_stop():
                     summary.stopped = True
                     return
-                slot, shard = idle.pop(0), todo.pop(0)
+                slot, shard = idle.pop(0), queue.pop()
                 running[slots[slot].run_shard.remote(shard)] = (slot, shard)
 
-        while todo or running:
+        while queue or running:
             if summary.stopped and not running:
                 break
             if not ready and not running:
@@ -203,12 +197,8 @@ def run_pool_ray(m, root: Path, pending: list[int], workers: int, threads_per_wo
             try:
                 _, staging, counters, stats = ray.get(ref)
             except RayActorError:
-                attempts[shard] += 1
-                retried.add(shard)
+                queue.worker_died(shard, "Ray actor")
                 summary.retries += 1
-                if attempts[shard] >= MAX_SHARD_ATTEMPTS:
-                    raise RuntimeError(f"shard {shard}: Ray actor died {attempts[shard]} times")
-                todo.insert(0, shard)
                 try:
                     ray.kill(slots[slot])
                 except Exception:  # already gone
@@ -228,7 +218,7 @@ def run_pool_ray(m, root: Path, pending: list[int], workers: int, threads_per_wo
             except Exception:
                 pass
     finally:
-        _remove_abandoned_staging(DatasetLayout(root), retried)
+        _remove_abandoned_staging(DatasetLayout(root), queue.retried)
         if started:
             ray.shutdown()
     return figures

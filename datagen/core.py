@@ -1,0 +1,102 @@
+"""Conventions every stage shares, with no renderer, network or file behind them.
+
+The pinhole camera (`CameraSpec`, OpenCV axes), the Euler convention of head pose and camera
+orbit, and the names of the ICT expression shapes. The manifest, the sampler, the renderer,
+the writer and the validator all import these from here; nothing here imports Mitsuba, torch
+or another datagen stage.
+
+World frame = the face model's frame: centimetres, +Y up, the neutral face looks along +Z.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# The 57 ICT expression shapes in model order (a test keeps this in sync with the model file).
+EXPRESSION_NAMES = (
+    "browDown_L browDown_R browInnerUp_L browInnerUp_R browOuterUp_L browOuterUp_R cheekPuff_L "
+    "cheekPuff_R cheekSquint_L cheekSquint_R eyeBlink_L eyeBlink_R eyeLookDown_L eyeLookDown_R "
+    "eyeLookIn_L eyeLookIn_R eyeLookOut_L eyeLookOut_R eyeLookUp_L eyeLookUp_R eyeSquint_L "
+    "eyeSquint_R eyeWide_L eyeWide_R jawForward jawLeft jawOpen jawRight mouthClose mouthDimple_L "
+    "mouthDimple_R mouthFrown_L mouthFrown_R mouthFunnel mouthLeft mouthLowerDown_L "
+    "mouthLowerDown_R mouthPress_L mouthPress_R mouthPucker mouthRight mouthRollLower "
+    "mouthRollUpper mouthShrugLower mouthShrugUpper mouthSmile_L mouthSmile_R mouthStretch_L "
+    "mouthStretch_R mouthUpperUp_L mouthUpperUp_R noseSneer_L noseSneer_R PupilDilate_L "
+    "PupilDilate_R cheekRaiser_L cheekRaiser_R"
+).split()
+# The kit's own 53-shape list; the last four ship with it but are optional.
+CORE_EXPRESSIONS = EXPRESSION_NAMES[:53]
+
+EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
+    "neutral": {},
+    "smile": {"mouthSmile_L": 0.9, "mouthSmile_R": 0.9, "cheekSquint_L": 0.4, "cheekSquint_R": 0.4,
+              "eyeSquint_L": 0.2, "eyeSquint_R": 0.2},
+    "jaw_open": {"jawOpen": 0.7, "mouthLowerDown_L": 0.3, "mouthLowerDown_R": 0.3},
+    "surprise": {"browInnerUp_L": 0.8, "browInnerUp_R": 0.8, "browOuterUp_L": 0.8, "browOuterUp_R": 0.8,
+                 "eyeWide_L": 0.6, "eyeWide_R": 0.6, "jawOpen": 0.35},
+    "blink": {"eyeBlink_L": 1.0, "eyeBlink_R": 1.0},
+    "pucker": {"mouthPucker": 0.9, "mouthFunnel": 0.3},
+    "frown": {"browDown_L": 0.7, "browDown_R": 0.7, "mouthFrown_L": 0.6, "mouthFrown_R": 0.6},
+    "wink_left": {"eyeBlink_L": 1.0, "cheekSquint_L": 0.3, "mouthSmile_L": 0.3},
+}
+
+def euler_yxz_deg(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """R = R_y(yaw) @ R_x(pitch) @ R_z(roll), angles in degrees, right-handed, +Y up.
+
+    For a head: yaw turns it to its left (+Y axis), pitch tilts the face down (+X axis; positive
+    pitch looks down), roll tilts about the view axis (+Z)."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    return ry @ rx @ rz
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Pinhole camera, OpenCV axes (x right, y down, z forward), units cm and pixels.
+
+    Pixel coordinates have their origin at the top-left corner of the top-left pixel, so the
+    centre of pixel (col i, row j) is (i + 0.5, j + 0.5): x = fx X/Z + cx, y = fy Y/Z + cy.
+    (For OpenCV's integer-centre convention subtract 0.5 from cx and cy.)
+    `world_from_camera` maps camera coordinates to world coordinates (4x4)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    world_from_camera: np.ndarray
+    near: float = 1.0
+    far: float = 1000.0
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def camera_from_world(self) -> np.ndarray:
+        return np.linalg.inv(self.world_from_camera)
+
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,3) world points -> (N,2) pixel coordinates and (N,) camera-space depth Z."""
+        cw = self.camera_from_world
+        pc = np.asarray(points_world, np.float64) @ cw[:3, :3].T + cw[:3, 3]
+        z = pc[:, 2]
+        xy = np.stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy], axis=1)
+        return xy, z
+
+    def to_dict(self) -> dict:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,
+                "world_from_camera": np.asarray(self.world_from_camera).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraSpec":
+        return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]), fy=float(d["fy"]),
+                   cx=float(d["cx"]), cy=float(d["cy"]), near=float(d.get("near", 1.0)),
+                   far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float))

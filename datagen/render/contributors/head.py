@@ -1,0 +1,73 @@
+"""The head: skin (face, head and neck, eye sockets) with the identity's maps, and the mouth
+parts and eyelash cards with fixed materials (render/materials.py).
+
+Skin is a normal-mapped `blendbsdf` of a specular-free and a full-specular principled lobe
+weighted by the specular map (principled's own `specular` cannot be textured); the subsurface
+pass swaps the albedo for ones and switches specular off (set_irradiance_mode)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..materials import material_key
+from .base import FaceMeshContributor, SceneContext
+
+HEAD_PARTS = ("face", "head_neck", "eye_socket", "mouth_socket", "gums_tongue", "eyelashes")
+
+
+class HeadContributor(FaceMeshContributor):
+    name = "head"
+
+    def __init__(self, topology, render_parts, texture_resolution: int):
+        super().__init__(topology, render_parts, HEAD_PARTS)
+        self.tex_res = int(texture_resolution)
+        self._skin = None
+        self._albedo = None
+
+    def _texture(self, channels: int, value: float, raw: bool) -> dict:
+        r = self.tex_res
+        return {"type": "bitmap", "raw": raw, "filter_type": "bilinear", "wrap_mode": "clamp",
+                "data": self._mi.TensorXf(np.full((r, 2 * r, channels), value, np.float32))}
+
+    def _skin_bsdf(self) -> dict:
+        def lobe(spec):
+            return {"type": "principled", "base_color": self._texture(3, 0.5, False),
+                    "roughness": self._texture(1, 0.45, True), "specular": spec}
+
+        return {"type": "normalmap",
+                "normalmap": {**self._texture(3, 0.5, True)},
+                "bsdf": {"type": "blendbsdf", "weight": self._texture(1, 0.5, True),
+                         "bsdf_0": lobe(0.0), "bsdf_1": lobe(1.0)}}
+
+    def group_bsdf(self, mi, g):
+        if material_key(g.part, g.material) == "skin":
+            if self._skin is None:
+                self._mi = mi
+                self._skin = mi.load_dict(self._skin_bsdf())
+            return self._skin
+        return super().group_bsdf(mi, g)
+
+    def bind(self, params) -> None:
+        # Parameters of the shared skin BSDF are named after the first mesh that uses it.
+        skin = [g for g in self.groups if material_key(g.part, g.material) == "skin"]
+        if not skin:
+            raise RuntimeError("no skin part in the scene")
+        self.prefix = f"{skin[0].key}.bsdf"
+
+    def set_identity(self, ctx: SceneContext, identity) -> None:
+        mi, p, pre = ctx.mi, ctx.params, self.prefix
+        mp = identity.maps
+        self._albedo = np.ascontiguousarray(mp.albedo, np.float32)
+        for lobe in ("bsdf_0", "bsdf_1"):
+            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = mi.TensorXf(self._albedo)
+            p[f"{pre}.nested_bsdf.{lobe}.roughness.data"] = mi.TensorXf(np.ascontiguousarray(mp.roughness, np.float32)[..., None])
+        p[f"{pre}.nested_bsdf.weight.data"] = mi.TensorXf(np.ascontiguousarray(mp.specular, np.float32)[..., None])
+        p[f"{pre}.normalmap.data"] = mi.TensorXf(np.ascontiguousarray(mp.normal * 0.5 + 0.5, np.float32))
+
+    def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
+        mi, p, pre = ctx.mi, ctx.params, self.prefix
+        r = self.tex_res
+        albedo = np.ones((r, 2 * r, 3), np.float32) if on else self._albedo
+        for lobe in ("bsdf_0", "bsdf_1"):
+            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = mi.TensorXf(albedo)
+        p[f"{pre}.nested_bsdf.bsdf_1.specular"] = 0.0 if on else 1.0

@@ -1,0 +1,44 @@
+"""Geometry and appearance: the face model evaluated for a sample, and each identity's assets.
+
+    identity(spec) -> IdentityAssets    mesh + skin maps + iris colour, once per identity
+    pose(spec, identity) -> PosedHead   identity + expression, posed in world space
+
+Built from the `face_model`, `identity` and `appearance` sections (through the SampleSpec).
+"""
+
+from __future__ import annotations
+
+from ..appearance import AppearanceParams, UVAtlas, make_appearance_maps
+from ..facemodel import FaceModel, pose_points
+from ..records import IdentityAssets, PosedHead
+from ..sampling import IRIS_PALETTE, STAGE_APPEARANCE, stage_seed
+
+
+class GeometryStage:
+    name = "geometry"
+
+    def __init__(self, manifest, model: FaceModel):
+        self.m = manifest
+        self.model = model
+        self._atlas = None
+        self._identity: IdentityAssets | None = None
+        self.identity_builds = 0
+
+    def identity(self, spec) -> IdentityAssets:
+        """The sample's identity; the last one is kept (identities own contiguous samples)."""
+        if self._identity is not None and self._identity.index == spec.identity_index:
+            return self._identity
+        mesh = self.model.identity_mesh(spec.identity)
+        if self._atlas is None:
+            self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
+        maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
+                                    seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
+        self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]))
+        self.identity_builds += 1
+        return self._identity
+
+    def pose(self, spec, identity: IdentityAssets) -> PosedHead:
+        points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),
+                             spec.head_rotation, spec.head_translation)
+        return PosedHead(points_world=points, landmarks_3d=points[self.model.topology.landmarks68])

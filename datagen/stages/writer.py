@@ -1,0 +1,204 @@
+"""The writer stage: EXR, USD, the index record with checksums; identity and dataset files.
+
+    dataset_header(m, model) -> dict            what dataset.json records
+    ensure_dataset_files(layout, model)         topology.usdc and rig.usdc, once per dataset
+    WriterStage.write_identity(identity)        identities/<id>/ maps, neutral mesh, params, once
+    WriterStage.write_sample(staging, rs, identity) -> index record
+
+Built from the manifest (passes, parts) and the dataset layout. Everything goes to a staging
+directory or under a temporary name first, then is renamed: a reader sees whole files or none.
+A sample whose status is not "ok" gets its index record and no files.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import SCHEMA_VERSION, __version__
+from ..facemodel import PART_ID, FaceModel
+from ..io import exr as exr_io
+from ..io import usd as usd_io
+from ..io.shards import DatasetLayout, commit_dir, identity_name, sample_name, sha256_file, write_json_atomic
+from ..manifest import Manifest
+from ..records import IdentityAssets, RenderedSample
+from ..registry import Registry
+from ..sampling import sample_identity
+
+IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
+
+
+def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
+    """What dataset.json records: enough to explain the dataset years later. The part legend is
+    the face model's part table plus every part kind the job's contributors add (registry)."""
+    extra = {n: spec.id for n, (spec, _) in (registry.parts.items() if registry else ()) if n not in PART_ID}
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "code_version": __version__,
+        "manifest": m.to_dict(),
+        "face_model": {"file": model.path.name, "sha256": model.sha256,
+                       "name": "ICT Face Model Light (USC ICT-FaceKit)", "licence": "MIT"},
+        "topology": "topology.usdc",
+        "rig": "rig.usdc",
+        "legend": {
+            "parts": {**{name: PART_ID[name] for name in PART_ID}, **extra},
+            "background_part_id": 0,
+            "landmarks68_vertex_indices": model.topology.landmarks68.tolist(),
+            "rendered_parts": list(m.render.parts),
+            "skin_mask": {"kept_vertex_ranges": m.render.keep_region,
+                          "meaning": "visible kept-region triangles at the pixel centre"},
+            "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
+                           for k, v in exr_io.LAYERS.items() if k in m.render.passes},
+            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in m.render.parts], "meaning": meaning}
+                                  for layer, meaning in exr_io.PART_LAYERS.items()}
+                                 if "part_masks" in m.render.passes else {}),
+            "composite_alpha": "pixels painted by the neural stage are marked by the composite's alpha; "
+                               "no part label is claimed for them",
+            "splits": dict(m.identity.splits) or {"all": 1.0},
+        },
+        "conventions": {
+            "units": "centimetres (USD metersPerUnit 0.01)",
+            "world_axes": "right-handed, +Y up, neutral face looks along +Z",
+            "camera": "OpenCV pinhole: x right, y down, z forward; K in pixels with the origin at the "
+                      "top-left corner of the top-left pixel (pixel centres at i+0.5); "
+                      "world_from_camera maps camera to world coordinates",
+            "usd_camera": "UsdGeom.Camera looks along -Z, +Y up; transform = world_from_camera @ diag(1,-1,-1,1)",
+            "depth": "camera-space Z along the optical axis, cm, sampled at pixel centres; 0 = background",
+            "normals": "world space, unit, interpolated shading normal without the normal map",
+            "head_pose": "p_world = R p_model + t; R = Ry(yaw) Rx(pitch) Rz(roll), degrees",
+            "colour": "EXR beauty and albedo are linear Rec.709 (scene-referred); PNG previews are sRGB-encoded "
+                      "after the exposure metered on the skin (datagen.display)",
+            "landmarks": "Multi-PIE 68 points; 2D in the pixel convention above; visible = unoccluded ray from the "
+                         "camera centre",
+        },
+    }
+
+
+# A head facing the camera, in OpenCV camera axes: model +X -> +X, +Y (up) -> -Y, +Z (face) -> -Z.
+FACING_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def head_in_camera(spec) -> dict:
+    """Head pose relative to the camera: the OpenCV rotation/translation and Euler angles.
+
+    R_cam = camera_from_world[:3,:3] @ R_head maps model axes to camera axes; the angles are
+    those of R_rel = FACING_CAMERA^T @ R_cam in the same Y-X-Z order as head_pose (0, 0, 0 =
+    facing the camera; +yaw turns the head to its left, +pitch tilts the face down)."""
+    cfw = spec.camera.camera_from_world
+    R = cfw[:3, :3] @ np.asarray(spec.head_rotation)
+    t = cfw[:3, :3] @ np.asarray(spec.head_translation) + cfw[:3, 3]
+    rel = FACING_CAMERA.T @ R
+    pitch = np.degrees(np.arcsin(np.clip(-rel[1, 2], -1, 1)))
+    yaw = np.degrees(np.arctan2(rel[0, 2], rel[2, 2]))
+    roll = np.degrees(np.arctan2(rel[1, 0], rel[1, 1]))
+    return {"rotation_opencv": R.tolist(), "translation_cm": t.tolist(), "euler_order": "YXZ",
+            "yaw_pitch_roll_deg": [float(yaw), float(pitch), float(roll)],
+            "reference": "R_rel = diag(1,-1,-1)^T R_cam; (0,0,0) faces the camera"}
+
+
+class WriterStage:
+    name = "writer"
+
+    def __init__(self, manifest, layout: DatasetLayout, model: FaceModel):
+        self.m = manifest
+        self.layout = layout
+        self.model = model
+        self._identity_files: dict[int, dict] = {}
+
+    def write_identity(self, identity: IdentityAssets) -> dict:
+        """Texture name -> path relative to the dataset root; files written once per identity."""
+        if identity.index in self._identity_files:
+            return self._identity_files[identity.index]
+        final = self.layout.identity_dir(identity.index)
+        rel = {name: f"identities/{identity_name(identity.index)}/{name}.exr" for name in IDENTITY_TEXTURES}
+        if not (final / "identity.json").is_file():
+            staging = final.parent / f".{final.name}.{np.random.default_rng().integers(1 << 62):x}"
+            staging.mkdir(parents=True)
+            mp = identity.maps
+            for name in rel:
+                exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
+            usd_io.write_identity_mesh_stage(
+                staging / "neutral.usdc", topology_relpath="../../topology.usdc", points=identity.mesh,
+                material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")})
+            write_json_atomic(staging / "identity.json", {
+                "identity_index": identity.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
+                "identity_weights": sample_identity(self.m, identity.index).tolist(),
+                "textures": {k: Path(v).name for k, v in rel.items()},
+                "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
+                "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
+            })
+            commit_dir(staging, final)
+        # One identity at a time is current (identities own contiguous samples).
+        self._identity_files = {identity.index: rel}
+        return rel
+
+    def write_sample(self, staging: Path, rs: RenderedSample, identity: IdentityAssets) -> dict:
+        spec = rs.spec
+        relpaths = self.write_identity(identity)
+        name = sample_name(spec.index)
+        rec = {"index": spec.index, "status": rs.status, "reason": rs.reason, "params": spec.record(),
+               "landmarks68": {"xy": rs.landmarks_2d.tolist(), "visible": rs.landmarks_visible.tolist(),
+                               "xyz_world": rs.landmarks_3d.tolist()},
+               "identity_assets": f"identities/{identity_name(identity.index)}",
+               "head_in_camera": head_in_camera(spec),
+               "files": {}}
+        if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
+            rec["gaze"] = self.gaze(rs.points_world, spec)
+        if rs.neural is not None:
+            rec["neural"] = rs.neural
+        rec.update(rs.extra_records)
+        if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
+            return rec
+        t0 = time.perf_counter()
+        exr_path, usd_path, env_path = staging / f"{name}.exr", staging / f"{name}.usdc", staging / f"{name}_env.exr"
+        exr_io.write_exr(exr_path, rs.passes, {"sample_index": spec.index})
+        exr_io.write_rgb_texture(env_path, rs.env_image)
+        lights = [dict(l) for l in spec.lights]
+        lights[0] = {**lights[0], "texture": env_path.name}
+        usd_io.write_sample_stage(
+            usd_path, topology_relpath="../../topology.usdc", rig_relpath="../../rig.usdc",
+            points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
+            head_rotation=spec.head_rotation, head_translation=spec.head_translation,
+            camera=spec.camera.to_dict(), lights=lights,
+            material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"})
+        files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
+        if rs.dense is not None:
+            dense_path = staging / f"{name}_dense_landmarks.npz"
+            with open(dense_path, "wb") as f:  # np.savez_compressed writes no timestamps: stable bytes
+                np.savez_compressed(f, **rs.dense)
+            files.append(("dense_landmarks", dense_path))
+        for key, p in files:
+            rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
+        rs.timings["write"] = time.perf_counter() - t0
+        return rec
+
+    def gaze(self, points_world: np.ndarray, spec) -> dict:
+        """Per eye: eyeball centre and unit gaze direction (world and OpenCV camera axes)."""
+        topo, out = self.model.topology, {}
+        cfw = spec.camera.camera_from_world
+        for side, mat in (("left", "M_IrisLeft"), ("right", "M_IrisRight")):
+            verts = np.unique(topo.triangles[topo.tri_material == topo.material_names.index(mat)])
+            front = verts[np.nanargmin(topo.eye_angle_deg[verts])]
+            centre = points_world[verts].astype(np.float64).mean(axis=0)
+            g = points_world[front] - centre
+            g = g / np.linalg.norm(g)
+            out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
+                         "direction_camera": (cfw[:3, :3] @ g).tolist()}
+        return out
+
+
+def ensure_dataset_files(layout: DatasetLayout, model: FaceModel) -> None:
+    """topology.usdc and rig.usdc: written once (by the driver, before any worker starts), each
+    under a temporary name and renamed, so a dataset never holds half a layer."""
+    layout.root.mkdir(parents=True, exist_ok=True)
+    if not layout.topology.is_file():
+        tmp = layout.root / f".topology.{np.random.default_rng().integers(1 << 62):x}.usdc"
+        usd_io.write_topology_stage(tmp, model.topology, points=model.neutral)
+        tmp.replace(layout.topology)
+    if not layout.rig.is_file():
+        tmp = layout.root / f".rig.{np.random.default_rng().integers(1 << 62):x}.usdc"
+        usd_io.write_rig_stage(tmp, "./topology.usdc", model.neutral, model.identity_basis,
+                               model.expression_basis, model.identity_names, model.expression_names)
+        tmp.replace(layout.rig)
