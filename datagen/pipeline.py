@@ -84,6 +84,22 @@ class Worker:
             groups = [g for outer in groups for g in stage.groups(outer)]
         return groups
 
+    def run_group(self, staging: Path, group: list) -> list[tuple[dict, RenderedSample]]:
+        """Render, process and write one group of samples (see `groups`) into `staging`: the
+        path every sample takes (run_shard and the benchmarks call it). Returns (record, sample)."""
+        rendered = [self.render(spec, complete=False) for spec in group]
+        for stage in self.image_stages:
+            stage.process(rendered)
+        out = []
+        for rs in rendered:
+            rec = self.writer.write_sample(staging, rs, self.geometry.identity(rs.spec))
+            t0 = time.perf_counter()
+            trim_heap()  # see datagen.memory: keeps a long-running worker's resident memory flat
+            rs.timings["release"] = time.perf_counter() - t0
+            self._counts["samples"] += 1
+            out.append((rec, rs))
+        return out
+
     def run_shard(self, shard: int, progress=None) -> Path:
         """Render and write every sample of a shard into a new staging dir; returns its path."""
         ensure_dataset_files(self.layout, self.model)
@@ -94,17 +110,10 @@ class Worker:
             specs.append(plan_sample(self.m, i))
             t_plan[i] = time.perf_counter() - t0
         for group in self.groups(specs):
-            rendered = [self.render(spec, complete=False) for spec in group]
-            for stage in self.image_stages:
-                stage.process(rendered)
-            for rs in rendered:
+            for rec, rs in self.run_group(staging, group):
                 rs.timings["sampling"] = t_plan[rs.spec.index]
-                records.append(self.writer.write_sample(staging, rs, self.geometry.identity(rs.spec)))
-                t0 = time.perf_counter()
-                trim_heap()  # see datagen.memory: keeps a long-running worker's resident memory flat
-                rs.timings["release"] = time.perf_counter() - t0
+                records.append(rec)
                 timings.append({"index": rs.spec.index, **rs.timings})
-                self._counts["samples"] += 1
                 if progress is not None:
                     progress(1)
         write_json_atomic(staging / "index.json", {"shard": shard, "schema_version": SCHEMA_VERSION,

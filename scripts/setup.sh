@@ -10,12 +10,23 @@ SUDO=""
 
 # Mitsuba 3.9 / Dr.Jit 1.5 need LLVM >= 16 for the CPU backend (14/15: "Cannot select: fminimum").
 need_pkgs=()
-ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || need_pkgs+=(libllvm19)
+have_llvm() { ls /usr/lib/*/libLLVM.so.1[6-9]* /usr/lib/*/libLLVM-1[6-9]*.so /usr/lib/*/libLLVM.so.2* >/dev/null 2>&1; }
+have_llvm || need_pkgs+=(libllvm19)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_pkgs+=(python3-venv)
 command -v git >/dev/null 2>&1 || need_pkgs+=(git)
 if [ ${#need_pkgs[@]} -gt 0 ]; then
   $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_pkgs[@]}"
+  if ! DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_pkgs[@]}"; then
+    if ! have_llvm; then
+      cat >&2 <<'MSG'
+setup: could not install libllvm19 (not packaged for this release: Debian 11 and older, Ubuntu 22.04
+and older). Mitsuba's CPU backend needs LLVM 16 or newer. Either add the LLVM project's apt
+repository for your release and install libllvm19 from it, or install any libLLVM >= 16 and point
+Dr.Jit at it: export DRJIT_LIBLLVM_PATH=/path/to/libLLVM.so. Then run this script again.
+MSG
+    fi
+    exit 1
+  fi
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
@@ -27,10 +38,16 @@ fi
 # The face model: datagen never ships it. Use one already converted, else import the kit.
 if ! .venv/bin/python -c "from datagen.facemodel import locate_face_model; locate_face_model()" 2>/dev/null; then
   kit="${DATAGEN_ICT_KIT:-${XDG_CACHE_HOME:-$HOME/.cache}/datagen/ICT-FaceKit}"
+  # The release the importer verifies against (2020-12-01, "Read and write halfedge tex
+  # coords" merged); later revisions renumber vertices. Its OBJ files are plain git blobs (no
+  # Git LFS at this commit), so git alone fetches them.
+  ict_commit=da5f95a607f5e6b37755b38d3385d7f2853732e5
   if [ ! -d "$kit/FaceXModel" ]; then
-    echo "Fetching ICT-FaceKit (MIT licence) into $kit"
-    git clone --depth 1 https://github.com/ICT-VGL/ICT-FaceKit.git "$kit"
-    (cd "$kit" && git lfs pull 2>/dev/null || true)
+    echo "Fetching ICT-FaceKit (MIT licence) at $ict_commit into $kit"
+    mkdir -p "$kit"
+    git -C "$kit" init -q
+    git -C "$kit" fetch -q --depth 1 https://github.com/ICT-VGL/ICT-FaceKit.git "$ict_commit"
+    git -C "$kit" checkout -q FETCH_HEAD
   fi
   .venv/bin/datagen assets import-ict "$kit"
 fi

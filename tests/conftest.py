@@ -16,11 +16,10 @@ MODEL_FILENAME = "ict_face_model_light.npz"
 
 
 def _model_candidates() -> list[Path]:
-    cands = []
-    if os.environ.get("DATAGEN_FACE_MODEL"):
-        cands.append(Path(os.environ["DATAGEN_FACE_MODEL"]))
-    cands.append(REPO.parent / "shared" / "assets" / MODEL_FILENAME)
-    return cands
+    # datagen's own search order (DATAGEN_FACE_MODEL, the user cache, ../shared/assets)
+    from datagen.facemodel import default_model_candidates
+
+    return default_model_candidates()
 
 
 @pytest.fixture(scope="session")
@@ -28,8 +27,11 @@ def face_model_path() -> Path:
     for p in _model_candidates():
         if p.is_file():
             return p
-    pytest.skip("ICT face model not found (looked in: " + ", ".join(map(str, _model_candidates())) + "); "
-                "set DATAGEN_FACE_MODEL or run `datagen assets import-ict` (data the repository never carries)")
+    why = ("ICT face model not found (looked in: " + ", ".join(map(str, _model_candidates())) + "); "
+           "set DATAGEN_FACE_MODEL or run `datagen assets import-ict` (data the repository never carries)")
+    if os.environ.get("CI"):  # CI has the model (setup.sh imports it): its absence is a failure
+        pytest.fail(why)
+    pytest.skip(why)
 
 
 @pytest.fixture(scope="session")

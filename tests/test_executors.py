@@ -189,7 +189,7 @@ def test_executors_give_identical_bytes(ray_session, manifest, reference, tmp_pa
 # Regression (found with `datagen bench executors`, 24 samples at 128x128, spp 4, seed 11):
 # sample 9 (sky environment) rendered after sample 7 (studio) differed in 6 pixels from sample 9
 # rendered fresh: moving an area-light rectangle and changing its emitter in one Mitsuba update
-# left the render depending on the previous position. Fixed in SkinRenderer.set_lights.
+# left the render depending on the previous position. Fixed in LightsContributor.set_lights.
 WARM_STATE = {"job": {"seed": 11, "samples": 24, "shard_size": 1, "name": "warm-state"},
               "identity": {"count": 2}, "camera": {"resolution": [128, 128]},
               "appearance": {"texture_resolution": 256}, "render": {"spp": 4}}

@@ -40,7 +40,12 @@ def test_projection_layers_and_composite_keep_the_render_inside_the_skin(make_ma
     keep = (a > 0.999) & np.all(beauty * exposure < 0.99, axis=-1)  # not clipped by the display transform
     assert keep.sum() > 20
     assert np.allclose(comp[keep], beauty[keep], rtol=2e-3, atol=1e-5)
-    assert np.all(a[layers["skin_mask"] < 0.5] <= 1e-6) or np.all(a[layers["neural_valid"] < 0.5] == 1.0)
+    # Inside the generator's crop the render is kept only on (eroded) skin; outside it the
+    # render is all there is.
+    valid = layers["neural_valid"] > 0.5
+    assert valid.sum() > 100 and (~valid).sum() > 0
+    assert np.all(a[(layers["skin_mask"] < 0.5) & valid] <= 1e-6)
+    assert np.all(a[~valid] == 1.0)
     assert validate_dataset(tmp_path).ok
 
 

@@ -79,10 +79,13 @@ def test_basis_is_seeded_and_truncated(G):
     b = SeededBasis(G, 4, seed=5, psi=0.5)
     c = SeededBasis(G, 4, seed=6, psi=0.5)
     assert torch.equal(a.B, b.B) and not torch.equal(a.B, c.B)
-    # the basis rows are the styles of the truncated mapped z's
-    z = torch.randn([4, G.z_dim], generator=torch.Generator().manual_seed(5))
-    ref = torch.cat(G.synthesis.w_to_styles(G.mapping(z, None, truncation_psi=0.5)), 1)
-    assert torch.allclose(a.B, ref, atol=1e-6)
+    # Truncation acts in W and styles are affine in w, so the rows move on straight lines
+    # towards the mean: psi = 0 gives one row (the mean's styles) N times, and the rows at psi
+    # are B(0) + psi (B(1) - B(0)) for the same seed.
+    b0, b1 = SeededBasis(G, 4, seed=5, psi=0.0).B, SeededBasis(G, 4, seed=5, psi=1.0).B
+    assert torch.allclose(b0, b0[:1].expand_as(b0), atol=1e-6)
+    assert not torch.allclose(b1, b1[:1].expand_as(b1), atol=1e-3)
+    assert torch.allclose(a.B, b0 + 0.5 * (b1 - b0), atol=1e-5)
 
 
 def test_one_hot_logits_give_basis_vectors(basis):
@@ -283,7 +286,7 @@ def vgg_state():
     return _random_torchvision_vgg16_state()
 
 
-def test_vgg_loads_torchvision_layout(tmp_path, vgg_state):
+def test_vgg_loads_torchvision_layout(tmp_path, vgg_state, monkeypatch):
     from safetensors.torch import save_file
 
     assert [k for k in vgg_state if k.startswith("features.")][::2][:7] == \
@@ -298,7 +301,13 @@ def test_vgg_loads_torchvision_layout(tmp_path, vgg_state):
     fa, fb = a(x), b(x)
     assert [tuple(f.shape) for f in fa] == [(2, 64, 64, 64), (2, 64, 64, 64), (2, 128, 32, 32), (2, 256, 16, 16)]
     assert all(torch.equal(u, v) for u, v in zip(fa, fb))
-    assert load_vgg16(None) is None or True  # env may configure weights; None path -> env
+    # No path and no environment setting: no network (the fallback energy runs); the
+    # environment variable, when set, names the weights instead.
+    monkeypatch.delenv("DATAGEN_VGG16_WEIGHTS", raising=False)
+    assert load_vgg16(None) is None
+    monkeypatch.setenv("DATAGEN_VGG16_WEIGHTS", str(st))
+    env = load_vgg16(None)
+    assert env is not None and torch.equal(env.conv(14).weight, vgg_state["features.14.weight"])
     with pytest.raises(ValueError, match="missing"):
         VGG16Features().load_torchvision_state({"features.0.weight": vgg_state["features.0.weight"]})
     with pytest.raises(FileNotFoundError):

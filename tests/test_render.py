@@ -29,19 +29,13 @@ def scene(face_model, make_manifest):
 
 
 def _load(w, spec):
+    """Put sample `spec` into the worker's scene through the stages' own calls."""
     from datagen.render.passes import cast_ground_truth
-    from datagen.sampling import IRIS_PALETTE
 
-    r = w.renderer
-    ident = w.identity_assets(spec)
-    mp = ident.maps
-    r.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal, IRIS_PALETTE[spec.iris])
-    pts = pose_points(w.model.evaluate(spec.identity, spec.expression, identity_mesh=ident.mesh),
-                      spec.head_rotation, spec.head_translation)
-    r.set_geometry(pts)
-    r.set_camera(spec.camera)
-    r.set_lights(spec.lights)
-    return pts, cast_ground_truth(r, w.model.topology, w.keep_triangles)
+    ident = w.geometry.identity(spec)
+    head = w.geometry.pose(spec, ident)
+    w.render_stage.load(spec, ident, head)
+    return head.points_world, cast_ground_truth(w.renderer, w.model.topology, w.render_stage.keep_triangles)
 
 
 def test_render_silhouette_matches_pixel_centre_rays_with_offset_principal_point(scene):
@@ -62,7 +56,7 @@ def test_render_silhouette_matches_pixel_centre_rays_with_offset_principal_point
         r.set_lights([env, {"type": "point", "position": cam.world_from_camera[:3, 3].tolist(),
                             "intensity_rgb": [2e5] * 3}])
         img = r.render_beauty(4, 1)
-        gt = cast_ground_truth(r, w.model.topology, w.keep_triangles)
+        gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
         lit = img.sum(axis=-1) > 0
         hit = gt["hit"]
         assert hit.mean() > 0.2
@@ -99,7 +93,7 @@ def test_albedo_pass_equals_the_identity_map_at_the_recorded_uv(scene):
     at the UV pass (s = u/2, row 0 = v 1), so maps, UVs and renders are one convention."""
     w, spec = scene
     _, gt = _load(w, spec)
-    albedo = w.identity_assets(spec).maps.albedo
+    albedo = w.geometry.identity(spec).maps.albedo
     R = albedo.shape[0]
     skin = np.isin(gt["segmentation"], [PART_ID["face"], PART_ID["head_neck"]])
     uv = gt["uv"][skin]
@@ -137,7 +131,8 @@ def test_render_is_bit_identical_across_thread_counts_and_reruns(scene):
 
 def test_in_place_update_matches_a_freshly_built_scene(scene, face_model):
     """The skip rule 'reuse one Mitsuba scene across samples' does not change the output."""
-    from datagen.render.scene import SkinRenderer
+    from datagen.render.contributors import build_contributors
+    from datagen.render.scene import SceneRenderer
 
     w, spec = scene
     spec1 = plan_sample(w.m, 1)
@@ -147,16 +142,11 @@ def test_in_place_update_matches_a_freshly_built_scene(scene, face_model):
     warm = w.renderer.render_beauty(4, 5)
     assert w.renderer.stats.scene_builds == builds  # no rebuild
     m = w.m
-    fresh = SkinRenderer(face_model.topology, parts=m.render.parts, width=m.camera.resolution[0],
-                         height=m.camera.resolution[1], max_point_lights=m.lights.point.count[1],
-                         max_area_lights=m.lights.area.count[1], env_resolution=m.lights.environment.resolution,
-                         texture_resolution=m.appearance.texture_resolution, max_depth=m.render.max_depth,
-                         sampler=m.render.sampler)
-    from datagen.sampling import IRIS_PALETTE
-
-    ident = w.identity_assets(spec1)
-    mp = ident.maps
-    fresh.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal, IRIS_PALETTE[spec1.iris])
+    fresh = SceneRenderer(face_model.topology, build_contributors(m, face_model.topology),
+                          width=m.camera.resolution[0], height=m.camera.resolution[1],
+                          max_depth=m.render.max_depth, sampler=m.render.sampler)
+    ident = w.geometry.identity(spec1)
+    fresh.set_identity(ident)
     fresh.set_geometry(pose_points(face_model.evaluate(spec1.identity, spec1.expression, identity_mesh=ident.mesh),
                                    spec1.head_rotation, spec1.head_translation))
     fresh.set_camera(spec1.camera)
@@ -240,7 +230,7 @@ def test_a_light_panel_in_front_of_the_face_is_an_occluder_not_a_part(scene):
     panel[:3, 3] = eye + 20.0 * fwd  # 20 cm in front of the lens, facing away from it
     r.set_lights([spec.lights[0], {"type": "area", "to_world": panel.tolist(), "width": 200.0, "height": 200.0,
                                    "radiance_rgb": [1.0, 1.0, 1.0]}])
-    gt = cast_ground_truth(r, w.model.topology, w.keep_triangles)
+    gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
     assert not gt["hit"].any() and gt["skin_mask"].sum() == 0 and np.all(gt["triangle_id"] == -1)
     amodal = peel_parts(r, w.model.topology)
     assert amodal[PART_ID["face"]].sum() > 100

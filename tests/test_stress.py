@@ -84,7 +84,7 @@ def test_a_sample_that_goes_bad_is_quarantined_not_written_and_not_redrawn(make_
                     l["intensity_rgb"] = [float("inf")] * 3
             spec = type(spec)(**{**spec.__dict__, "lights": lights})
         rs = w.render(spec)
-        records.append(w.write_sample(staging, rs, w._identity))
+        records.append(w.writer.write_sample(staging, rs, w.geometry.identity(spec)))
     assert records[0]["status"] == "ok"
     assert records[1]["status"] == "quarantined" and "non-finite" in records[1]["reason"]
     assert records[1]["index"] == 1 and records[1]["files"] == {}

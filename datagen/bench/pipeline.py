@@ -114,8 +114,7 @@ def run_soak(args) -> int:
                     shutil.rmtree(staging, ignore_errors=True)
                 staging = w.layout.new_staging(i // m.job.shard_size)
             t0 = time.perf_counter()
-            rs = w.render(plan_sample(m, i))
-            w.write_sample(staging, rs, w._identity)
+            w.run_group(staging, [plan_sample(m, i)])
             times.append(time.perf_counter() - t0)
             rss.append(_rss_mb())
             if (i + 1) % 50 == 0:

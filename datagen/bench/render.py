@@ -75,10 +75,9 @@ def _prepare(manifest, sample: int, resolution: int):
     """A warm worker with the sample's scene loaded; returns (worker, spec, gt)."""
     import tempfile
 
-    from ..facemodel import pose_points
     from ..pipeline import Worker
     from ..render.passes import cast_ground_truth
-    from ..sampling import IRIS_PALETTE, plan_sample
+    from ..sampling import plan_sample
 
     if resolution:
         manifest = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[resolution] * 2))
@@ -86,15 +85,9 @@ def _prepare(manifest, sample: int, resolution: int):
     w = Worker(manifest, tmp)
     w.ensure_dataset_files()  # identity assets reference the topology layer
     spec = plan_sample(manifest, sample)
-    ident = w.identity_assets(spec)
-    r = w.renderer
-    mp = ident.maps
-    r.set_identity(ident.index, mp.albedo, mp.roughness, mp.specular, mp.normal, IRIS_PALETTE[spec.iris])
-    r.set_geometry(pose_points(w.model.evaluate(spec.identity, spec.expression, identity_mesh=ident.mesh),
-                               spec.head_rotation, spec.head_translation))
-    r.set_camera(spec.camera)
-    r.set_lights(spec.lights)
-    gt = cast_ground_truth(r, w.model.topology, w.keep_triangles)
+    ident = w.geometry.identity(spec)
+    w.render_stage.load(spec, ident, w.geometry.pose(spec, ident))  # the stages' own calls
+    gt = cast_ground_truth(w.renderer, w.model.topology, w.render_stage.keep_triangles)
     return w, spec, gt, tmp
 
 

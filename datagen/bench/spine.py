@@ -36,7 +36,8 @@ def _machine() -> str:
 
 def bench_resolution(manifest, res: int, n: int) -> dict:
     from ..pipeline import Worker
-    from ..render.scene import SkinRenderer
+    from ..render.contributors import build_contributors
+    from ..render.scene import SceneRenderer
     from ..sampling import plan_sample
 
     cam = dataclasses.replace(manifest.camera, resolution=[res, res])
@@ -52,18 +53,15 @@ def bench_resolution(manifest, res: int, n: int) -> dict:
         for i in range(n):
             t0 = time.perf_counter()
             spec = plan_sample(m, i)
-            rs = w.render(spec)
-            rec = w.write_sample(staging, rs, w._identity)
+            (rec, rs), = w.run_group(staging, [spec])
             per.append(time.perf_counter() - t0)
             stages.append(rs.timings)
         bytes_per = {k: v["bytes"] for k, v in rec["files"].items()}
         # Rebuild cost: a fresh scene per sample instead of the in-place update.
         r = w.renderer
         t0 = time.perf_counter()
-        SkinRenderer(w.model.topology, parts=m.render.parts, width=res, height=res,
-                     max_point_lights=m.lights.point.count[1], max_area_lights=m.lights.area.count[1],
-                     env_resolution=m.lights.environment.resolution, texture_resolution=m.appearance.texture_resolution,
-                     max_depth=m.render.max_depth, sampler=m.render.sampler, deterministic=m.render.deterministic)
+        SceneRenderer(w.model.topology, build_contributors(m, w.model.topology), width=res, height=res,
+                      max_depth=m.render.max_depth, sampler=m.render.sampler, deterministic=m.render.deterministic)
         t_build = time.perf_counter() - t0
     warm = per[1:] or per
     keys = sorted({k for s in stages[1:] for k in s})
