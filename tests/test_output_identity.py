@@ -1,7 +1,7 @@
 """Outputs change only on purpose: today's code writes the same bytes as the output baseline.
 
-The baseline is the newest commit whose message says "[output-change]" (a commit that changes
-what datagen writes says so, and becomes the reference for the commits after it); before any such
+The baseline is the newest commit whose subject starts with "[output-change]" (a commit that
+changes what datagen writes says so, and becomes the reference for the commits after it); before any such
 commit it is the last commit before the stage refactor. The baseline's own code is taken from
 git history and run on this machine beside today's, so the comparison never depends on the
 machine that recorded it. Every file of the dataset is compared (EXR, USD, index, env maps,
@@ -36,7 +36,9 @@ MANIFEST = {
                          "gums_tongue", "eyelashes"],
                "passes": ["beauty", "alpha", "skin_mask", "segmentation", "depth", "normal", "uv", "albedo",
                           "triangle_id", "barycentric", "position", "canonical_position", "part_masks"]},
-    "projection": {"enabled": True, "iterations": 3, "basis_size": 8, "variants": 2},
+    # Quality thresholds open: every sample writes its files (3 iterations fit loosely).
+    "projection": {"enabled": True, "iterations": 3, "basis_size": 8, "variants": 2, "max_skin_fit": 1.0,
+                   "max_seam": 1.0},
 }
 
 
@@ -46,7 +48,7 @@ def _git(*args) -> str:
 
 def _baseline() -> str:
     try:
-        marked = _git("log", "-1", "--format=%H", "--fixed-strings", f"--grep={MARK}")
+        marked = _git("log", "-1", "--format=%H", "--extended-regexp", r"--grep=^\[output-change\]")
         _git("cat-file", "-e", f"{PRE_REFACTOR}^{{commit}}")
     except (OSError, subprocess.CalledProcessError) as exc:
         why = f"needs the repository's git history (a clone, not an export): {exc}"
