@@ -23,9 +23,18 @@ from .core import (CORE_EXPRESSIONS, EXPRESSION_NAMES, EXPRESSION_PRESETS, Camer
                    euler_yxz_deg)
 from .manifest import Manifest, list_hdr_maps
 
-# Stage ids in the seed spawn keys. Never renumber: datasets record their seeds.
+# Stage ids in the seed spawn keys: every random draw of datagen is keyed by one of these, in
+# SeedSequence(job_seed, spawn_key=(stage, key, ...)). Never renumber: datasets record their seeds.
+#   IDENTITY, APPEARANCE, EYES, SPLITS   keyed by identity index
+#   EXPRESSION, POSE, CAMERA, LIGHTS     keyed by sample index (sequences: by keyframe, SEQUENCE_TAG)
+#   RENDER                               the Monte Carlo seed of the beauty, by sample index
+#   IRRADIANCE                           the subsurface pass's irradiance render, by sample index
+#   PROJECTION                           basis seed, by projection key (identity/sequence/sample), variant
+#   PROJECTION_NOISE                     the generator's noise maps, by projection key, variant
+#   RENDER_CHUNK                         later chunks of a chunked render: SeedSequence(render seed,
+#                                        spawn_key=(RENDER_CHUNK, chunk)); chunk 0 uses the render seed
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
-    STAGE_SPLITS, STAGE_PROJECTION = range(10)
+    STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK = range(13)
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -41,6 +50,11 @@ def stage_seed(job_seed: int, stage: int, key: int, *sub: int) -> int:
     """A 31-bit seed for libraries that take an int (Mitsuba's sampler, torch); `sub` keys
     extend the spawn key (e.g. the inpainting variant), none = the original two-part key."""
     return int(np.random.SeedSequence(job_seed, spawn_key=(stage, key, *sub)).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def render_chunk_seed(render_seed: int, chunk: int) -> int:
+    """The Monte Carlo seed of chunk `chunk` of one render (chunk 0: the render seed itself)."""
+    return int(render_seed) if chunk == 0 else stage_seed(int(render_seed), STAGE_RENDER_CHUNK, chunk)
 
 
 @dataclass(frozen=True)
@@ -306,6 +320,7 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
 
 def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None) -> SampleSpec:
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
+             "irradiance": stage_seed(m.job.seed, STAGE_IRRADIANCE, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
     if sequence is not None:
         seeds["sequence_spawn_key_convention"] = \

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..core import CameraSpec
 from ..samplers import sampler_sample_count
+from ..sampling import render_chunk_seed
 from .contributors import FaceMeshContributor, LightsContributor, SceneContext
 from .mitsuba_env import mitsuba
 
@@ -191,8 +192,7 @@ class SceneRenderer:
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
-            chunk_seed = seed if chunk == 0 else (seed * 1_000_003 + chunk) & 0x7FFFFFFF
-            acc += self._trace_chunk(n, chunk_seed).sum(axis=2)
+            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk)).sum(axis=2)
             done += n
             chunk += 1
         return (acc / spp).astype(np.float32)

@@ -18,7 +18,7 @@ import numpy as np
 from ..io import exr as exr_io
 from ..records import quarantine_nonfinite
 from ..registry import LayerSpec
-from ..sampling import STAGE_PROJECTION, stage_seed
+from ..sampling import STAGE_PROJECTION, STAGE_PROJECTION_NOISE, stage_seed
 
 BUNDLED_PRIOR = Path(__file__).resolve().parent.parent / "assets" / "prior" / "prior64.safetensors"
 
@@ -136,7 +136,7 @@ class CompletionStage:
         records = [[] for _ in samples]
         for v in range(pr.variants):
             seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
-            noise_seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, 1_000_000_000 + key, *((v,) if v else ()))
+            noise_seed = stage_seed(self.m.job.seed, STAGE_PROJECTION_NOISE, key, *((v,) if v else ()))
             out = complete_sequence(
                 self.generator, self.basis(seed), [s.passes["beauty"] for s in samples],
                 [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples],

@@ -134,7 +134,7 @@ class RenderStage:
         if m.render.subsurface and m.render.subsurface_scale > 0:
             t0 = time.perf_counter()
             skin = (gt["segmentation"] == PART_ID["face"]) | (gt["segmentation"] == PART_ID["head_neck"])
-            irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), seed ^ 0x5A5A5A5)
+            irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), spec.seeds["irradiance"])
             zs = gt["depth"][skin]
             px_per_mm = spec.camera.fx / (10.0 * float(np.median(zs))) if zs.size else 0.0
             beauty = apply_subsurface(beauty, irr, gt["albedo"], skin.astype(np.float32), px_per_mm,
