@@ -152,7 +152,7 @@ def test_project_with_parser_path_uses_seg_term(tmp_path):
     """seg_net=<TorchScript path> turns λ_seg on (nonzero 'seg' every step); without it 'seg' is 0."""
     from datagen.neural.basis import SeededBasis
     from datagen.neural.checkpoints import load_generator
-    from datagen.neural.project import project
+    from datagen.neural.project import ProjectionOptions, project
 
     G = load_generator(WEIGHTS)
     basis = SeededBasis(G, n_basis=8, seed=1, psi=0.7, segments_per_layer=4)
@@ -162,13 +162,13 @@ def test_project_with_parser_path_uses_seg_term(tmp_path):
     T = torch.rand(2, 3, 64, 64, generator=torch.Generator().manual_seed(0)) * 2 - 1
     M = torch.ones(2, 1, 64, 64)
     M[:, :, 24:40, 24:40] = 0
-    kw = {"iterations": 2, "energy": "fallback", "anchor": False}
-    r = project(G, T, M, basis, seg_net=str(p), **kw)
+    opt = ProjectionOptions(iterations=2, energy="fallback", anchor=False)
+    r = project(G, T, M, basis, opt, seg_net=str(p))
     assert all(rec["seg"] > 0 for rec in r.losses)
     assert r.info["seg_net"]["sha256"] == hashlib.sha256(p.read_bytes()).hexdigest()
-    r0 = project(G, T, M, basis, **kw)
+    r0 = project(G, T, M, basis, opt)
     assert all(rec["seg"] == 0 for rec in r0.losses) and r0.info["seg_net"] is None
     # a Path works too, and gives the same energies as the loaded parser passed as a callable
-    r1 = project(G, T, M, basis, seg_net=load_face_parser(p), **kw)
-    r2 = project(G, T, M, basis, seg_net=p, **kw)
+    r1 = project(G, T, M, basis, opt, seg_net=load_face_parser(p))
+    r2 = project(G, T, M, basis, opt, seg_net=p)
     assert [rec["seg"] for rec in r1.losses] == pytest.approx([rec["seg"] for rec in r2.losses], rel=1e-5)

@@ -17,7 +17,7 @@ from datagen.neural.basis import SeededBasis, split_sizes, stable_softmax  # noq
 from datagen.neural.checkpoints import load_generator  # noqa: E402
 from datagen.neural.energies import (FallbackDistance, Lambdas, PerceptualDistance,  # noqa: E402
                                      consistency_energy, make_distance, masked_ssim)
-from datagen.neural.project import project  # noqa: E402
+from datagen.neural.project import ProjectionOptions, project  # noqa: E402
 from datagen.neural.vgg import TORCHVISION_INDICES, VGG16Features, load_vgg16  # noqa: E402
 
 WEIGHTS = Path(__file__).parent / "data" / "sg2_tiny_weights.safetensors"
@@ -122,7 +122,7 @@ def test_stable_softmax_gradient_finite():
 def test_extreme_learning_rates_stay_on_simplex(G, basis, lr):
     g = torch.Generator().manual_seed(2)
     T = torch.rand(2, 3, 64, 64, generator=g) * 2 - 1
-    r = project(G, T, _hole_mask(), basis, iterations=3, lr=lr, energy="fallback", anchor=False)
+    r = project(G, T, _hole_mask(), basis, ProjectionOptions(iterations=3, lr=lr, energy="fallback", anchor=False))
     assert torch.isfinite(r.logits).all() and torch.isfinite(r.images).all()
     a = basis.weights(r.logits)
     assert (a >= 0).all() and torch.allclose(a.sum(-1), torch.ones_like(a.sum(-1)), atol=1e-6)
@@ -146,7 +146,7 @@ def test_recovers_target_inside_convex_hull(G, basis):
         start = G.synthesis(styles=basis.styles_from_logits(basis.init_logits(2)), noise_mode="const",
                             noise=noise)
     M = _hole_mask()
-    r = project(G, T, M, basis, iterations=40, lr=0.1, energy="fallback", anchor=False, noise_seed=0)
+    r = project(G, T, M, basis, ProjectionOptions(iterations=40, lr=0.1, energy="fallback", anchor=False), noise_seed=0)
     e0 = float((start - T).abs().mean())
     e = float((r.images - T).abs().mean())
     hole = (1 - M).bool().expand_as(T)
@@ -168,7 +168,7 @@ def test_anchor_solve_and_windows(G, basis):
     g = torch.Generator().manual_seed(4)
     T = torch.rand(3, 3, 64, 64, generator=g) * 2 - 1
     M = _hole_mask(3)
-    r = project(G, T, M, basis, iterations=2, anchor_iterations=2, energy="fallback", ordered=True)
+    r = project(G, T, M, basis, ProjectionOptions(iterations=2, anchor_iterations=2, energy="fallback"), ordered=True)
     assert r.anchor_used and "C = 1" in r.anchor_reason
     assert r.iterations_run["anchor"] == [2, 2] and r.iterations_run["windows"] == [2, 2]
     assert r.info["windows"] == [[0, 1], [2]]
@@ -183,10 +183,10 @@ def test_anchor_solve_and_windows(G, basis):
 def test_anchor_skipped_under_camera_motion_and_without_inpt(G, basis):
     T = torch.zeros(2, 3, 64, 64)
     M = _hole_mask()
-    r = project(G, T, M, basis, iterations=1, energy="fallback", camera_motion=True)
+    r = project(G, T, M, basis, ProjectionOptions(iterations=1, energy="fallback"), camera_motion=True)
     assert not r.anchor_used and "camera motion" in r.anchor_reason and r.noise_mode == "none"
     assert r.iterations_run["anchor"] == []
-    r = project(G, T, M, basis, iterations=1, energy="fallback", lambdas={"inpt": 0.0})
+    r = project(G, T, M, basis, ProjectionOptions(iterations=1, energy="fallback", lambdas={"inpt": 0.0}))
     assert not r.anchor_used and "λ_inpt = 0" in r.anchor_reason and r.noise_mode == "const"
 
 
@@ -211,8 +211,8 @@ def test_background_soft_targets_guide_the_background(G, basis):
     M[:, :, 20:52, 16:48] = 1
     S = _corner_targets()
     region = S.bool().expand_as(T)
-    r0 = project(G, T, M, basis, iterations=20, energy="fallback", anchor=False, noise_seed=0)
-    r1 = project(G, T, M, basis, iterations=20, energy="fallback", noise_seed=0, soft_targets=S)
+    r0 = project(G, T, M, basis, ProjectionOptions(iterations=20, energy="fallback", anchor=False), noise_seed=0)
+    r1 = project(G, T, M, basis, ProjectionOptions(iterations=20, energy="fallback"), noise_seed=0, soft_targets=S)
     e0 = float((r0.images - T).abs()[region].mean())
     e1 = float((r1.images - T).abs()[region].mean())
     assert e1 < 0.85 * e0, (e0, e1)
@@ -229,36 +229,36 @@ def test_soft_targets_on_kept_or_invalid_pixels_count_as_none(G, basis):
     M = _hole_mask()
     S = torch.zeros(2, 1, 64, 64)
     S[:, :, :4] = 1  # all kept pixels
-    r = project(G, T, M, basis, iterations=1, anchor_iterations=1, energy="fallback", soft_targets=S)
+    r = project(G, T, M, basis, ProjectionOptions(iterations=1, anchor_iterations=1, energy="fallback"), soft_targets=S)
     assert r.anchor_used and all(rec["bg"] == 0 for rec in r.losses)
     with pytest.raises(ValueError, match="soft_targets"):
-        project(G, T, M, basis, iterations=1, energy="fallback", soft_targets=S[:1])
+        project(G, T, M, basis, ProjectionOptions(iterations=1, energy="fallback"), soft_targets=S[:1])
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
-        project(G, T, M, basis, iterations=1, energy="fallback", soft_targets=2 * S)
+        project(G, T, M, basis, ProjectionOptions(iterations=1, energy="fallback"), soft_targets=2 * S)
 
 
 def test_noise_is_shared_by_the_frames(G, basis):
     """Identical targets and logits in both frames give identical projections (one noise set)."""
     T = torch.zeros(2, 3, 64, 64)
-    r = project(G, T, _hole_mask(), basis, iterations=0, energy="fallback", anchor=False)
+    r = project(G, T, _hole_mask(), basis, ProjectionOptions(iterations=0, energy="fallback", anchor=False))
     assert torch.equal(r.images[0], r.images[1])
 
 
 def test_skip_when_nothing_to_inpaint(G, basis):
     T = torch.rand(2, 3, 64, 64)
-    r = project(G, T, torch.ones(2, 1, 64, 64), basis, iterations=5, energy="fallback")
+    r = project(G, T, torch.ones(2, 1, 64, 64), basis, ProjectionOptions(iterations=5, energy="fallback"))
     assert r.skipped and "nothing to inpaint" in r.skip_reason and torch.equal(r.images, T)
     # holes entirely outside the valid crop do not count either
     M = _hole_mask()
     valid = M.clone()
-    r = project(G, T, M, basis, iterations=5, energy="fallback", valid=valid)
+    r = project(G, T, M, basis, ProjectionOptions(iterations=5, energy="fallback"), valid=valid)
     assert r.skipped
 
 
 def test_early_stopping_on_plateau(G, basis):
     T = torch.rand(2, 3, 64, 64, generator=torch.Generator().manual_seed(1)) * 2 - 1
-    r = project(G, T, _hole_mask(), basis, iterations=50, lr=0.1, energy="fallback", anchor=False,
-                early_stop_tol=1.0, early_stop_patience=3)
+    r = project(G, T, _hole_mask(), basis, ProjectionOptions(iterations=50, lr=0.1, energy="fallback", anchor=False,
+                                                             early_stop_tol=1.0, early_stop_patience=3))
     assert r.iterations_run["windows"] == [4]
 
 
@@ -440,7 +440,7 @@ def test_complete_sequence_end_to_end(G, basis):
     beauty = np.zeros((H, W, 3), np.float32)
     beauty[skin] = [0.4, 0.25, 0.2]
     beauty *= (1 + 0.2 * np.sin(xx / 9.0))[..., None].astype(np.float32)
-    out = complete_sequence(G, basis, [beauty], [skin], [lm], iterations=2, anchor=False, energy="fallback")
+    out = complete_sequence(G, basis, [beauty], [skin], [lm], ProjectionOptions(iterations=2, anchor=False, energy="fallback"))
     disp = to_display(beauty, meter_exposure(beauty, skin))
     assert out["exposure"] == pytest.approx(meter_exposure(beauty, skin))
     P, C, a, nv = out["projection"][0], out["composite"][0], out["alpha"][0], out["neural_valid"][0]
@@ -472,7 +472,7 @@ def test_complete_sequence_background_targets(G, basis):
     from datagen.neural.project import complete_sequence
 
     beauty, skin, lm = _background_scene()
-    kw = {"iterations": 2, "anchor_iterations": 1, "energy": "fallback"}
+    kw = {"options": ProjectionOptions(iterations=2, anchor_iterations=1, energy="fallback")}
     on = complete_sequence(G, basis, [beauty], [skin], [lm], background_targets=True,
                            background_masks=[~skin], **kw)
     frac = on["background_fraction"][0]

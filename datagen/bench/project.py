@@ -121,7 +121,7 @@ def run(args) -> int:
     from ..neural.basis import SeededBasis
     from ..neural.checkpoints import generator_fingerprint, open_generator
     from ..neural.prior import BUNDLED_PRIOR
-    from ..neural.project import project
+    from ..neural.project import ProjectionOptions, project
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -160,7 +160,7 @@ def run(args) -> int:
             hole = (~k) & v
             target = (t * k) * 2 - 1  # the projection never sees the hole's truth
             b = basis(n, spl, 1000 + int(s["identity"] or 0))
-            r = project(G, target, k.float(), b, valid=v.float(), iterations=iters, energy="fallback",
+            r = project(G, target, k.float(), b, ProjectionOptions(iterations=iters, energy="fallback"), valid=v.float(),
                         noise_seed=int(s["index"]))
             pred = ((r.images.clamp(-1, 1) + 1) / 2).detach()
             m = metrics(pred, t, k & v, hole)

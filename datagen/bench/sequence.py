@@ -101,7 +101,7 @@ def run(args) -> int:
     from ..neural.checkpoints import generator_fingerprint, open_generator
     from ..neural.energies import Lambdas
     from ..neural.prior import BUNDLED_PRIOR
-    from ..neural.project import project
+    from ..neural.project import ProjectionOptions, project
 
     torch.set_num_threads(1)  # as the pipeline runs it
     gpath = Path(args.generator) if args.generator else BUNDLED_PRIOR
@@ -145,12 +145,12 @@ def run(args) -> int:
         def solve(kind, n, spl, scale, iterations=args.iterations):
             basis = SeededBasis(G, n, seed=1000 + si, psi=0.7, segments_per_layer=spl)
             lam = Lambdas(mean=Lambdas().mean * scale, temp=Lambdas().temp * scale)
-            common = dict(iterations=iterations, energy="fallback", noise_seed=si, lambdas=lam)
+            opt = ProjectionOptions(iterations=iterations, energy="fallback", lambdas=lam)
             if kind == "joint":
-                r = project(G, target, keep.float(), basis, ordered=True, valid=valid.float(), **common)
+                r = project(G, target, keep.float(), basis, opt, ordered=True, valid=valid.float(), noise_seed=si)
                 return ((r.images.clamp(-1, 1) + 1) / 2).detach()
-            return torch.cat([((project(G, target[k:k + 1], keep[k:k + 1].float(), basis, valid=valid[k:k + 1].float(),
-                                        **common).images.clamp(-1, 1) + 1) / 2).detach() for k in range(len(frames))])
+            return torch.cat([((project(G, target[k:k + 1], keep[k:k + 1].float(), basis, opt, valid=valid[k:k + 1].float(),
+                                        noise_seed=si).images.clamp(-1, 1) + 1) / 2).detach() for k in range(len(frames))])
 
         if si == 0:
             solve("joint", args.basis, 64, 1.0, iterations=2)  # warm-up: first-call costs out of the timings
@@ -173,8 +173,8 @@ def run(args) -> int:
         outs = []
         for v in range(args.seeds):
             b = SeededBasis(G, args.basis, seed=5000 + 97 * si + v, psi=0.7, segments_per_layer=64)
-            x = project(G, target[:1], keep[:1].float(), b, valid=valid[:1].float(), iterations=args.iterations,
-                        energy="fallback", noise_seed=si)
+            x = project(G, target[:1], keep[:1].float(), b, ProjectionOptions(iterations=args.iterations, energy="fallback"),
+                        valid=valid[:1].float(), noise_seed=si)
             P = ((x.images.clamp(-1, 1) + 1) / 2).detach()
             outs.append((P, metrics(P, truth[:1], keep[:1] & valid[:1], hole[:1])))
         pair = [float((a[0] - b[0]).abs().mean(1, keepdim=True)[hole[:1]].mean())

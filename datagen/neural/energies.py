@@ -44,19 +44,30 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn.functional as F
 
+from ..manifest import ProjectionSection
+
+_SECTION = ProjectionSection()  # where every projection default is written
+
 __all__ = ["Lambdas", "PerceptualDistance", "FallbackDistance", "masked_ssim", "make_distance",
            "rendering_energy", "consistency_energy", "resize_mask"]
 
 
 @dataclass
 class Lambdas:
-    """Energy weights; defaults are the paper's (§3.3), except ``bg`` (ours, see module docstring)."""
-    rend: float = 1.0
-    seg: float = 0.01
-    mean: float = 1e-4
-    temp: float = 1e-4
-    inpt: float = 0.1
-    bg: float = 0.1
+    """Energy weights; defaults are the manifest's (the paper's §3.3, except ``bg``: ours, see
+    module docstring), read from `ProjectionSection` so they live in one place."""
+    rend: float = _SECTION.lambda_rend
+    seg: float = _SECTION.lambda_seg
+    mean: float = _SECTION.lambda_mean
+    temp: float = _SECTION.lambda_temp
+    inpt: float = _SECTION.lambda_inpt
+    bg: float = _SECTION.lambda_bg
+
+    @classmethod
+    def from_section(cls, pr) -> "Lambdas":
+        """The weights a manifest's [projection] section sets."""
+        return cls(rend=pr.lambda_rend, seg=pr.lambda_seg, mean=pr.lambda_mean, temp=pr.lambda_temp,
+                   inpt=pr.lambda_inpt, bg=pr.lambda_bg)
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -54,10 +54,46 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..manifest import ProjectionSection
 from .basis import SeededBasis
 from .energies import Lambdas, consistency_energy, make_distance, rendering_energy
 
-__all__ = ["ProjectionResult", "project", "complete_sequence", "background_soft_targets"]
+__all__ = ["ProjectionOptions", "ProjectionResult", "project", "complete_sequence", "background_soft_targets"]
+
+_SECTION = ProjectionSection()  # the manifest's defaults: written once, there
+
+
+@dataclass(frozen=True)
+class ProjectionOptions:
+    """How a projection solves: one record instead of a keyword per setting.
+
+    `from_section` builds it from a manifest's [projection] section (the pipeline's path);
+    fields the manifest does not expose keep the defaults written here. Per-call data (targets,
+    masks, validity, soft targets, seeds, whether frames are ordered or the camera moves) are
+    `project`'s own arguments. See the module docstring for what each setting does."""
+
+    iterations: int = _SECTION.iterations  # Adam steps per window
+    lr: float = _SECTION.lr
+    lambdas: Lambdas = field(default_factory=Lambdas)  # a Lambdas or a dict of its fields
+    energy: str = "auto"  # 'auto' | 'vgg' | 'fallback' (energies.make_distance)
+    vgg: object = None  # VGG16 weights path or VGG16Features for energy 'vgg'
+    window: int = 2  # frames per generator pass
+    anchor: bool = True  # run the C = 1 anchor solve when the energies allow it
+    anchor_iterations: int | None = None  # default max(1, iterations // 4)
+    warm_start: bool = True  # a window starts from the previous window's last frame
+    early_stop_tol: float | None = None
+    early_stop_patience: int = 20
+    min_inpaint_fraction: float = 1e-3  # below this in every frame: skip (nothing to inpaint)
+    fused_modconv: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "lambdas", Lambdas.from_any(self.lambdas))
+
+    @classmethod
+    def from_section(cls, pr, **overrides) -> "ProjectionOptions":
+        base = dict(iterations=pr.iterations, lr=pr.lr, lambdas=Lambdas.from_section(pr),
+                    energy="vgg" if pr.vgg16 else "fallback", vgg=pr.vgg16 or None)
+        return cls(**{**base, **overrides})
 
 
 @dataclass
@@ -88,28 +124,29 @@ def _recenter_(p: torch.Tensor) -> None:
         p.clamp_(min=-1e4)
 
 
-def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis, *,
-            iterations: int = 200, lr: float = 0.1, window: int = 2, lambdas=None,
-            ordered: bool = False, camera_motion: bool = False, anchor: bool = True,
-            anchor_iterations: int | None = None, noise_seed: int = 0, energy: str = "auto",
-            vgg=None, seg_net=None, valid: torch.Tensor | None = None,
-            init_logits: torch.Tensor | None = None, warm_start: bool = True,
-            early_stop_tol: float | None = None, early_stop_patience: int = 20,
-            min_inpaint_fraction: float = 1e-3, fused_modconv: bool = False,
-            soft_targets: torch.Tensor | None = None, callback=None) -> ProjectionResult:
+def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
+            options: ProjectionOptions | None = None, *, ordered: bool = False, camera_motion: bool = False,
+            noise_seed: int = 0, seg_net=None, valid: torch.Tensor | None = None,
+            init_logits: torch.Tensor | None = None, soft_targets: torch.Tensor | None = None,
+            callback=None) -> ProjectionResult:
     """Project K display-referred targets into the generator's S-space.
 
     G: Generator; targets (K, 3, H, W) in [-1, 1], H = W = G.img_resolution; masks (K, 1, H, W)
     the kept (rendered, trusted) pixels M_k in [0, 1]; valid (K, 1, H, W) optional, 0 where the
     crop has no source pixels (those are neither targets nor inpainting area).
-    basis: SeededBasis of this G. lambdas: Lambdas or dict (paper defaults). energy: 'auto' |
-    'vgg' | 'fallback' (see ``energies.make_distance``); vgg: weights path or VGG16Features.
+    basis: SeededBasis of this G. options: ProjectionOptions (iterations, lr, lambdas, energy,
+    window, anchor, ...; default ProjectionOptions()). ordered: frames are a sequence (λ_temp);
+    camera_motion: the view changes between frames (noise and the anchor off).
     seg_net: optional face-parsing network Ψ, a callable or a TorchScript path. soft_targets
     (K, 1, H, W): optional background render targets (λ_bg). See the module docstring for
     iterations, anchor, windows, warm start, noise, skipping, early stopping, Ψ and soft targets.
     """
     t_start = time.perf_counter()
-    lam = Lambdas.from_any(lambdas)
+    o = options if options is not None else ProjectionOptions()
+    iterations, lr, window, anchor, anchor_iterations = o.iterations, o.lr, o.window, o.anchor, o.anchor_iterations
+    energy, vgg, warm_start, fused_modconv = o.energy, o.vgg, o.warm_start, o.fused_modconv
+    early_stop_tol, early_stop_patience, min_inpaint_fraction = o.early_stop_tol, o.early_stop_patience, o.min_inpaint_fraction
+    lam = o.lambdas
     dev = basis.B.device
     targets = targets.to(dev, torch.float32)
     masks = masks.to(dev, torch.float32)
@@ -307,17 +344,18 @@ def background_soft_targets(background_crop: np.ndarray, valid_crop: np.ndarray,
     return corners & (np.asarray(background_crop) > 0.5) & np.asarray(valid_crop, bool)
 
 
-def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: list, landmarks68: list, *,
-                      exposure: float | None = None, thresholds=None, background_targets: bool = False,
-                      background_patch: float = 0.125, background_masks: list | None = None,
-                      **project_kwargs) -> dict:
+def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: list, landmarks68: list,
+                      options: ProjectionOptions | None = None, *, exposure: float | None = None,
+                      thresholds=None, background_targets: bool = False, background_patch: float = 0.125,
+                      background_masks: list | None = None, **project_args) -> dict:
     """Neural completion of K renders of one identity (K = 1 for a single sample).
 
     beauty_linear: K linear Rec.709 (H, W, 3) renders; skin_masks: K (H, W) kept masks (the
     manifest's kept parts, default skin); landmarks68: K (68, 2) exact 2D landmarks (pixel
     centres at +0.5). exposure: one exposure for the whole sequence (default: metered on the
     first frame's skin by ``datagen.display.meter_exposure``), so all frames see the same
-    display transform. ``project_kwargs`` go to :func:`project` (iterations, lambdas, ...).
+    display transform. ``options`` and ``project_args`` (ordered, camera_motion, noise_seed,
+    seg_net) go to :func:`project`.
 
     Background targets (§3.2.2, off by default): with ``background_targets``, small patches of
     the environment map the render shows behind the head become soft targets (``project``'s
@@ -372,7 +410,7 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
     v = torch.from_numpy(np.stack(cvalid)).float()[:, None]
     bg_frac = [float(s.mean()) for s in csoft]
     soft = torch.from_numpy(np.stack(csoft)).float()[:, None] if any(bg_frac) else None
-    res = project(G, t, m, basis, valid=v, soft_targets=soft, **project_kwargs)
+    res = project(G, t, m, basis, options, valid=v, soft_targets=soft, **project_args)
     proj_c = ((res.images.clamp(-1, 1) + 1) * 0.5).permute(0, 2, 3, 1).cpu().numpy()
     out = {"projection": [], "composite": [], "alpha": [], "neural_valid": [], "quality": [],
            "exposure": float(exposure), "quads": np.stack(quads), "background_fraction": bg_frac,
@@ -424,12 +462,12 @@ def _benchmark(argv=None) -> None:
     M = torch.ones(K, 1, R, R)
     M[:, :, 3 * R // 8: 5 * R // 8, 3 * R // 8: 5 * R // 8] = 0
     hole = (1 - M).bool().expand_as(T)
-    project(G, T, M, b, iterations=2, energy=a.energy, anchor=False)  # warm-up
+    project(G, T, M, b, ProjectionOptions(iterations=2, energy=a.energy, anchor=False))  # warm-up
     print(f"# {a.weights} {R}x{R}, N={b.n_basis}, C={b.C}, K={K}, window 2, energy {a.energy}, "
           f"threads {a.threads}, anchor {a.anchor}")
     print("iterations  per_frame_s  per_step_s  L1_all  L1_hole  range")
     for it in [int(x) for x in a.iters.split(",")]:
-        r = project(G, T, M, b, iterations=it, energy=a.energy, anchor=a.anchor, noise_seed=0)
+        r = project(G, T, M, b, ProjectionOptions(iterations=it, energy=a.energy, anchor=a.anchor), noise_seed=0)
         e = float((r.images - T).abs().mean())
         eh = float((r.images - T).abs()[hole].mean())
         print(f"{it:10d}  {r.timings['per_frame_s']:11.3f}  {r.timings['per_step_s']:10.4f}  {e:6.4f}  {eh:7.4f}"

@@ -78,13 +78,6 @@ class CompletionStage:
             self.basis_builds += 1
         return self._bases[seed]
 
-    def lambdas(self):
-        from ..neural.energies import Lambdas
-
-        pr = self.pr
-        return Lambdas(rend=pr.lambda_rend, seg=pr.lambda_seg, mean=pr.lambda_mean, temp=pr.lambda_temp,
-                       inpt=pr.lambda_inpt, bg=pr.lambda_bg)
-
     def projection_key(self, spec) -> int:
         """What a basis seed is drawn for: the identity (identity_consistent), else the sequence
         (all its frames share one basis), else the sample."""
@@ -121,7 +114,7 @@ class CompletionStage:
         from ..colour import srgb_decode
         from ..composite import QualityThresholds
         from ..display import meter_exposure
-        from ..neural.project import complete_sequence
+        from ..neural.project import ProjectionOptions, complete_sequence
 
         pr, sq = self.pr, self.m.sequence
         t0 = time.perf_counter()
@@ -132,17 +125,16 @@ class CompletionStage:
         # The view changes between frames (camera or head motion, or another sample of the
         # identity): noise maps would stick to the image, and P̄ is not one image -> off.
         motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary)))
-        lambdas = self.lambdas()
+        options = ProjectionOptions.from_section(pr)
         records = [[] for _ in samples]
         for v in range(pr.variants):
             seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
             noise_seed = stage_seed(self.m.job.seed, STAGE_PROJECTION_NOISE, key, *((v,) if v else ()))
             out = complete_sequence(
                 self.generator, self.basis(seed), [s.passes["beauty"] for s in samples],
-                [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples],
-                exposure=exposure, iterations=pr.iterations, lr=pr.lr, energy="vgg" if pr.vgg16 else "fallback",
-                vgg=pr.vgg16 or None, seg_net=self.face_parser, noise_seed=noise_seed,
-                ordered=sequence, camera_motion=motion, lambdas=lambdas,
+                [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples], options,
+                exposure=exposure, seg_net=self.face_parser, noise_seed=noise_seed,
+                ordered=sequence, camera_motion=motion,
                 background_targets=pr.background_targets,
                 background_masks=[s.passes["segmentation"] == 0 if "segmentation" in s.passes else None
                                   for s in samples] if pr.background_targets else None,
@@ -161,7 +153,7 @@ class CompletionStage:
                                    "background_fraction": out["background_fraction"][k]})
         dt = (time.perf_counter() - t0) / len(samples)
         group = {"samples": [s.spec.index for s in samples], "joint": len(samples) > 1, "ordered": sequence,
-                 "lambdas": lambdas.as_dict(),
+                 "lambdas": options.lambdas.as_dict(),
                  "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
                  "noise": res.noise_mode}
         for s, recs in zip(samples, records):
