@@ -3,24 +3,27 @@
 Where the truth is known: sequences of identities the bundled prior never saw (a job seed other
 than its training data's) are rendered with EVERY ICT part on, as in
 ``manifests/prior_training.toml`` (the full render is the truth), along an expression trajectory
-with camera, head and light fixed (the paper's Fig. 14 setting: a static view, so the FFHQ crop
-of frame 0 is used for every frame and the pixels line up over time). The projection sees only
-the kept skin (``skin_mask``); the rest is the hole it inpaints. Three ways to fill it:
+with camera, head and light fixed (the paper's Fig. 14 setting: a static view, so pixels line
+up over time). The completion stage sees only the kept skin (``skin_mask``; the render is
+zeroed elsewhere, so no hole pixel can leak into its energies); the rest is the hole it paints.
+Every projection row runs the pipeline's own `CompletionStage` (crop, targets, options, basis,
+noise and composite as a job runs them) built from a manifest that differs only in the
+setting measured:
 
-* joint: all K frames in one solve (windows of 2, λ_mean and λ_temp, the C = 1 anchor, λ_inpt
-  and shared noise), as ``sequence.joint = true`` runs it;
-* independent: each frame solved alone with the same basis and noise (``sequence.joint = false``);
+* joint: all K frames in one solve (``sequence.joint = true``: windows of 2, λ_mean and λ_temp,
+  the C = 1 anchor, λ_inpt and shared noise);
+* independent: each frame solved alone (``sequence.joint = false``);
 * OpenCV Telea per frame (classical baseline).
 
-Figures, in the generator's crop, display-referred values in [0, 1], hole pixels inside the crop:
-hole PSNR / SSIM against the truth (per frame, averaged), kept-region MAE, and two temporal
-measures over consecutive frames: *flicker* = mean |ΔP − ΔT| (change the method adds beyond the
-truth's own change, ΔX = X_k − X_{k−1}) and *change* = mean |ΔP|. Diversity: the same first frame
-projected with S basis seeds; mean pairwise |P_a − P_b| over the hole (and each seed's hole PSNR).
-Optional rows: the joint solve with λ_mean and λ_temp scaled (``--lambda-scales 10,100``), and
-the paper's N and C ablations (Figs. 16–17) measured on the same sequences, so each setting's
-inpainted-region consistency (flicker) stands beside its fit (``--basis-sizes 4,16
---segments 1,8``). It prints tables and writes JSON; it asserts nothing.
+Figures, in the image (display-referred values in [0, 1]; the hole = pixels the generator's crop
+covers that the composite does not keep): hole PSNR / SSIM against the truth (per frame,
+averaged), kept-region MAE, and two temporal measures over consecutive frames: *flicker* =
+mean |ΔP − ΔT| (change the method adds beyond the truth's own change, ΔX = X_k − X_{k−1}) and
+*change* = mean |ΔP|. Diversity: the first frame with ``projection.variants = S`` (S basis
+seeds); mean pairwise |P_a − P_b| over the hole (and each seed's hole PSNR). Optional rows: the
+joint solve with λ_mean and λ_temp scaled (``--lambda-scales 10,100``), and the paper's N and C
+ablations (Figs. 16–17; ``--basis-sizes 4,16 --segments 1,8``). It prints tables and writes
+JSON; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -63,121 +66,142 @@ def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
-def render_sequences(manifest_path: str, seed: int, n_seq: int, frames: int) -> list[list[dict]]:
-    """Full-part renders of `n_seq` expression sequences (static view): per frame the display-
-    encoded beauty, kept mask and landmarks, with one exposure per sequence."""
-    from ..display import meter_exposure, to_display
-    from ..manifest import load_manifest
+def render_sequences(m, n_seq: int, frames: int) -> list[list]:
+    """Full-part renders (RenderedSample, no completion) of `n_seq` expression sequences."""
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    m = load_manifest(manifest_path)
-    m = dataclasses.replace(
-        m, job=dataclasses.replace(m.job, seed=seed, samples=n_seq * frames, shard_size=frames),
-        identity=dataclasses.replace(m.identity, count=n_seq, splits={}),
-        sequence=dataclasses.replace(m.sequence, frames=frames, vary=["expression"], keyframes=3),
-        projection=dataclasses.replace(m.projection, enabled=False))
     tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-seq-"))
     try:
         w = Worker(m, tmp)
         w.ensure_dataset_files()  # the identity stages reference topology.usdc
-        out = []
-        for s in range(n_seq):
-            rs = [w.render(plan_sample(m, s * frames + k)) for k in range(frames)]
-            exp = meter_exposure(rs[0].passes["beauty"], rs[0].passes["skin_mask"])
-            out.append([{"index": r.spec.index, "identity": r.spec.identity_index,
-                         "display": to_display(r.passes["beauty"], exp), "keep": r.passes["skin_mask"] > 0.5,
-                         "landmarks": r.landmarks_2d} for r in rs])
+        return [[w.render(plan_sample(m, s * frames + k), complete=False) for k in range(frames)]
+                for s in range(n_seq)]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return out
+
+
+def _manifest(path: str, seed: int, n_seq: int, frames: int, generator: str | None, iterations: int):
+    from ..manifest import load_manifest
+
+    m = load_manifest(path)
+    return dataclasses.replace(
+        m, job=dataclasses.replace(m.job, seed=seed, samples=n_seq * frames, shard_size=frames),
+        identity=dataclasses.replace(m.identity, count=n_seq, splits={}),
+        sequence=dataclasses.replace(m.sequence, frames=frames, vary=["expression"], keyframes=3, joint=True),
+        projection=dataclasses.replace(m.projection, enabled=True, generator=generator or "", iterations=iterations,
+                                       identity_consistent=False, max_skin_fit=1.0, max_seam=1.0, variants=1))
+
+
+def _complete(m, frames: list, **projection) -> tuple[list, float]:
+    """Run the pipeline's completion stage on copies of `frames` (render zeroed outside the kept
+    mask) with the projection settings changed as given; returns (samples, seconds)."""
+    from ..records import RenderedSample
+    from ..stages.completion import CompletionStage
+
+    joint = projection.pop("joint", True)
+    m = dataclasses.replace(m, projection=dataclasses.replace(m.projection, **projection),
+                            sequence=dataclasses.replace(m.sequence, joint=joint))
+    stage = CompletionStage(m)
+    samples = []
+    for f in frames:
+        keep = f.passes["skin_mask"] > 0.5
+        passes = {"beauty": f.passes["beauty"] * keep[..., None], "skin_mask": f.passes["skin_mask"]}
+        samples.append(RenderedSample(spec=f.spec, passes=passes, points_world=f.points_world,
+                                      landmarks_2d=f.landmarks_2d, landmarks_3d=f.landmarks_3d,
+                                      landmarks_visible=f.landmarks_visible, env_image=f.env_image, timings={}))
+    t = time.perf_counter()
+    for group in stage.groups([s.spec for s in samples]):
+        idx = {s.index for s in group}
+        stage.process([s for s in samples if s.spec.index in idx])
+    return samples, time.perf_counter() - t
+
+
+def _display(linear, exposure):
+    import torch
+
+    from ..display import to_display
+
+    return torch.from_numpy(to_display(linear, exposure)).permute(2, 0, 1)[None].float()
 
 
 def run(args) -> int:
     import torch
 
-    from ..neural.align import ffhq_crop_quad, warp_to_crop
-    from ..neural.basis import SeededBasis
     from ..neural.checkpoints import generator_fingerprint, open_generator
-    from ..neural.energies import Lambdas
     from ..neural.prior import BUNDLED_PRIOR
-    from ..neural.project import ProjectionOptions, project
 
     torch.set_num_threads(1)  # as the pipeline runs it
     gpath = Path(args.generator) if args.generator else BUNDLED_PRIOR
     G = open_generator(gpath)
-    G.eval()
     R = G.img_resolution
+    m = _manifest(args.manifest, args.seed, args.sequences, args.frames, args.generator, args.iterations)
     t0 = time.perf_counter()
-    seqs = render_sequences(args.manifest, args.seed, args.sequences, args.frames)
+    seqs = render_sequences(m, args.sequences, args.frames)
     t_render = time.perf_counter() - t0
     print(f"# bench sequence: {gpath.name} ({R}², fingerprint {generator_fingerprint(G)[:12]}), "
           f"{args.sequences} sequences x {args.frames} frames (expression trajectory, static view), "
-          f"job seed {args.seed}; {args.iterations} iterations, N={args.basis}, fallback energy, "
+          f"job seed {args.seed}; {args.iterations} iterations, N={args.basis}, the pipeline's CompletionStage, "
           f"1 torch thread; renders took {t_render:.1f} s")
 
+    lam = (m.projection.lambda_mean, m.projection.lambda_temp)
     lam_scales = [float(x) for x in args.lambda_scales.split(",") if x]
-    configs = [("joint", "joint", args.basis, 64, 1.0), ("independent", "independent", args.basis, 64, 1.0),
-               ("telea", "telea", 0, 0, 0.0)]
-    configs += [(f"joint λ_mean,temp x{x:g}", "joint", args.basis, 64, x) for x in lam_scales if x != 1.0]
-    configs += [(f"joint N={n}", "joint", n, 64, 1.0) for n in _ints(args.basis_sizes) if n != args.basis]
-    configs += [(f"joint {c}/layer", "joint", args.basis, c, 1.0) for c in _ints(args.segments) if c != 64]
+    configs = [("joint", {"joint": True}), ("independent", {"joint": False}), ("telea", None)]
+    configs += [(f"joint λ_mean,temp x{x:g}", {"joint": True, "lambda_mean": lam[0] * x, "lambda_temp": lam[1] * x})
+                for x in lam_scales if x != 1.0]
+    configs += [(f"joint N={n}", {"joint": True, "basis_size": n}) for n in _ints(args.basis_sizes) if n != args.basis]
+    configs += [(f"joint {c}/layer", {"joint": True, "segments_per_layer": c}) for c in _ints(args.segments) if c != 64]
     rows = {c[0]: [] for c in configs}
     temporal = {c[0]: {"flicker": [], "change": []} for c in configs}
     times = {c[0]: 0.0 for c in configs}
     diversity, truth_change = [], []
+    _complete(m, seqs[0][:1], iterations=2, basis_size=args.basis)  # warm-up: first-call costs out of the timings
     for si, frames in enumerate(seqs):
-        quad = ffhq_crop_quad(frames[0]["landmarks"])  # static view: one crop for the sequence
-        T, Kp, V = [], [], []
-        for f in frames:
-            c, v = warp_to_crop(f["display"], quad, R)
-            k, _ = warp_to_crop(f["keep"].astype(np.float32), quad, R)
-            T.append(c), Kp.append((k > 0.5) & v), V.append(v)
-        truth = torch.from_numpy(np.stack(T)).permute(0, 3, 1, 2).float()
-        keep = torch.from_numpy(np.stack(Kp))[:, None]
-        valid = torch.from_numpy(np.stack(V))[:, None]
-        hole = (~keep) & valid
-        target = (truth * keep) * 2 - 1  # the projection never sees the hole's truth
-        both = hole[1:] & hole[:-1]
-        dT = truth[1:] - truth[:-1]
-        truth_change.append(float(dT.abs()[both.expand_as(dT)].mean()))
+        for name, over in configs:
+            if over is None:  # Telea on the display image, kept pixels only, per frame
+                from ..display import meter_exposure
 
-        def solve(kind, n, spl, scale, iterations=args.iterations):
-            basis = SeededBasis(G, n, seed=1000 + si, psi=0.7, segments_per_layer=spl)
-            lam = Lambdas(mean=Lambdas().mean * scale, temp=Lambdas().temp * scale)
-            opt = ProjectionOptions(iterations=iterations, energy="fallback", lambdas=lam)
-            if kind == "joint":
-                r = project(G, target, keep.float(), basis, opt, ordered=True, valid=valid.float(), noise_seed=si)
-                return ((r.images.clamp(-1, 1) + 1) / 2).detach()
-            return torch.cat([((project(G, target[k:k + 1], keep[k:k + 1].float(), basis, opt, valid=valid[k:k + 1].float(),
-                                        noise_seed=si).images.clamp(-1, 1) + 1) / 2).detach() for k in range(len(frames))])
-
-        if si == 0:
-            solve("joint", args.basis, 64, 1.0, iterations=2)  # warm-up: first-call costs out of the timings
-        for name, kind, n, spl, scale in configs:
-            t = time.perf_counter()
-            if kind == "telea":
-                P = torch.stack([torch.from_numpy(telea(T[k], Kp[k], V[k])[0]).permute(2, 0, 1)
-                                 for k in range(len(frames))])
+                exp = meter_exposure(frames[0].passes["beauty"], frames[0].passes["skin_mask"])
+                keep = [f.passes["skin_mask"] > 0.5 for f in frames]
+                valid = joint_valid  # the same hole as the projection rows (the generator's crop)
+                t = time.perf_counter()
+                P = [torch.from_numpy(telea(_display(f.passes["beauty"], exp)[0].permute(1, 2, 0).numpy(), k, v)[0])
+                     .permute(2, 0, 1)[None] for f, k, v in zip(frames, keep, valid)]
+                times[name] += time.perf_counter() - t
+                T = [_display(f.passes["beauty"], exp) for f in frames]
             else:
-                P = solve(kind, n, spl, scale)
-            times[name] += time.perf_counter() - t
+                done, dt = _complete(m, frames, basis_size=args.basis, **over)
+                times[name] += dt
+                P = [_display(s.passes["projection"], s.neural["exposure"]) for s in done]
+                T = [_display(f.passes["beauty"], s.neural["exposure"]) for f, s in zip(frames, done)]
+                valid = [s.passes["neural_valid"] > 0.5 for s in done]
+                keep = [f.passes["skin_mask"] > 0.5 for f in frames]
             for k in range(len(frames)):
-                rows[name].append(metrics(P[k:k + 1], truth[k:k + 1], keep[k:k + 1] & valid[k:k + 1], hole[k:k + 1]))
-            dP = P[1:] - P[:-1]
-            m3 = both.expand_as(dP)
-            temporal[name]["flicker"].append(float((dP - dT).abs()[m3].mean()))
-            temporal[name]["change"].append(float(dP.abs()[m3].mean()))
+                kp = torch.from_numpy(keep[k] & valid[k])[None, None]
+                hole = torch.from_numpy(~keep[k] & valid[k])[None, None]
+                rows[name].append(metrics(P[k], T[k], kp, hole))
+            both = [torch.from_numpy(~keep[k] & valid[k] & ~keep[k - 1] & valid[k - 1]) for k in range(1, len(frames))]
+            dP = [(P[k] - P[k - 1]).abs().mean(1)[0] for k in range(1, len(frames))]
+            dT = [(T[k] - T[k - 1]) for k in range(1, len(frames))]
+            dPT = [((P[k] - P[k - 1]) - dT[k - 1]).abs().mean(1)[0] for k in range(1, len(frames))]
+            temporal[name]["flicker"].append(float(torch.cat([d[b] for d, b in zip(dPT, both)]).mean()))
+            temporal[name]["change"].append(float(torch.cat([d[b] for d, b in zip(dP, both)]).mean()))
+            if name == "joint":
+                joint_valid = valid
+                truth_change.append(float(torch.cat([d.abs().mean(1)[0][b] for d, b in zip(dT, both)]).mean()))
 
-        # Diversity: frame 0 under S basis seeds (what projection.variants produces).
+        # Diversity: frame 0 with S inpainting variants (S basis seeds), as projection.variants runs it.
+        done, _ = _complete(m, frames[:1], basis_size=args.basis, variants=args.seeds)
+        s0 = done[0]
+        valid = s0.passes["neural_valid"] > 0.5
+        keep = frames[0].passes["skin_mask"] > 0.5
+        hole = torch.from_numpy(~keep & valid)[None, None]
+        T0 = _display(frames[0].passes["beauty"], s0.neural["exposure"])
         outs = []
         for v in range(args.seeds):
-            b = SeededBasis(G, args.basis, seed=5000 + 97 * si + v, psi=0.7, segments_per_layer=64)
-            x = project(G, target[:1], keep[:1].float(), b, ProjectionOptions(iterations=args.iterations, energy="fallback"),
-                        valid=valid[:1].float(), noise_seed=si)
-            P = ((x.images.clamp(-1, 1) + 1) / 2).detach()
-            outs.append((P, metrics(P, truth[:1], keep[:1] & valid[:1], hole[:1])))
-        pair = [float((a[0] - b[0]).abs().mean(1, keepdim=True)[hole[:1]].mean())
+            P = _display(s0.passes["projection" if v == 0 else f"projection_v{v}"], s0.neural["exposure"])
+            outs.append((P, metrics(P, T0, torch.from_numpy(keep & valid)[None, None], hole)))
+        pair = [float((a[0] - b[0]).abs().mean(1, keepdim=True)[hole].mean())
                 for a, b in itertools.combinations(outs, 2)]
         diversity.append({"pairwise_hole_mad": float(np.mean(pair)),
                           "hole_psnr_per_seed": [o[1]["hole_psnr"] for o in outs],
@@ -188,7 +212,7 @@ def run(args) -> int:
     result = {"generator": str(gpath), "fingerprint": generator_fingerprint(G), "resolution": R,
               "machine": f"{platform.machine()} {os.cpu_count()} cores", "sequences": args.sequences,
               "frames": args.frames, "iterations": args.iterations, "job_seed": args.seed,
-              "hole_fraction": float(np.mean([((~np.stack([f["keep"] for f in s]))).mean() for s in seqs])),
+              "hole_fraction": float(np.mean([np.mean([f.passes["skin_mask"] <= 0.5 for f in s]) for s in seqs])),
               "methods": {}, "diversity": diversity, "truth_change": float(np.mean(truth_change))}
     print(f"\n{'':>24}  {'kept MAE':>8}  {'hole PSNR':>9}  {'hole SSIM':>9}  {'flicker':>8}  {'change':>8}  {'s/frame':>8}")
     for name in rows:
