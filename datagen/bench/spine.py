@@ -88,6 +88,10 @@ def run(args) -> int:
               f"bytes/sample {r['bytes_per_sample']}")
         for k, v in sorted(r["warm_stage_mean_s"].items(), key=lambda kv: -kv[1]):
             print(f"    {k:<14} {v * 1000:8.1f} ms")
+        n = r["samples"]
+        print("  scene contributors, per sample (identity hooks: per identity switch, summed / samples):")
+        for name, phases in r["renderer_stats"]["contributor_s"].items():
+            print("    " + f"{name:<14}" + ", ".join(f"{ph} {t / n * 1000:.2f} ms" for ph, t in phases.items()))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

@@ -13,6 +13,7 @@ centres, which do not depend on the Monte Carlo sampler.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,7 +51,14 @@ class RenderStats:
     irradiance_renders: int = 0
     gt_casts: int = 0
     denoise_calls: int = 0
+    # Seconds spent in each contributor's hooks, {name: {"identity": s, "sample": s}}, and in the
+    # parameter updates they trigger ("update": BVH rebuilds included), summed over the worker's life.
+    contributor_s: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+
+    def add_time(self, name: str, phase: str, seconds: float) -> None:
+        d = self.contributor_s.setdefault(name, {})
+        d[phase] = d.get(phase, 0.0) + seconds
 
 
 @dataclass(frozen=True)
@@ -117,8 +125,12 @@ class SceneRenderer:
         if identity.index == self._identity_key:
             return
         for c in self.contributors:
+            t0 = time.perf_counter()
             c.set_identity(self.ctx, identity)
+            self.stats.add_time(c.name, "identity", time.perf_counter() - t0)
+        t0 = time.perf_counter()
         self.params.update()
+        self.stats.add_time("scene", "update", time.perf_counter() - t0)
         self._identity_key = identity.index
         self.stats.texture_uploads += 1
 
@@ -126,8 +138,12 @@ class SceneRenderer:
     def set_geometry(self, points_world: np.ndarray, spec=None):
         posed = _Posed(points_world, vertex_normals(points_world, self.topology.triangles[self._rendered_tris]))
         for c in self._face:
+            t0 = time.perf_counter()
             c.set_sample(self.ctx, spec, posed)
+            self.stats.add_time(c.name, "sample", time.perf_counter() - t0)
+        t0 = time.perf_counter()
         self._update_geometry()
+        self.stats.add_time("scene", "update", time.perf_counter() - t0)
         self.points_world = points_world
 
     def _update_geometry(self):
@@ -165,8 +181,12 @@ class SceneRenderer:
 
     def set_lights(self, lights: list[dict]) -> np.ndarray:
         """Apply light records; returns the environment radiance image that was used."""
-        img = self.lights.set_lights(self.ctx, lights)
+        t0 = time.perf_counter()
+        img = self.lights.set_lights(self.ctx, lights)  # includes the area lights' shape update
+        self.stats.add_time(self.lights.name, "sample", time.perf_counter() - t0)
+        t0 = time.perf_counter()
         self.params.update()
+        self.stats.add_time("scene", "update", time.perf_counter() - t0)
         return img
 
     # ---------------------------------------------------------------- rendering
