@@ -10,6 +10,21 @@ Since the blur never reaches further than the erosion removed, alpha is exactly 
 pixel outside M: nothing outside the render (e.g. black background) leaks into the composite.
 Values within 1e-6 of 0 or 1 are snapped, so alpha is exactly 1 deep inside M.
 
+Feathered crop edge: where the generator's crop ends (``valid``), the render is kept outside and
+the blend would stop abruptly inside. Alpha is therefore raised to 1 towards that edge:
+alpha' = 1 − (1 − alpha)·smoothstep((d − 1) / r_f), d = distance (pixels) to the nearest pixel
+outside the crop, r_f = max(4, W / 12): the pixels along the edge keep the render, and the
+generator's image fades in over r_f pixels.
+
+Seam ratio (``seam_ratio``): the mean absolute display-space step between 4-neighbour pixel
+pairs that straddle the crop's validity edge, divided by the larger of (a) the median of the
+same step over all other pairs and (b) the mean step the render itself shows across the same
+pairs (both floored at 1/255, one 8-bit display step, so a flat image does not divide by 0).
+1 = the edge is as smooth as the image is elsewhere, or as the render is there; ``validate``
+fails a sample above 2. (b) is ours: with (a) alone an edge that crosses the head's silhouette
+scores the render itself as a seam — measured 5.5 on a 64² paper-mode render before any
+compositing.
+
 Quality (per sample, display space, mean absolute difference over RGB):
   * skin-fit error: |P − I| on kept pixels (alpha == 1 region, or M if that is empty);
   * seam error: |P − I| on the transition band 0 < alpha < 1 — what the blend has to hide;
@@ -24,12 +39,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["blend_radius", "composite_alpha", "composite", "QualityThresholds", "assess"]
+__all__ = ["blend_radius", "composite_alpha", "composite", "QualityThresholds", "assess", "seam_ratio",
+           "MAX_SEAM_RATIO"]
+
+MAX_SEAM_RATIO = 2.0
 
 
 def blend_radius(width: int) -> int:
     """r = round(30 · W / 1024)."""
     return int(round(30.0 * width / 1024.0))
+
+
+def feather_width(width: int) -> float:
+    """r_f = max(4, W / 12) pixels: how far the generator's image fades in from the crop's edge."""
+    return max(4.0, width / 12.0)
 
 
 def composite_alpha(mask: np.ndarray, radius: int | None = None) -> np.ndarray:
@@ -65,12 +88,44 @@ def composite(render: np.ndarray, projection: np.ndarray, mask: np.ndarray,
         raise ValueError(f"render {I.shape} and projection {P.shape} differ")
     a = composite_alpha(mask, radius)
     if valid is not None:
-        a = np.where(np.asarray(valid, bool), a, 1.0).astype(np.float32)
+        v = np.asarray(valid, bool)
+        if not v.all():
+            d = ndimage.distance_transform_edt(v)
+            t = np.clip((d - 1.0) / feather_width(a.shape[1]), 0.0, 1.0)
+            ramp = t * t * (3.0 - 2.0 * t)  # smoothstep: no kink where the ramp starts or ends
+            a = np.where(v, 1.0 - (1.0 - a) * ramp, 1.0)
+            a[a > 1 - 1e-6] = 1.0
+        a = a.astype(np.float32)
     a3 = a[..., None]
     out = a3 * I + (1.0 - a3) * P
     # exact copies where alpha is 0 or 1 (no rounding of either source)
     out = np.where(a3 == 1.0, I, np.where(a3 == 0.0, P, out))
     return out.astype(np.float32), a
+
+
+def _neighbour_steps(img: np.ndarray, v: np.ndarray):
+    steps, edge = [], []
+    for axis in (0, 1):
+        a = np.take(img, range(img.shape[axis] - 1), axis=axis)
+        b = np.take(img, range(1, img.shape[axis]), axis=axis)
+        steps.append(np.abs(a - b).mean(-1).ravel())
+        edge.append((np.take(v, range(v.shape[axis] - 1), axis=axis)
+                     != np.take(v, range(1, v.shape[axis]), axis=axis)).ravel())
+    return np.concatenate(steps), np.concatenate(edge)
+
+
+def seam_ratio(display: np.ndarray, valid: np.ndarray, render: np.ndarray | None = None) -> float:
+    """Steps across the crop's validity edge relative to the image's typical step and to the
+    render's own steps there (see above); 0.0 when there is no edge (the crop covers all or none)."""
+    v = np.asarray(valid, bool)
+    step, on_edge = _neighbour_steps(np.asarray(display, np.float64), v)
+    if not on_edge.any() or on_edge.all():
+        return 0.0
+    ref = max(float(np.median(step[~on_edge])), 1.0 / 255.0)
+    if render is not None:
+        rstep, _ = _neighbour_steps(np.asarray(render, np.float64), v)
+        ref = max(ref, float(rstep[on_edge].mean()))
+    return float(step[on_edge].mean() / ref)
 
 
 @dataclass

@@ -187,10 +187,26 @@ class ProjectionSection:
 
     enabled: bool = False
     generator: str = ""
+    # What the generator is: "photoreal" (a face generator trained on photographs, e.g. an
+    # official FFHQ pickle) or "prior" (softer than the render: datagen's bundled prior and any
+    # generator `datagen prior train` made). "auto": datagen-trained weights are "prior",
+    # anything else "photoreal".
+    generator_kind: str = field(default="auto", metadata=_meta(choices=("auto", "photoreal", "prior")))
+    # What the composite keeps from the render: "rendered" = every pixel the renderer draws
+    # (only what it does not draw is completed: with today's renderer, which draws the
+    # environment behind the head, nothing, and the stage is skipped), "skin" = the kept skin
+    # region only (render.keep_region; the paper's mode: the generator paints everything else).
+    # "auto": "skin" with a photoreal generator, "rendered" with a prior, so a generator that is
+    # worse than the render never paints over it.
+    keep: str = field(default="auto", metadata=_meta(choices=("auto", "rendered", "skin")))
     vgg16: str = ""  # VGG16 weights for the perceptual energy; empty: masked L1 + SSIM fallback
     basis_size: int = field(default=64, metadata=_meta(min=1, max=4096))
     psi: float = field(default=0.7, metadata=_meta(min=0.0, max=1.0))
     segments_per_layer: int = field(default=64, metadata=_meta(min=1, max=4096))
+    # How segments are cut (§3.2): "style_vector" = each style vector (one per affine) is split
+    # into segments_per_layer pieces, as the paper states; "w_index" = the style vectors fed by
+    # one w index are split together (fewer segments: C = 1088 instead of 1600 at 1024²).
+    grouping: str = field(default="style_vector", metadata=_meta(choices=("style_vector", "w_index")))
     iterations: int = field(default=200, metadata=_meta(min=0, max=100_000))
     lr: float = field(default=0.1, metadata=_meta(min=1e-6, max=100.0))
     # All samples of one identity share a basis seed (consistent eyes and hair across its images).

@@ -19,6 +19,8 @@ from .facemodel import PART_ID
 
 # Ids 1..len(PART_ID) belong to the face model's parts; new part kinds start here.
 FIRST_FREE_PART_ID = 64
+# The label of composite pixels the generator painted (composite_segmentation); never a part id.
+INPAINTED_LABEL = 255
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,8 @@ class Registry:
         for other, who in self.parts.values():
             if other.id == spec.id:
                 raise RegistryError(f"segmentation id {spec.id}: {other.name!r} ({who}) and {spec.name!r} ({owner})")
+        if spec.id == INPAINTED_LABEL:
+            raise RegistryError(f"part {spec.name!r} ({owner}): id {INPAINTED_LABEL} is the 'inpainted' label")
         if spec.name not in PART_ID and spec.id < FIRST_FREE_PART_ID:
             raise RegistryError(f"part {spec.name!r} ({owner}): new part kinds take ids >= {FIRST_FREE_PART_ID}")
         if spec.name in PART_ID and spec.id != PART_ID[spec.name]:

@@ -175,17 +175,29 @@ def _check_part_masks(sr, layers, legend) -> None:
 
 
 def _check_neural(sr, layers, rec) -> None:
-    """Each recorded inpainting variant has its projection and composite, and every composite is
-    the render wherever the composite alpha keeps it fully (alpha = 1), up to the display
-    transform: pixels the sRGB clip changed (exposed value >= 1) are not comparable."""
+    """Each recorded inpainting variant has its projection and composite; every composite is the
+    render bit for bit wherever the composite alpha keeps it (alpha = 1); the crop's edge is no
+    seam (composite.seam_ratio <= MAX_SEAM_RATIO); composite_segmentation labels every painted
+    pixel 'inpainted'. A skipped completion (projection.keep = rendered) wrote no layers.
+    Datasets written before the composite kept HDR (no "keep" in the record) are compared up to
+    the display clip, as they were made."""
+    from .composite import MAX_SEAM_RATIO, seam_ratio
+    from .display import to_display
     from .io.exr import variant_layer
+    from .registry import INPAINTED_LABEL
 
     neural = rec.get("neural")
     if not neural:
         return
+    if neural.get("skipped") and "variants" not in neural:
+        extra = [k for k in layers if k.startswith(("projection", "composite", "neural_"))]
+        if extra:
+            sr.errors.append(f"completion was skipped ({neural.get('reason', '')}) yet the EXR holds {extra}")
+        return
     variants = [v["variant"] for v in neural.get("variants", [{"variant": 0}])]
     beauty, alpha = layers.get("beauty"), layers.get("neural_alpha")
-    worst = 0.0
+    exact = "keep" in neural
+    worst, worst_seam = 0.0, 0.0
     for v in variants:
         for base in ("projection", "composite"):
             if variant_layer(base, v) not in layers:
@@ -193,10 +205,30 @@ def _check_neural(sr, layers, rec) -> None:
         comp = layers.get(variant_layer("composite", v))
         if comp is None or beauty is None or alpha is None:
             continue
+        if exact:
+            kept = alpha >= 1.0
+            if kept.any() and not np.array_equal(comp[kept], beauty[kept]):
+                sr.errors.append(f"variant {v}: composite differs from the render where alpha = 1 "
+                                 f"on {int(np.sum(np.any(comp[kept] != beauty[kept], axis=-1)))} px")
+            if "neural_valid" in layers:
+                e = neural["exposure"]
+                worst_seam = max(worst_seam, seam_ratio(to_display(comp, e), layers["neural_valid"] > 0.5,
+                                                        to_display(beauty, e)))
+            continue
         kept = (alpha >= 1.0) & np.all(beauty * neural["exposure"] < 0.999, axis=-1)
         if kept.any():
             rel = np.abs(comp[kept] - beauty[kept]) / np.maximum(np.abs(beauty[kept]), 1e-4)
             worst = max(worst, float(rel.max()))
+    if exact:
+        sr.checks["seam_ratio"] = worst_seam
+        if worst_seam > MAX_SEAM_RATIO:
+            sr.errors.append(f"seam at the generator crop's edge: ratio {worst_seam:.2f} > {MAX_SEAM_RATIO}")
+        if "composite_segmentation" in layers and "segmentation" in layers and alpha is not None:
+            want = np.where(alpha >= 1.0, layers["segmentation"], INPAINTED_LABEL)
+            if not np.array_equal(layers["composite_segmentation"], want):
+                sr.errors.append("composite_segmentation: not the render's labels where kept and "
+                                 f"{INPAINTED_LABEL} (inpainted) where painted")
+        return
     sr.checks["composite_kept_max_rel_err"] = worst
     if worst > 5e-3:  # float32 sRGB encode/decode round trip is ~1e-6
         sr.errors.append(f"composite differs from the render where alpha = 1 (max relative error {worst:.2e})")

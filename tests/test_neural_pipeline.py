@@ -40,11 +40,17 @@ def test_projection_layers_and_composite_keep_the_render_inside_the_skin(make_ma
     keep = (a > 0.999) & np.all(beauty * exposure < 0.99, axis=-1)  # not clipped by the display transform
     assert keep.sum() > 20
     assert np.allclose(comp[keep], beauty[keep], rtol=2e-3, atol=1e-5)
-    # Inside the generator's crop the render is kept only on (eroded) skin; outside it the
-    # render is all there is.
+    # Inside the generator's crop the render is kept only on (eroded) skin, except where the
+    # crop's edge fades back into the render; outside the crop the render is all there is.
+    from scipy.ndimage import distance_transform_edt
+
+    from datagen.composite import feather_width
+
     valid = layers["neural_valid"] > 0.5
     assert valid.sum() > 100 and (~valid).sum() > 0
-    assert np.all(a[(layers["skin_mask"] < 0.5) & valid] <= 1e-6)
+    inner = distance_transform_edt(valid) > feather_width(valid.shape[1]) + 1
+    assert np.all(a[(layers["skin_mask"] < 0.5) & inner] <= 1e-6)
+    assert np.all(a[valid & ~inner & (layers["skin_mask"] < 0.5)] < 1.0 + 1e-6)
     assert np.all(a[~valid] == 1.0)
     assert validate_dataset(tmp_path).ok
 

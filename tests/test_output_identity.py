@@ -37,7 +37,7 @@ MANIFEST = {
                "passes": ["beauty", "alpha", "skin_mask", "segmentation", "depth", "normal", "uv", "albedo",
                           "triangle_id", "barycentric", "position", "canonical_position", "part_masks"]},
     # Quality thresholds open: every sample writes its files (3 iterations fit loosely).
-    "projection": {"enabled": True, "iterations": 3, "basis_size": 8, "variants": 2, "max_skin_fit": 1.0,
+    "projection": {"enabled": True, "keep": "skin", "iterations": 3, "basis_size": 8, "variants": 2, "max_skin_fit": 1.0,
                    "max_seam": 1.0},
 }
 

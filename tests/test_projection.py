@@ -448,7 +448,14 @@ def test_complete_sequence_end_to_end(G, basis):
     assert nv.any() and not nv.all()
     assert np.array_equal(C[a == 1], disp[a == 1])
     assert np.array_equal(C[a == 0], P[a == 0])
-    assert (a[~nv] == 1).all() and (a[nv & ~skin] == 0).all()
+    # Off the skin the generator paints, except along the crop's edge, which fades into the render.
+    from scipy.ndimage import distance_transform_edt
+
+    from datagen.composite import feather_width
+
+    inner = distance_transform_edt(nv) > feather_width(W) + 1
+    assert (a[~nv] == 1).all() and (a[nv & ~skin & inner] == 0).all()
+    assert out["quality"][0]["seam_ratio"] <= 2.0
     assert set(out["quality"][0]) >= {"skin_fit_error", "seam_error", "ok", "reason"}
     assert out["quads"].shape == (1, 4, 2) and not out["result"].skipped
 

@@ -143,7 +143,7 @@ def test_sequence_frames_are_projected_jointly_and_variants_get_their_own_layers
     layers, _ = read_exr(next((tmp_path / "shards").glob("*")) / rec["files"]["exr"]["path"])
     sr = SampleReport(0, 0)
     _check_neural(sr, layers, rec)
-    assert sr.ok and sr.checks["composite_kept_max_rel_err"] < 1e-5
+    assert sr.ok and sr.checks["seam_ratio"] <= 2.0  # kept pixels are compared bit for bit
     bad = dict(layers)
     bad["composite_v1"] = layers["composite_v1"].copy()
     y, x = np.argwhere(keep & np.all(layers["beauty"] * rec["neural"]["exposure"] < 0.9, axis=-1))[0]

@@ -39,6 +39,9 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "composite": (("R", "G", "B"), "float32", "(G*M)·I + (1 - G*M)·P, linear (as projection)"),
     "neural_alpha": (("A",), "float32", "composite weight of the render (1 keeps the ray-traced pixel)"),
     "neural_valid": (("Y",), "float32", "1 where the generator's crop covers the pixel (else no inpainting)"),
+    "composite_segmentation": (("id",), "uint32", "labels of the composite: the render's part id where the "
+                               "composite keeps the render (neural_alpha = 1), 255 (inpainted) where the "
+                               "generator painted any part of the pixel"),
 }
 # Layers whose channels are the rendered part names (one 0/1 float32 channel per part).
 PART_LAYERS = {

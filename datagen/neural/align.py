@@ -8,7 +8,12 @@ landmarks 48 and 54; e2e = right eye − left eye, e2m = mouth centre − eye ce
 x = e2e − rot90(e2m), normalised and scaled to max(2|e2e|, 1.8|e2m|); y = rot90(x);
 centre c = eye_avg + 0.1 e2m; quad = [c − x − y, c − x + y, c + x + y, c + x − y] = the crop's
 top-left, bottom-left, bottom-right, top-right corners in the image. The crop is the square
-the quad spans, resampled to ``size``² (a similarity transform), bilinear.
+the quad spans, resampled to ``size``² (a similarity transform), bilinear. When the quad is
+larger than the crop (a 256² render into a 64² generator: 3-4 source pixels per crop pixel),
+bilinear taps alone alias; the source is first low-passed, as FFHQ's recipe shrinks the image
+before its final transform: a Gaussian of σ = 0.5·sqrt(s² − 1) source pixels for a scale of s
+source pixels per crop pixel (the width that turns the bilinear tent into an s-wide footprint;
+no filter when s <= 1).
 
 Pixels outside the source image have no render and pixels of the image outside the crop have
 no projection. Choice: **they are marked invalid**, not filled. ``warp_to_crop`` returns a
@@ -24,7 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ffhq_crop_quad", "crop_matrix", "map_points", "warp_to_crop", "warp_from_crop", "bilinear_sample"]
+__all__ = ["ffhq_crop_quad", "crop_matrix", "map_points", "warp_to_crop", "warp_from_crop", "bilinear_sample",
+           "antialias_sigma"]
 
 
 def _rot90(v: np.ndarray) -> np.ndarray:
@@ -100,8 +106,22 @@ def bilinear_sample(img: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np
     return out, valid
 
 
+def antialias_sigma(quad, size: int) -> float:
+    """σ (source pixels) of the low-pass applied before resampling the quad to size² pixels."""
+    q = np.asarray(quad, np.float64)
+    s = float(np.linalg.norm(q[3] - q[0])) / size  # source pixels per crop pixel
+    return 0.5 * float(np.sqrt(s * s - 1.0)) if s > 1.0 else 0.0
+
+
 def warp_to_crop(img: np.ndarray, quad, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Image (H, W[, C]) -> (crop (size, size[, C]) float32, valid (size, size) bool)."""
+    sigma = antialias_sigma(quad, size)
+    if sigma > 0:
+        from scipy import ndimage
+
+        a = np.asarray(img, np.float64)
+        sig = (sigma, sigma) + (0,) * (a.ndim - 2)
+        img = ndimage.gaussian_filter(a, sigma=sig, mode="nearest")
     A_inv = np.linalg.inv(crop_matrix(quad, size))
     c = np.arange(size, dtype=np.float64) + 0.5
     cx, cy = np.meshgrid(c, c)

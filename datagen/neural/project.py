@@ -354,7 +354,7 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
     manifest's kept parts, default skin); landmarks68: K (68, 2) exact 2D landmarks (pixel
     centres at +0.5). exposure: one exposure for the whole sequence (default: metered on the
     first frame's skin by ``datagen.display.meter_exposure``), so all frames see the same
-    display transform. ``options`` and ``project_args`` (ordered, camera_motion, noise_seed,
+    display transform; or one exposure per frame (frames that are separate samples). ``options`` and ``project_args`` (ordered, camera_motion, noise_seed,
     seg_net) go to :func:`project`.
 
     Background targets (§3.2.2, off by default): with ``background_targets``, small patches of
@@ -375,7 +375,7 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
     soft-target share of the crop, 0 when off], 'result': ProjectionResult}.
     Outside the crop (neural_valid False) the composite keeps the render (alpha 1).
     """
-    from ..composite import assess, composite
+    from ..composite import MAX_SEAM_RATIO, assess, composite, seam_ratio
     from ..display import meter_exposure, to_display
     from .align import ffhq_crop_quad, warp_from_crop, warp_to_crop
 
@@ -390,7 +390,10 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
                              f"got {background_patch!r}")
     if exposure is None:
         exposure = meter_exposure(beauty_linear[0], skin_masks[0])
-    disp = [to_display(b, exposure) for b in beauty_linear]
+    exposures = [float(e) for e in exposure] if np.ndim(exposure) else [float(exposure)] * K
+    if len(exposures) != K:
+        raise ValueError(f"exposure: one value or one per frame ({K}), got {len(exposures)}")
+    disp = [to_display(b, e) for b, e in zip(beauty_linear, exposures)]
     quads, crops, cmasks, cvalid, csoft = [], [], [], [], []
     for k in range(K):
         q = ffhq_crop_quad(landmarks68[k])
@@ -413,7 +416,8 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
     res = project(G, t, m, basis, options, valid=v, soft_targets=soft, **project_args)
     proj_c = ((res.images.clamp(-1, 1) + 1) * 0.5).permute(0, 2, 3, 1).cpu().numpy()
     out = {"projection": [], "composite": [], "alpha": [], "neural_valid": [], "quality": [],
-           "exposure": float(exposure), "quads": np.stack(quads), "background_fraction": bg_frac,
+           "exposure": exposures if np.ndim(exposure) else float(exposure), "quads": np.stack(quads),
+           "background_fraction": bg_frac,
            "result": res}
     for k in range(K):
         H, W = disp[k].shape[:2]
@@ -427,7 +431,12 @@ def complete_sequence(G, basis: SeededBasis, beauty_linear: list, skin_masks: li
         out["composite"].append(comp)
         out["alpha"].append(alpha)
         out["neural_valid"].append(nv)
-        out["quality"].append(assess(disp[k], P, skin_masks[k], alpha, thresholds))
+        q = assess(disp[k], P, skin_masks[k], alpha, thresholds)
+        q["seam_ratio"] = seam_ratio(comp, nv, disp[k])
+        if q["seam_ratio"] > MAX_SEAM_RATIO:
+            q["ok"] = False
+            q["reason"] = "; ".join(filter(None, [q["reason"], f"seam ratio {q['seam_ratio']:.2f} > {MAX_SEAM_RATIO}"]))
+        out["quality"].append(q)
     return out
 
 

@@ -24,7 +24,7 @@ from ..io import usd as usd_io
 from ..io.shards import DatasetLayout, commit_dir, identity_name, sample_name, sha256_file, write_json_atomic
 from ..manifest import Manifest
 from ..records import IdentityAssets, RenderedSample
-from ..registry import Registry
+from ..registry import INPAINTED_LABEL, Registry
 from ..sampling import sample_identity
 
 IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
@@ -56,6 +56,7 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                  if "part_masks" in m.render.passes else {}),
             "composite_alpha": "pixels painted by the neural stage are marked by the composite's alpha; "
                                "no part label is claimed for them",
+            "inpainted_label": INPAINTED_LABEL,
             "splits": dict(m.identity.splits) or {"all": 1.0},
         },
         "conventions": {
