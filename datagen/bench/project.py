@@ -43,6 +43,8 @@ def add_parser(sub) -> None:
     p.add_argument("--basis", type=int, default=64, help="N for the iterations table")
     p.add_argument("--spl", type=int, default=64, help="segments per layer for the iterations table")
     p.add_argument("--psi", type=float, default=0.7)
+    p.add_argument("--grouping", default="style_vector", choices=("style_vector", "w_index"),
+                   help="segment grouping for the other tables (projection.grouping; the ablation runs both)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", default="bench_project.json")
     p.set_defaults(func=run)
@@ -146,20 +148,22 @@ def run(args) -> int:
 
     bases: dict = {}
 
-    def basis(n, spl, seed):
-        key = (n, spl, seed)
+    slot = {"style_vector": "slot", "w_index": "w_index"}
+
+    def basis(n, spl, seed, grouping=args.grouping):
+        key = (n, spl, seed, grouping)
         if key not in bases:
             bases.clear()
-            bases[key] = SeededBasis(G, n, seed=seed, psi=args.psi, segments_per_layer=spl)
+            bases[key] = SeededBasis(G, n, seed=seed, psi=args.psi, segments_per_layer=spl, grouping=slot[grouping])
         return bases[key]
 
-    def solve(n, spl, iters):
+    def solve(n, spl, iters, grouping=args.grouping):
         rows = []
         for s in samples:
             t, k, v = tens(s)
             hole = (~k) & v
             target = (t * k) * 2 - 1  # the projection never sees the hole's truth
-            b = basis(n, spl, 1000 + int(s["identity"] or 0))
+            b = basis(n, spl, 1000 + int(s["identity"] or 0), grouping)
             r = project(G, target, k.float(), b, ProjectionOptions(iterations=iters, energy="fallback"), valid=v.float(),
                         noise_seed=int(s["index"]))
             pred = ((r.images.clamp(-1, 1) + 1) / 2).detach()
@@ -184,14 +188,14 @@ def run(args) -> int:
     results = {"generator": str(gpath), "fingerprint": generator_fingerprint(G), "resolution": R,
                "samples": len(samples), "identities": idents, "hole_fraction": hole_frac,
                "machine": f"{platform.machine()} {os.cpu_count()} cores, torch threads {torch.get_num_threads()}",
-               "telea": telea_row, "iterations": [], "basis_size": [], "segments": []}
+               "telea": telea_row, "iterations": [], "basis_size": [], "segments": [], "grouping": []}
     hdr = f"{'':>22}  {'kept MAE':>8}  {'hole PSNR':>9}  {'hole SSIM':>9}  {'hole MAE':>8}  {'s/frame':>8}"
 
     def line(name, r):
         return (f"{name:>22}  {r['kept_mae']:8.4f}  {r['hole_psnr']:9.2f}  {r['hole_ssim']:9.4f}  "
                 f"{r['hole_mae']:8.4f}  {r['per_frame_s']:8.3f}")
 
-    print(f"\n## iterations (N={args.basis}, segments/layer={args.spl}, ψ={args.psi}); hole = "
+    print(f"\n## iterations (N={args.basis}, segments/layer={args.spl}, {args.grouping}, ψ={args.psi}); hole = "
           f"{100 * hole_frac:.0f}% of the crop")
     print(hdr)
     print(line("OpenCV Telea", telea_row))
@@ -218,6 +222,14 @@ def run(args) -> int:
         r["C"] = basis(args.basis, spl, 0).C
         results["segments"].append(r)
         print(line(f"{spl}/layer (C={r['C']})", r), flush=True)
+
+    print(f"\n## segment grouping (N={args.basis}, segments/layer={args.spl}, {A} iterations)")
+    print(hdr)
+    for grouping in ("style_vector", "w_index"):
+        r = solve(args.basis, args.spl, A, grouping)
+        r["grouping"], r["C"] = grouping, basis(args.basis, args.spl, 0, grouping).C
+        results["grouping"].append(r)
+        print(line(f"{grouping} (C={r['C']})", r), flush=True)
 
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))

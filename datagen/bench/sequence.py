@@ -89,8 +89,8 @@ def _manifest(path: str, seed: int, n_seq: int, frames: int, generator: str | No
         m, job=dataclasses.replace(m.job, seed=seed, samples=n_seq * frames, shard_size=frames),
         identity=dataclasses.replace(m.identity, count=n_seq, splits={}),
         sequence=dataclasses.replace(m.sequence, frames=frames, vary=["expression"], keyframes=3, joint=True),
-        projection=dataclasses.replace(m.projection, enabled=True, generator=generator or "", iterations=iterations,
-                                       identity_consistent=False, max_skin_fit=1.0, max_seam=1.0, variants=1))
+        projection=dataclasses.replace(m.projection, enabled=True, keep="skin", generator=generator or "",
+                                       iterations=iterations, identity_consistent=False, max_skin_fit=1.0, max_seam=1.0, variants=1))
 
 
 def _complete(m, frames: list, **projection) -> tuple[list, float]:
@@ -170,7 +170,7 @@ def run(args) -> int:
                 times[name] += time.perf_counter() - t
                 T = [_display(f.passes["beauty"], exp) for f in frames]
             else:
-                done, dt = _complete(m, frames, basis_size=args.basis, **over)
+                done, dt = _complete(m, frames, **{"basis_size": args.basis, **over})
                 times[name] += dt
                 P = [_display(s.passes["projection"], s.neural["exposure"]) for s in done]
                 T = [_display(f.passes["beauty"], s.neural["exposure"]) for f, s in zip(frames, done)]

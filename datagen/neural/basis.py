@@ -9,8 +9,11 @@ Segments. The S-space vectors fed by the same w index form one *layer* (e.g. ``b
 ``b8.conv0`` both read w[1]); these slots are adjacent in layout order, so a layer is one
 contiguous range of the flat S vector. Each layer is split into ``min(segments_per_layer,
 layer_width)`` near-equal contiguous pieces (sizes differ by at most 1). The official 1024²
-FFHQ generator has 18 layers, all at least 64 wide, so C = 18 × 64 = 1152 as in the paper.
-``grouping='slot'`` instead splits every StyleSlot separately (C = Σ_slots min(spl, width)).
+FFHQ generator has 18 w indices; the last two feed 32-wide style vectors, so with 64 segments
+per layer C = 16 × 64 + 2 × 32 = 1088 (896 for the 256² generator's 14 layers).
+``grouping='slot'`` instead splits every style vector (StyleSlot, one per affine) separately,
+as §3.2 of the paper states: C = Σ_slots min(spl, width) = 24 × 64 + 2 × 32 = 1600 at 1024²,
+20 × 64 = 1280 at 256² (the manifest's ``projection.grouping = "style_vector"``, its default).
 ``segments_per_layer=None`` gives C = 1: one segment spanning the whole S vector (the anchor
 solve of §3.2.3).
 
