@@ -476,7 +476,8 @@ class Worker:
             points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
-            material={k: f"../../{v}" for k, v in ident.relpaths.items() if k != "displacement"})
+            material={k: f"../../{v}" for k, v in ident.relpaths.items() if k != "displacement"},
+            parts=list(self.m.render.parts), iris_rgb=IRIS_PALETTE[spec.iris])
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"

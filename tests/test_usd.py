@@ -37,7 +37,7 @@ def dataset(model, tmp_path_factory) -> Path:
     (root / "tex").mkdir()
     (root / "samples").mkdir()
     # Stand-ins: the validators check that every asset path resolves.
-    for rel in [*TEXTURES.values(), "env.exr"]:
+    for rel in [*TEXTURES.values(), "../tex/normal_encoded.exr", "env.exr"]:
         (root / "samples" / rel).resolve().touch()
     return root
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel, UsdValidation, Vt
 
-from ..facemodel import PART_NAMES, FaceTopology
+from ..facemodel import PART_NAMES, REALTIME_SHELLS, FaceTopology
 
 METERS_PER_UNIT = 0.01
 FILM_WIDTH_MM = 36.0
@@ -42,6 +42,15 @@ DEFAULT = Usd.TimeCode.Default()
 SPARSE_MAX_FRACTION = 0.9
 # Flips between the OpenCV camera frame (+Y down, looks +Z) and USD's (+Y up, looks -Z).
 CV_TO_USD = np.diag([1.0, -1.0, -1.0, 1.0])
+# The skin atlas is one image two UDIM tiles wide (u in [0, 2)): texture s = u / 2, t = v.
+SKIN_ST_SCALE = (0.5, 1.0)
+# Subset family that carries the per-look material bindings (the "part" family is labels only).
+LOOK_FAMILY = UsdShade.Tokens.materialBind
+LOOK_PREFIX = "look_"
+# Colour space of every texture datagen writes (linear Rec.709 EXR).
+LINEAR_REC709 = Gf.ColorSpaceNames.LinearRec709  # "lin_rec709_scene"
+# Radius of the sphere that stands for the renderer's point light (scene units, 0.5 mm).
+POINT_LIGHT_RADIUS = 0.05
 
 __all__ = [
     "write_topology_stage",
@@ -173,7 +182,34 @@ def write_topology_stage(path, topology: FaceTopology, uvs_note: str | None = No
         UsdGeom.Subset.CreateGeomSubset(
             mesh, name, UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx), "part",
             UsdGeom.Tokens.partition)
+    # A second partition, by look (the material datagen's renderer gives a face): the sample
+    # layers bind one material to each of these subsets.
+    for look, idx in triangle_looks(topology).items():
+        UsdGeom.Subset.CreateGeomSubset(
+            mesh, LOOK_PREFIX + look, UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx),
+            LOOK_FAMILY, UsdGeom.Tokens.partition)
     stage.GetRootLayer().Save()
+
+
+def triangle_looks(topology: FaceTopology) -> dict[str, np.ndarray]:
+    """{look: sorted triangle ids}: the renderer's material key of each (part, ICT material)
+    group (datagen.render.materials.material_key), as USD-safe names; a partition of the faces."""
+    from ..render.materials import material_key
+
+    part = np.asarray(topology.tri_part)
+    mat = np.asarray(topology.tri_material) if topology.tri_material is not None else None
+    keys = np.empty(len(part), dtype=object)
+    for pid, name in enumerate(PART_NAMES, start=1):
+        sel = part == pid
+        if mat is None:
+            keys[sel] = material_key(name, "")
+            continue
+        for m in np.unique(mat[sel]):
+            keys[sel & (mat == m)] = material_key(name, topology.material_names[m])
+    looks = {}
+    for key in dict.fromkeys(keys.tolist()):  # first-seen order: stable across runs
+        looks[Tf.MakeValidIdentifier(key)] = np.nonzero(keys == key)[0].astype(np.int32)
+    return looks
 
 
 # ----------------------------------------------------------------------------- rig
@@ -261,13 +297,16 @@ def _rig_info_for(sample_path, rig_relpath):
 
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
-                       material) -> None:
+                       material, parts=None, iris_rgb=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
     authored so that evaluating ``/World/Rig`` with UsdSkel gives the same points. Identity
     weights shorter than the rig's identity count are padded with zeros. Paths are relative to
     this file. `camera`, `lights` and `material` are the dicts described in the module brief.
+    `parts` are the parts the render shows (None: all but the real-time shells); the faces of
+    every other part are listed in the Head's ``holeIndices`` (face ids stay those of the
+    topology). `iris_rgb` is the identity's iris colour (recorded on the eyeball look).
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -285,10 +324,44 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     UsdGeom.Scope.Define(stage, "/World/Lights")
     for i, light in enumerate(lights or []):
         _write_light(stage, f"/World/Lights/{Tf.MakeValidIdentifier(light['type'])}_{i}", light)
+    _hide_unrendered_parts(head, parts)
     if material:
-        mat = _write_material(stage, "/World/Looks/Skin", material)
-        UsdShade.MaterialBindingAPI.Apply(head.GetPrim()).Bind(mat)
+        _bind_looks(stage, head, "/World/Looks", material, iris_rgb)
     stage.GetRootLayer().Save()
+
+
+def _subsets(mesh: UsdGeom.Mesh, family: str) -> dict[str, UsdGeom.Subset]:
+    return {sub.GetPrim().GetName(): sub
+            for sub in UsdGeom.Subset.GetGeomSubsets(mesh, UsdGeom.Tokens.face, family)}
+
+
+def _hide_unrendered_parts(head: UsdGeom.Mesh, parts) -> None:
+    """holeIndices = every face of a part the render does not show (topology face ids kept)."""
+    shown = set(parts) if parts is not None else set(PART_NAMES) - set(REALTIME_SHELLS)
+    unknown = shown - set(PART_NAMES)
+    if unknown:
+        raise ValueError(f"parts {sorted(unknown)} are not parts of the topology ({PART_NAMES})")
+    hidden = [sub.GetIndicesAttr().Get() for name, sub in _subsets(head, "part").items()
+              if name not in shown]
+    holes = np.sort(np.concatenate([np.asarray(h, np.int32) for h in hidden])) if hidden else []
+    head.CreateHoleIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(holes, np.int32)))
+    head.GetPrim().SetCustomDataByKey("datagen:renderedParts", Vt.StringArray(sorted(shown)))
+
+
+def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None):
+    """One material per look subset of `mesh` (family materialBind), bound on the subset; the
+    mesh itself is bound to the skin (importers that skip subsets still get the skin right)."""
+    UsdGeom.Scope.Define(stage, looks_path)
+    skin = _write_skin_material(stage, f"{looks_path}/skin", textures)
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(skin)
+    made = {"skin": skin}
+    for name, sub in _subsets(mesh, LOOK_FAMILY).items():
+        look = name[len(LOOK_PREFIX):] if name.startswith(LOOK_PREFIX) else name
+        if look not in made:
+            made[look] = _write_constant_material(stage, f"{looks_path}/{look}", look, iris_rgb)
+        prim = stage.OverridePrim(sub.GetPath())
+        UsdShade.MaterialBindingAPI.Apply(prim).Bind(made[look])
+    return made
 
 
 def _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
@@ -388,26 +461,36 @@ def _write_light(stage, path: str, light: dict) -> None:
     kind = light["type"]
     if kind == "environment":
         lux = UsdLux.DomeLight.Define(stage, path)
-        lux.CreateIntensityAttr(float(light.get("radiance_scale", 1.0)))
-        # USD multiplies the texture by color, so the tint is kept either way.
-        lux.CreateColorAttr(Gf.Vec3f(*map(float, light.get("tint_rgb", (1, 1, 1)))))
         if light.get("texture"):
-            lux.CreateTextureFileAttr(Sdf.AssetPath(_anchored(light["texture"])))
+            # The texture is the renderer's radiance image, map x tint x scale already
+            # (render/environment.py): applied once, so intensity and colour stay 1.
+            lux.CreateIntensityAttr(1.0)
+            lux.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+            file_attr = lux.CreateTextureFileAttr(Sdf.AssetPath(_anchored(light["texture"])))
+            file_attr.SetColorSpace(LINEAR_REC709)
             lux.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+        else:  # no image: a uniform dome of radiance tint x scale
+            lux.CreateIntensityAttr(float(light.get("radiance_scale", 1.0)))
+            lux.CreateColorAttr(Gf.Vec3f(*map(float, light.get("tint_rgb", (1, 1, 1)))))
         UsdGeom.Xformable(lux).AddRotateYOp().Set(float(light.get("rotation_deg", 0.0)))
     elif kind == "point":
         lux = UsdLux.SphereLight.Define(stage, path)
         color, intensity = _color_and_intensity(light["intensity_rgb"])
+        # The renderer's point light has radiant intensity I (per steradian, scene units); a
+        # USD sphere light's intensity is radiance, and a small sphere of radius r with
+        # radiance L has I = L pi r^2 seen from afar: L = I / (pi r^2).
         lux.CreateColorAttr(color)
-        lux.CreateIntensityAttr(intensity)
-        lux.CreateRadiusAttr(0.05)
+        lux.CreateIntensityAttr(intensity / (np.pi * POINT_LIGHT_RADIUS ** 2))
+        lux.CreateNormalizeAttr(False)
+        lux.CreateRadiusAttr(POINT_LIGHT_RADIUS)
         lux.CreateTreatAsPointAttr(True)
         UsdGeom.Xformable(lux).AddTranslateOp().Set(Gf.Vec3d(*map(float, light["position"])))
     elif kind == "area":
         lux = UsdLux.RectLight.Define(stage, path)
         color, intensity = _color_and_intensity(light["radiance_rgb"])
         lux.CreateColorAttr(color)
-        lux.CreateIntensityAttr(intensity)
+        lux.CreateIntensityAttr(intensity)  # radiance, as the renderer's area emitter
+        lux.CreateNormalizeAttr(False)
         lux.CreateWidthAttr(float(light["width"]))
         lux.CreateHeightAttr(float(light["height"]))
         # to_world emits along its local +Z (Mitsuba); a USD RectLight emits along -Z.
@@ -417,6 +500,7 @@ def _write_light(stage, path: str, light: dict) -> None:
         color, intensity = _color_and_intensity(light["irradiance_rgb"])
         lux.CreateColorAttr(color)
         lux.CreateIntensityAttr(intensity)
+        lux.CreateNormalizeAttr(True)  # normalized: intensity is the irradiance it delivers
         _set_transform(lux.GetPrim(), _frame_looking_along(light["direction"]))
     else:
         raise ValueError(f"light type {kind!r}: allowed environment, point, area, directional")
@@ -424,45 +508,135 @@ def _write_light(stage, path: str, light: dict) -> None:
     lux.GetPrim().SetCustomDataByKey("datagen:light", text)
 
 
-# (texture key, PreviewSurface input, its type, texture output, colour space)
+# Principled "specular" s (Mitsuba, Disney) means normal-incidence reflectance F0 = 0.08 s.
+PRINCIPLED_F0_PER_SPECULAR = 0.08
+# (texture key, PreviewSurface input, its type, texture output, scale, bias, colour space). Every
+# texture is a linear EXR, so every sourceColorSpace is raw (no transfer function to undo); the
+# colour one also says which primaries (colorSpace metadata on its file input).
 _TEXTURE_SLOTS = (
-    ("albedo", "diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", "auto"),
-    ("roughness", "roughness", Sdf.ValueTypeNames.Float, "r", "raw"),
-    ("specular", "specularColor", Sdf.ValueTypeNames.Color3f, "rgb", "raw"),
-    ("normal", "normal", Sdf.ValueTypeNames.Normal3f, "rgb", "raw"),
+    ("albedo", "diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", None, None, LINEAR_REC709),
+    ("roughness", "roughness", Sdf.ValueTypeNames.Float, "r", None, None, None),
+    # The specular map is the blend weight between a specular-free and a full principled lobe
+    # (render/scene.py): F0 = 0.08 * map, which is what specularColor means.
+    ("specular", "specularColor", Sdf.ValueTypeNames.Color3f, "rgb",
+     (PRINCIPLED_F0_PER_SPECULAR,) * 3 + (1.0,), None, None),
+    # The [0, 1]-encoded copy of the tangent-space normal map (what the renderer's normalmap
+    # reads, see encoded_normal_path), decoded by the usual scale 2 / bias -1.
+    ("normal", "normal", Sdf.ValueTypeNames.Normal3f, "rgb", (2.0, 2.0, 2.0, 1.0),
+     (-1.0, -1.0, -1.0, 0.0), None),
 )
 
 
-def _write_material(stage, path: str, textures: dict) -> UsdShade.Material:
-    """UsdPreviewSurface fed by one UsdUVTexture per given map, all reading primvar st."""
-    UsdGeom.Scope.Define(stage, str(Sdf.Path(path).GetParentPath()))
+def encoded_normal_path(normal_path) -> str:
+    """The identity's [0, 1]-encoded normal map beside its unit-vector one (normal.exr holds
+    n in [-1, 1]; normal_encoded.exr holds n / 2 + 1/2, as the renderer uploads it). Importers
+    that drop UsdUVTexture scale/bias on normal maps (Blender 5.0) then still decode it right."""
+    p = os.fspath(normal_path).replace(os.sep, "/")
+    head, _, name = p.rpartition("/")
+    stem = name[:-4] if name.endswith(".exr") else name
+    return (head + "/" if head else "") + f"{stem}_encoded.exr"
+
+
+def write_encoded_normal_map(normal_exr) -> Path:
+    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent)."""
+    from . import exr as exr_io
+
+    src = Path(normal_exr)
+    dst = src.parent / Path(encoded_normal_path(src.name)).name
+    n = exr_io.read_texture(src)
+    exr_io.write_rgb_texture(dst, (np.asarray(n, np.float32) * 0.5 + 0.5).astype(np.float32))
+    return dst
+
+
+def _preview_surface(stage, path: str) -> tuple[UsdShade.Material, UsdShade.Shader]:
     mat = UsdShade.Material.Define(stage, path)
     surf = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
     surf.CreateIdAttr("UsdPreviewSurface")
     mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    return mat, surf
 
+
+def _ior_from_f0(f0: float) -> float:
+    r = float(np.sqrt(np.clip(f0, 0.0, 0.99)))
+    return (1.0 + r) / (1.0 - r)
+
+
+def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
+    """UsdPreviewSurface fed by one UsdUVTexture per given map; each reads primvar st through
+    a UsdTransform2d that maps the two-tile UV range onto the one-image atlas (s = u / 2)."""
+    mat, surf = _preview_surface(stage, path)
     reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
     reader.CreateIdAttr("UsdPrimvarReader_float2")
     reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-    st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    st_in = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    xform = UsdShade.Shader.Define(stage, f"{path}/AtlasTransform")
+    xform.CreateIdAttr("UsdTransform2d")
+    xform.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_in)
+    xform.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*SKIN_ST_SCALE))
+    xform.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(0.0)
+    xform.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(0.0, 0.0))
+    st_out = xform.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    mat.GetPrim().SetCustomDataByKey("datagen:atlas", "UDIM tiles 1001-1002 side by side in one "
+                                     "image: s = u / 2, t = v (AtlasTransform)")
 
-    for key, surf_input, in_type, channel, space in _TEXTURE_SLOTS:
+    spec_workflow = bool(textures.get("specular"))
+    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(int(spec_workflow))
+    if not spec_workflow:  # a principled specular of 0.5 (render/scene.py lobe default)
+        surf.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(
+            _ior_from_f0(0.5 * PRINCIPLED_F0_PER_SPECULAR))
+    for key, surf_input, in_type, channel, scale, bias, colour_space in _TEXTURE_SLOTS:
         if not textures.get(key):
             continue
         tex = UsdShade.Shader.Define(stage, f"{path}/{key.capitalize()}Texture")
         tex.CreateIdAttr("UsdUVTexture")
-        asset = Sdf.AssetPath(_anchored(textures[key]))
-        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(asset)
+        file_in = tex.CreateInput("file", Sdf.ValueTypeNames.Asset)
+        asset = textures[key] if key != "normal" else encoded_normal_path(textures[key])
+        file_in.Set(Sdf.AssetPath(_anchored(asset)))
+        if colour_space:
+            file_in.GetAttr().SetColorSpace(colour_space)
         tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
-        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(space)
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+        tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+        tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
         out_type = Sdf.ValueTypeNames.Float if channel == "r" else Sdf.ValueTypeNames.Float3
         out = tex.CreateOutput(channel, out_type)
-        if key == "normal":  # tangent-space map stored in [0, 1]
-            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2, 2, 2, 1))
-            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1, -1, -1, 0))
-        if key == "specular":
-            surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        if scale is not None:
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
+        if bias is not None:
+            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
         surf.CreateInput(surf_input, in_type).ConnectToSource(out)
+    return mat
+
+
+def _write_constant_material(stage, path: str, look: str, iris_rgb=None) -> UsdShade.Material:
+    """A look the renderer shades with constants (render/materials.PART_MATERIALS), or, for a
+    look it never renders (the real-time shells), a fully transparent one."""
+    from ..render.materials import PART_MATERIALS, SCLERA_RGB
+
+    mat, surf = _preview_surface(stage, path)
+    params = PART_MATERIALS.get(look)
+    f = Sdf.ValueTypeNames
+    if params is None:  # never rendered: invisible for importers that ignore holeIndices
+        surf.CreateInput("opacity", f.Float).Set(0.0)
+        mat.GetPrim().SetCustomDataByKey("datagen:look", "not rendered (holeIndices)")
+        return mat
+    surf.CreateInput("useSpecularWorkflow", f.Int).Set(0)
+    surf.CreateInput("metallic", f.Float).Set(0.0)
+    if params.get("type") == "dielectric":  # clear cornea shell over the eyeball
+        surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+        surf.CreateInput("opacity", f.Float).Set(0.0)
+        surf.CreateInput("roughness", f.Float).Set(0.0)
+        surf.CreateInput("ior", f.Float).Set(float(params["int_ior"]))
+        return mat
+    colour = params["base_color"]
+    if colour == "vertex_color":  # the eyeball: iris pattern is per vertex in the renderer
+        colour = SCLERA_RGB
+        if iris_rgb is not None:
+            mat.GetPrim().SetCustomDataByKey("datagen:irisRgb", Gf.Vec3f(*map(float, iris_rgb)))
+    surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(*map(float, colour)))
+    surf.CreateInput("roughness", f.Float).Set(float(params["roughness"]))
+    surf.CreateInput("ior", f.Float).Set(
+        _ior_from_f0(PRINCIPLED_F0_PER_SPECULAR * float(params["specular"])))
     return mat
 
 
@@ -638,7 +812,11 @@ def write_identity_mesh_stage(path, *, topology_relpath, points, material=None) 
     mesh.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
     mesh.CreatePointsAttr(_vec3f_array(points))
     mesh.CreateExtentAttr(_extent(points))
+    _hide_unrendered_parts(mesh, None)
     if material:
-        mat = _write_material(stage, "/Looks/Skin", material)
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+        if material.get("normal"):
+            normal = Path(material["normal"])
+            write_encoded_normal_map(normal if normal.is_absolute()
+                                     else Path(path).parent / normal)
+        _bind_looks(stage, mesh, "/Looks", material)
     stage.GetRootLayer().Save()
