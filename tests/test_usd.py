@@ -229,3 +229,54 @@ def test_lights_accept_numpy_values(model, dataset):
                            **inputs)
     assert usd.read_sample_stage(path)["lights"][0]["position"] == [1.0, 2.0, 3.0]
     assert usd.validate_usd(path) == []
+
+
+def test_lights_in_the_renderers_units(sample):
+    """Point: radiant intensity I = L pi r^2 of the small sphere; area: radiance as authored;
+    directional: normalized, intensity = irradiance; textureless dome: tint x scale once."""
+    from pxr import UsdLux
+
+    path, _ = sample
+    stage = Usd.Stage.Open(str(path))
+    got = {}
+    for prim in stage.GetPrimAtPath("/World/Lights").GetChildren():
+        lux = UsdLux.LightAPI(prim)
+        rgb = np.array(lux.GetColorAttr().Get()) * lux.GetIntensityAttr().Get()
+        got[prim.GetName()] = (prim, rgb)
+    prim, rgb = got["point_2"]
+    r = UsdLux.SphereLight(prim).GetRadiusAttr().Get()
+    assert np.allclose(rgb * np.pi * r * r, LIGHTS[2]["intensity_rgb"], rtol=1e-5)
+    assert not UsdLux.SphereLight(prim).GetNormalizeAttr().Get()
+    assert np.allclose(got["area_3"][1], LIGHTS[3]["radiance_rgb"])
+    prim, rgb = got["directional_4"]
+    assert UsdLux.DistantLight(prim).GetNormalizeAttr().Get()
+    assert np.allclose(rgb, LIGHTS[4]["irradiance_rgb"])
+    textured, plain = got["environment_0"], got["environment_1"]
+    assert np.allclose(textured[1], 1.0)  # the image already holds map x tint x scale
+    assert np.allclose(plain[1], np.array(LIGHTS[1]["tint_rgb"]) * LIGHTS[1]["radiance_scale"])
+
+
+def test_parts_become_holes_with_face_ids_kept(model, dataset):
+    rng = np.random.default_rng(5)
+    path, inputs = make_sample(model, dataset, "parts_default", rng)
+    stage = Usd.Stage.Open(str(path))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head"))
+    shells = [PART_NAMES.index(p) + 1 for p in ("lacrimal_fluid", "eye_blend", "eye_occlusion")]
+    expect = np.nonzero(np.isin(model.topology.tri_part, shells))[0]
+    assert np.array_equal(np.asarray(head.GetHoleIndicesAttr().Get()), expect)
+    assert len(expect) == 1224  # the issue's count of shell faces
+    inputs["parts"] = ["face", "head_neck"]
+    out = dataset / "samples" / "parts_two.usdc"
+    usd.write_sample_stage(out, topology_relpath="../topology.usdc", rig_relpath="../rig.usdc",
+                           **inputs)
+    stage = Usd.Stage.Open(str(out))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head"))
+    holes = np.asarray(head.GetHoleIndicesAttr().Get())
+    keep = np.isin(model.topology.tri_part, [1, 2])
+    assert np.array_equal(holes, np.nonzero(~keep)[0])
+    assert len(head.GetFaceVertexCountsAttr().Get()) == len(model.topology.triangles)
+    assert usd.validate_usd(out, include_warnings=True) == []
+    inputs["parts"] = ["face", "nose"]
+    with pytest.raises(ValueError, match="nose"):
+        usd.write_sample_stage(out, topology_relpath="../topology.usdc",
+                               rig_relpath="../rig.usdc", **inputs)
