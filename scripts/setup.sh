@@ -13,6 +13,12 @@ need_pkgs=()
 ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || need_pkgs+=(libllvm19)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_pkgs+=(python3-venv)
 command -v git >/dev/null 2>&1 || need_pkgs+=(git)
+# bpy (Blender as a module, tests/test_blender.py) links these X11/GL client libraries.
+for lib_pkg in libX11.so.6:libx11-6 libXrender.so.1:libxrender1 libXfixes.so.3:libxfixes3 \
+               libXi.so.6:libxi6 libxkbcommon.so.0:libxkbcommon0 libXext.so.6:libxext6 \
+               libSM.so.6:libsm6 libGL.so.1:libgl1; do
+  ldconfig -p 2>/dev/null | grep -q "${lib_pkg%%:*}" || need_pkgs+=("${lib_pkg#*:}")
+done
 if [ ${#need_pkgs[@]} -gt 0 ]; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_pkgs[@]}"
@@ -23,6 +29,28 @@ fi
 # torch pinned: 2.13.0 is the CPU build these machines install from local disk in seconds.
 .venv/bin/python -m pip install -q "torch==2.13.0"
 .venv/bin/python -m pip install -q -e ".[test]"
+
+# Blender as a Python module for the DCC round trip (tests/test_blender.py), in a virtualenv of
+# its own (bpy is a whole Blender, ~1 GB installed, and pins numpy). The wheel exists for one
+# Python per release: where it cannot be installed the reason goes to .venv-bpy/UNAVAILABLE and
+# that test skips with it. Imported from / because bpy must not start beside a cycles.py.
+BPY_VERSION=5.0.1
+repo="$(pwd)"
+if ! (cd / && "$repo/.venv-bpy/bin/python" -c "import bpy; assert bpy.app.version_string == '$BPY_VERSION'") >/dev/null 2>&1; then
+  rm -rf .venv-bpy
+  bpy_log="$(mktemp)"
+  if python3 -m venv .venv-bpy >"$bpy_log" 2>&1 \
+     && .venv-bpy/bin/python -m pip install -q "bpy==$BPY_VERSION" >>"$bpy_log" 2>&1 \
+     && (cd / && "$repo/.venv-bpy/bin/python" -c "import bpy" >>"$bpy_log" 2>&1); then
+    echo "bpy $BPY_VERSION: installed in .venv-bpy"
+  else
+    mkdir -p .venv-bpy
+    { echo "pip install bpy==$BPY_VERSION with $(python3 --version 2>&1) failed:"; grep -v "^WARNING" "$bpy_log" | tail -n 3; } \
+      > .venv-bpy/UNAVAILABLE
+    echo "bpy $BPY_VERSION unavailable here (tests/test_blender.py will skip): see .venv-bpy/UNAVAILABLE"
+  fi
+  rm -f "$bpy_log"
+fi
 
 # The face model: datagen never ships it. Use one already converted, else import the kit.
 if ! .venv/bin/python -c "from datagen.facemodel import locate_face_model; locate_face_model()" 2>/dev/null; then

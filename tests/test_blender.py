@@ -1,0 +1,175 @@
+"""A real DCC renders a datagen sample the way datagen does: Blender (the `bpy` module, pinned
+to BPY_VERSION) imports the sample's .usdc with `bpy.ops.wm.usd_import` and renders it with
+Cycles on the CPU at low spp; the render is compared with datagen's own EXR.
+
+* silhouette IoU >= 0.99 against datagen's alpha;
+* every polygon Blender imported carries the material of its look (the materialBind subsets);
+* median linear luminance of the visible skin within 10 % of datagen's beauty (same lights,
+  same exposure: Blender's "Standard" view at exposure 0, compared before any display transform);
+* under one one-sided light (an environment bright on the +X half only) the same side of the
+  face is lit in both renders, and the same dome turned 180° about +Y fails that check.
+
+bpy lives in its own virtualenv (scripts/setup.sh makes `.venv-bpy`; or point
+DATAGEN_BPY_PYTHON at a Python that imports bpy) and runs in a subprocess from a folder with
+no cycles.py. Where bpy cannot be installed, setup leaves the reason in .venv-bpy/UNAVAILABLE
+and this test is skipped with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+BPY_VERSION = "5.0.1"  # the release whose wheel installs for Python 3.11 (setup.sh pins it)
+SCRIPT = REPO / "datagen" / "io" / "blender_render_usd.py"
+RES = 96
+BLENDER_SPP = 32
+REC709_Y = np.array([0.2126, 0.7152, 0.0722])
+
+pytestmark = pytest.mark.slow
+
+
+def _bpy_python() -> str:
+    env = os.environ.get("DATAGEN_BPY_PYTHON")
+    if env:
+        return env
+    venv = REPO / ".venv-bpy"
+    if (venv / "UNAVAILABLE").is_file():
+        pytest.skip(f"bpy {BPY_VERSION} cannot be installed on this machine: "
+                    + (venv / "UNAVAILABLE").read_text().strip())
+    py = venv / "bin" / "python"
+    if not py.is_file():
+        pytest.skip(f"bpy {BPY_VERSION} not installed: run scripts/setup.sh (makes .venv-bpy) "
+                    "or set DATAGEN_BPY_PYTHON to a Python that imports bpy")
+    return str(py)
+
+
+@pytest.fixture(scope="module")
+def bpy_python(tmp_path_factory) -> str:
+    py = _bpy_python()
+    out = subprocess.run([py, "-c", "import bpy; print(bpy.app.version_string)"],
+                         capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path_factory.mktemp("bpy_probe"))
+    assert out.returncode == 0, f"{py} cannot import bpy: {out.stderr[-2000:]}"
+    assert out.stdout.strip().splitlines()[-1] == BPY_VERSION
+    return py
+
+
+def _render_dataset(make_manifest, root: Path, over: dict):
+    from datagen.executors.local import run_job
+
+    base = {"job": {"samples": 1, "shard_size": 1, "seed": 11, "name": "blender"},
+            "identity": {"count": 1},
+            "camera": {"resolution": [RES, RES], "yaw_deg": [0.0, 0.0]},
+            "appearance": {"texture_resolution": 256},
+            "render": {"spp": 16, "parts": ["face", "head_neck", "mouth_socket", "eye_socket",
+                                            "eye_left", "eye_right", "teeth", "gums_tongue",
+                                            "eyelashes"]}}
+    for k, v in over.items():
+        base[k] = {**base.get(k, {}), **v}
+    run_job(make_manifest(base), root, workers=1)
+    from datagen.io import exr
+    from datagen.io.shards import DatasetLayout
+
+    sdir = DatasetLayout(root).shard_dir(0)
+    rec = json.loads((sdir / "index.json").read_text())["samples"][0]
+    layers, _ = exr.read_exr(sdir / rec["files"]["exr"]["path"])
+    return sdir / rec["files"]["usd"]["path"], layers
+
+
+def _blender(py: str, usd_path: Path, out: Path) -> tuple[np.ndarray, dict]:
+    out.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run([py, str(SCRIPT), str(usd_path), str(out), "--width", str(RES),
+                          "--height", str(RES), "--spp", str(BLENDER_SPP)],
+                         capture_output=True, text=True, timeout=600, cwd=out)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return np.load(out / "render.npy"), json.loads((out / "report.json").read_text())
+
+
+def _skin(layers) -> np.ndarray:
+    from datagen.facemodel import PART_ID
+
+    return np.isin(layers["segmentation"], [PART_ID["face"], PART_ID["head_neck"]])
+
+
+def _sides(lum: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    """Median luminance of the mask's image-left and image-right halves (+X is image right:
+    the camera looks along -Z with yaw 0)."""
+    cols = np.broadcast_to(np.arange(mask.shape[1])[None, :], mask.shape)
+    cx = np.median(cols[mask])
+    return float(np.median(lum[mask & (cols < cx)])), float(np.median(lum[mask & (cols >= cx)]))
+
+
+def test_blender_renders_the_sample_like_datagen(bpy_python, make_manifest, face_model,
+                                                 tmp_path):
+    from datagen.io import usd
+
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {})
+    img, report = _blender(bpy_python, usd_path, tmp_path / "blender")
+    assert report["blender"].startswith(BPY_VERSION)
+
+    sil_d, sil_b = layers["alpha"] > 0.5, img[..., 3] > 0.5
+    iou = float((sil_d & sil_b).sum() / (sil_d | sil_b).sum())
+    assert iou >= 0.99, f"silhouette IoU {iou:.4f}"
+
+    (mesh,) = [m for name, m in report["meshes"].items() if name == "Head"]
+    assert mesh["polygons"] == len(face_model.topology.triangles)
+    got = np.array(mesh["polygon_material"], dtype=object)
+    for look, idx in usd.triangle_looks(face_model.topology).items():
+        wrong = int(np.sum(got[idx] != look))
+        assert wrong == 0, f"{wrong} of {len(idx)} {look} polygons carry another material"
+
+    skin = _skin(layers) & sil_b
+    lum_d = float(np.median(layers["beauty"][skin] @ REC709_Y))
+    lum_b = float(np.median(img[..., :3][skin] @ REC709_Y))
+    print(f"IoU {iou:.4f}; median skin luminance datagen {lum_d:.4f} Blender {lum_b:.4f} "
+          f"({lum_b / lum_d - 1:+.1%})")
+    assert abs(lum_b / lum_d - 1) <= 0.10
+
+
+def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
+    from pxr import Usd
+
+    from datagen.io import exr
+
+    hdr = tmp_path / "hdr"
+    hdr.mkdir()
+    half = np.zeros((64, 128, 3), np.float32)
+    half[:, :64] = 1.0  # OpenEXR/Mitsuba latlong: the left half of the image is the +X half
+    exr.write_rgb_texture(hdr / "half_x.exr", half)
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "lights": {"environment": {"sources": ["hdr"], "hdr_dir": str(hdr), "intensity": [1.0, 1.0],
+                                   "rotation_deg": [0.0, 0.0]},
+                   "area": {"count": [0, 0]}, "point": {"count": [0, 0]}}})
+    img, _ = _blender(bpy_python, usd_path, tmp_path / "blender")
+    skin = _skin(layers) & (img[..., 3] > 0.5)
+    ld, rd = _sides(layers["beauty"] @ REC709_Y, skin)
+    lb, rb = _sides(img[..., :3] @ REC709_Y, skin)
+
+    def agrees(lb, rb):
+        # same side brighter, by a comparable factor (a dome lit from the other side gives < 1)
+        return rb / lb > 1.5 and abs(np.log((rb / lb) / (rd / ld))) < np.log(1.5)
+
+    assert rd / ld > 1.5, f"datagen's render is not lit from +X ({ld:.4f} | {rd:.4f})"
+    assert agrees(lb, rb), f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}"
+
+    # The same stage with the dome turned 180° about +Y must fail the check.
+    turned = usd_path.with_name("turned.usdc")
+    stage = Usd.Stage.Open(str(usd_path))
+    stage.GetRootLayer().Export(str(turned))
+    stage = Usd.Stage.Open(str(turned))
+    (dome,) = [p for p in stage.Traverse() if p.GetTypeName() == "DomeLight"]
+    attr = dome.GetAttribute("xformOp:rotateY")
+    attr.Set(attr.Get() + 180.0)
+    stage.Save()
+    img2, _ = _blender(bpy_python, turned, tmp_path / "blender_turned")
+    lt, rt = _sides(img2[..., :3] @ REC709_Y, skin)
+    print(f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
+          f"Blender turned dome {lt:.4f}|{rt:.4f}")
+    assert not agrees(lt, rt)
