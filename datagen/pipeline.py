@@ -194,7 +194,9 @@ class Worker:
             exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
         usd_io.write_identity_mesh_stage(
             staging / "neutral.usdc", topology_relpath="../../topology.usdc", points=assets.mesh,
-            material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")})
+            material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")},
+            rig_relpath="../../rig.usdc", identity_names=self.model.identity_names,
+            expression_names=self.model.expression_names)
         write_json_atomic(staging / "identity.json", {
             "identity_index": assets.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
             "identity_weights": self._identity_weights(assets.index).tolist(),
@@ -472,7 +474,8 @@ class Worker:
         lights = [dict(l) for l in spec.lights]
         lights[0] = {**lights[0], "texture": env_path.name}
         usd_io.write_sample_stage(
-            usd_path, topology_relpath="../../topology.usdc", rig_relpath="../../rig.usdc",
+            usd_path, topology_relpath="../../topology.usdc",
+            rig_relpath=f"../../identities/{identity_name(ident.index)}/rig.usdc",
             points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,

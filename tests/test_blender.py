@@ -7,7 +7,8 @@ Cycles on the CPU at low spp; the render is compared with datagen's own EXR.
 * median linear luminance of the visible skin within 10 % of datagen's beauty (same lights,
   same exposure: Blender's "Standard" view at exposure 0, compared before any display transform);
 * under one one-sided light (an environment bright on the +X half only) the same side of the
-  face is lit in both renders, and the same dome turned 180° about +Y fails that check.
+  face is lit in both renders, and the same dome turned 180° about +Y fails that check;
+* imported with guides, the rig animates onto the posed head (shape-key weights in [0, 1]).
 
 bpy lives in its own virtualenv (scripts/setup.sh makes `.venv-bpy`; or point
 DATAGEN_BPY_PYTHON at a Python that imports bpy) and runs in a subprocess from a folder with
@@ -83,12 +84,14 @@ def _render_dataset(make_manifest, root: Path, over: dict):
     return sdir / rec["files"]["usd"]["path"], layers
 
 
-def _blender(py: str, usd_path: Path, out: Path) -> tuple[np.ndarray, dict]:
+def _blender(py: str, usd_path: Path, out: Path, *extra: str):
     out.mkdir(parents=True, exist_ok=True)
     res = subprocess.run([py, str(SCRIPT), str(usd_path), str(out), "--width", str(RES),
-                          "--height", str(RES), "--spp", str(BLENDER_SPP)],
+                          "--height", str(RES), "--spp", str(BLENDER_SPP), *extra],
                          capture_output=True, text=True, timeout=600, cwd=out)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    if "--rig" in extra:
+        return json.loads((out / "rig_report.json").read_text())
     return np.load(out / "render.npy"), json.loads((out / "report.json").read_text())
 
 
@@ -110,7 +113,8 @@ def test_blender_renders_the_sample_like_datagen(bpy_python, make_manifest, face
                                                  tmp_path):
     from datagen.io import usd
 
-    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {})
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "expression": {"presets": ["smile", "jaw_open"], "preset_probability": 1.0}})
     img, report = _blender(bpy_python, usd_path, tmp_path / "blender")
     assert report["blender"].startswith(BPY_VERSION)
 
@@ -173,3 +177,19 @@ def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     print(f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
           f"Blender turned dome {lt:.4f}|{rt:.4f}")
     assert not agrees(lt, rt)
+
+
+def test_blender_animates_the_rig(bpy_python, make_manifest, tmp_path):
+    """Imported with guides, the sample's rig (identity rig: identity baked into the rest
+    shape, expression shape keys weighted by time samples) evaluates at frame 1 onto the
+    posed Head, with every shape-key weight in [0, 1] and some non-zero."""
+    usd_path, _ = _render_dataset(make_manifest, tmp_path / "ds", {
+        "expression": {"presets": ["smile", "jaw_open"], "preset_probability": 1.0},
+        "render": {"passes": ["alpha"]}})
+    rep = _blender(bpy_python, usd_path, tmp_path / "blender_rig", "--rig")
+    assert "error" not in rep, rep
+    print(f"Blender rig vs posed head: max {rep['max_cm']:.3g} cm, mean {rep['mean_cm']:.3g} cm; "
+          f"{rep['shape_keys']} shape keys, weights {rep['weights_min']:.3g}..{rep['weights_max']:.3g}")
+    assert rep["shape_keys"] == 57
+    assert 0.0 <= rep["weights_min"] and rep["weights_max"] <= 1.0 and rep["weights_max"] > 0.1
+    assert rep["max_cm"] < 1e-3

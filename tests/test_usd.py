@@ -280,3 +280,47 @@ def test_parts_become_holes_with_face_ids_kept(model, dataset):
     with pytest.raises(ValueError, match="nose"):
         usd.write_sample_stage(out, topology_relpath="../topology.usdc",
                                rig_relpath="../rig.usdc", **inputs)
+
+
+def test_identity_rig_bakes_identity_and_animates_expressions(model, dataset):
+    """The identity rig (what samples reference): identity in the rest shape, only expression
+    shapes (weights in [0, 1]), weights and pose as time samples too; UsdSkel still reproduces
+    the posed points, and the layer holds little more than the identity's points."""
+    rng = np.random.default_rng(21)
+    a_id = rng.normal(size=100) * 1.5
+    neutral = (model.neutral.astype(np.float64)
+               + np.tensordot(a_id, model.identity_basis[:100].astype(np.float64), 1))
+    ident = dataset / "identities" / "id0"
+    ident.mkdir(parents=True, exist_ok=True)
+    usd.write_identity_mesh_stage(ident / "neutral.usdc", topology_relpath="../../topology.usdc",
+                                  points=neutral, rig_relpath="../../rig.usdc",
+                                  identity_names=model.identity_names,
+                                  expression_names=model.expression_names)
+    rig = ident / "rig.usdc"
+    assert rig.stat().st_size < model.topology.n_vertices * 12 + 65536
+    assert usd.validate_usd(rig, include_warnings=True) == []
+    a_ex = rng.uniform(size=model.n_expression)
+    R, t = random_rotation(rng), rng.normal(size=3) * 20
+    points = ((neutral + np.tensordot(a_ex, model.expression_basis.astype(np.float64), 1))
+              @ R.T + t).astype(np.float32)
+    path = dataset / "samples" / "identity_rig.usdc"
+    usd.write_sample_stage(path, topology_relpath="../topology.usdc",
+                           rig_relpath="../identities/id0/rig.usdc", points=points,
+                           identity_weights=a_id, expression_weights=a_ex, head_rotation=R,
+                           head_translation=t, camera=make_camera(rng), lights=LIGHTS,
+                           material=TEXTURES)
+    assert usd.validate_usd(path, include_warnings=True) == []
+    assert np.abs(usd.evaluate_rig(path) - points).max() < 1e-3
+    back = usd.read_sample_stage(path)
+    np.testing.assert_allclose(back["identity_weights"], a_id, rtol=1e-6)
+    np.testing.assert_allclose(back["expression_weights"], a_ex, rtol=1e-6)
+    stage = Usd.Stage.Open(str(path))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/World/Rig/Anim"))
+    w_attr = anim.GetBlendShapeWeightsAttr()
+    assert w_attr.GetTimeSamples() == [usd.ANIM_FRAME]
+    w = np.asarray(w_attr.Get(usd.ANIM_FRAME))
+    assert len(w) == model.n_expression and w.min() >= 0 and w.max() <= 1
+    assert anim.GetTranslationsAttr().GetTimeSamples() == [usd.ANIM_FRAME]
+    assert anim.GetRotationsAttr().GetTimeSamples() == [usd.ANIM_FRAME]
+    mesh = stage.GetPrimAtPath("/World/Rig/Mesh")
+    assert len(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get()) == model.n_expression

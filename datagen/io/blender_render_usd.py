@@ -31,6 +31,9 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, required=True)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--max-bounces", type=int, default=4)
+    ap.add_argument("--rig", action="store_true",
+                    help="import guides too (the rig), evaluate it at frame 1 and report how far "
+                         "its vertices are from the posed Head's (no render)")
     args = ap.parse_args(argv)
 
     import bpy
@@ -40,10 +43,12 @@ def main(argv=None) -> int:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     # The importer turns a DomeLight into the scene's world material only when there is a world.
     bpy.context.scene.world = bpy.data.worlds.new("World")
-    res = bpy.ops.wm.usd_import(filepath=os.path.abspath(args.usd), import_guide=False)
+    res = bpy.ops.wm.usd_import(filepath=os.path.abspath(args.usd), import_guide=args.rig)
     if "FINISHED" not in res:
         raise SystemExit(f"usd_import returned {res}")
     scene = bpy.context.scene
+    if args.rig:
+        return _rig_report(bpy, np, scene, args.out)
     cams = [o for o in scene.objects if o.type == "CAMERA"]
     if not cams:
         raise SystemExit("the import created no camera")
@@ -106,6 +111,41 @@ def main(argv=None) -> int:
                 report["world"]["image"] = {"name": n.image.name,
                                             "colorspace": n.image.colorspace_settings.name}
     with open(os.path.join(args.out, "report.json"), "w") as f:
+        json.dump(report, f)
+    return 0
+
+
+def _rig_report(bpy, np, scene, out) -> int:
+    """World-space distance (cm) between the evaluated rig mesh and the posed Head at frame 1."""
+    scene.frame_set(1)
+    deps = bpy.context.evaluated_depsgraph_get()
+
+    def world_points(obj):
+        ev = obj.evaluated_get(deps)
+        me = ev.to_mesh()
+        co = np.zeros(len(me.vertices) * 3, np.float64)
+        me.vertices.foreach_get("co", co)
+        m = np.array(ev.matrix_world, np.float64)
+        ev.to_mesh_clear()
+        co = co.reshape(-1, 3)
+        return co @ m[:3, :3].T + m[:3, 3]
+
+    meshes = {o.name: o for o in scene.objects if o.type == "MESH"}
+    head = meshes.get("Head")
+    rigs = [o for o in meshes.values() if o.data.shape_keys is not None]
+    report = {"blender": bpy.app.version_string, "meshes": sorted(meshes),
+              "frame_range": [scene.frame_start, scene.frame_end]}
+    if head is None or not rigs:
+        report["error"] = "no Head mesh or no mesh with shape keys imported"
+    else:
+        rig = rigs[0]
+        keys = rig.data.shape_keys.key_blocks
+        weights = np.array([k.value for k in keys[1:]])
+        d = np.linalg.norm(world_points(rig) - world_points(head), axis=1) * 100.0  # m -> cm
+        report.update({"rig": rig.name, "shape_keys": len(keys) - 1,
+                       "weights_min": float(weights.min()), "weights_max": float(weights.max()),
+                       "max_cm": float(d.max()), "mean_cm": float(d.mean())})
+    with open(os.path.join(out, "rig_report.json"), "w") as f:
         json.dump(report, f)
     return 0
 

@@ -4,13 +4,21 @@ Layout of a dataset:
 
 * topology layer (once): defaultPrim ``/Head``, a ``Mesh`` with THE global triangle list
   (face index t == triangle id t), a faceVarying indexed ``primvars:st`` and one
-  ``GeomSubset`` per named part (familyName "part", a partition of the faces).
+  ``GeomSubset`` per named part (familyName "part", a partition of the faces), plus one
+  ``look_<name>`` subset per material the renderer uses (familyName "materialBind", a second
+  partition; see `triangle_looks`).
 * rig layer (once): ``/Rig`` SkelRoot with a one-joint ``Skeleton`` ("head") and a guide-purpose
   ``Mesh`` that references the topology layer, rigidly bound to the joint, with one
-  ``BlendShape`` per identity mode then per expression.
+  ``BlendShape`` per identity mode then per expression (sparse: ``pointIndices``).
+* identity rig (per identity, ``identities/<id>/rig.usdc``): the rig layer by reference with
+  the identity baked into the rest points and only the expression shapes listed, so the
+  animated weights are the expression weights, all in [0, 1] (`write_identity_rig_stage`).
 * sample layer (per sample): ``/World`` with ``Head`` (topology reference + posed world
-  points), ``Rig`` (rig reference + a ``SkelAnimation`` whose evaluation reproduces the same
-  points), ``Camera``, ``Lights``, ``Looks`` and a ``/Render/Settings`` prim with the resolution.
+  points, ``holeIndices`` = faces of the parts the render did not show, per-look material
+  bindings on its look subsets), ``Rig`` (identity rig reference + a ``SkelAnimation`` whose
+  evaluation reproduces the same points; values authored as defaults and as time samples at
+  ANIM_FRAME), ``Camera``, ``Lights`` (authored once, in the renderer's units), ``Looks``
+  (UsdPreviewSurface materials) and a ``/Render/Settings`` prim with the resolution.
 
 Conventions: centimetres (metersPerUnit 0.01), +Y up, right-handed, CCW triangles seen from
 outside. Posed points are p_world = R (neutral + sum a_s S + sum a_e E) + t. Cameras follow
@@ -374,22 +382,34 @@ def _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
     a_id = np.asarray(identity_weights, dtype=np.float32).reshape(-1)
     a_ex = np.asarray(expression_weights, dtype=np.float32).reshape(-1)
     n_ex_rig = len(names) - n_id_rig
-    if len(a_id) > n_id_rig or len(a_ex) > n_ex_rig:
+    baked = n_id_rig == 0  # an identity rig: the identity is its rest shape, not a weight
+    if (len(a_id) > n_id_rig and not baked) or len(a_ex) > n_ex_rig:
         raise ValueError(f"{len(a_id)} identity / {len(a_ex)} expression weights do not fit a "
                          f"rig with {n_id_rig} identity and {n_ex_rig} expression shapes")
     weights = np.zeros(len(names), np.float32)
-    weights[: len(a_id)] = a_id
+    if not baked:
+        weights[: len(a_id)] = a_id
     weights[n_id_rig : n_id_rig + len(a_ex)] = a_ex
 
     anim = UsdSkel.Animation.Define(stage, "/World/Rig/Anim")
     anim.GetPrim().SetCustomDataByKey("datagen:identityWeightCount", len(a_id))
     anim.GetPrim().SetCustomDataByKey("datagen:expressionWeightCount", len(a_ex))
+    if baked:
+        anim.GetPrim().SetCustomDataByKey("datagen:identityWeights", Vt.FloatArray.FromNumpy(a_id))
     anim.CreateJointsAttr([JOINT])
-    anim.CreateTranslationsAttr(_vec3f_array(np.asarray(translation, np.float64).reshape(1, 3)))
-    anim.CreateRotationsAttr(Vt.QuatfArray([_rotation_to_quat(rotation)]))
-    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+    # Each animated value at its default (what UsdSkel queries at Default time read) and as a
+    # time sample at ANIM_FRAME (what DCC importers read: Blender applies only sampled ones).
+    for attr, value in (
+            (anim.CreateTranslationsAttr(),
+             _vec3f_array(np.asarray(translation, np.float64).reshape(1, 3))),
+            (anim.CreateRotationsAttr(), Vt.QuatfArray([_rotation_to_quat(rotation)])),
+            (anim.CreateScalesAttr(), Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)])),
+            (anim.CreateBlendShapeWeightsAttr(), Vt.FloatArray.FromNumpy(weights))):
+        attr.Set(value)
+        attr.Set(value, Usd.TimeCode(ANIM_FRAME))
     anim.CreateBlendShapesAttr(list(names))
-    anim.CreateBlendShapeWeightsAttr(Vt.FloatArray.FromNumpy(weights))
+    stage.SetStartTimeCode(ANIM_FRAME)
+    stage.SetEndTimeCode(ANIM_FRAME)
 
     skel = stage.OverridePrim("/World/Rig/Skel")
     UsdSkel.BindingAPI.Apply(skel).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
@@ -693,6 +713,8 @@ def read_sample_stage(path) -> dict:
     n_id_rig = stage.GetPrimAtPath("/World/Rig").GetCustomDataByKey("datagen:identityCount")
     n_id = anim_prim.GetCustomDataByKey("datagen:identityWeightCount")
     n_ex = anim_prim.GetCustomDataByKey("datagen:expressionWeightCount")
+    baked = anim_prim.GetCustomDataByKey("datagen:identityWeights")
+    id_weights = (np.asarray(baked, np.float32) if baked is not None else weights[:n_id])
     lights = []
     for prim in Usd.PrimRange(stage.GetPrimAtPath("/World/Lights")):
         data = prim.GetCustomDataByKey("datagen:light")
@@ -700,7 +722,7 @@ def read_sample_stage(path) -> dict:
             lights.append(json.loads(data))
     return {
         "points": points,
-        "identity_weights": weights[:n_id],
+        "identity_weights": id_weights,
         "expression_weights": weights[n_id_rig : n_id_rig + n_ex],
         "head_rotation": _quat_to_rotation(anim.GetRotationsAttr().Get()[0]),
         "head_translation": np.asarray(anim.GetTranslationsAttr().Get()[0], dtype=np.float64),
@@ -804,9 +826,18 @@ def _mesh_topology_errors(stage) -> list[str]:
     return out
 
 
-def write_identity_mesh_stage(path, *, topology_relpath, points, material=None) -> None:
+def write_identity_mesh_stage(path, *, topology_relpath, points, material=None,
+                              rig_relpath=None, identity_names=None,
+                              expression_names=None) -> None:
     """An identity's neutral-expression mesh (model space, unposed): ``/Identity`` referencing
-    the topology layer with its own points, so a user can re-render or refit the identity."""
+    the topology layer with its own points, so a user can re-render or refit the identity.
+
+    With `rig_relpath` (the dataset rig, relative to `path`'s folder) the identity's rig is
+    written beside it as ``rig.usdc`` (see write_identity_rig_stage); `identity_names` and
+    `expression_names` are the model's shape names, as given to write_rig_stage."""
+    if rig_relpath is not None:
+        write_identity_rig_stage(Path(path).parent / IDENTITY_RIG_NAME, rig_relpath, points,
+                                 identity_names, expression_names)
     stage = _new_stage(path, "Identity")
     mesh = UsdGeom.Mesh.Define(stage, "/Identity")
     mesh.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
@@ -819,4 +850,34 @@ def write_identity_mesh_stage(path, *, topology_relpath, points, material=None) 
             write_encoded_normal_map(normal if normal.is_absolute()
                                      else Path(path).parent / normal)
         _bind_looks(stage, mesh, "/Looks", material)
+    stage.GetRootLayer().Save()
+
+
+IDENTITY_RIG_NAME = "rig.usdc"
+# The frame the sample's animation is sampled at (DCC importers read time samples).
+ANIM_FRAME = 1.0
+
+
+def write_identity_rig_stage(path, rig_relpath, neutral, identity_names,
+                             expression_names) -> None:
+    """One identity's rig (defaultPrim ``/Rig``): the dataset rig by reference, with the
+    identity baked into the rest shape (its neutral points) and only the expression shapes
+    listed, so every animated weight lies in [0, 1] (identity weights, in standard deviations,
+    reach beyond it and DCCs clamp shape-key values to [0, 1]). The shapes themselves stay in
+    the dataset rig (sparse, pointIndices): an identity adds only its V points."""
+    names = usd_safe_names(list(identity_names) + list(expression_names), reserved=PART_NAMES)
+    n_id = len(identity_names)
+    stage = _new_stage(path, "Rig")
+    root = UsdSkel.Root.Define(stage, "/Rig")
+    root.GetPrim().GetReferences().AddReference(_anchored(rig_relpath))
+    root.GetPrim().SetCustomDataByKey("datagen:identityCount", 0)
+    root.GetPrim().SetCustomDataByKey("datagen:expressionCount", len(expression_names))
+    root.GetPrim().SetCustomDataByKey("datagen:identityBaked", True)
+    mesh = UsdGeom.Mesh(stage.OverridePrim("/Rig/Mesh"))
+    mesh.CreatePointsAttr(_vec3f_array(neutral))
+    mesh.CreateExtentAttr(_extent(neutral))
+    binding = UsdSkel.BindingAPI(mesh.GetPrim())
+    binding.CreateBlendShapesAttr(names[n_id:])
+    binding.CreateBlendShapeTargetsRel().SetTargets(
+        [Sdf.Path("/Rig/Mesh").AppendChild(n) for n in names[n_id:]])
     stage.GetRootLayer().Save()
