@@ -128,7 +128,7 @@ def test_texture_colour_spaces(first_sample):
     assert tuple(normal.GetInput("bias").Get()) == (-1, -1, -1, 0)
     enc = exr.read_texture(normal.GetInput("file").Get().resolvedPath)
     raw = exr.read_texture(normal.GetInput("file").Get().resolvedPath.replace("_encoded", ""))
-    assert np.allclose(enc * 2 - 1, raw, atol=1e-6)
+    assert np.abs(enc.astype(np.float64) * 2 - 1 - raw).max() < 1.1e-3  # half floats
     surf = _surface_inputs(UsdShade.Material(stage.GetPrimAtPath("/World/Looks/skin")))
     assert surf["useSpecularWorkflow"].Get() == 1
     spec = _upstream(surf["specularColor"])

@@ -558,13 +558,19 @@ def encoded_normal_path(normal_path) -> str:
 
 
 def write_encoded_normal_map(normal_exr) -> Path:
-    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent)."""
+    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent). Half
+    floats: [0, 1] values keep ~5e-4 (a normal to ~0.06 degrees) at half the bytes."""
+    import OpenEXR
+
     from . import exr as exr_io
 
     src = Path(normal_exr)
     dst = src.parent / Path(encoded_normal_path(src.name)).name
-    n = exr_io.read_texture(src)
-    exr_io.write_rgb_texture(dst, (np.asarray(n, np.float32) * 0.5 + 0.5).astype(np.float32))
+    enc = (np.asarray(exr_io.read_texture(src), np.float64) * 0.5 + 0.5).astype(np.float16)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    channels = {c: np.ascontiguousarray(enc[..., k]) for k, c in enumerate("RGB")}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(dst))
     return dst
 
 
