@@ -220,3 +220,26 @@ def test_sample_stages_validate_clean_with_warnings(tiny_root):
     assert len(paths) >= 4
     for p in paths:
         assert usd.validate_usd(p, include_warnings=True) == [], p
+
+
+def test_eyeball_colours_are_the_renderers(first_sample, face_model):
+    """primvars:eyeColor holds the renderer's per-vertex eyeball colours for this identity's
+    iris (recomputed from the topology's eye angles), and the eyeball look reads it."""
+    from datagen.render.materials import eyeball_colours
+    from datagen.sampling import IRIS_PALETTE
+
+    usd_path, _, rec, _ = first_sample
+    stage = Usd.Stage.Open(str(usd_path))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head"))
+    pv = UsdGeom.PrimvarsAPI(head).GetPrimvar("eyeColor")
+    assert pv.GetInterpolation() == UsdGeom.Tokens.vertex
+    colours = np.asarray(pv.ComputeFlattened(), np.float64)
+    angle = face_model.topology.eye_angle_deg
+    eye = np.isfinite(angle)
+    iris = IRIS_PALETTE[rec["params"]["iris"]["name"]]
+    np.testing.assert_allclose(colours[eye], eyeball_colours(angle[eye], iris), atol=1e-6)
+    for side in ("Left", "Right"):
+        mat = UsdShade.Material(stage.GetPrimAtPath(f"/World/Looks/M_Iris{side}"))
+        reader = _upstream(_surface_inputs(mat)["diffuseColor"])
+        assert reader.GetIdAttr().Get() == "UsdPrimvarReader_float3"
+        assert reader.GetInput("varname").Get() == "eyeColor"

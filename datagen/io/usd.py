@@ -57,6 +57,9 @@ LOOK_FAMILY = UsdShade.Tokens.materialBind
 LOOK_PREFIX = "look_"
 # Colour space of every texture datagen writes (linear Rec.709 EXR).
 LINEAR_REC709 = Gf.ColorSpaceNames.LinearRec709  # "lin_rec709_scene"
+# Topology primvar: eyeball vertex angles (degrees); sample primvar: the eyeball colours.
+EYE_ANGLE_PRIMVAR = "datagen:eyeAngleDeg"
+EYE_COLOR_PRIMVAR = "eyeColor"
 # Radius of the sphere that stands for the renderer's point light (scene units, 0.5 mm).
 POINT_LIGHT_RADIUS = 0.05
 
@@ -183,6 +186,17 @@ def write_topology_stage(path, topology: FaceTopology, uvs_note: str | None = No
     st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(topology.tri_uvs, np.int32).reshape(-1)))
     if uvs_note:
         st.GetAttr().SetDocumentation(uvs_note)
+    if topology.eye_angle_deg is not None:
+        # Angle of each eyeball vertex from its eye's axis, from which the renderer colours the
+        # eyeball (pupil, iris, limbus, sclera); other vertices index the 180 degree entry.
+        angle = np.asarray(topology.eye_angle_deg, np.float64)
+        eye = np.nonzero(np.isfinite(angle))[0]
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            EYE_ANGLE_PRIMVAR, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.FloatArray.FromNumpy(np.concatenate([[180.0], angle[eye]]).astype(np.float32)))
+        indices = np.zeros(len(angle), np.int32)
+        indices[eye] = np.arange(1, len(eye) + 1, dtype=np.int32)
+        pv.SetIndices(Vt.IntArray.FromNumpy(indices))
 
     part = np.asarray(topology.tri_part)
     for pid, name in enumerate(PART_NAMES, start=1):
@@ -333,6 +347,8 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     for i, light in enumerate(lights or []):
         _write_light(stage, f"/World/Lights/{Tf.MakeValidIdentifier(light['type'])}_{i}", light)
     _hide_unrendered_parts(head, parts)
+    if iris_rgb is not None:
+        _write_eye_colours(head, iris_rgb)
     if material:
         _bind_looks(stage, head, "/World/Looks", material, iris_rgb)
     stage.GetRootLayer().Save()
@@ -354,6 +370,21 @@ def _hide_unrendered_parts(head: UsdGeom.Mesh, parts) -> None:
     holes = np.sort(np.concatenate([np.asarray(h, np.int32) for h in hidden])) if hidden else []
     head.CreateHoleIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(holes, np.int32)))
     head.GetPrim().SetCustomDataByKey("datagen:renderedParts", Vt.StringArray(sorted(shown)))
+
+
+def _write_eye_colours(head: UsdGeom.Mesh, iris_rgb) -> None:
+    """primvars:eyeColor (vertex, indexed like the topology's eye angles): the renderer's
+    per-vertex eyeball colours for this identity's iris (render/materials.eyeball_colours)."""
+    from ..render.materials import eyeball_colours
+
+    angles = UsdGeom.PrimvarsAPI(head).GetPrimvar(EYE_ANGLE_PRIMVAR)
+    if not angles or not angles.HasValue():
+        return
+    colours = eyeball_colours(np.asarray(angles.Get(), np.float64), iris_rgb)
+    pv = UsdGeom.PrimvarsAPI(head).CreatePrimvar(
+        EYE_COLOR_PRIMVAR, Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
+    pv.Set(_vec3f_array(colours))
+    pv.SetIndices(angles.GetIndices())
 
 
 def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None):
@@ -655,11 +686,17 @@ def _write_constant_material(stage, path: str, look: str, iris_rgb=None) -> UsdS
         surf.CreateInput("ior", f.Float).Set(float(params["int_ior"]))
         return mat
     colour = params["base_color"]
-    if colour == "vertex_color":  # the eyeball: iris pattern is per vertex in the renderer
-        colour = SCLERA_RGB
+    if colour == "vertex_color":  # the eyeball: per-vertex colours, primvars:eyeColor
+        reader = UsdShade.Shader.Define(stage, f"{path}/EyeColorReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float3")
+        reader.CreateInput("varname", f.String).Set(EYE_COLOR_PRIMVAR)
+        reader.CreateInput("fallback", f.Float3).Set(Gf.Vec3f(*map(float, SCLERA_RGB)))
+        out = reader.CreateOutput("result", f.Float3)
+        surf.CreateInput("diffuseColor", f.Color3f).ConnectToSource(out)
         if iris_rgb is not None:
             mat.GetPrim().SetCustomDataByKey("datagen:irisRgb", Gf.Vec3f(*map(float, iris_rgb)))
-    surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(*map(float, colour)))
+    else:
+        surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(*map(float, colour)))
     surf.CreateInput("roughness", f.Float).Set(float(params["roughness"]))
     surf.CreateInput("ior", f.Float).Set(
         _ior_from_f0(PRINCIPLED_F0_PER_SPECULAR * float(params["specular"])))
