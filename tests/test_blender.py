@@ -6,8 +6,9 @@ Cycles on the CPU at low spp; the render is compared with datagen's own EXR.
 * every polygon Blender imported carries the material of its look (the materialBind subsets);
 * median linear luminance of the visible skin within 10 % of datagen's beauty (same lights,
   same exposure: Blender's "Standard" view at exposure 0, compared before any display transform);
-* under one one-sided light (an environment bright on the +X half only) the same side of the
-  face is lit in both renders, and the same dome turned 180° about +Y fails that check;
+* under one one-sided light (an environment bright on the +X half only; one RectLight) the
+  same side of the face is lit in both renders, and the same dome turned 180° about +Y, or the
+  same rectangle mirrored to the other side, fails that check;
 * imported with guides, the rig animates onto the posed head (shape-key weights in [0, 1]).
 
 bpy lives in its own virtualenv (scripts/setup.sh makes `.venv-bpy`; or point
@@ -156,12 +157,9 @@ def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     ld, rd = _sides(layers["beauty"] @ REC709_Y, skin)
     lb, rb = _sides(img[..., :3] @ REC709_Y, skin)
 
-    def agrees(lb, rb):
-        # same side brighter, by a comparable factor (a dome lit from the other side gives < 1)
-        return rb / lb > 1.5 and abs(np.log((rb / lb) / (rd / ld))) < np.log(1.5)
-
     assert rd / ld > 1.5, f"datagen's render is not lit from +X ({ld:.4f} | {rd:.4f})"
-    assert agrees(lb, rb), f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}"
+    assert _same_side(ld, rd, lb, rb), \
+        f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}"
 
     # The same stage with the dome turned 180° about +Y must fail the check.
     turned = usd_path.with_name("turned.usdc")
@@ -176,7 +174,47 @@ def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     lt, rt = _sides(img2[..., :3] @ REC709_Y, skin)
     print(f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
           f"Blender turned dome {lt:.4f}|{rt:.4f}")
-    assert not agrees(lt, rt)
+    assert not _same_side(ld, rd, lt, rt)
+
+
+def _same_side(ld, rd, lb, rb) -> bool:
+    """Blender's right/left skin luminance ratio within half of datagen's (in log): the same
+    side lit, by a comparable factor; a light mirrored or turned to the other side is off by
+    twice datagen's log ratio and fails."""
+    ref = np.log(rd / ld)
+    return abs(np.log(rb / lb) - ref) < 0.5 * abs(ref)
+
+
+def test_blender_area_light_lights_the_same_side(bpy_python, make_manifest, tmp_path):
+    """One one-sided RectLight and no environment: the same side of the face is lit in both
+    renders; the same light mirrored through the YZ plane (x -> -x) fails the check."""
+    from pxr import Gf, Usd, UsdGeom
+
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "lights": {"environment": {"intensity": [0.0, 0.0]},
+                   "area": {"count": [1, 1]}, "point": {"count": [0, 0]}}})
+    img, _ = _blender(bpy_python, usd_path, tmp_path / "blender")
+    skin = _skin(layers) & (img[..., 3] > 0.5)
+    ld, rd = _sides(layers["beauty"] @ REC709_Y, skin)
+    lb, rb = _sides(img[..., :3] @ REC709_Y, skin)
+    assert abs(np.log(rd / ld)) > np.log(1.2), f"the light is not one-sided here: {ld}|{rd}"
+    assert _same_side(ld, rd, lb, rb), \
+        f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}"
+
+    mirrored = usd_path.with_name("mirrored.usdc")
+    stage = Usd.Stage.Open(str(usd_path))
+    stage.GetRootLayer().Export(str(mirrored))
+    stage = Usd.Stage.Open(str(mirrored))
+    (rect,) = [p for p in stage.Traverse() if p.GetTypeName() == "RectLight"]
+    op = UsdGeom.Xformable(rect).GetOrderedXformOps()[0]
+    flip = Gf.Matrix4d(-1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1)
+    op.Set(flip * op.Get() * flip)
+    stage.Save()
+    img2, _ = _blender(bpy_python, mirrored, tmp_path / "blender_mirrored")
+    lm, rm = _sides(img2[..., :3] @ REC709_Y, skin)
+    print(f"area light left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
+          f"Blender mirrored light {lm:.4f}|{rm:.4f}")
+    assert not _same_side(ld, rd, lm, rm)
 
 
 def test_blender_animates_the_rig(bpy_python, make_manifest, tmp_path):
