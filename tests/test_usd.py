@@ -37,7 +37,7 @@ def dataset(model, tmp_path_factory) -> Path:
     (root / "tex").mkdir()
     (root / "samples").mkdir()
     # Stand-ins: the validators check that every asset path resolves.
-    for rel in [*TEXTURES.values(), "env.exr"]:
+    for rel in [*TEXTURES.values(), "../tex/normal_encoded.exr", "env.exr"]:
         (root / "samples" / rel).resolve().touch()
     return root
 
@@ -229,3 +229,98 @@ def test_lights_accept_numpy_values(model, dataset):
                            **inputs)
     assert usd.read_sample_stage(path)["lights"][0]["position"] == [1.0, 2.0, 3.0]
     assert usd.validate_usd(path) == []
+
+
+def test_lights_in_the_renderers_units(sample):
+    """Point: radiant intensity I = L pi r^2 of the small sphere; area: radiance as authored;
+    directional: normalized, intensity = irradiance; textureless dome: tint x scale once."""
+    from pxr import UsdLux
+
+    path, _ = sample
+    stage = Usd.Stage.Open(str(path))
+    got = {}
+    for prim in stage.GetPrimAtPath("/World/Lights").GetChildren():
+        lux = UsdLux.LightAPI(prim)
+        rgb = np.array(lux.GetColorAttr().Get()) * lux.GetIntensityAttr().Get()
+        got[prim.GetName()] = (prim, rgb)
+    prim, rgb = got["point_2"]
+    r = UsdLux.SphereLight(prim).GetRadiusAttr().Get()
+    assert np.allclose(rgb * np.pi * r * r, LIGHTS[2]["intensity_rgb"], rtol=1e-5)
+    assert not UsdLux.SphereLight(prim).GetNormalizeAttr().Get()
+    assert np.allclose(got["area_3"][1], LIGHTS[3]["radiance_rgb"])
+    prim, rgb = got["directional_4"]
+    assert UsdLux.DistantLight(prim).GetNormalizeAttr().Get()
+    assert np.allclose(rgb, LIGHTS[4]["irradiance_rgb"])
+    textured, plain = got["environment_0"], got["environment_1"]
+    assert np.allclose(textured[1], 1.0)  # the image already holds map x tint x scale
+    assert np.allclose(plain[1], np.array(LIGHTS[1]["tint_rgb"]) * LIGHTS[1]["radiance_scale"])
+
+
+def test_parts_become_holes_with_face_ids_kept(model, dataset):
+    rng = np.random.default_rng(5)
+    path, inputs = make_sample(model, dataset, "parts_default", rng)
+    stage = Usd.Stage.Open(str(path))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head"))
+    shells = [PART_NAMES.index(p) + 1 for p in ("lacrimal_fluid", "eye_blend", "eye_occlusion")]
+    expect = np.nonzero(np.isin(model.topology.tri_part, shells))[0]
+    assert np.array_equal(np.asarray(head.GetHoleIndicesAttr().Get()), expect)
+    assert len(expect) == 1224  # the issue's count of shell faces
+    inputs["parts"] = ["face", "head_neck"]
+    out = dataset / "samples" / "parts_two.usdc"
+    usd.write_sample_stage(out, topology_relpath="../topology.usdc", rig_relpath="../rig.usdc",
+                           **inputs)
+    stage = Usd.Stage.Open(str(out))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Head"))
+    holes = np.asarray(head.GetHoleIndicesAttr().Get())
+    keep = np.isin(model.topology.tri_part, [1, 2])
+    assert np.array_equal(holes, np.nonzero(~keep)[0])
+    assert len(head.GetFaceVertexCountsAttr().Get()) == len(model.topology.triangles)
+    assert usd.validate_usd(out, include_warnings=True) == []
+    inputs["parts"] = ["face", "nose"]
+    with pytest.raises(ValueError, match="nose"):
+        usd.write_sample_stage(out, topology_relpath="../topology.usdc",
+                               rig_relpath="../rig.usdc", **inputs)
+
+
+def test_identity_rig_bakes_identity_and_animates_expressions(model, dataset):
+    """The identity rig (what samples reference): identity in the rest shape, only expression
+    shapes (weights in [0, 1]), weights and pose as time samples too; UsdSkel still reproduces
+    the posed points, and the layer holds little more than the identity's points."""
+    rng = np.random.default_rng(21)
+    a_id = rng.normal(size=100) * 1.5
+    neutral = (model.neutral.astype(np.float64)
+               + np.tensordot(a_id, model.identity_basis[:100].astype(np.float64), 1))
+    ident = dataset / "identities" / "id0"
+    ident.mkdir(parents=True, exist_ok=True)
+    usd.write_identity_mesh_stage(ident / "neutral.usdc", topology_relpath="../../topology.usdc",
+                                  points=neutral, rig_relpath="../../rig.usdc",
+                                  identity_names=model.identity_names,
+                                  expression_names=model.expression_names)
+    rig = ident / "rig.usdc"
+    assert rig.stat().st_size < model.topology.n_vertices * 12 + 65536
+    assert usd.validate_usd(rig, include_warnings=True) == []
+    a_ex = rng.uniform(size=model.n_expression)
+    R, t = random_rotation(rng), rng.normal(size=3) * 20
+    points = ((neutral + np.tensordot(a_ex, model.expression_basis.astype(np.float64), 1))
+              @ R.T + t).astype(np.float32)
+    path = dataset / "samples" / "identity_rig.usdc"
+    usd.write_sample_stage(path, topology_relpath="../topology.usdc",
+                           rig_relpath="../identities/id0/rig.usdc", points=points,
+                           identity_weights=a_id, expression_weights=a_ex, head_rotation=R,
+                           head_translation=t, camera=make_camera(rng), lights=LIGHTS,
+                           material=TEXTURES)
+    assert usd.validate_usd(path, include_warnings=True) == []
+    assert np.abs(usd.evaluate_rig(path) - points).max() < 1e-3
+    back = usd.read_sample_stage(path)
+    np.testing.assert_allclose(back["identity_weights"], a_id, rtol=1e-6)
+    np.testing.assert_allclose(back["expression_weights"], a_ex, rtol=1e-6)
+    stage = Usd.Stage.Open(str(path))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/World/Rig/Anim"))
+    w_attr = anim.GetBlendShapeWeightsAttr()
+    assert w_attr.GetTimeSamples() == [usd.ANIM_FRAME]
+    w = np.asarray(w_attr.Get(usd.ANIM_FRAME))
+    assert len(w) == model.n_expression and w.min() >= 0 and w.max() <= 1
+    assert anim.GetTranslationsAttr().GetTimeSamples() == [usd.ANIM_FRAME]
+    assert anim.GetRotationsAttr().GetTimeSamples() == [usd.ANIM_FRAME]
+    mesh = stage.GetPrimAtPath("/World/Rig/Mesh")
+    assert len(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get()) == model.n_expression

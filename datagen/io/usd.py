@@ -4,13 +4,21 @@ Layout of a dataset:
 
 * topology layer (once): defaultPrim ``/Head``, a ``Mesh`` with THE global triangle list
   (face index t == triangle id t), a faceVarying indexed ``primvars:st`` and one
-  ``GeomSubset`` per named part (familyName "part", a partition of the faces).
+  ``GeomSubset`` per named part (familyName "part", a partition of the faces), plus one
+  ``look_<name>`` subset per material the renderer uses (familyName "materialBind", a second
+  partition; see `triangle_looks`).
 * rig layer (once): ``/Rig`` SkelRoot with a one-joint ``Skeleton`` ("head") and a guide-purpose
   ``Mesh`` that references the topology layer, rigidly bound to the joint, with one
-  ``BlendShape`` per identity mode then per expression.
+  ``BlendShape`` per identity mode then per expression (sparse: ``pointIndices``).
+* identity rig (per identity, ``identities/<id>/rig.usdc``): the rig layer by reference with
+  the identity baked into the rest points and only the expression shapes listed, so the
+  animated weights are the expression weights, all in [0, 1] (`write_identity_rig_stage`).
 * sample layer (per sample): ``/World`` with ``Head`` (topology reference + posed world
-  points), ``Rig`` (rig reference + a ``SkelAnimation`` whose evaluation reproduces the same
-  points), ``Camera``, ``Lights``, ``Looks`` and a ``/Render/Settings`` prim with the resolution.
+  points, ``holeIndices`` = faces of the parts the render did not show, per-look material
+  bindings on its look subsets), ``Rig`` (identity rig reference + a ``SkelAnimation`` whose
+  evaluation reproduces the same points; values authored as defaults and as time samples at
+  ANIM_FRAME), ``Camera``, ``Lights`` (authored once, in the renderer's units), ``Looks``
+  (UsdPreviewSurface materials) and a ``/Render/Settings`` prim with the resolution.
 
 Conventions: centimetres (metersPerUnit 0.01), +Y up, right-handed, CCW triangles seen from
 outside. Posed points are p_world = R (neutral + sum a_s S + sum a_e E) + t. Cameras follow
@@ -31,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel, UsdValidation, Vt
 
-from ..facemodel import PART_NAMES, FaceTopology
+from ..facemodel import PART_NAMES, REALTIME_SHELLS, FaceTopology
 
 METERS_PER_UNIT = 0.01
 FILM_WIDTH_MM = 36.0
@@ -42,6 +50,18 @@ DEFAULT = Usd.TimeCode.Default()
 SPARSE_MAX_FRACTION = 0.9
 # Flips between the OpenCV camera frame (+Y down, looks +Z) and USD's (+Y up, looks -Z).
 CV_TO_USD = np.diag([1.0, -1.0, -1.0, 1.0])
+# The skin atlas is one image two UDIM tiles wide (u in [0, 2)): texture s = u / 2, t = v.
+SKIN_ST_SCALE = (0.5, 1.0)
+# Subset family that carries the per-look material bindings (the "part" family is labels only).
+LOOK_FAMILY = UsdShade.Tokens.materialBind
+LOOK_PREFIX = "look_"
+# Colour space of every texture datagen writes (linear Rec.709 EXR).
+LINEAR_REC709 = Gf.ColorSpaceNames.LinearRec709  # "lin_rec709_scene"
+# Topology primvar: eyeball vertex angles (degrees); sample primvar: the eyeball colours.
+EYE_ANGLE_PRIMVAR = "datagen:eyeAngleDeg"
+EYE_COLOR_PRIMVAR = "eyeColor"
+# Radius of the sphere that stands for the renderer's point light (scene units, 0.5 mm).
+POINT_LIGHT_RADIUS = 0.05
 
 __all__ = [
     "write_topology_stage",
@@ -166,6 +186,17 @@ def write_topology_stage(path, topology: FaceTopology, uvs_note: str | None = No
     st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(topology.tri_uvs, np.int32).reshape(-1)))
     if uvs_note:
         st.GetAttr().SetDocumentation(uvs_note)
+    if topology.eye_angle_deg is not None:
+        # Angle of each eyeball vertex from its eye's axis, from which the renderer colours the
+        # eyeball (pupil, iris, limbus, sclera); other vertices index the 180 degree entry.
+        angle = np.asarray(topology.eye_angle_deg, np.float64)
+        eye = np.nonzero(np.isfinite(angle))[0]
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            EYE_ANGLE_PRIMVAR, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.FloatArray.FromNumpy(np.concatenate([[180.0], angle[eye]]).astype(np.float32)))
+        indices = np.zeros(len(angle), np.int32)
+        indices[eye] = np.arange(1, len(eye) + 1, dtype=np.int32)
+        pv.SetIndices(Vt.IntArray.FromNumpy(indices))
 
     part = np.asarray(topology.tri_part)
     for pid, name in enumerate(PART_NAMES, start=1):
@@ -173,7 +204,34 @@ def write_topology_stage(path, topology: FaceTopology, uvs_note: str | None = No
         UsdGeom.Subset.CreateGeomSubset(
             mesh, name, UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx), "part",
             UsdGeom.Tokens.partition)
+    # A second partition, by look (the material datagen's renderer gives a face): the sample
+    # layers bind one material to each of these subsets.
+    for look, idx in triangle_looks(topology).items():
+        UsdGeom.Subset.CreateGeomSubset(
+            mesh, LOOK_PREFIX + look, UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx),
+            LOOK_FAMILY, UsdGeom.Tokens.partition)
     stage.GetRootLayer().Save()
+
+
+def triangle_looks(topology: FaceTopology) -> dict[str, np.ndarray]:
+    """{look: sorted triangle ids}: the renderer's material key of each (part, ICT material)
+    group (datagen.render.materials.material_key), as USD-safe names; a partition of the faces."""
+    from ..render.materials import material_key
+
+    part = np.asarray(topology.tri_part)
+    mat = np.asarray(topology.tri_material) if topology.tri_material is not None else None
+    keys = np.empty(len(part), dtype=object)
+    for pid, name in enumerate(PART_NAMES, start=1):
+        sel = part == pid
+        if mat is None:
+            keys[sel] = material_key(name, "")
+            continue
+        for m in np.unique(mat[sel]):
+            keys[sel & (mat == m)] = material_key(name, topology.material_names[m])
+    looks = {}
+    for key in dict.fromkeys(keys.tolist()):  # first-seen order: stable across runs
+        looks[Tf.MakeValidIdentifier(key)] = np.nonzero(keys == key)[0].astype(np.int32)
+    return looks
 
 
 # ----------------------------------------------------------------------------- rig
@@ -261,13 +319,16 @@ def _rig_info_for(sample_path, rig_relpath):
 
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
-                       material) -> None:
+                       material, parts=None, iris_rgb=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
     authored so that evaluating ``/World/Rig`` with UsdSkel gives the same points. Identity
     weights shorter than the rig's identity count are padded with zeros. Paths are relative to
     this file. `camera`, `lights` and `material` are the dicts described in the module brief.
+    `parts` are the parts the render shows (None: all but the real-time shells); the faces of
+    every other part are listed in the Head's ``holeIndices`` (face ids stay those of the
+    topology). `iris_rgb` is the identity's iris colour (recorded on the eyeball look).
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -285,10 +346,61 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     UsdGeom.Scope.Define(stage, "/World/Lights")
     for i, light in enumerate(lights or []):
         _write_light(stage, f"/World/Lights/{Tf.MakeValidIdentifier(light['type'])}_{i}", light)
+    _hide_unrendered_parts(head, parts)
+    if iris_rgb is not None:
+        _write_eye_colours(head, iris_rgb)
     if material:
-        mat = _write_material(stage, "/World/Looks/Skin", material)
-        UsdShade.MaterialBindingAPI.Apply(head.GetPrim()).Bind(mat)
+        _bind_looks(stage, head, "/World/Looks", material, iris_rgb)
     stage.GetRootLayer().Save()
+
+
+def _subsets(mesh: UsdGeom.Mesh, family: str) -> dict[str, UsdGeom.Subset]:
+    return {sub.GetPrim().GetName(): sub
+            for sub in UsdGeom.Subset.GetGeomSubsets(mesh, UsdGeom.Tokens.face, family)}
+
+
+def _hide_unrendered_parts(head: UsdGeom.Mesh, parts) -> None:
+    """holeIndices = every face of a part the render does not show (topology face ids kept)."""
+    shown = set(parts) if parts is not None else set(PART_NAMES) - set(REALTIME_SHELLS)
+    unknown = shown - set(PART_NAMES)
+    if unknown:
+        raise ValueError(f"parts {sorted(unknown)} are not parts of the topology ({PART_NAMES})")
+    hidden = [sub.GetIndicesAttr().Get() for name, sub in _subsets(head, "part").items()
+              if name not in shown]
+    holes = np.sort(np.concatenate([np.asarray(h, np.int32) for h in hidden])) if hidden else []
+    head.CreateHoleIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(holes, np.int32)))
+    head.GetPrim().SetCustomDataByKey("datagen:renderedParts", Vt.StringArray(sorted(shown)))
+
+
+def _write_eye_colours(head: UsdGeom.Mesh, iris_rgb) -> None:
+    """primvars:eyeColor (vertex, indexed like the topology's eye angles): the renderer's
+    per-vertex eyeball colours for this identity's iris (render/materials.eyeball_colours)."""
+    from ..render.materials import eyeball_colours
+
+    angles = UsdGeom.PrimvarsAPI(head).GetPrimvar(EYE_ANGLE_PRIMVAR)
+    if not angles or not angles.HasValue():
+        return
+    colours = eyeball_colours(np.asarray(angles.Get(), np.float64), iris_rgb)
+    pv = UsdGeom.PrimvarsAPI(head).CreatePrimvar(
+        EYE_COLOR_PRIMVAR, Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
+    pv.Set(_vec3f_array(colours))
+    pv.SetIndices(angles.GetIndices())
+
+
+def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None):
+    """One material per look subset of `mesh` (family materialBind), bound on the subset; the
+    mesh itself is bound to the skin (importers that skip subsets still get the skin right)."""
+    UsdGeom.Scope.Define(stage, looks_path)
+    skin = _write_skin_material(stage, f"{looks_path}/skin", textures)
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(skin)
+    made = {"skin": skin}
+    for name, sub in _subsets(mesh, LOOK_FAMILY).items():
+        look = name[len(LOOK_PREFIX):] if name.startswith(LOOK_PREFIX) else name
+        if look not in made:
+            made[look] = _write_constant_material(stage, f"{looks_path}/{look}", look, iris_rgb)
+        prim = stage.OverridePrim(sub.GetPath())
+        UsdShade.MaterialBindingAPI.Apply(prim).Bind(made[look])
+    return made
 
 
 def _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
@@ -301,22 +413,34 @@ def _write_rig_animation(stage, rig_relpath, names, n_id_rig, identity_weights,
     a_id = np.asarray(identity_weights, dtype=np.float32).reshape(-1)
     a_ex = np.asarray(expression_weights, dtype=np.float32).reshape(-1)
     n_ex_rig = len(names) - n_id_rig
-    if len(a_id) > n_id_rig or len(a_ex) > n_ex_rig:
+    baked = n_id_rig == 0  # an identity rig: the identity is its rest shape, not a weight
+    if (len(a_id) > n_id_rig and not baked) or len(a_ex) > n_ex_rig:
         raise ValueError(f"{len(a_id)} identity / {len(a_ex)} expression weights do not fit a "
                          f"rig with {n_id_rig} identity and {n_ex_rig} expression shapes")
     weights = np.zeros(len(names), np.float32)
-    weights[: len(a_id)] = a_id
+    if not baked:
+        weights[: len(a_id)] = a_id
     weights[n_id_rig : n_id_rig + len(a_ex)] = a_ex
 
     anim = UsdSkel.Animation.Define(stage, "/World/Rig/Anim")
     anim.GetPrim().SetCustomDataByKey("datagen:identityWeightCount", len(a_id))
     anim.GetPrim().SetCustomDataByKey("datagen:expressionWeightCount", len(a_ex))
+    if baked:
+        anim.GetPrim().SetCustomDataByKey("datagen:identityWeights", Vt.FloatArray.FromNumpy(a_id))
     anim.CreateJointsAttr([JOINT])
-    anim.CreateTranslationsAttr(_vec3f_array(np.asarray(translation, np.float64).reshape(1, 3)))
-    anim.CreateRotationsAttr(Vt.QuatfArray([_rotation_to_quat(rotation)]))
-    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+    # Each animated value at its default (what UsdSkel queries at Default time read) and as a
+    # time sample at ANIM_FRAME (what DCC importers read: Blender applies only sampled ones).
+    for attr, value in (
+            (anim.CreateTranslationsAttr(),
+             _vec3f_array(np.asarray(translation, np.float64).reshape(1, 3))),
+            (anim.CreateRotationsAttr(), Vt.QuatfArray([_rotation_to_quat(rotation)])),
+            (anim.CreateScalesAttr(), Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)])),
+            (anim.CreateBlendShapeWeightsAttr(), Vt.FloatArray.FromNumpy(weights))):
+        attr.Set(value)
+        attr.Set(value, Usd.TimeCode(ANIM_FRAME))
     anim.CreateBlendShapesAttr(list(names))
-    anim.CreateBlendShapeWeightsAttr(Vt.FloatArray.FromNumpy(weights))
+    stage.SetStartTimeCode(ANIM_FRAME)
+    stage.SetEndTimeCode(ANIM_FRAME)
 
     skel = stage.OverridePrim("/World/Rig/Skel")
     UsdSkel.BindingAPI.Apply(skel).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
@@ -388,26 +512,36 @@ def _write_light(stage, path: str, light: dict) -> None:
     kind = light["type"]
     if kind == "environment":
         lux = UsdLux.DomeLight.Define(stage, path)
-        lux.CreateIntensityAttr(float(light.get("radiance_scale", 1.0)))
-        # USD multiplies the texture by color, so the tint is kept either way.
-        lux.CreateColorAttr(Gf.Vec3f(*map(float, light.get("tint_rgb", (1, 1, 1)))))
         if light.get("texture"):
-            lux.CreateTextureFileAttr(Sdf.AssetPath(_anchored(light["texture"])))
+            # The texture is the renderer's radiance image, map x tint x scale already
+            # (render/environment.py): applied once, so intensity and colour stay 1.
+            lux.CreateIntensityAttr(1.0)
+            lux.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+            file_attr = lux.CreateTextureFileAttr(Sdf.AssetPath(_anchored(light["texture"])))
+            file_attr.SetColorSpace(LINEAR_REC709)
             lux.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+        else:  # no image: a uniform dome of radiance tint x scale
+            lux.CreateIntensityAttr(float(light.get("radiance_scale", 1.0)))
+            lux.CreateColorAttr(Gf.Vec3f(*map(float, light.get("tint_rgb", (1, 1, 1)))))
         UsdGeom.Xformable(lux).AddRotateYOp().Set(float(light.get("rotation_deg", 0.0)))
     elif kind == "point":
         lux = UsdLux.SphereLight.Define(stage, path)
         color, intensity = _color_and_intensity(light["intensity_rgb"])
+        # The renderer's point light has radiant intensity I (per steradian, scene units); a
+        # USD sphere light's intensity is radiance, and a small sphere of radius r with
+        # radiance L has I = L pi r^2 seen from afar: L = I / (pi r^2).
         lux.CreateColorAttr(color)
-        lux.CreateIntensityAttr(intensity)
-        lux.CreateRadiusAttr(0.05)
+        lux.CreateIntensityAttr(intensity / (np.pi * POINT_LIGHT_RADIUS ** 2))
+        lux.CreateNormalizeAttr(False)
+        lux.CreateRadiusAttr(POINT_LIGHT_RADIUS)
         lux.CreateTreatAsPointAttr(True)
         UsdGeom.Xformable(lux).AddTranslateOp().Set(Gf.Vec3d(*map(float, light["position"])))
     elif kind == "area":
         lux = UsdLux.RectLight.Define(stage, path)
         color, intensity = _color_and_intensity(light["radiance_rgb"])
         lux.CreateColorAttr(color)
-        lux.CreateIntensityAttr(intensity)
+        lux.CreateIntensityAttr(intensity)  # radiance, as the renderer's area emitter
+        lux.CreateNormalizeAttr(False)
         lux.CreateWidthAttr(float(light["width"]))
         lux.CreateHeightAttr(float(light["height"]))
         # to_world emits along its local +Z (Mitsuba); a USD RectLight emits along -Z.
@@ -417,6 +551,7 @@ def _write_light(stage, path: str, light: dict) -> None:
         color, intensity = _color_and_intensity(light["irradiance_rgb"])
         lux.CreateColorAttr(color)
         lux.CreateIntensityAttr(intensity)
+        lux.CreateNormalizeAttr(True)  # normalized: intensity is the irradiance it delivers
         _set_transform(lux.GetPrim(), _frame_looking_along(light["direction"]))
     else:
         raise ValueError(f"light type {kind!r}: allowed environment, point, area, directional")
@@ -424,45 +559,147 @@ def _write_light(stage, path: str, light: dict) -> None:
     lux.GetPrim().SetCustomDataByKey("datagen:light", text)
 
 
-# (texture key, PreviewSurface input, its type, texture output, colour space)
+# Principled "specular" s (Mitsuba, Disney) means normal-incidence reflectance F0 = 0.08 s.
+PRINCIPLED_F0_PER_SPECULAR = 0.08
+# (texture key, PreviewSurface input, its type, texture output, scale, bias, colour space). Every
+# texture is a linear EXR, so every sourceColorSpace is raw (no transfer function to undo); the
+# colour one also says which primaries (colorSpace metadata on its file input).
 _TEXTURE_SLOTS = (
-    ("albedo", "diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", "auto"),
-    ("roughness", "roughness", Sdf.ValueTypeNames.Float, "r", "raw"),
-    ("specular", "specularColor", Sdf.ValueTypeNames.Color3f, "rgb", "raw"),
-    ("normal", "normal", Sdf.ValueTypeNames.Normal3f, "rgb", "raw"),
+    ("albedo", "diffuseColor", Sdf.ValueTypeNames.Color3f, "rgb", None, None, LINEAR_REC709),
+    ("roughness", "roughness", Sdf.ValueTypeNames.Float, "r", None, None, None),
+    # The specular map is the blend weight between a specular-free and a full principled lobe
+    # (render/scene.py): F0 = 0.08 * map, which is what specularColor means.
+    ("specular", "specularColor", Sdf.ValueTypeNames.Color3f, "rgb",
+     (PRINCIPLED_F0_PER_SPECULAR,) * 3 + (1.0,), None, None),
+    # The [0, 1]-encoded copy of the tangent-space normal map (what the renderer's normalmap
+    # reads, see encoded_normal_path), decoded by the usual scale 2 / bias -1.
+    ("normal", "normal", Sdf.ValueTypeNames.Normal3f, "rgb", (2.0, 2.0, 2.0, 1.0),
+     (-1.0, -1.0, -1.0, 0.0), None),
 )
 
 
-def _write_material(stage, path: str, textures: dict) -> UsdShade.Material:
-    """UsdPreviewSurface fed by one UsdUVTexture per given map, all reading primvar st."""
-    UsdGeom.Scope.Define(stage, str(Sdf.Path(path).GetParentPath()))
+def encoded_normal_path(normal_path) -> str:
+    """The identity's [0, 1]-encoded normal map beside its unit-vector one (normal.exr holds
+    n in [-1, 1]; normal_encoded.exr holds n / 2 + 1/2, as the renderer uploads it). Importers
+    that drop UsdUVTexture scale/bias on normal maps (Blender 5.0) then still decode it right."""
+    p = os.fspath(normal_path).replace(os.sep, "/")
+    head, _, name = p.rpartition("/")
+    stem = name[:-4] if name.endswith(".exr") else name
+    return (head + "/" if head else "") + f"{stem}_encoded.exr"
+
+
+def write_encoded_normal_map(normal_exr) -> Path:
+    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent). Half
+    floats: [0, 1] values keep ~5e-4 (a normal to ~0.06 degrees) at half the bytes."""
+    import OpenEXR
+
+    from . import exr as exr_io
+
+    src = Path(normal_exr)
+    dst = src.parent / Path(encoded_normal_path(src.name)).name
+    enc = (np.asarray(exr_io.read_texture(src), np.float64) * 0.5 + 0.5).astype(np.float16)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    channels = {c: np.ascontiguousarray(enc[..., k]) for k, c in enumerate("RGB")}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(dst))
+    return dst
+
+
+def _preview_surface(stage, path: str) -> tuple[UsdShade.Material, UsdShade.Shader]:
     mat = UsdShade.Material.Define(stage, path)
     surf = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
     surf.CreateIdAttr("UsdPreviewSurface")
     mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    return mat, surf
 
+
+def _ior_from_f0(f0: float) -> float:
+    r = float(np.sqrt(np.clip(f0, 0.0, 0.99)))
+    return (1.0 + r) / (1.0 - r)
+
+
+def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
+    """UsdPreviewSurface fed by one UsdUVTexture per given map; each reads primvar st through
+    a UsdTransform2d that maps the two-tile UV range onto the one-image atlas (s = u / 2)."""
+    mat, surf = _preview_surface(stage, path)
     reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
     reader.CreateIdAttr("UsdPrimvarReader_float2")
     reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-    st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    st_in = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    xform = UsdShade.Shader.Define(stage, f"{path}/AtlasTransform")
+    xform.CreateIdAttr("UsdTransform2d")
+    xform.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_in)
+    xform.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*SKIN_ST_SCALE))
+    xform.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(0.0)
+    xform.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(0.0, 0.0))
+    st_out = xform.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    mat.GetPrim().SetCustomDataByKey("datagen:atlas", "UDIM tiles 1001-1002 side by side in one "
+                                     "image: s = u / 2, t = v (AtlasTransform)")
 
-    for key, surf_input, in_type, channel, space in _TEXTURE_SLOTS:
+    spec_workflow = bool(textures.get("specular"))
+    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(int(spec_workflow))
+    if not spec_workflow:  # a principled specular of 0.5 (render/scene.py lobe default)
+        surf.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(
+            _ior_from_f0(0.5 * PRINCIPLED_F0_PER_SPECULAR))
+    for key, surf_input, in_type, channel, scale, bias, colour_space in _TEXTURE_SLOTS:
         if not textures.get(key):
             continue
         tex = UsdShade.Shader.Define(stage, f"{path}/{key.capitalize()}Texture")
         tex.CreateIdAttr("UsdUVTexture")
-        asset = Sdf.AssetPath(_anchored(textures[key]))
-        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(asset)
+        file_in = tex.CreateInput("file", Sdf.ValueTypeNames.Asset)
+        asset = textures[key] if key != "normal" else encoded_normal_path(textures[key])
+        file_in.Set(Sdf.AssetPath(_anchored(asset)))
+        if colour_space:
+            file_in.GetAttr().SetColorSpace(colour_space)
         tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
-        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(space)
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+        tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+        tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
         out_type = Sdf.ValueTypeNames.Float if channel == "r" else Sdf.ValueTypeNames.Float3
         out = tex.CreateOutput(channel, out_type)
-        if key == "normal":  # tangent-space map stored in [0, 1]
-            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2, 2, 2, 1))
-            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1, -1, -1, 0))
-        if key == "specular":
-            surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        if scale is not None:
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
+        if bias is not None:
+            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
         surf.CreateInput(surf_input, in_type).ConnectToSource(out)
+    return mat
+
+
+def _write_constant_material(stage, path: str, look: str, iris_rgb=None) -> UsdShade.Material:
+    """A look the renderer shades with constants (render/materials.PART_MATERIALS), or, for a
+    look it never renders (the real-time shells), a fully transparent one."""
+    from ..render.materials import PART_MATERIALS, SCLERA_RGB
+
+    mat, surf = _preview_surface(stage, path)
+    params = PART_MATERIALS.get(look)
+    f = Sdf.ValueTypeNames
+    if params is None:  # never rendered: invisible for importers that ignore holeIndices
+        surf.CreateInput("opacity", f.Float).Set(0.0)
+        mat.GetPrim().SetCustomDataByKey("datagen:look", "not rendered (holeIndices)")
+        return mat
+    surf.CreateInput("useSpecularWorkflow", f.Int).Set(0)
+    surf.CreateInput("metallic", f.Float).Set(0.0)
+    if params.get("type") == "dielectric":  # clear cornea shell over the eyeball
+        surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+        surf.CreateInput("opacity", f.Float).Set(0.0)
+        surf.CreateInput("roughness", f.Float).Set(0.0)
+        surf.CreateInput("ior", f.Float).Set(float(params["int_ior"]))
+        return mat
+    colour = params["base_color"]
+    if colour == "vertex_color":  # the eyeball: per-vertex colours, primvars:eyeColor
+        reader = UsdShade.Shader.Define(stage, f"{path}/EyeColorReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float3")
+        reader.CreateInput("varname", f.String).Set(EYE_COLOR_PRIMVAR)
+        reader.CreateInput("fallback", f.Float3).Set(Gf.Vec3f(*map(float, SCLERA_RGB)))
+        out = reader.CreateOutput("result", f.Float3)
+        surf.CreateInput("diffuseColor", f.Color3f).ConnectToSource(out)
+        if iris_rgb is not None:
+            mat.GetPrim().SetCustomDataByKey("datagen:irisRgb", Gf.Vec3f(*map(float, iris_rgb)))
+    else:
+        surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(*map(float, colour)))
+    surf.CreateInput("roughness", f.Float).Set(float(params["roughness"]))
+    surf.CreateInput("ior", f.Float).Set(
+        _ior_from_f0(PRINCIPLED_F0_PER_SPECULAR * float(params["specular"])))
     return mat
 
 
@@ -519,6 +756,8 @@ def read_sample_stage(path) -> dict:
     n_id_rig = stage.GetPrimAtPath("/World/Rig").GetCustomDataByKey("datagen:identityCount")
     n_id = anim_prim.GetCustomDataByKey("datagen:identityWeightCount")
     n_ex = anim_prim.GetCustomDataByKey("datagen:expressionWeightCount")
+    baked = anim_prim.GetCustomDataByKey("datagen:identityWeights")
+    id_weights = (np.asarray(baked, np.float32) if baked is not None else weights[:n_id])
     lights = []
     for prim in Usd.PrimRange(stage.GetPrimAtPath("/World/Lights")):
         data = prim.GetCustomDataByKey("datagen:light")
@@ -526,7 +765,7 @@ def read_sample_stage(path) -> dict:
             lights.append(json.loads(data))
     return {
         "points": points,
-        "identity_weights": weights[:n_id],
+        "identity_weights": id_weights,
         "expression_weights": weights[n_id_rig : n_id_rig + n_ex],
         "head_rotation": _quat_to_rotation(anim.GetRotationsAttr().Get()[0]),
         "head_translation": np.asarray(anim.GetTranslationsAttr().Get()[0], dtype=np.float64),
@@ -630,15 +869,58 @@ def _mesh_topology_errors(stage) -> list[str]:
     return out
 
 
-def write_identity_mesh_stage(path, *, topology_relpath, points, material=None) -> None:
+def write_identity_mesh_stage(path, *, topology_relpath, points, material=None,
+                              rig_relpath=None, identity_names=None,
+                              expression_names=None) -> None:
     """An identity's neutral-expression mesh (model space, unposed): ``/Identity`` referencing
-    the topology layer with its own points, so a user can re-render or refit the identity."""
+    the topology layer with its own points, so a user can re-render or refit the identity.
+
+    With `rig_relpath` (the dataset rig, relative to `path`'s folder) the identity's rig is
+    written beside it as ``rig.usdc`` (see write_identity_rig_stage); `identity_names` and
+    `expression_names` are the model's shape names, as given to write_rig_stage."""
+    if rig_relpath is not None:
+        write_identity_rig_stage(Path(path).parent / IDENTITY_RIG_NAME, rig_relpath, points,
+                                 identity_names, expression_names)
     stage = _new_stage(path, "Identity")
     mesh = UsdGeom.Mesh.Define(stage, "/Identity")
     mesh.GetPrim().GetReferences().AddReference(_anchored(topology_relpath))
     mesh.CreatePointsAttr(_vec3f_array(points))
     mesh.CreateExtentAttr(_extent(points))
+    _hide_unrendered_parts(mesh, None)
     if material:
-        mat = _write_material(stage, "/Looks/Skin", material)
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+        if material.get("normal"):
+            normal = Path(material["normal"])
+            write_encoded_normal_map(normal if normal.is_absolute()
+                                     else Path(path).parent / normal)
+        _bind_looks(stage, mesh, "/Looks", material)
+    stage.GetRootLayer().Save()
+
+
+IDENTITY_RIG_NAME = "rig.usdc"
+# The frame the sample's animation is sampled at (DCC importers read time samples).
+ANIM_FRAME = 1.0
+
+
+def write_identity_rig_stage(path, rig_relpath, neutral, identity_names,
+                             expression_names) -> None:
+    """One identity's rig (defaultPrim ``/Rig``): the dataset rig by reference, with the
+    identity baked into the rest shape (its neutral points) and only the expression shapes
+    listed, so every animated weight lies in [0, 1] (identity weights, in standard deviations,
+    reach beyond it and DCCs clamp shape-key values to [0, 1]). The shapes themselves stay in
+    the dataset rig (sparse, pointIndices): an identity adds only its V points."""
+    names = usd_safe_names(list(identity_names) + list(expression_names), reserved=PART_NAMES)
+    n_id = len(identity_names)
+    stage = _new_stage(path, "Rig")
+    root = UsdSkel.Root.Define(stage, "/Rig")
+    root.GetPrim().GetReferences().AddReference(_anchored(rig_relpath))
+    root.GetPrim().SetCustomDataByKey("datagen:identityCount", 0)
+    root.GetPrim().SetCustomDataByKey("datagen:expressionCount", len(expression_names))
+    root.GetPrim().SetCustomDataByKey("datagen:identityBaked", True)
+    mesh = UsdGeom.Mesh(stage.OverridePrim("/Rig/Mesh"))
+    mesh.CreatePointsAttr(_vec3f_array(neutral))
+    mesh.CreateExtentAttr(_extent(neutral))
+    binding = UsdSkel.BindingAPI(mesh.GetPrim())
+    binding.CreateBlendShapesAttr(names[n_id:])
+    binding.CreateBlendShapeTargetsRel().SetTargets(
+        [Sdf.Path("/Rig/Mesh").AppendChild(n) for n in names[n_id:]])
     stage.GetRootLayer().Save()

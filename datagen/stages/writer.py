@@ -122,7 +122,9 @@ class WriterStage:
                 exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
             usd_io.write_identity_mesh_stage(
                 staging / "neutral.usdc", topology_relpath="../../topology.usdc", points=identity.mesh,
-                material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")})
+                material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")},
+                rig_relpath="../../rig.usdc", identity_names=self.model.identity_names,
+                expression_names=self.model.expression_names)
             write_json_atomic(staging / "identity.json", {
                 "identity_index": identity.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
@@ -159,11 +161,13 @@ class WriterStage:
         lights = [dict(l) for l in spec.lights]
         lights[0] = {**lights[0], "texture": env_path.name}
         usd_io.write_sample_stage(
-            usd_path, topology_relpath="../../topology.usdc", rig_relpath="../../rig.usdc",
+            usd_path, topology_relpath="../../topology.usdc",
+            rig_relpath=f"../../identities/{identity_name(identity.index)}/rig.usdc",
             points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
-            material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"})
+            material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"},
+            parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb)
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
