@@ -17,10 +17,14 @@ def _cmd_run(args) -> int:
     from .executors.local import run_job
     from .manifest import load_manifest
 
+    from .checks import preflight
+
     m = load_manifest(args.manifest)
     out = args.out or m.job.output
     if not out:
         raise DatagenError("--out: no output directory given and job.output is empty in the manifest")
+    # Paths, weights, HDR maps, disk and memory, before anything is written to --out.
+    preflight(m, out, field="--out" if args.out else "job.output")
     summary = run_job(m, Path(out), workers=args.workers, progress=not args.no_progress,
                       executor=args.executor, address=args.address)
     print(f"{summary.root}: {summary.samples_ok} samples ok, {summary.samples_quarantined} quarantined, "

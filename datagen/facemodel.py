@@ -65,7 +65,16 @@ def locate_face_model(path: str | os.PathLike | None = None) -> Path:
     """Resolve the face model file or explain how to get one."""
     if path is not None:
         p = Path(path).expanduser()
-        if not p.is_file():
+        try:
+            kind = "dir" if p.is_dir() else ("file" if p.is_file() else ("other" if p.exists() else None))
+        except OSError as exc:  # name too long and the like
+            raise AssetError(f"face_model.path: {str(p)[:200]!r} is not a usable path ({exc.strerror})") from None
+        if kind == "dir":
+            raise AssetError(f"face_model.path: {str(p)!r} is a directory; name the model file itself "
+                             f"(e.g. {str(p / MODEL_FILENAME)!r})")
+        if kind == "other":
+            raise AssetError(f"face_model.path: {str(p)!r} is not a regular file")
+        if kind is None:
             raise AssetError(
                 f"face_model.path: {str(p)!r} does not exist. Import the official ICT-FaceKit "
                 f"release with `datagen assets import-ict PATH/TO/ICT-FaceKit --out {p}`."
@@ -162,8 +171,9 @@ class FaceModel:
             landmarks = data["landmarks_multipie68"].astype(np.int32)
             face_material = data["face_material"].astype(np.int8)
             material_names = tuple(str(s) for s in data["material_names"])
-        except (KeyError, ValueError, OSError) as exc:
-            raise AssetError(f"face model {self.path} is not a valid ICT model file: {exc}") from exc
+        except Exception as exc:  # noqa: BLE001 - KeyError, ValueError, OSError, BadZipFile, EOFError...
+            raise AssetError(f"face_model.path: {str(self.path)!r} is not a valid ICT model file "
+                             f"({type(exc).__name__}: {str(exc)[:200]})") from exc
         tris, tri_uvs, src = triangulate(counts, pos_idx, uv_idx)
         tri_part = np.zeros(len(tris), dtype=np.int8)
         for name, (lo, hi) in PART_POLYGONS.items():

@@ -58,8 +58,9 @@ def sampler_sample_count(sampler: str, spp: int) -> int:
         mi.set_log_level(level)
 
 
-def _range(lo, hi):
-    return field(default_factory=lambda: [lo, hi], metadata={"kind": "range"})
+def _range(lo, hi, min, max):
+    """A [lo, hi] range field with physical bounds [min, max] on both ends."""
+    return field(default_factory=lambda: [lo, hi], metadata={"kind": "range", "min": min, "max": max})
 
 
 def _meta(**kw):
@@ -82,7 +83,7 @@ class FaceModelSection:
 
 @dataclass(frozen=True)
 class IdentitySection:
-    count: int = field(default=2, metadata=_meta(min=1))
+    count: int = field(default=2, metadata=_meta(min=1, max=10**9))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
     spread: float = field(default=1.0, metadata=_meta(min=0.0, max=10.0))
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
@@ -99,15 +100,16 @@ class ExpressionSection:
     presets: list = field(default_factory=lambda: ["neutral", "smile", "jaw_open", "surprise", "blink"],
                           metadata=_meta(kind="presets"))
     preset_probability: float = field(default=0.4, metadata=_meta(min=0.0, max=1.0))
-    preset_strength: list = _range(0.5, 1.0)
+    preset_strength: list = _range(0.5, 1.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
 class HeadPoseSection:
-    yaw_deg: list = _range(-15.0, 15.0)
-    pitch_deg: list = _range(-10.0, 10.0)
-    roll_deg: list = _range(-5.0, 5.0)
-    translation_cm: list = _range(-1.0, 1.0)
+    # Head rotation about its own centre; translation (cm, each axis) within a head's size.
+    yaw_deg: list = _range(-15.0, 15.0, -180.0, 180.0)
+    pitch_deg: list = _range(-10.0, 10.0, -90.0, 90.0)
+    roll_deg: list = _range(-5.0, 5.0, -180.0, 180.0)
+    translation_cm: list = _range(-1.0, 1.0, -30.0, 30.0)
 
 
 @dataclass(frozen=True)
@@ -117,9 +119,9 @@ class CameraSection:
     fov_deg: list = field(default_factory=lambda: [18.0, 24.0], metadata=_meta(kind="range", min=1.0, max=150.0))
     focal_length_mm: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=1.0, max=2000.0))
     distance_cm: list = field(default_factory=lambda: [55.0, 75.0], metadata=_meta(kind="range", min=1.0, max=10000.0))
-    yaw_deg: list = _range(-30.0, 30.0)
-    pitch_deg: list = _range(-15.0, 15.0)
-    roll_deg: list = _range(-3.0, 3.0)
+    yaw_deg: list = _range(-30.0, 30.0, -180.0, 180.0)
+    pitch_deg: list = _range(-15.0, 15.0, -85.0, 85.0)  # the look-at up vector degenerates at +-90
+    roll_deg: list = _range(-3.0, 3.0, -180.0, 180.0)
     principal_point_jitter_px: float = field(default=0.0, metadata=_meta(min=0.0, max=10000.0))
     # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
     framing: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
@@ -132,7 +134,7 @@ class EnvironmentSection:
     sources: list = field(default_factory=lambda: ["sky", "studio"], metadata=_meta(kind="env_sources"))
     hdr_dir: str = ""
     intensity: list = field(default_factory=lambda: [0.6, 1.5], metadata=_meta(kind="range", min=0.0, max=1e12))
-    rotation_deg: list = _range(0.0, 360.0)
+    rotation_deg: list = _range(0.0, 360.0, -360.0, 720.0)
     color_temperature_k: list = field(default_factory=lambda: [5000.0, 7500.0],
                                       metadata=_meta(kind="range", min=1000.0, max=40000.0))
     resolution: list = field(default_factory=lambda: [128, 64], metadata=_meta(kind="resolution"))
@@ -145,8 +147,8 @@ class PointLightSection:
     color_temperature_k: list = field(default_factory=lambda: [2700.0, 6500.0],
                                       metadata=_meta(kind="range", min=1000.0, max=40000.0))
     distance_cm: list = field(default_factory=lambda: [60.0, 120.0], metadata=_meta(kind="range", min=1.0, max=1e5))
-    elevation_deg: list = _range(-10.0, 60.0)
-    azimuth_deg: list = _range(-120.0, 120.0)
+    elevation_deg: list = _range(-10.0, 60.0, -90.0, 90.0)
+    azimuth_deg: list = _range(-120.0, 120.0, -360.0, 360.0)
 
 
 @dataclass(frozen=True)
@@ -157,8 +159,8 @@ class AreaLightSection:
     color_temperature_k: list = field(default_factory=lambda: [4500.0, 6500.0],
                                       metadata=_meta(kind="range", min=1000.0, max=40000.0))
     distance_cm: list = field(default_factory=lambda: [80.0, 150.0], metadata=_meta(kind="range", min=1.0, max=1e5))
-    elevation_deg: list = _range(0.0, 50.0)
-    azimuth_deg: list = _range(-90.0, 90.0)
+    elevation_deg: list = _range(0.0, 50.0, -85.0, 85.0)  # an area light faces the head (look-at)
+    azimuth_deg: list = _range(-90.0, 90.0, -360.0, 360.0)
 
 
 @dataclass(frozen=True)
@@ -316,6 +318,19 @@ def _shape_names():
     return EXPRESSION_NAMES
 
 
+# Physical bounds of each appearance.ranges entry (AppearanceParams, datagen.appearance):
+# volume fractions and shares are fractions; roughness 0 is a perfect mirror the GGX lobe cannot
+# sample. Kept in sync with AppearanceParams by a test.
+APPEARANCE_BOUNDS = {
+    "melanin": (0.0, 0.6), "haemoglobin": (0.0, 0.2), "eumelanin_ratio": (0.0, 1.0), "oxygenation": (0.0, 1.0),
+    "oiliness": (0.0, 1.0), "roughness": (0.02, 1.0), "pore_strength": (0.0, 1.0), "wrinkle_strength": (0.0, 1.0),
+    "beard_density": (0.0, 1.0), "lip_redness": (0.0, 1.0), "cheek_flush": (0.0, 1.0), "brow_darkness": (0.0, 1.0),
+    "mottling": (0.0, 1.0),
+}
+# An area light is a rectangle that occludes: it must clear the head, whose bounding radius
+# about the framing target is under this (ICT head and neck, cm).
+HEAD_CLEARANCE_CM = 20.0
+
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary")
 
 
@@ -359,13 +374,14 @@ def _check_kind(path, value, meta):
         out = {}
         names = _shape_names() if kind == "shape_ranges" else None
         if kind == "float_ranges":
-            from .appearance import AppearanceParams
-
-            names = [f.name for f in dataclasses.fields(AppearanceParams)]
+            names = list(APPEARANCE_BOUNDS)
         for k, v in value.items():
             if k not in names:
                 raise ManifestError(f"{path}.{k}", k, f"one of {list(names)}")
-            sub = {"min": 0.0, "max": 1.0} if kind == "shape_ranges" else {}
+            if kind == "shape_ranges":
+                sub = {"min": 0.0, "max": 1.0}
+            else:
+                sub = dict(zip(("min", "max"), APPEARANCE_BOUNDS[k]))
             out[k] = _check_range(f"{path}.{k}", v, sub)
         return out
     if kind == "splits":
@@ -425,6 +441,8 @@ def _parse_section(cls, data, path):
         elif isinstance(default, str):
             if not isinstance(value, str):
                 raise ManifestError(fpath, value, "a string")
+            if len(value) > MAX_STRING:
+                raise ManifestError(fpath, value, f"a string of at most {MAX_STRING} characters")
             if "choices" in f.metadata and value not in f.metadata["choices"]:
                 raise ManifestError(fpath, value, f"one of {list(f.metadata['choices'])}")
             kwargs[name] = value
@@ -456,6 +474,14 @@ def _cross_checks(m: Manifest) -> None:
         if not list_hdr_maps(env.hdr_dir):
             raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
                                 "an existing folder holding at least one .exr or .hdr file")
+    area = m.lights.area
+    if area.count[1] > 0:
+        need = HEAD_CLEARANCE_CM + area.size_cm[1] * math.sqrt(0.5)
+        if area.distance_cm[0] < need:
+            raise ManifestError("lights.area.distance_cm", area.distance_cm,
+                                f"a nearest distance of at least {need:g} cm with size_cm up to {area.size_cm[1]:g} "
+                                f"(the rectangle, which occludes, must clear the head: {HEAD_CLEARANCE_CM:g} cm "
+                                "+ half its diagonal)")
     used = sampler_sample_count(m.render.sampler, m.render.spp)
     if used != m.render.spp:
         raise ManifestError("render.spp", m.render.spp,
@@ -492,8 +518,44 @@ def _cross_checks(m: Manifest) -> None:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
 
+MAX_STRING = 4096  # characters in any string field (names, paths)
+MAX_DEPTH = 32  # nesting of tables/arrays in a manifest document (the schema needs 4)
+
+
+def check_document(data, path: str = "") -> None:
+    """Reject what no field can hold before any field is read: nesting beyond MAX_DEPTH, text
+    that is not valid Unicode (lone surrogates, which UTF-8, SQLite and files cannot store),
+    non-finite floats. Iterative, so a 100 000-level document cannot exhaust the stack."""
+    stack = [(data, path or "<root>", 0)]
+    while stack:
+        node, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ManifestError(where, "<nested value>", f"at most {MAX_DEPTH} levels of tables and arrays")
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if not isinstance(k, str):
+                    raise ManifestError(where, k, "tables with string keys")
+                _check_text(f"{where}.{k}" if where != "<root>" else "<key>", k)
+                stack.append((v, k if where == "<root>" else f"{where}.{k}", depth + 1))
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                stack.append((v, f"{where}[{i}]", depth + 1))
+        elif isinstance(node, str):
+            _check_text(where, node)
+        elif isinstance(node, float) and not math.isfinite(node):
+            raise ManifestError(where, node, "a finite number")
+
+
+def _check_text(where: str, s: str) -> None:
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ManifestError(where, s, "valid Unicode text (no lone surrogates such as \\ud800)") from None
+
+
 def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:
     """Validate a manifest dict. Relative paths (face model, HDR folder) resolve from base_dir."""
+    check_document(data)
     if base_dir is not None:
         data = _resolve_paths(data, Path(base_dir))
     m = _parse_section(Manifest, data, "")
@@ -531,21 +593,31 @@ def load_manifest(path: str | Path) -> Manifest:
     """Load a .toml or .json manifest file."""
     p = Path(path)
     try:
-        text = p.read_text()
+        raw = p.read_bytes()
     except OSError as exc:
-        raise ManifestError("<file>", str(p), f"a readable manifest file ({exc.strerror})") from exc
+        raise ManifestError("<file>", str(p), f"a readable manifest file ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ManifestError("<file>", str(p), f"a UTF-8 text file (byte {exc.start} is "
+                            f"0x{raw[exc.start]:02x})") from None
     return parse_manifest(loads_manifest_text(text, "json" if p.suffix.lower() == ".json" else "toml"), p.parent)
 
 
 def loads_manifest_text(text: str, fmt: str) -> dict:
+    head = text[:40] + ("..." if len(text) > 40 else "")
     try:
         if fmt == "json":
             data = json.loads(text)
         else:
             data = tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ManifestError("<document>", text[:40] + ("..." if len(text) > 40 else ""),
-                            f"valid {fmt.upper()} ({exc})") from exc
+        raise ManifestError("<document>", head, f"valid {fmt.upper()} ({exc})") from None
+    except RecursionError:
+        raise ManifestError("<document>", head, f"{fmt.upper()} nested at most {MAX_DEPTH} levels deep") from None
+    except ValueError as exc:  # integers beyond Python's digit limit (4300)
+        raise ManifestError("<document>", head, f"valid {fmt.upper()} with finite numbers of at most "
+                            f"4300 digits ({str(exc).splitlines()[0][:120]})") from None
     if not isinstance(data, dict):
         raise ManifestError("<document>", data, "a table/object at the top level")
     return data

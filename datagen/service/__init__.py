@@ -43,6 +43,10 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--job-workers", type=int, default=1, help="run_job worker processes per job")
     p.add_argument("--grace", type=float, default=60.0,
                    help="seconds SIGTERM waits for the shards in flight (default 60)")
+    p.add_argument("--request-timeout", type=float, default=30.0,
+                   help="seconds a request may take from its first byte to its last (408 beyond; default 30)")
+    p.add_argument("--no-render", action="store_true",
+                   help="accept, store and schedule jobs but record a no-op instead of rendering (fuzzing)")
     p.add_argument("--log-level", default="INFO")
 
 
@@ -110,6 +114,8 @@ def cmd_serve(args) -> int:
                         ("--job-workers", args.job_workers, 1)):
         if v < lo:
             raise DatagenError(f"{name}: at least {lo} (got {v})")
+    if not 0.1 <= args.request_timeout <= 3600:
+        raise DatagenError(f"--request-timeout: got {args.request_timeout}; allowed: seconds in [0.1, 3600]")
     data_root = Path(args.data_root).expanduser().resolve()
     data_root.mkdir(parents=True, exist_ok=True)
     service_dir = data_root / SERVICE_DIR
@@ -118,9 +124,10 @@ def cmd_serve(args) -> int:
     token, token_src = _load_token(args, service_dir, loopback)
     cfg = ServiceConfig(data_root=data_root, token=token, require_auth_for_reads=not loopback, loopback=loopback,
                         max_body=args.max_body, max_samples=args.max_samples, max_queued=args.max_queued,
-                        allowed_dirs=_allowed_dirs(args.checkpoint_dir))
+                        allowed_dirs=_allowed_dirs(args.checkpoint_dir), request_timeout=args.request_timeout)
     store = JobStore(service_dir / "jobs.sqlite3")
-    runner = Runner(store, data_root, max_running=args.max_running, job_workers=args.job_workers)
+    runner = Runner(store, data_root, max_running=args.max_running, job_workers=args.job_workers,
+                    render=not args.no_render)
     app = ServiceApp(cfg, store, runner)
     try:
         server = ServiceHTTPServer((args.host, args.port), app)

@@ -8,13 +8,16 @@ traceback goes to the server log under that id.
 from __future__ import annotations
 
 import hmac
+import io
 import json
 import logging
 import math
 import mimetypes
 import os
 import re
+import socket
 import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -22,7 +25,7 @@ from pathlib import Path, PurePosixPath
 from urllib.parse import parse_qs, quote, unquote, urlsplit
 
 from .. import __version__
-from ..errors import DatagenError, ManifestError
+from ..errors import DatagenError, ManifestError, safe_repr
 from .store import STATES, TERMINAL, JobStore
 
 log = logging.getLogger("datagen.service")
@@ -51,8 +54,7 @@ class ApiError(Exception):
 
 
 def _short_repr(v, n: int = 200) -> str:
-    r = repr(v)
-    return r if len(r) <= n else r[:n] + "..."
+    return safe_repr(v, n)
 
 
 def from_manifest_error(exc: ManifestError) -> ApiError:
@@ -72,6 +74,7 @@ class ServiceConfig:
     max_queued: int = 8
     allowed_dirs: list = field(default_factory=list)  # face model / checkpoints / HDR maps
     retry_after_s: int = 30
+    request_timeout: float = 30.0  # seconds from a request's first byte to its last (then 408)
 
 
 class ServiceApp:
@@ -167,7 +170,12 @@ class ServiceApp:
         if parts[0] in (SERVICE_DIR, AUTO_OUTPUT_DIR):
             raise ApiError(400, "reserved_path", f"{fpath}: '{parts[0]}/' is reserved for the service", fpath,
                            value=value, allowed=allowed)
+        from ..checks import path_limits_error
+
         rel = "/".join(parts)
+        problem = path_limits_error(self.config.data_root / rel)
+        if problem:
+            raise ApiError(400, "invalid_path", f"{fpath}: {problem}", fpath, value=value, allowed=allowed)
         real = Path(os.path.realpath(self.config.data_root / rel))
         if not real.is_relative_to(self.data_root_real) or real == self.data_root_real:
             raise ApiError(400, "path_escape", f"{fpath}: resolves outside the data root (symlink)", fpath,
@@ -237,7 +245,9 @@ class ServiceApp:
         p = DatasetLayout(self.job_root(job)).shard_dir(shard) / "index.json"
         try:
             index = json.loads(p.read_text())
-        except FileNotFoundError:
+        except (OSError, ValueError):  # not there (yet), unreadable, or a name the OS refuses
+            return None
+        if not isinstance(index, dict) or not isinstance(index.get("samples"), list):
             return None
         with self._cache_lock:  # committed shards never change
             if len(self._index_cache) > 4096:
@@ -250,7 +260,10 @@ class ServiceApp:
 
         m = job["manifest"]["job"]
         n, size = m["samples"], m["shard_size"]
-        committed = [k for k in DatasetLayout(self.job_root(job)).committed_shards() if k * size < n]
+        try:
+            committed = [k for k in DatasetLayout(self.job_root(job)).committed_shards() if k * size < n]
+        except (OSError, ValueError):  # no directory (yet) or one the OS cannot list: nothing committed
+            committed = []
         items, base = [], f"/v1/jobs/{job['id']}/files/"
         next_cursor = None
         for shard in committed:
@@ -325,6 +338,46 @@ def _int_param(q: dict, name: str, default: int | None, lo: int, hi: int | None)
     return v
 
 
+class _DeadlineReader(io.RawIOBase):
+    """The request side of a connection, with one deadline per request: `idle_s` of silence
+    before a request's first byte closes the connection; from that byte on the whole request
+    (line, headers, body) must arrive within `request_s`, however the bytes are spaced (the
+    socket timeout alone is per read: one byte every 10 s kept a request alive forever)."""
+
+    def __init__(self, sock, idle_s: float, request_s: float):
+        self.sock, self.idle_s, self.request_s = sock, idle_s, request_s
+        self.deadline: float | None = None
+        self.timed_out = False
+
+    def readable(self) -> bool:
+        return True
+
+    def new_request(self) -> None:
+        self.deadline, self.timed_out = None, False
+
+    @property
+    def started(self) -> bool:
+        return self.deadline is not None
+
+    def readinto(self, b) -> int:
+        if self.deadline is None:
+            timeout = self.idle_s
+        else:
+            timeout = self.deadline - time.monotonic()
+            if timeout <= 0:
+                self.timed_out = True
+                raise TimeoutError("request deadline passed")
+        self.sock.settimeout(timeout)
+        try:
+            n = self.sock.recv_into(b)
+        except TimeoutError:
+            self.timed_out = True
+            raise
+        if n and self.deadline is None:
+            self.deadline = time.monotonic() + self.request_s
+        return n
+
+
 class Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = f"datagen/{__version__}"
@@ -338,6 +391,39 @@ class Handler(BaseHTTPRequestHandler):
     @property
     def app(self) -> ServiceApp:
         return self.server.app  # type: ignore[attr-defined]
+
+    def setup(self) -> None:
+        super().setup()
+        plain = self.rfile
+        self._raw = _DeadlineReader(self.connection, self.timeout, self.app.config.request_timeout)
+        self.rfile = io.BufferedReader(self._raw, 1 << 16)
+        plain.close()  # the socket stays open: only our reader reads from it
+
+    def handle_one_request(self) -> None:
+        self._raw.new_request()
+        self._sent = False
+        super().handle_one_request()  # answers nothing on a timeout; we answer 408 below
+        if self._raw.timed_out:
+            self.close_connection = True
+            if self._raw.started and not self._sent:
+                self._send_timeout()
+
+    def _send_timeout(self) -> None:
+        if getattr(self, "request_version", "") in ("", "HTTP/0.9", None):
+            self.request_version = "HTTP/1.1"  # timed out in the request line: answer HTTP/1.1
+        if not hasattr(self, "requestline"):
+            self.requestline = ""
+        if not hasattr(self, "command"):
+            self.command = None
+        self.close_connection = True
+        t = self.app.config.request_timeout
+        try:
+            self._send_json(408, {"error": {"code": "request_timeout", "field": None,
+                                            "message": f"the request did not arrive within {t:g} s of its first byte",
+                                            "allowed": f"a whole request (line, headers, body) within {t:g} s"}})
+            self.wfile.flush()
+        except OSError:
+            pass
 
     def log_message(self, fmt, *args):  # noqa: D102 - route the access log through logging
         log.debug("%s %s", self.address_string(), fmt % args)
@@ -381,6 +467,10 @@ class Handler(BaseHTTPRequestHandler):
             self._send_json(exc.status, exc.body(), exc.headers)
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True
+        except TimeoutError:  # the body did not arrive within the request deadline
+            self.close_connection = True
+            if not self._sent:
+                self._send_timeout()
         except Exception:  # noqa: BLE001 - 500 without a traceback; the traceback goes to the log
             rid = uuid.uuid4().hex[:12]
             log.exception("request %s: %s %s failed", rid, method, self.path)
@@ -394,6 +484,7 @@ class Handler(BaseHTTPRequestHandler):
         self._send_bytes(status, body, "application/json", headers)
 
     def _send_bytes(self, status: int, body: bytes, ctype: str, headers: dict | None = None) -> None:
+        self.connection.settimeout(self.timeout)  # the reader may have left a short deadline on it
         self.send_response(status)
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(body)))
@@ -516,10 +607,17 @@ class Handler(BaseHTTPRequestHandler):
     def _r_healthz(self, method, params, query, body):
         st = self.app.store
         accepting = self.app.accepting and not self.app.runner.stopping
-        obj = {"status": "ok" if accepting else "stopping", "version": __version__,
-               "jobs": {s: st.count(s) for s in ("queued", "running")},
-               "accepting": accepting}
-        self._send_json(200 if accepting else 503, obj)
+        health = getattr(self.app.runner, "health", None)
+        runner = health() if health is not None else {"ok": True}
+        running = st.count("running")
+        # A job marked running that no runner thread holds is stuck (its thread died mid-job).
+        stuck = max(0, running - len(runner.get("active", {}))) if "active" in runner else 0
+        runner["stuck_jobs"] = stuck
+        status = "stopping" if not accepting else ("ok" if runner["ok"] and not stuck else "degraded")
+        obj = {"status": status, "version": __version__,
+               "jobs": {"queued": st.count("queued"), "running": running},
+               "accepting": accepting, "runner": runner}
+        self._send_json(200 if status == "ok" else 503, obj)
 
     def _r_openapi(self, method, params, query, body):
         self._send_bytes(200, self.app.openapi, "application/json")
@@ -559,7 +657,10 @@ class Handler(BaseHTTPRequestHandler):
         if job["state"] in TERMINAL:
             raise ApiError(409, "conflict", f"job {job['id']} is already {job['state']}", "state",
                            value=job["state"], allowed="queued or running")
-        job = self.app.store.request_cancel(job["id"])
+        cancel = getattr(self.app.runner, "cancel", None)
+        job = cancel(job["id"]) if cancel is not None else self.app.store.request_cancel(job["id"])
+        if job is None:
+            raise ApiError(404, "not_found", f"no job {params['id']!r}", "id", value=params["id"])
         log.info("job %s: cancel requested (%s)", job["id"], job["state"])
         self._send_json(202, self.app.job_view(job))
 
@@ -575,6 +676,7 @@ class Handler(BaseHTTPRequestHandler):
         job = self._job_or_404(params["id"])
         real = self.app.file_path(job, params["path"])
         ctype = mimetypes.guess_type(real.name)[0] or "application/octet-stream"
+        self.connection.settimeout(self.timeout)
         with open(real, "rb") as f:
             size = os.fstat(f.fileno()).st_size
             self.send_response(200)

@@ -145,6 +145,18 @@ def build_openapi(max_body: int, max_samples: int) -> dict:
             r["headers"] = headers
         return r
 
+    health_schema = {"type": "object", "required": ["status", "version", "jobs", "accepting", "runner"],
+                     "properties": {
+                         "status": {"type": "string", "enum": ["ok", "degraded", "stopping"]},
+                         "version": {"type": "string"}, "accepting": {"type": "boolean"},
+                         "jobs": {"type": "object", "properties": {"queued": {"type": "integer"},
+                                                                   "running": {"type": "integer"}}},
+                         "runner": {"type": "object", "properties": {
+                             "ok": {"type": "boolean"}, "threads": {"type": "integer"},
+                             "alive": {"type": "integer"}, "restarts": {"type": "integer"},
+                             "render": {"type": "boolean"}, "stuck_jobs": {"type": "integer"},
+                             "active": {"type": "object", "additionalProperties": {"type": "number"},
+                                        "description": "job id -> seconds on its current run"}}}}}
     job_ref = {"$ref": "#/components/schemas/Job"}
     return {
         "openapi": "3.0.3",
@@ -163,8 +175,9 @@ def build_openapi(max_body: int, max_samples: int) -> dict:
         },
         "paths": {
             "/healthz": {"get": {"operationId": "healthz", "summary": "liveness and queue figures",
-                                 "responses": {"200": ok("serving", {"type": "object"}),
-                                               "503": _err("shutting down"),
+                                 "responses": {"200": ok("serving; every runner thread alive", health_schema),
+                                               "503": ok("stopping, or degraded (a runner thread died or "
+                                                         "a job is stuck)", health_schema),
                                                **_common_errors()}}},
             "/openapi.json": {"get": {"operationId": "openapi", "summary": "this document",
                                       "responses": {"200": ok("OpenAPI 3.0 document", {"type": "object"}),

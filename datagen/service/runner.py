@@ -5,6 +5,13 @@ shards: the shard in flight finishes and commits, no new one starts. A job stopp
 goes back to `queued` and is resumed (committed shards skipped) by the next server; one stopped
 by cancel ends `cancelled`. Jobs found `running` at start-up (the last server was killed) are
 re-queued before the threads start.
+
+The runner can never die: every exception a job raises (in parsing, pre-flight, progress
+counting, rendering or bookkeeping) is recorded on that job (`failed` with a code and message)
+and the thread moves on to the next one; a thread that still dies is reported by `health()`
+(and /healthz) and replaced. `render=False` (`datagen serve --no-render`) keeps the queue,
+the states and cancel exactly as they are but records a no-op instead of rendering, so the
+routes can be fuzzed without starting real renders.
 """
 
 from __future__ import annotations
@@ -27,10 +34,14 @@ def shard_sizes(samples: int, shard_size: int) -> list[int]:
 
 
 def committed_progress(root: Path, samples: int, shard_size: int) -> dict:
-    """Counts from the shards already committed under root (what a resumed job starts from)."""
+    """Counts from the shards already committed under root (what a resumed job starts from).
+    A root that cannot be listed (missing, name too long, not a directory) has none."""
     layout = DatasetLayout(root)
     sizes = shard_sizes(samples, shard_size)
-    done = [k for k in layout.committed_shards() if k < len(sizes)]
+    try:
+        done = [k for k in layout.committed_shards() if k < len(sizes)]
+    except (OSError, ValueError):
+        done = []
     quarantined = 0
     for k in done:
         try:
@@ -43,8 +54,11 @@ def committed_progress(root: Path, samples: int, shard_size: int) -> dict:
 
 
 class Runner:
-    def __init__(self, store: JobStore, data_root: Path, *, max_running: int = 1, job_workers: int = 1):
+    def __init__(self, store: JobStore, data_root: Path, *, max_running: int = 1, job_workers: int = 1,
+                 render: bool = True):
         self.store = store
+        self.render = render
+        self.restarts = 0  # runner threads found dead and replaced
         self.data_root = Path(data_root)
         self.max_running = max_running
         self.job_workers = job_workers
@@ -60,10 +74,39 @@ class Runner:
             log.warning("job %s was running when the last server stopped: re-queued (resumes from its "
                         "committed shards)", job_id)
         for k in range(self.max_running):
-            t = threading.Thread(target=self._loop, name=f"datagen-runner-{k}", daemon=True)
-            t.start()
-            self._threads.append(t)
+            self._threads.append(self._spawn(k))
         return requeued
+
+    def _spawn(self, k: int) -> threading.Thread:
+        t = threading.Thread(target=self._loop, name=f"datagen-runner-{k}", daemon=True)
+        t.start()
+        return t
+
+    def health(self) -> dict:
+        """Runner threads alive (dead ones are replaced here and counted in `restarts`) and the
+        job each is on with its age. ok: every thread alive (or stopping on purpose)."""
+        with self._cond:
+            dead = [k for k, t in enumerate(self._threads) if not t.is_alive()]
+            if not self._stopping.is_set():
+                for k in dead:
+                    log.error("runner thread %d was dead; replaced", k)
+                    self._threads[k] = self._spawn(k)
+                    self.restarts += 1
+            now = time.monotonic()
+            active = {job_id: round(now - t0, 1) for job_id, t0 in self._active.items()}
+        return {"threads": self.max_running, "alive": self.max_running - len(dead), "dead_found": len(dead),
+                "restarts": self.restarts, "render": self.render, "active": active,
+                "ok": not dead or self._stopping.is_set()}
+
+    def cancel(self, job_id: str) -> dict | None:
+        """Request a cancel. A job marked running that no runner thread holds (its thread died,
+        or it was claimed by a runner that is gone) ends `cancelled` at once."""
+        with self._cond:
+            job = self.store.request_cancel(job_id)
+            if job is not None and job["state"] == "running" and job_id not in self._active:
+                self.store.update(job_id, state="cancelled", finished_at=time.time())
+                job = self.store.get(job_id)
+        return job
 
     def notify(self) -> None:
         with self._cond:
@@ -96,7 +139,10 @@ class Runner:
     def _loop(self) -> None:
         while not self._stopping.is_set():
             try:
-                job = self.store.claim_next()
+                with self._cond:  # claimed and marked active at once: cancel sees one or the other
+                    job = self.store.claim_next()
+                    if job is not None:
+                        self._active[job["id"]] = time.monotonic()
             except Exception:  # noqa: BLE001 - the loop must survive a database hiccup
                 log.exception("runner: could not claim a job")
                 job = None
@@ -104,10 +150,17 @@ class Runner:
                 with self._cond:
                     self._cond.wait(timeout=1.0)
                 continue
-            with self._cond:
-                self._active[job["id"]] = time.monotonic()
             try:
                 self._run(job)
+            except BaseException as exc:  # noqa: BLE001 - no job may take the runner with it
+                log.exception("job %s: internal error in the runner", job["id"])
+                try:
+                    self._finish(job["id"], "failed", {"code": "internal",
+                                                       "message": f"{type(exc).__name__}: {exc}"[:2000]})
+                except Exception:  # noqa: BLE001
+                    log.exception("job %s: could not record the failure", job["id"])
+                if not isinstance(exc, Exception):  # SystemExit / KeyboardInterrupt: let it end
+                    raise
             finally:
                 with self._cond:
                     self._active.pop(job["id"], None)
@@ -120,9 +173,15 @@ class Runner:
         root = self.data_root / job["output"]
         try:
             m = parse_manifest(job["manifest"])
+            if self.render:
+                from ..checks import preflight
+
+                preflight(m, root, field="job.output")
         except DatagenError as exc:
             self._finish(job_id, "failed", {"code": "invalid_manifest", "message": str(exc)})
             return
+        if not self.render:
+            return self._no_op(job_id, m)
         counts = committed_progress(root, m.job.samples, m.job.shard_size)
         self.store.update(job_id, **counts)
         t0, base = time.monotonic(), counts["samples_done"]
@@ -160,6 +219,17 @@ class Runner:
                          counts["samples_done"])
                 self.store.update(job_id, state="queued", rate=None)
             return
+        self._finish(job_id, "succeeded", None)
+
+    def _no_op(self, job_id: str, m) -> None:
+        """--no-render: the job is scheduled and ends as a render would, nothing is written."""
+        rec = self.store.get(job_id)
+        if rec is None:
+            return
+        if rec["cancel_requested"]:
+            self._finish(job_id, "cancelled", None)
+            return
+        log.info("job %s: --no-render: scheduled, nothing rendered (%d samples)", job_id, m.job.samples)
         self._finish(job_id, "succeeded", None)
 
     def _finish(self, job_id: str, state: str, error: dict | None) -> None:
