@@ -120,7 +120,7 @@ class CameraSection:
     focal_length_mm: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=1.0, max=2000.0))
     distance_cm: list = field(default_factory=lambda: [55.0, 75.0], metadata=_meta(kind="range", min=1.0, max=10000.0))
     yaw_deg: list = _range(-30.0, 30.0, -180.0, 180.0)
-    pitch_deg: list = _range(-15.0, 15.0, -85.0, 85.0)  # the look-at up vector degenerates at +-90
+    pitch_deg: list = _range(-15.0, 15.0, -89.0, 89.0)  # the look-at up vector degenerates at +-90
     roll_deg: list = _range(-3.0, 3.0, -180.0, 180.0)
     principal_point_jitter_px: float = field(default=0.0, metadata=_meta(min=0.0, max=10000.0))
     # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
@@ -159,7 +159,7 @@ class AreaLightSection:
     color_temperature_k: list = field(default_factory=lambda: [4500.0, 6500.0],
                                       metadata=_meta(kind="range", min=1000.0, max=40000.0))
     distance_cm: list = field(default_factory=lambda: [80.0, 150.0], metadata=_meta(kind="range", min=1.0, max=1e5))
-    elevation_deg: list = _range(0.0, 50.0, -85.0, 85.0)  # an area light faces the head (look-at)
+    elevation_deg: list = _range(0.0, 50.0, -89.0, 89.0)  # an area light faces the head (look-at)
     azimuth_deg: list = _range(-90.0, 90.0, -360.0, 360.0)
 
 
@@ -475,13 +475,12 @@ def _cross_checks(m: Manifest) -> None:
             raise ManifestError("lights.environment.hdr_dir", env.hdr_dir,
                                 "an existing folder holding at least one .exr or .hdr file")
     area = m.lights.area
-    if area.count[1] > 0:
-        need = HEAD_CLEARANCE_CM + area.size_cm[1] * math.sqrt(0.5)
-        if area.distance_cm[0] < need:
-            raise ManifestError("lights.area.distance_cm", area.distance_cm,
-                                f"a nearest distance of at least {need:g} cm with size_cm up to {area.size_cm[1]:g} "
-                                f"(the rectangle, which occludes, must clear the head: {HEAD_CLEARANCE_CM:g} cm "
-                                "+ half its diagonal)")
+    if area.count[1] > 0 and area.distance_cm[0] < HEAD_CLEARANCE_CM:
+        # The panel faces the head, so its plane passes distance_cm from the head's centre
+        # whatever its size: nearer than the head's radius, it cuts through the head.
+        raise ManifestError("lights.area.distance_cm", area.distance_cm,
+                            f"[lo, hi] with lo >= {HEAD_CLEARANCE_CM:g} cm when lights.area.count allows a light "
+                            "(a panel, which occludes, nearer than the head's radius cuts through the head)")
     used = sampler_sample_count(m.render.sampler, m.render.spp)
     if used != m.render.spp:
         raise ManifestError("render.spp", m.render.spp,
