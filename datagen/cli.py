@@ -25,8 +25,14 @@ def _cmd_run(args) -> int:
         raise DatagenError("--out: no output directory given and job.output is empty in the manifest")
     # Paths, weights, HDR maps, disk and memory, before anything is written to --out.
     preflight(m, out, field="--out" if args.out else "job.output")
+    from .io.checksums import record_asset_checksums
+
+    def on_shard(shard: int, index: dict) -> None:  # identities this shard wrote: hashed now
+        record_asset_checksums(out)
+
     summary = run_job(m, Path(out), workers=args.workers, progress=not args.no_progress,
-                      executor=args.executor, address=args.address)
+                      executor=args.executor, address=args.address, on_shard=on_shard)
+    record_asset_checksums(out)  # a resumed job with nothing left to render still gets its record
     print(f"{summary.root}: {summary.samples_ok} samples ok, {summary.samples_quarantined} quarantined, "
           f"{summary.shards_committed} shards written, {summary.shards_skipped} already present, "
           f"{summary.wall_s:.1f} s")

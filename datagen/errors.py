@@ -30,6 +30,8 @@ class ManifestError(DatagenError):
     """A manifest field is unknown, missing or out of range."""
 
     def __init__(self, path: str, value, allowed: str):
+        path = str(path).encode("utf-8", "backslashreplace").decode("utf-8")  # a key may hold \ud800
+        allowed = str(allowed).encode("utf-8", "backslashreplace").decode("utf-8")
         self.path = path
         self.value = value
         self.allowed = allowed

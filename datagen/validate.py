@@ -14,7 +14,10 @@ Per sample, in order (a sample stops at its first failing file check):
               through the USD camera at a mesh built from the USD points (a fresh scene)
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
-Quarantined samples must have no files. Exit status 1 and a per-sample report on any failure.
+Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
+Identity assets, topology and rig must match assets.sha256.json (recorded at write time, see
+datagen.io.checksums) when the dataset has one; a sample whose identity assets changed fails.
+Exit status 1 and a per-sample report on any failure.
 """
 
 from __future__ import annotations
@@ -109,6 +112,11 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
             rep.errors += [f"{p.name}: {e}" for e in usd_io.validate_usd(p)]
     if rep.errors:
         return rep
+    from .io.checksums import check_asset_checksums
+
+    asset_errors, identity_errors, _recorded = check_asset_checksums(root)
+    rep.errors += asset_errors
+    rep.errors += [f"dataset.json: {e}" for e in nonfinite_paths(header)]
     topo = _Topology(layout.topology)
     legend = header["legend"]
     manifest = header["manifest"]
@@ -141,11 +149,33 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
             if rec["index"] in seen:
                 sr.errors.append("duplicate sample index")
             seen.add(rec["index"])
+            bad = nonfinite_paths(rec)
+            if bad:
+                sr.errors.append(f"index.json record holds {len(bad)} non-finite values: {', '.join(bad[:5])}"
+                                 + (" ..." if len(bad) > 5 else ""))
+            ident = rec.get("identity_assets") or ""
+            if ident in identity_errors:
+                sr.errors.append(f"identity assets {ident} it depends on: {identity_errors[ident][0]}")
             try:
                 _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend)
             except Exception as exc:  # a corrupt file must not stop the report
                 sr.errors.append(f"{type(exc).__name__}: {exc}")
     return rep
+
+
+def nonfinite_paths(obj, path: str = "") -> list[str]:
+    """JSON paths of every NaN/Inf number in a parsed record (json reads NaN, Infinity)."""
+    out, stack = [], [(obj, path)]
+    while stack:
+        node, where = stack.pop()
+        if isinstance(node, float):
+            if node != node or node in (float("inf"), float("-inf")):
+                out.append(where or "<value>")
+        elif isinstance(node, dict):
+            stack += [(v, f"{where}.{k}" if where else str(k)) for k, v in node.items()]
+        elif isinstance(node, list):
+            stack += [(v, f"{where}[{i}]") for i, v in enumerate(node)]
+    return sorted(out)
 
 
 def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:

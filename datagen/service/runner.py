@@ -187,7 +187,10 @@ class Runner:
         t0, base = time.monotonic(), counts["samples_done"]
         log.info("job %s: running (%d of %d samples already committed)", job_id, base, m.job.samples)
 
+        from ..io.checksums import record_asset_checksums
+
         def on_shard(shard: int, index: dict) -> None:
+            record_asset_checksums(root)  # the identities this shard wrote, hashed right after
             counts["shards_done"] += 1
             counts["samples_done"] += len(index["samples"])
             counts["samples_quarantined"] += sum(1 for s in index["samples"] if s.get("status") != "ok")
@@ -219,6 +222,7 @@ class Runner:
                          counts["samples_done"])
                 self.store.update(job_id, state="queued", rate=None)
             return
+        record_asset_checksums(root)
         self._finish(job_id, "succeeded", None)
 
     def _no_op(self, job_id: str, m) -> None:

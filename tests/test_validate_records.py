@@ -1,0 +1,77 @@
+"""`validate` checks records for NaN/Inf and identity assets, topology and rig against the
+checksums recorded at write time (on copies of the session's real tiny dataset)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from datagen.io.checksums import RECORD, check_asset_checksums, record_asset_checksums
+from datagen.io.shards import DatasetLayout
+from datagen.validate import nonfinite_paths, validate_dataset
+
+
+def _flip(p, offset=None):
+    b = bytearray(p.read_bytes())
+    k = len(b) // 2 if offset is None else offset
+    b[k] ^= 0x01
+    p.write_bytes(bytes(b))
+
+
+def test_nonfinite_paths():
+    assert nonfinite_paths({"a": [1.0, float("nan")], "b": {"c": float("inf")}, "d": "NaN"}) == ["a[1]", "b.c"]
+    assert nonfinite_paths({"a": [1, 2.5, {"b": -3.0}]}) == []
+
+
+def test_flipped_byte_in_identity_map_fails_every_sample_of_that_identity(dataset_copy):
+    rec = record_asset_checksums(dataset_copy)
+    assert "topology.usdc" in rec["files"] and "rig.usdc" in rec["files"]
+    assert any(k.endswith("/albedo.exr") for k in rec["files"])
+    rep = validate_dataset(dataset_copy, deep=False)
+    assert rep.ok, rep.summary()
+    layout = DatasetLayout(dataset_copy)
+    albedo = layout.identity_dir(0) / "albedo.exr"
+    _flip(albedo)
+    record_asset_checksums(dataset_copy)  # recording again must not launder the corruption
+    rep = validate_dataset(dataset_copy, deep=False)
+    assert not rep.ok
+    assert any("identities/" in e and "albedo.exr" in e and "sha256" in e for e in rep.errors), rep.errors
+    ident0 = [s for s in rep.samples if any("identity assets" in e for e in s.errors)]
+    indices = []
+    for shard in layout.committed_shards():
+        index = json.loads((layout.shard_dir(shard) / "index.json").read_text())
+        indices += [r["index"] for r in index["samples"] if r.get("identity_assets", "").endswith("/" + albedo.parent.name)]
+    assert indices and sorted(s.index for s in ident0) == sorted(indices)
+
+
+def test_flipped_byte_in_rig_is_a_dataset_error(dataset_copy):
+    record_asset_checksums(dataset_copy)
+    _flip(DatasetLayout(dataset_copy).rig, offset=-100)
+    errors, _, present = check_asset_checksums(dataset_copy)
+    assert present and any(e.startswith("rig.usdc") for e in errors), errors
+
+
+def test_unrecorded_identity_is_reported(dataset_copy):
+    record_asset_checksums(dataset_copy)
+    rec = json.loads((dataset_copy / RECORD).read_text())
+    victim = next(k for k in rec["files"] if k.startswith("identities/"))
+    del rec["files"][victim]
+    (dataset_copy / RECORD).write_text(json.dumps(rec))
+    errors, _, _ = check_asset_checksums(dataset_copy)
+    assert any(victim in e and "not in" in e for e in errors), errors
+
+
+def test_nan_in_a_record_fails_validate_and_the_cli(dataset_copy):
+    layout = DatasetLayout(dataset_copy)
+    p = layout.shard_dir(layout.committed_shards()[0]) / "index.json"
+    index = json.loads(p.read_text())
+    rec = index["samples"][0]
+    rec.setdefault("head_pose", {})["yaw_deg"] = float("nan")
+    p.write_text(json.dumps(index))  # json writes NaN, as a record holding one would
+    rep = validate_dataset(dataset_copy, deep=False)
+    bad = [s for s in rep.samples if s.index == rec["index"]][0]
+    assert any("non-finite" in e and "head_pose.yaw_deg" in e for e in bad.errors), bad.errors
+    r = subprocess.run([sys.executable, "-m", "datagen", "validate", str(dataset_copy), "--quick"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and "non-finite" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
