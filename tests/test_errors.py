@@ -258,3 +258,50 @@ def test_cli_disk_estimate_refuses_what_cannot_fit(tmp_path):
     err = _cli_refuses(tmp_path, _toml(_merge(BASE, {"job": {"samples": 10**9, "shard_size": 1000},
                                                      "camera": {"resolution": [4096, 4096]}})), "job.samples")
     assert "GB" in err and "free" in err
+
+
+# --------------------------------------------------------------------------- --no-render mode
+
+def test_no_render_mode_schedules_and_records_without_rendering(tmp_path):
+    srv = Server(tmp_path / "data", "--max-running", "1", "--no-render").start()
+    try:
+        st, _, h = srv.request("GET", "/healthz", token=None)
+        assert st == 200 and h["runner"]["render"] is False, h
+        ids = []
+        for k in range(3):
+            st, _, job = srv.submit(_merge(BASE, {"job": {"output": f"nr{k}", "samples": 4}}))
+            assert st == 202, job
+            ids.append(job["id"])
+        for job_id in ids:
+            job = srv.wait(job_id, timeout=60)
+            assert job["state"] == "succeeded" and job["attempts"] == 1, job
+        assert not any((srv.data_root / f"nr{k}").exists() for k in range(3))
+        assert srv.request("GET", f"/v1/jobs/{ids[0]}/samples")[2]["items"] == []
+    finally:
+        assert srv.stop() == 0
+    assert "Traceback" not in srv.read_log()
+
+
+def test_schemathesis_all_phases_against_no_render_server(tmp_path):
+    """A bounded run of what scripts/fuzz_service.sh runs at scale (README figures): every phase,
+    every check but positive_data_acceptance (cross-field manifest rules JSON Schema cannot state,
+    listed in the Manifest schema's description), against real routes with real scheduling."""
+    import shutil
+
+    exe = shutil.which("schemathesis", path=str(Path(sys.executable).parent))
+    if exe is None:
+        pytest.skip("schemathesis is not installed")
+    allowed = tmp_path / "allowed"
+    allowed.mkdir()
+    srv = Server(tmp_path / "data", "--max-running", "1", "--no-render", "--max-queued", "100000",
+                 "--max-samples", "50", "--checkpoint-dir", str(allowed)).start()
+    try:
+        r = subprocess.run([exe, "run", srv.url + "/openapi.json", "--max-examples", "15", "--no-color",
+                            "--checks", "all", "--exclude-checks", "positive_data_acceptance",
+                            "--phases", "examples,coverage,fuzzing,stateful", "-H", f"Authorization: Bearer {TOKEN}",
+                            "--request-timeout", "10", "--seed", "14", "--workers", "2"],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    finally:
+        assert srv.stop() == 0
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
+    assert "Traceback" not in srv.read_log()

@@ -292,8 +292,8 @@ class ServiceApp:
 
     def file_path(self, job: dict, rel: str) -> Path:
         """The file `rel` of the job's directory; ApiError unless it is a regular file inside it."""
-        if "\x00" in rel or "\\" in rel:
-            raise ApiError(400, "invalid_path", "bad characters in the file path", "path", value=rel)
+        if "\x00" in rel or "\\" in rel:  # no file the service writes has such a name
+            raise ApiError(404, "not_found", f"no file {rel!r} in job {job['id']}", "path", value=rel)
         pp = PurePosixPath(rel)
         if pp.is_absolute() or ".." in pp.parts:
             raise ApiError(400, "path_escape", "file paths are relative to the job's directory, without '..'",
@@ -634,9 +634,7 @@ class Handler(BaseHTTPRequestHandler):
             raise ApiError(400, "invalid_parameter", f"state: one of {list(STATES)}", "state", value=state,
                            allowed=f"one of {list(STATES)}")
         after = None
-        if "cursor" in query:
-            if offset is not None:
-                raise ApiError(400, "invalid_parameter", "cursor and offset are exclusive", "cursor")
+        if "cursor" in query:  # with offset: skip that many rows after the cursor
             raw = query["cursor"][-1]
             if not raw.isdigit() or len(raw) > 18:
                 raise ApiError(400, "invalid_parameter", "cursor: the next_cursor of a previous page", "cursor",

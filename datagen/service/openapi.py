@@ -27,11 +27,26 @@ def _field_schema(f, default) -> dict:
 
     if kind in NAME_LIST_KINDS:
         allowed = allowed_names(kind)
-        return {"type": "array", "items": {"type": "string", "enum": list(allowed)}, "uniqueItems": True}
-    if kind in ("shape_ranges", "float_ranges"):
-        return {"type": "object", "additionalProperties": {"type": "array", "items": num, "minItems": 2,
-                                                           "maxItems": 2},
-                "description": "name = [lo, hi]"}
+        s = {"type": "array", "items": {"type": "string", "enum": list(allowed)}, "uniqueItems": True}
+        if kind == "env_sources":
+            s["minItems"] = 1
+        return s
+    if kind == "shape_ranges":
+        return {"type": "object", "additionalProperties": {"type": "array", "minItems": 2, "maxItems": 2,
+                                                           "items": {"type": "number", "minimum": 0.0,
+                                                                     "maximum": 1.0}},
+                "description": "ICT expression name = [lo, hi] within [0, 1], lo <= hi"}
+    if kind == "float_ranges":
+        from ..manifest import APPEARANCE_BOUNDS
+
+        return {"type": "object", "additionalProperties": False, "description": "name = [lo, hi], lo <= hi",
+                "properties": {k: {"type": "array", "minItems": 2, "maxItems": 2,
+                                   "items": {"type": "number", "minimum": lo, "maximum": hi}}
+                               for k, (lo, hi) in APPEARANCE_BOUNDS.items()}}
+    if kind == "splits":
+        return {"type": "object", "additionalProperties": {"type": "number", "exclusiveMinimum": True,
+                                                           "minimum": 0.0, "maximum": 1.0},
+                "description": "split name (letters, digits, _) = fraction in (0, 1]; the fractions sum to 1"}
     if kind == "vertex_ranges":
         return {"type": "array", "minItems": 1,
                 "items": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 26718},
@@ -48,7 +63,9 @@ def _field_schema(f, default) -> dict:
             s["enum"] = list(meta["choices"])
         return s
     if isinstance(default, str):
-        s = {"type": "string", "default": default}
+        from ..manifest import MAX_STRING
+
+        s = {"type": "string", "default": default, "maxLength": MAX_STRING}
         if "choices" in meta:
             s["enum"] = list(meta["choices"])
         return s
@@ -67,7 +84,25 @@ def manifest_schema(cls=None) -> dict:
             props[f.name] = manifest_schema(type(default))
         else:
             props[f.name] = _field_schema(f, default)
+    if cls is Manifest:
+        props["job"]["properties"]["output"]["pattern"] = "^[^\\\\\\x00]*$"
+        return {"type": "object", "properties": props, "additionalProperties": False,
+                "description": CROSS_FIELD_RULES}
     return {"type": "object", "properties": props, "additionalProperties": False}
+
+
+# What JSON Schema cannot say (answered 400 with the field path when broken).
+CROSS_FIELD_RULES = (
+    "Beyond the per-field bounds: identity.count <= job.samples (and <= the number of sequences); "
+    "identity.splits has at most identity.count entries summing to 1; render.spp must be a count the "
+    "render.sampler takes as given (stratified/multijitter/orthogonal/ldsampler round some counts; "
+    "'independent' takes any); lights.area.distance_cm[0] >= 20 when lights.area.count allows a light; "
+    "lights.environment.hdr_dir names a folder of .exr/.hdr maps when 'hdr' is in sources; render.passes "
+    "holds 'beauty' for denoise and 'beauty' + 'skin_mask' for projection; render.parts includes 'face'; "
+    "with sequence.frames > 1, job.samples and job.shard_size are multiples of it; every [lo, hi] has "
+    "lo <= hi; job.output is a relative path (no '..', components <= 255 bytes) not overlapping an active "
+    "job's; every path field names a file inside the server's allowed directories; the job fits the "
+    "server's free disk space (checked before rendering).")
 
 
 def _err(desc: str) -> dict:
@@ -93,7 +128,7 @@ def build_openapi(max_body: int, max_samples: int) -> dict:
     paging = [
         {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 100, "default": 20}},
         {"name": "cursor", "in": "query", "schema": {"type": "string", "pattern": "^[0-9]{1,13}$"},
-         "description": "next_cursor of the previous page (exclusive with offset)"},
+         "description": "next_cursor of the previous page; with offset, offset rows after it are skipped"},
         {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": 10**12}},
     ]
     nullable_num = {"type": "number", "nullable": True}
