@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.shards import DatasetLayout, sha256_file
+from .io.shards import DatasetLayout, nonfinite_paths, sha256_file
 
 REPROJECTION_TOL_PX = 0.01
 DEPTH_TOL_CM = 1e-3
@@ -161,21 +161,6 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
             except Exception as exc:  # a corrupt file must not stop the report
                 sr.errors.append(f"{type(exc).__name__}: {exc}")
     return rep
-
-
-def nonfinite_paths(obj, path: str = "") -> list[str]:
-    """JSON paths of every NaN/Inf number in a parsed record (json reads NaN, Infinity)."""
-    out, stack = [], [(obj, path)]
-    while stack:
-        node, where = stack.pop()
-        if isinstance(node, float):
-            if node != node or node in (float("inf"), float("-inf")):
-                out.append(where or "<value>")
-        elif isinstance(node, dict):
-            stack += [(v, f"{where}.{k}" if where else str(k)) for k, v in node.items()]
-        elif isinstance(node, list):
-            stack += [(v, f"{where}[{i}]") for i, v in enumerate(node)]
-    return sorted(out)
 
 
 def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:

@@ -89,9 +89,10 @@ def test_a_sample_that_goes_bad_is_quarantined_not_written_and_not_redrawn(make_
     assert records[1]["status"] == "quarantined" and "non-finite" in records[1]["reason"]
     assert records[1]["index"] == 1 and records[1]["files"] == {}
     assert not list(staging.glob("000000000001*"))
-    from datagen.io.shards import commit_dir, write_json_atomic
+    from datagen.io.shards import commit_dir, verify_staged_shard, write_json_atomic
 
     write_json_atomic(staging / "index.json", {"shard": 0, "schema_version": 1, "samples": records})
+    verify_staged_shard(staging, [0, 1])  # the driver's pre-commit check: nulls the record's inf params
     commit_dir(staging, DatasetLayout(tmp_path).shard_dir(0))
     from datagen.executors.local import prepare_root
     from datagen.pipeline import dataset_header
@@ -102,6 +103,7 @@ def test_a_sample_that_goes_bad_is_quarantined_not_written_and_not_redrawn(make_
     assert rep.samples[1].checks["quarantined"].startswith("non-finite")
     index = json.loads((DatasetLayout(tmp_path).shard_dir(0) / "index.json").read_text())
     assert [s["index"] for s in index["samples"]] == [0, 1]
+    assert "Infinity" not in (DatasetLayout(tmp_path).shard_dir(0) / "index.json").read_text()
 
 
 @pytest.mark.parametrize("dtype", ["bfloat16", "float16"])

@@ -75,3 +75,29 @@ def test_nan_in_a_record_fails_validate_and_the_cli(dataset_copy):
     r = subprocess.run([sys.executable, "-m", "datagen", "validate", str(dataset_copy), "--quick"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and "non-finite" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+
+
+def test_staged_record_with_nan_is_quarantined_before_commit(tiny_root, tmp_path):
+    """The driver's pre-commit check (verify_staged_shard) on a real staged shard whose first
+    record holds NaN: that sample is quarantined with the field named, its files are gone, and
+    the index it leaves holds no NaN; the other samples are untouched."""
+    import shutil
+
+    from datagen.io.shards import verify_staged_shard
+
+    layout = DatasetLayout(tiny_root)
+    shard = layout.committed_shards()[0]
+    staging = tmp_path / ".staging-test"
+    shutil.copytree(layout.shard_dir(shard), staging)
+    index = json.loads((staging / "index.json").read_text())
+    victim = index["samples"][0]
+    victim_files = [staging / f["path"] for f in victim["files"].values()]
+    victim.setdefault("head_pose", {})["yaw_deg"] = float("nan")
+    (staging / "index.json").write_text(json.dumps(index))
+    out = verify_staged_shard(staging, [s["index"] for s in index["samples"]])
+    v = out["samples"][0]
+    assert v["status"] == "quarantined" and "head_pose.yaw_deg" in v["reason"] and v["files"] == {}
+    assert not any(p.exists() for p in victim_files)
+    text = (staging / "index.json").read_text()
+    json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(c)))
+    assert all(s["status"] == "ok" for s in out["samples"][1:])

@@ -127,12 +127,63 @@ class ShardVerificationError(RuntimeError):
     pass
 
 
+def nonfinite_paths(obj, path: str = "") -> list[str]:
+    """JSON paths of every NaN/Inf number in a parsed record (json reads NaN, Infinity)."""
+    out, stack = [], [(obj, path)]
+    while stack:
+        node, where = stack.pop()
+        if isinstance(node, float):
+            if node != node or node in (float("inf"), float("-inf")):
+                out.append(where or "<value>")
+        elif isinstance(node, dict):
+            stack += [(v, f"{where}.{k}" if where else str(k)) for k, v in node.items()]
+        elif isinstance(node, list):
+            stack += [(v, f"{where}[{i}]") for i, v in enumerate(node)]
+    return sorted(out)
+
+
+def _nulled(node):
+    if isinstance(node, float) and (node != node or node in (float("inf"), float("-inf"))):
+        return None
+    if isinstance(node, dict):
+        return {k: _nulled(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_nulled(v) for v in node]
+    return node
+
+
+def quarantine_nonfinite_records(staging: Path, index: dict) -> int:
+    """A staged sample whose record holds NaN/Inf is quarantined (reason names the fields, its
+    files are removed) and every non-finite number becomes null, so no index ever holds one.
+    Rewrites staging/index.json when anything changed; returns the samples quarantined."""
+    changed = quarantined = 0
+    for k, s in enumerate(index["samples"]):
+        bad = nonfinite_paths(s)
+        if not bad:
+            continue
+        changed += 1
+        if s.get("status") == "ok":
+            for f in s.get("files", {}).values():
+                (staging / f["path"]).unlink(missing_ok=True)
+            s["files"] = {}
+            s["status"] = "quarantined"
+            s["reason"] = (f"non-finite values in the record ({len(bad)}): {', '.join(bad[:5])}"
+                           + (" ..." if len(bad) > 5 else ""))
+            quarantined += 1
+        index["samples"][k] = _nulled(s)
+    if changed:
+        write_json_atomic(staging / "index.json", index)
+    return quarantined
+
+
 def verify_staged_shard(staging: Path, expected_indices: list[int]) -> dict:
-    """The driver's check before commit: every expected sample present once, files hash right."""
+    """The driver's check before commit: every expected sample present once, files hash right,
+    no NaN/Inf in any record (such a sample is quarantined here, see quarantine_nonfinite_records)."""
     index_path = staging / "index.json"
     if not index_path.is_file():
         raise ShardVerificationError(f"{staging}: no index.json")
     index = json.loads(index_path.read_text())
+    quarantine_nonfinite_records(staging, index)
     got = [s["index"] for s in index["samples"]]
     if got != list(expected_indices):
         raise ShardVerificationError(f"{staging}: samples {got} != expected {list(expected_indices)}")
