@@ -18,7 +18,7 @@ url=$(awk '/listening on/ {print $NF}' "$work/out")
 token=$(cat "$work/data/.datagen-service/token")
 (cd "$work" && "$ST" run "$url/openapi.json" --max-examples "$N" --no-color --checks all \
     --phases examples,coverage,fuzzing,stateful -H "Authorization: Bearer $token" \
-    --request-timeout 10 --seed 14 --workers 2 "$@")
+    --request-timeout 10 --seed 14 --workers "${WORKERS:-2}" "$@")
 rc=$?
 kill -TERM $pid; wait $pid
 if grep -q Traceback "$work/log"; then echo "server log holds a traceback: $work/log"; rc=3; fi

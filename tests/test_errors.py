@@ -299,9 +299,29 @@ def test_schemathesis_all_phases_against_no_render_server(tmp_path):
         r = subprocess.run([exe, "run", srv.url + "/openapi.json", "--max-examples", "15", "--no-color",
                             "--checks", "all", "--exclude-checks", "positive_data_acceptance",
                             "--phases", "examples,coverage,fuzzing,stateful", "-H", f"Authorization: Bearer {TOKEN}",
-                            "--request-timeout", "10", "--seed", "14", "--workers", "2"],
+                            # One worker: two threads hit a CPython 3.11 race in ast.parse inside
+                            # hypothesis' strategy repr ("AST constructor recursion depth mismatch").
+                            "--request-timeout", "10", "--seed", "14", "--workers", "1"],
                            capture_output=True, text=True, timeout=300, cwd=tmp_path)
     finally:
         assert srv.stop() == 0
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
     assert "Traceback" not in srv.read_log()
+
+
+def test_cli_malicious_pickle_names_the_field_and_the_file(tmp_path):
+    """A generator pickle whose reduce calls os.system: refused by the restricted unpickler
+    before anything runs or is written, and the message says which field and which file."""
+    import os as _os
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (_os.system, ("touch " + str(tmp_path / "pwned"),))
+
+    pkl = tmp_path / "evil.pkl"
+    pkl.write_bytes(pickle.dumps({"G_ema": Evil()}))
+    err = _cli_refuses(tmp_path, _toml(_merge(BASE, {"projection": {"enabled": True, "generator": str(pkl)}})),
+                       "projection.generator")
+    assert "evil.pkl" in err and "refused global" in err, err
+    assert not (tmp_path / "pwned").exists()
