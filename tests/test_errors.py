@@ -66,6 +66,7 @@ def wedge(tmp_path_factory):
     manifest = _merge(BASE, {"job": {"output": "o" * 5000, "samples": 2}})
     store.create(job_id="wedge0", name="wedge", manifest=manifest, output="o" * 5000, samples_total=2,
                  shards_total=2)
+    store.update("wedge0", state="running")  # as the killed server left it: re-queued at start-up
     store.close()
     srv.start()
     yield srv
