@@ -163,6 +163,56 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
     return rep
 
 
+class StagedShardValidator:
+    """The validator's own per-sample check (`_check_sample`, the same code `validate` runs),
+    for the driver to run on a staged shard before it commits it: a sample the validator
+    would fail is quarantined with the validator's reason instead of being committed as ok.
+    Built once per job (topology, legend, ray caster); `check` per shard."""
+
+    def __init__(self, root: str | Path, deep: bool = True):
+        layout = DatasetLayout(root)
+        self.header = json.loads(layout.dataset_json.read_text())
+        self.topo = _Topology(layout.topology)
+        self.legend = self.header["legend"]
+        self.manifest = self.header["manifest"]
+        self.keep = _keep_triangles(self.topo, self.legend["skin_mask"]["kept_vertex_ranges"])
+        rendered = np.zeros(len(self.topo.triangles), bool)
+        for part in self.legend["rendered_parts"]:
+            if part in self.topo.subsets:
+                rendered[self.topo.subsets[part]] = True
+        self.landmarks = np.asarray(self.legend.get("landmarks68_vertex_indices", []), np.int64)
+        self.caster = _Caster(self.topo, rendered) if deep else None
+
+    def check(self, staging: Path, index: dict) -> dict[int, list[str]]:
+        """sample index -> the validator's errors, for every ok sample it would fail."""
+        out = {}
+        for rec in index["samples"]:
+            if rec.get("status") != "ok":
+                continue
+            sr = SampleReport(shard=int(index.get("shard", -1)), index=rec["index"])
+            bad = nonfinite_paths(rec)
+            if bad:
+                sr.errors.append(f"index.json record holds {len(bad)} non-finite values: {', '.join(bad[:5])}")
+            try:
+                _check_sample(sr, Path(staging), rec, self.manifest, self.topo, self.keep, self.landmarks,
+                              self.caster, self.legend)
+            except Exception as exc:  # noqa: BLE001 - a corrupt file is the sample's failure
+                sr.errors.append(f"{type(exc).__name__}: {exc}")
+            if sr.errors:
+                out[rec["index"]] = sr.errors
+        return out
+
+    def quarantine_failures(self, staging: Path, index: dict) -> dict[int, list[str]]:
+        """check(), then quarantine (io.shards.quarantine_records) what it found; returns it."""
+        from .io.shards import quarantine_records
+
+        found = self.check(staging, index)
+        if found:
+            quarantine_records(Path(staging), index, {k: "validation failed before commit: " + "; ".join(v)[:500]
+                                                      for k, v in found.items()})
+        return found
+
+
 def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:
     n = int(topo.triangles.max()) + 1
     inside = np.zeros(n, bool)

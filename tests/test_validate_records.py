@@ -101,3 +101,33 @@ def test_staged_record_with_nan_is_quarantined_before_commit(tiny_root, tmp_path
     text = (staging / "index.json").read_text()
     json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(c)))
     assert all(s["status"] == "ok" for s in out["samples"][1:])
+
+
+def test_staged_shard_validator_quarantines_what_validate_would_fail(dataset_copy):
+    """The validator's own check on a real staged shard before commit: a record whose landmark
+    disagrees with the USD camera (what `validate` reports as "landmark 30 ...") is quarantined
+    with that reason and loses its files; the untouched samples stay ok."""
+    import shutil
+
+    from datagen.validate import StagedShardValidator
+
+    layout = DatasetLayout(dataset_copy)
+    v = StagedShardValidator(dataset_copy)
+    shard = layout.committed_shards()[0]
+    staging = layout.new_staging(shard)  # at shard depth: the USD's relative paths resolve
+    staging.rmdir()
+    shutil.copytree(layout.shard_dir(shard), staging)
+    try:
+        index = json.loads((staging / "index.json").read_text())
+        assert v.check(staging, index) == {}  # what validate passes, the run passes
+        index["samples"][0]["landmarks68"]["xy"][30][0] += 0.05
+        (staging / "index.json").write_text(json.dumps(index))
+        files = [staging / f["path"] for f in index["samples"][0]["files"].values()]
+        found = v.quarantine_failures(staging, index)
+        assert list(found) == [index["samples"][0]["index"]]
+        out = json.loads((staging / "index.json").read_text())
+        assert out["samples"][0]["status"] == "quarantined" and "landmark 30" in out["samples"][0]["reason"]
+        assert not any(p.exists() for p in files)
+        assert all(s["status"] == "ok" for s in out["samples"][1:])
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

@@ -152,6 +152,23 @@ def _nulled(node):
     return node
 
 
+def quarantine_records(staging: Path, index: dict, reasons: dict[int, str]) -> int:
+    """Quarantine the ok samples named in `reasons` (sample index -> reason): their files are
+    removed from the staged shard and staging/index.json is rewritten. Returns how many."""
+    n = 0
+    for s in index["samples"]:
+        if s["index"] in reasons and s.get("status") == "ok":
+            for f in s.get("files", {}).values():
+                (staging / f["path"]).unlink(missing_ok=True)
+            s["files"] = {}
+            s["status"] = "quarantined"
+            s["reason"] = reasons[s["index"]]
+            n += 1
+    if n:
+        write_json_atomic(staging / "index.json", index)
+    return n
+
+
 def quarantine_nonfinite_records(staging: Path, index: dict) -> int:
     """A staged sample whose record holds NaN/Inf is quarantined (reason names the fields, its
     files are removed) and every non-finite number becomes null, so no index ever holds one.
