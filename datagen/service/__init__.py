@@ -136,7 +136,6 @@ def cmd_serve(args) -> int:
     requeued = runner.start()
     host, port = server.server_address[:2]
     log.info("token from %s; data root %s; %d job(s) re-queued", token_src, data_root, len(requeued))
-    print(f"datagen serve: listening on http://{host}:{port}", flush=True)
 
     done = threading.Event()
 
@@ -156,6 +155,9 @@ def cmd_serve(args) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    # Announced only once SIGTERM drains: a supervisor that stops the server as soon as it is
+    # up must get the clean shutdown, not the default handler's kill (exit -15).
+    print(f"datagen serve: listening on http://{host}:{port}", flush=True)
     try:
         server.serve_forever(poll_interval=0.2)
     finally:
