@@ -14,7 +14,10 @@ Per sample, in order (a sample stops at its first failing file check):
               through the USD camera at a mesh built from the USD points (a fresh scene)
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
-Quarantined samples must have no files. Exit status 1 and a per-sample report on any failure.
+Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
+Identity assets, topology and rig must match assets.sha256.json (recorded at write time, see
+datagen.io.checksums) when the dataset has one; a sample whose identity assets changed fails.
+Exit status 1 and a per-sample report on any failure.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.shards import DatasetLayout, sha256_file
+from .io.shards import DatasetLayout, nonfinite_paths, sha256_file
 
 REPROJECTION_TOL_PX = 0.01
 DEPTH_TOL_CM = 1e-3
@@ -109,6 +112,11 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
             rep.errors += [f"{p.name}: {e}" for e in usd_io.validate_usd(p)]
     if rep.errors:
         return rep
+    from .io.checksums import check_asset_checksums
+
+    asset_errors, identity_errors, _recorded = check_asset_checksums(root)
+    rep.errors += asset_errors
+    rep.errors += [f"dataset.json: {e}" for e in nonfinite_paths(header)]
     topo = _Topology(layout.topology)
     legend = header["legend"]
     manifest = header["manifest"]
@@ -141,11 +149,68 @@ def validate_dataset(root: Path, deep: bool = True) -> Report:
             if rec["index"] in seen:
                 sr.errors.append("duplicate sample index")
             seen.add(rec["index"])
+            bad = nonfinite_paths(rec)
+            if bad:
+                sr.errors.append(f"index.json record holds {len(bad)} non-finite values: {', '.join(bad[:5])}"
+                                 + (" ..." if len(bad) > 5 else ""))
+            ident = rec.get("identity_assets") or ""
+            if ident in identity_errors:
+                sr.errors.append(f"identity assets {ident} it depends on: {identity_errors[ident][0]}")
             try:
                 _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend)
             except Exception as exc:  # a corrupt file must not stop the report
                 sr.errors.append(f"{type(exc).__name__}: {exc}")
     return rep
+
+
+class StagedShardValidator:
+    """The validator's own per-sample check (`_check_sample`, the same code `validate` runs),
+    for the driver to run on a staged shard before it commits it: a sample the validator
+    would fail is quarantined with the validator's reason instead of being committed as ok.
+    Built once per job (topology, legend, ray caster); `check` per shard."""
+
+    def __init__(self, root: str | Path, deep: bool = True):
+        layout = DatasetLayout(root)
+        self.header = json.loads(layout.dataset_json.read_text())
+        self.topo = _Topology(layout.topology)
+        self.legend = self.header["legend"]
+        self.manifest = self.header["manifest"]
+        self.keep = _keep_triangles(self.topo, self.legend["skin_mask"]["kept_vertex_ranges"])
+        rendered = np.zeros(len(self.topo.triangles), bool)
+        for part in self.legend["rendered_parts"]:
+            if part in self.topo.subsets:
+                rendered[self.topo.subsets[part]] = True
+        self.landmarks = np.asarray(self.legend.get("landmarks68_vertex_indices", []), np.int64)
+        self.caster = _Caster(self.topo, rendered) if deep else None
+
+    def check(self, staging: Path, index: dict) -> dict[int, list[str]]:
+        """sample index -> the validator's errors, for every ok sample it would fail."""
+        out = {}
+        for rec in index["samples"]:
+            if rec.get("status") != "ok":
+                continue
+            sr = SampleReport(shard=int(index.get("shard", -1)), index=rec["index"])
+            bad = nonfinite_paths(rec)
+            if bad:
+                sr.errors.append(f"index.json record holds {len(bad)} non-finite values: {', '.join(bad[:5])}")
+            try:
+                _check_sample(sr, Path(staging), rec, self.manifest, self.topo, self.keep, self.landmarks,
+                              self.caster, self.legend)
+            except Exception as exc:  # noqa: BLE001 - a corrupt file is the sample's failure
+                sr.errors.append(f"{type(exc).__name__}: {exc}")
+            if sr.errors:
+                out[rec["index"]] = sr.errors
+        return out
+
+    def quarantine_failures(self, staging: Path, index: dict) -> dict[int, list[str]]:
+        """check(), then quarantine (io.shards.quarantine_records) what it found; returns it."""
+        from .io.shards import quarantine_records
+
+        found = self.check(staging, index)
+        if found:
+            quarantine_records(Path(staging), index, {k: "validation failed before commit: " + "; ".join(v)[:500]
+                                                      for k, v in found.items()})
+        return found
 
 
 def _keep_triangles(topo: _Topology, ranges) -> np.ndarray:

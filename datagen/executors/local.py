@@ -80,8 +80,15 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
     t_start = time.perf_counter()
     root = Path(root)
     model = FaceModel(m.face_model.path or None)
+    from ..io.checksums import record_asset_checksums
+    from ..validate import StagedShardValidator
+
     layout = prepare_root(m, root, dataset_header(m, model, build_registry(m, model.topology)))
     ensure_dataset_files(layout, model)  # before any worker: they only read these
+    record_asset_checksums(root)  # topology and rig, hashed as written
+    # The run checks what `datagen validate` checks, with its code: a sample it would fail is
+    # quarantined with its reason before the shard commits, never written as ok.
+    validator = StagedShardValidator(root)
     ranges = shard_ranges(m)
     done = set(layout.committed_shards())
     pending = [k for k in range(len(ranges)) if k not in done]
@@ -90,7 +97,9 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
 
     def commit(shard: int, staging: Path) -> None:
         index = verify_staged_shard(staging, list(ranges[shard]))
+        validator.quarantine_failures(staging, index)
         commit_dir(staging, layout.shard_dir(shard))
+        record_asset_checksums(root)  # the identities this shard wrote
         summary.shards_committed += 1
         for s in index["samples"]:
             if s["status"] == "ok":
@@ -123,6 +132,7 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
             bar.close()
     from ..report import write_job_reports
 
+    record_asset_checksums(root)  # a resumed job with nothing left to render still gets its record
     write_job_reports(layout)
     summary.wall_s = time.perf_counter() - t_start
     return summary
