@@ -18,6 +18,7 @@ from pathlib import Path
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
+from .groom import families as hair_families  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
 ALL_PASSES = (
@@ -234,6 +235,30 @@ class SequenceSection:
 
 
 @dataclass(frozen=True)
+class HairSection:
+    """Procedural scalp hair as ray-traced strands (datagen.groom, render/contributors/hair.py).
+
+    One groom per identity, drawn from the job seed: a style family and texture, a length inside
+    both the family's range and `length_cm`, a baldness pattern and a colour family from their
+    probability tables. The scene keeps `strands[1]` strand slots (the upper bound), so changing
+    identity never rebuilds it."""
+
+    enabled: bool = False
+    styles: list = field(default_factory=lambda: list(hair_families.STYLES), metadata=_meta(kind="hair_styles"))
+    textures: list = field(default_factory=lambda: list(hair_families.TEXTURES), metadata=_meta(kind="hair_textures"))
+    length_cm: list = field(default_factory=lambda: [0.3, 45.0], metadata=_meta(kind="range", min=0.1, max=100.0))
+    # Strands of a full head of hair (a baldness pattern renders fewer); the upper bound sizes the scene.
+    strands: list = field(default_factory=lambda: [12000, 20000], metadata=_meta(kind="int_range", min=1, max=200_000))
+    guides: int = field(default=256, metadata=_meta(min=4, max=8192))
+    points_per_strand: int = field(default=16, metadata=_meta(min=6, max=64))
+    radius_cm: list = field(default_factory=lambda: [0.003, 0.005], metadata=_meta(kind="range", min=1e-4, max=0.1))
+    pattern_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_PATTERN_PROBABILITIES),
+                                        metadata=_meta(kind="hair_patterns"))
+    colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),
+                                       metadata=_meta(kind="hair_colours"))
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -246,6 +271,7 @@ class Manifest:
     render: RenderSection = field(default_factory=RenderSection)
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
+    hair: HairSection = field(default_factory=HairSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -290,13 +316,17 @@ def _check_range(path, v, meta, integer=False):
     return [int(x) if integer else float(x) for x in v]
 
 
-NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary")
+NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+# Tables of name = probability (each in [0, 1], summing to 1, at least one name).
+PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
     """The names a list field of this kind may hold (manifest checks and the OpenAPI schema)."""
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
-            "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS)}[kind]
+            "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
+            "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
 
 
 def _check_kind(path, value, meta):
@@ -322,9 +352,21 @@ def _check_kind(path, value, meta):
                 raise ManifestError(f"{path}[{k}]", x, f"one of {list(allowed)}")
         if len(set(value)) != len(value):
             raise ManifestError(path, value, "names without repeats")
-        if kind == "env_sources" and not value:
-            raise ManifestError(path, value, "at least one of ['sky', 'studio', 'hdr']")
+        if kind in ("env_sources", "hair_styles", "hair_textures") and not value:
+            raise ManifestError(path, value, f"at least one of {list(allowed)}")
         return list(value)
+    if kind in PROBABILITY_KINDS:
+        allowed = allowed_names(kind)
+        if not isinstance(value, dict) or not value:
+            raise ManifestError(path, value, f"a table of name = probability, names from {list(allowed)}")
+        for k, v in value.items():
+            if k not in allowed:
+                raise ManifestError(f"{path}.{k}", k, f"one of {list(allowed)}")
+            if not _is_number(v) or not 0 <= v <= 1:
+                raise ManifestError(f"{path}.{k}", v, "a probability in [0, 1]")
+        if abs(sum(value.values()) - 1.0) > 1e-6:
+            raise ManifestError(path, value, "probabilities that sum to 1")
+        return {k: float(v) for k, v in value.items()}
     if kind in ("shape_ranges", "float_ranges"):
         if not isinstance(value, dict):
             raise ManifestError(path, value, "a table of name = [lo, hi]")
@@ -460,8 +502,19 @@ def _cross_checks(m: Manifest) -> None:
                                 f"at most the number of sequences ({m.n_sequences}): a sequence shows one identity")
         if not sq.vary:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
+    _hair_cross_checks(m)
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
+
+
+def _hair_cross_checks(m: Manifest) -> None:
+    """Every listed style family must reach a length inside hair.length_cm."""
+    lo, hi = m.hair.length_cm
+    fits = [n for n, s in hair_families.STYLES.items() if s["length_cm"][1] >= lo and s["length_cm"][0] <= hi]
+    for k, name in enumerate(m.hair.styles):
+        if name not in fits:
+            raise ManifestError(f"hair.styles[{k}]", name, f"a style whose lengths "
+                                f"{list(hair_families.STYLES[name]['length_cm'])} cm meet hair.length_cm {[lo, hi]}: {fits}")
 
 
 def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:

@@ -1,0 +1,1 @@
+"""Procedural hair grooms (pure numpy, no renderer): see groom.py."""
