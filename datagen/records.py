@@ -31,6 +31,7 @@ class IdentityAssets:
     mesh: np.ndarray  # (V, 3) neutral-expression mesh of this identity, model space, cm
     maps: object  # appearance.AppearanceMaps in the (R, 2R) skin atlas
     iris_rgb: tuple  # linear Rec.709 base colour of the irises
+    groom: object = None  # groom.Groom when hair is enabled (model space, rigid with the head)
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

@@ -21,6 +21,7 @@ class GeometryStage:
         self.m = manifest
         self.model = model
         self._atlas = None
+        self._scalp = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -34,9 +35,20 @@ class GeometryStage:
         maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]))
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh))
         self.identity_builds += 1
         return self._identity
+
+    def groom(self, spec, mesh):
+        """The identity's hair (datagen.groom), or None when the manifest has no hair."""
+        if not self.m.hair.enabled:
+            return None
+        from ..groom.groom import Scalp, make_groom
+
+        if self._scalp is None:
+            self._scalp = Scalp(self.model.topology, self.model.neutral)
+        return make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
+                          self.model.neutral, scalp=self._scalp)
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

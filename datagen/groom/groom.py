@@ -1,0 +1,371 @@
+"""A procedural scalp groom per identity: a pure function of (job seed, identity index).
+
+    make_groom(hair_section, job_seed, identity_index, identity_mesh, topology, neutral) -> Groom
+    pose_groom(groom, rotation, translation) -> (N, K, 3) world control points
+
+Every draw comes from `sampling.stage_rng(job_seed, STAGE_HAIR, identity_index)`, in a fixed
+order, so a groom is the same bytes on any worker. Pure numpy (+ scipy's KD-tree): no renderer.
+
+Model space (cm, +Y up, the face looks along +Z). The steps:
+
+1. Scalp. Candidates are the skin triangles (`face` and `head_neck`: ICT's face part reaches up
+   the forehead to the hairline, head_neck covers the cranium and neck). Which of them grow hair
+   is decided on the generic neutral mesh, so the region is the same vertices for every identity:
+   a hairline height as a function of the azimuth around the head (front, temples, sideburns,
+   above the ears, nape; `HAIRLINE_ANCHORS`), a soft ramp above it, the ears cut out, and the
+   identity's baldness pattern (receding temples, thinning crown, bald with a horseshoe fringe).
+2. Roots. The strand count of a full head (hair.strands) scaled by the pattern's share of the
+   scalp, sampled by area x density on the identity's own mesh.
+3. Guides (the first `hair.guides` roots) are walked from the root: off the scalp along the normal
+   and the comb direction (away from a side parting, backwards at the front), bending under
+   gravity, pushed out of the head at every step.
+4. Children (every root) blend the 3 nearest guides' shapes, clump towards their nearest guide
+   towards the tip, then get curls (helix) or waves (planar sine), frizz and a per-strand lift.
+5. Every control point is pushed out of the head: `head_clearance` >= 0 for all of them (the
+   signed distance along the normal of the nearest head sample point: vertices and triangle
+   centroids of the skin parts of the identity's neutral mesh).
+
+Strands are cubic B-splines with K control points; the root is repeated (the curve starts a
+sixth of the first, short segment off the root, never below it). Control points are spaced
+more densely near the root (s_k ~ (k / (K - 2)) ** SPACING_POWER) where strands bend over the head.
+The groom is rigid in the head's frame: a sample poses it with the head's rotation and
+translation (expressions do not move it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..facemodel import PART_ID, pose_points
+from ..sampling import STAGE_HAIR, stage_rng
+from . import families
+
+SCALP_PARTS = ("face", "head_neck")
+# Hairline on the generic neutral mesh: (|azimuth| deg around HAIRLINE_CENTRE, 0 = front) -> height (cm).
+HAIRLINE_CENTRE = np.array([0.0, 5.0, 0.5])
+HAIRLINE_ANCHORS = ((0.0, 11.3), (25.0, 11.0), (45.0, 10.0), (60.0, 8.0), (72.0, 5.0), (80.0, 5.6), (95.0, 6.4),
+                    (115.0, 5.0), (130.0, 1.5), (155.0, -1.5), (180.0, -2.5))
+HAIRLINE_RAMP_CM = 0.8
+# The ears on the generic neutral mesh (grow no hair): |x| beyond the skull, below the ear's top.
+EAR_MIN_ABS_X, EAR_MAX_Y, EAR_Z = 8.05, 5.5, (-3.5, 2.0)
+CROWN_POINT = np.array([0.0, 13.2, -4.5])
+SPACING_POWER = 1.6
+TIP_TAPER = 0.6  # the radius falls to (1 - TIP_TAPER) of the root's at the tip
+CURL_MIN_POINTS_PER_TURN = 3.5  # a curl is never tighter than the control points can carry
+PUSH_ITERATIONS = 32
+PUSH_MARGIN_CM = 2e-4  # pushed points clear the gap by 2 um, so float32 storage keeps them outside
+
+
+@dataclass(frozen=True)
+class Groom:
+    """One identity's hair in model space: N strands of K B-spline control points."""
+
+    identity_index: int
+    points: np.ndarray  # (N, K, 3) float32 cm, model space
+    radius: np.ndarray  # (N, K) float32 cm
+    eumelanin: float
+    pheomelanin: float
+    n_guides: int
+    params: dict = field(default_factory=dict)  # JSON-ready draws (style, length, pattern, colour, ...)
+
+    @property
+    def n_strands(self) -> int:
+        return len(self.points)
+
+    def to_bytes(self) -> bytes:
+        return self.points.tobytes() + self.radius.tobytes() + np.float64([self.eumelanin, self.pheomelanin]).tobytes()
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-12, n, 1.0)
+
+
+def _smoothstep(e0, e1, x):
+    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _choice(rng, names: list):
+    return names[int(rng.integers(len(names)))]
+
+
+def _weighted(rng, table: dict) -> str:
+    names = list(table)
+    p = np.array([table[n] for n in names], np.float64)
+    return names[int(np.searchsorted(np.cumsum(p / p.sum()), rng.uniform(), side="right").clip(0, len(names) - 1))]
+
+
+def draw_params(section, rng: np.random.Generator) -> dict:
+    """The identity's groom parameters, drawn in a fixed order (JSON-ready)."""
+    style = _choice(rng, list(section.styles))
+    texture = _choice(rng, list(section.textures))
+    st, tx = families.STYLES[style], families.TEXTURES[texture]
+    lo = max(st["length_cm"][0], section.length_cm[0])
+    hi = min(st["length_cm"][1], section.length_cm[1])
+    length = float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+    pattern = _weighted(rng, section.pattern_probabilities)
+    colour = _weighted(rng, section.colour_probabilities)
+    c = families.COLOURS[colour]
+    u = rng.uniform(size=16)  # one block of draws, whatever the choices above
+
+    def lerp(r, x):
+        return float(r[0] + (r[1] - r[0]) * x)
+
+    return {
+        "style": style, "texture": texture, "length_cm": length, "pattern": pattern, "colour": colour,
+        "eumelanin": lerp(c["eumelanin"], u[0]), "pheomelanin": lerp(c["pheomelanin"], u[1]),
+        "hairline_offset_cm": lerp((-0.8, 0.8), u[2]),
+        "receding_cm": lerp((1.5, 4.0), u[3]) if pattern == "receding" else 0.0,
+        "crown_radius_cm": lerp((3.0, 5.5), u[4]) if pattern == "crown_thinning" else 0.0,
+        "crown_density": lerp((0.03, 0.3), u[5]),
+        "fringe_top_cm": lerp((7.0, 9.0), u[6]) if pattern == "bald" else None,
+        "parting_x_cm": 0.0 if u[7] < 0.3 else lerp((-3.5, 3.5), u[8]),
+        "curl_radius_cm": lerp(tx["radius_cm"], u[9]), "curl_pitch_cm": lerp(tx["pitch_cm"], u[10]),
+        "frizz_cm": lerp(tx["frizz_cm"], u[11]), "clumping": lerp((0.1, 0.6), u[12]),
+        "gravity": st["gravity"] * lerp((0.7, 1.3), u[13]), "lift": st["lift"],
+        "volume_cm": lerp(st["volume_cm"], u[14]), "radius_cm": lerp(section.radius_cm, u[15]),
+        "strands_full": int(rng.integers(section.strands[0], section.strands[1] + 1)),
+    }
+
+
+class Scalp:
+    """The skin triangles that may grow hair, and the hairline geometry on the generic mesh."""
+
+    def __init__(self, topology, neutral: np.ndarray):
+        mask = np.isin(topology.tri_part, [PART_ID[p] for p in SCALP_PARTS])
+        self.triangles = topology.triangles[mask].astype(np.int64)
+        self.vertices = np.unique(self.triangles)
+        g = np.asarray(neutral, np.float64)
+        d = g - HAIRLINE_CENTRE
+        self.azimuth_deg = np.abs(np.degrees(np.arctan2(d[:, 0], d[:, 2])))
+        self.height = g[:, 1]
+        self.ear = ((np.abs(g[:, 0]) > EAR_MIN_ABS_X) & (g[:, 1] < EAR_MAX_Y)
+                    & (g[:, 2] > EAR_Z[0]) & (g[:, 2] < EAR_Z[1]))
+        self.crown_dist = np.linalg.norm(g - CROWN_POINT, axis=1)
+        self.generic = g
+
+    def density(self, p: dict | None) -> np.ndarray:
+        """(V,) hair density in [0, 1] per vertex (0 off the scalp); p = None: a full head."""
+        a = np.array([x for x, _ in HAIRLINE_ANCHORS])
+        h = np.array([y for _, y in HAIRLINE_ANCHORS])
+        if p is not None:
+            h = h + p["hairline_offset_cm"] * (a < 70)  # the front hairline moves, the nape does not
+            # Receding: the temples go back most, the front centre less.
+            h = h + p["receding_cm"] * np.interp(a, [0, 20, 40, 60, 75], [0.35, 0.8, 1.0, 0.6, 0.0])
+        line = np.interp(self.azimuth_deg, a, h)
+        d = _smoothstep(line, line + HAIRLINE_RAMP_CM, self.height)
+        if p is not None and p["crown_radius_cm"] > 0:
+            thin = np.exp(-0.5 * (self.crown_dist / (0.5 * p["crown_radius_cm"])) ** 2)
+            d = d * (1.0 - (1.0 - p["crown_density"]) * thin)
+        if p is not None and p["fringe_top_cm"] is not None:
+            d = d * (1.0 - _smoothstep(p["fringe_top_cm"], p["fringe_top_cm"] + 1.0, self.height))
+        d[self.ear] = 0.0
+        out = np.zeros_like(d)
+        out[self.vertices] = d[self.vertices]
+        return out
+
+
+class HeadCollider:
+    """Signed distance to the head along the normal of the nearest sample point (vertices and
+    triangle centroids of the skin parts): what "outside the head" means for a control point."""
+
+    def __init__(self, mesh: np.ndarray, triangles: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        p = np.asarray(mesh, np.float64)
+        v0, v1, v2 = p[triangles[:, 0]], p[triangles[:, 1]], p[triangles[:, 2]]
+        fn = np.cross(v1 - v0, v2 - v0)
+        vn = np.zeros_like(p)
+        for k in range(3):
+            np.add.at(vn, triangles[:, k], fn)
+        verts = np.unique(triangles)
+        self.points = np.concatenate([p[verts], (v0 + v1 + v2) / 3.0])
+        self.normals = _normalize(np.concatenate([vn[verts], fn]))
+        self.vertex_normals = _normalize(vn)
+        self.tree = cKDTree(self.points)
+
+    def clearance(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (M,), normal (M, 3)) of points q (M, 3)."""
+        _, i = self.tree.query(q)
+        n = self.normals[i]
+        return np.einsum("ij,ij->i", q - self.points[i], n), n
+
+    def push_out(self, q: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """Move points whose clearance is below `gap` out along the nearest normal."""
+        q = np.array(q, np.float64)
+        idx = np.arange(len(q))
+        for it in range(PUSH_ITERATIONS):
+            d, n = self.clearance(q[idx])
+            bad = d < gap[idx] + 0.5 * PUSH_MARGIN_CM  # clear by a margin float32 storage keeps
+            if not bad.any():
+                break
+            idx, d, n = idx[bad], d[bad], n[bad]
+            # A point between two sample points of different normals (a concave spot) can
+            # swap its nearest one: each round pushes a little further, so it settles.
+            q[idx] += (gap[idx] - d + PUSH_MARGIN_CM * (1 + it))[:, None] * n
+        return q
+
+
+def head_clearance(groom_points: np.ndarray, identity_mesh: np.ndarray, topology) -> np.ndarray:
+    """(N, K) signed clearance of model-space control points from the identity's head."""
+    col = HeadCollider(identity_mesh, _skin_triangles(topology))
+    d, _ = col.clearance(np.asarray(groom_points, np.float64).reshape(-1, 3))
+    return d.reshape(groom_points.shape[:-1])
+
+
+def _skin_triangles(topology) -> np.ndarray:
+    return topology.triangles[np.isin(topology.tri_part, [PART_ID[p] for p in SCALP_PARTS])].astype(np.int64)
+
+
+def _sample_roots(rng, scalp: Scalp, mesh: np.ndarray, density: np.ndarray, n: int):
+    """n points on the scalp by area x density: (triangle index into scalp.triangles, barycentrics)."""
+    tri = scalp.triangles
+    p = np.asarray(mesh, np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]]), axis=1)
+    dmax = density[tri].max(axis=1)
+    w = area * dmax
+    cdf = np.cumsum(w / w.sum())
+    got_t, got_b = [], []
+    have = 0
+    while have < n:
+        m = 2 * (n - have) + 64
+        t = np.searchsorted(cdf, rng.uniform(size=m), side="right").clip(0, len(tri) - 1)
+        r1, r2 = rng.uniform(size=m), rng.uniform(size=m)
+        s = np.sqrt(r1)
+        b = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+        d = np.einsum("ij,ij->i", b, density[tri[t]])
+        keep = rng.uniform(size=m) * dmax[t] < d
+        got_t.append(t[keep])
+        got_b.append(b[keep])
+        have += int(keep.sum())
+    return np.concatenate(got_t)[:n], np.concatenate(got_b)[:n]
+
+
+def _arc_lengths(length: float, k: int) -> np.ndarray:
+    return length * (np.arange(k) / (k - 1)) ** SPACING_POWER
+
+
+def _comb(generic_root: np.ndarray, parting_x: float) -> np.ndarray:
+    """Comb direction at roots (model space, not yet tangent): away from the parting, down, and
+    backwards at the front of the head."""
+    x, z = generic_root[:, 0], generic_root[:, 2]
+    side = np.where(x >= parting_x, 1.0, -1.0)
+    back = 0.5 + 0.7 * np.clip(z / 8.0, 0.0, 1.0)
+    return _normalize(np.stack([0.6 * side, np.full_like(x, -0.5), -back], axis=1))
+
+
+def _walk_guides(col: HeadCollider, roots, normals, comb, p: dict, k: int) -> np.ndarray:
+    """(G, k, 3) guide strands walked from the root, pushed out of the head at every step."""
+    s = _arc_lengths(p["length_cm"], k)
+    down = np.array([0.0, -1.0, 0.0])
+    d = _normalize(p["lift"] * normals + (1 - p["lift"]) * comb)
+    out = np.zeros((len(roots), k, 3))
+    out[:, 0] = roots
+    gap_scale = min(p["volume_cm"], 0.5 * p["length_cm"])
+    for j in range(1, k):
+        step = s[j] - s[j - 1]
+        _, n = col.clearance(out[:, j - 1])
+        ct = _normalize(comb - np.einsum("ij,ij->i", comb, n)[:, None] * n)
+        d = _normalize(d + step * (p["gravity"] * down + 0.1 * ct))
+        q = out[:, j - 1] + step * d
+        gap = np.full(len(q), gap_scale * 0.5 * _smoothstep(0.0, 1.0, s[j]))
+        q = col.push_out(q, gap)
+        d = _normalize(q - out[:, j - 1])
+        out[:, j] = out[:, j - 1] + step * d
+    return out
+
+
+def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.ndarray, topology,
+               neutral: np.ndarray, scalp: Scalp | None = None) -> Groom:
+    """The identity's groom (see the module docstring)."""
+    rng = stage_rng(job_seed, STAGE_HAIR, identity_index)
+    p = draw_params(section, rng)
+    k = int(section.points_per_strand)
+    scalp = scalp or Scalp(topology, neutral)
+    dens = scalp.density(p)
+    full = scalp.density(None)
+    tri = scalp.triangles
+    mesh = np.asarray(identity_mesh, np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(mesh[tri[:, 1]] - mesh[tri[:, 0]], mesh[tri[:, 2]] - mesh[tri[:, 0]]), axis=1)
+    share = float((area * dens[tri].mean(1)).sum() / (area * full[tri].mean(1)).sum())
+    n = int(min(round(p["strands_full"] * share), section.strands[1]))
+    p["strands"] = n
+    p["scalp_share"] = share
+    melanin = (p["eumelanin"], p["pheomelanin"])
+    if n == 0:
+        return Groom(identity_index, np.zeros((0, k, 3), np.float32), np.zeros((0, k), np.float32),
+                     *melanin, 0, p)
+    col = HeadCollider(mesh, tri)
+    t_idx, bary = _sample_roots(rng, scalp, mesh, dens, n)
+    corners = tri[t_idx]
+    roots = np.einsum("ij,ijk->ik", bary, mesh[corners])
+    normals = _normalize(np.einsum("ij,ijk->ik", bary, col.vertex_normals[corners]))
+    generic = np.einsum("ij,ijk->ik", bary, scalp.generic[corners])
+    comb = _comb(generic, p["parting_x_cm"])
+
+    # Guides, then children blending the 3 nearest guides (strand shape relative to its root).
+    g = max(1, min(int(section.guides), n))
+    walk = k - 1  # distinct points; the root is repeated once below
+    guides = _walk_guides(col, roots[:g], normals[:g], comb[:g], p, walk)
+    from scipy.spatial import cKDTree
+
+    nn = min(3, g)
+    dist, gi = cKDTree(roots[:g]).query(roots, k=nn)
+    dist, gi = dist.reshape(n, nn), gi.reshape(n, nn)
+    w = 1.0 / (dist + 0.05) ** 2
+    w /= w.sum(axis=1, keepdims=True)
+    shape = guides - guides[:, :1]
+    child = roots[:, None, :] + np.einsum("nj,njkc->nkc", w, shape[gi])
+    t = (np.arange(walk) / (walk - 1))[None, :, None]
+    clump = guides[gi[:, 0]]
+    child = child + p["clumping"] * t ** 1.2 * (clump - child)
+
+    # Curls (helix) or waves (planar sine) about the strand, phases shared within a clump.
+    s = _arc_lengths(p["length_cm"], walk)
+    if p["curl_radius_cm"] > 0:
+        steps = np.diff(s, prepend=0.0)
+        pitch = np.maximum(p["curl_pitch_cm"], CURL_MIN_POINTS_PER_TURN * steps)
+        theta = 2 * np.pi * np.cumsum(steps / pitch)
+        phase = rng.uniform(0, 2 * np.pi, size=g)[gi[:, 0]] + rng.normal(0, 0.3, size=n)
+        tang = _normalize(np.gradient(child, axis=1))
+        b1 = _normalize(np.cross(tang, normals[:, None, :]))
+        b2 = np.cross(tang, b1)
+        ang = theta[None, :] + phase[:, None]
+        amp = (p["curl_radius_cm"] * _smoothstep(0.0, 1.5, s))[None, :, None]
+        if p["texture"] == "curly":
+            off = np.cos(ang)[..., None] * b1 + np.sin(ang)[..., None] * b2
+        else:
+            off = np.sin(ang)[..., None] * b1
+        child = child + amp * off
+    else:
+        rng.uniform(size=g), rng.normal(size=n)  # keep later draws independent of the texture
+    child = child + p["frizz_cm"] * t ** 2 * rng.normal(size=child.shape)
+    child[:, 0] = roots
+
+    # Every control point outside the head: the root on it, the rest lifted per strand.
+    lift = rng.uniform(0.02, max(0.03, min(p["volume_cm"], 0.5 * p["length_cm"])), size=n)
+    gap = lift[:, None] * _smoothstep(0.0, 1.0, s)[None, :]
+    pts = col.push_out(child.reshape(-1, 3), gap.reshape(-1)).reshape(n, walk, 3)
+    pts = np.concatenate([pts[:, :1], pts], axis=1)  # the repeated root
+    r = p["radius_cm"] * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
+    radius = np.broadcast_to(r, (n, k))
+    return Groom(identity_index, pts.astype(np.float32), np.ascontiguousarray(radius, np.float32),
+                 *melanin, g, p)
+
+
+def pose_groom(groom: Groom, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(N, K, 3) float32 world control points: p_world = R p + t, as the head mesh is posed."""
+    flat = groom.points.reshape(-1, 3)
+    return pose_points(flat, rotation, translation).reshape(groom.points.shape)
+
+
+def hair_colour(eumelanin: float, pheomelanin: float, azimuthal_roughness: float = 0.3) -> np.ndarray:
+    """Linear RGB colour a fibre of this melanin reads as (the inverse of Chiang et al. 2016's
+    colour -> absorption mapping): the ground-truth `albedo` of hair pixels."""
+    sigma = eumelanin * np.array([0.419, 0.697, 1.37]) + pheomelanin * np.array([0.187, 0.4, 1.05])
+    b = azimuthal_roughness
+    f = 5.969 - 0.215 * b + 2.532 * b**2 - 10.73 * b**3 + 5.574 * b**4 + 0.245 * b**5
+    return np.exp(-np.sqrt(sigma) * f).astype(np.float32)
