@@ -11,7 +11,13 @@ Per sample, in order (a sample stops at its first failing file check):
               and the USD points projects onto the pixel centre and lies at the recorded depth
             - depth at visible landmarks matches the landmark's depth
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
-              through the USD camera at a mesh built from the USD points (a fresh scene)
+              through the USD camera at a mesh built from the USD points (a fresh scene).
+              With hair (dataset.json legend "hair"): the USD holds no strands yet, so pixels
+              whose first hit is hair are occluders this cast cannot re-derive; they are left
+              out of the comparison (counted in checks.skin_mask_hair_pixels_not_rederived)
+              and must not be kept by the mask. Hair pixels are those the segmentation labels
+              hair, else those with a surface (depth > 0) and no triangle; without either
+              layer only "the mask keeps nothing the re-cast does not" is checked.
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
 Quarantined samples must have no files. Exit status 1 and a per-sample report on any failure.
@@ -67,6 +73,11 @@ class Report:
         lines = [f"{self.root}: {len(self.samples)} samples checked, {len(bad)} failed, "
                  f"{len(self.errors)} dataset errors -> {'OK' if self.ok else 'FAILED'}"]
         lines += [f"  dataset: {e}" for e in self.errors]
+        hair = [s.checks["skin_mask_hair_pixels_not_rederived"] for s in self.samples
+                if "skin_mask_hair_pixels_not_rederived" in s.checks]
+        if hair:
+            lines.append(f"  note: {sum(hair)} hair pixels in {len(hair)} samples left out of the skin-mask re-cast "
+                         "(the USD holds no strands yet: hair occlusion is not re-derived)")
         for s in bad:
             lines += [f"  sample {s.index} (shard {s.shard}): {e}" for e in s.errors]
         return "\n".join(lines)
@@ -291,10 +302,34 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
     if "skin_mask" in layers:
         hit_tri = caster.cast(pts, cam)
         mask_usd = (hit_tri >= 0) & keep[np.maximum(hit_tri, 0)]
-        mism = float(np.mean(mask_usd != (layers["skin_mask"] > 0.5)))
+        kept = layers["skin_mask"] > 0.5
+        hair = _hair_pixels(sr, layers, legend, kept, mask_usd)
+        mism = float(np.mean((mask_usd != kept) & ~hair))
         sr.checks["skin_mask_mismatch_fraction"] = mism
         if mism > MASK_MISMATCH_TOL:
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _hair_pixels(sr, layers, legend, kept, mask_usd) -> np.ndarray:
+    """Pixels whose first hit is hair (not in the USD yet, so not re-derivable): see the module
+    docstring. Records what was left out; a mask that keeps a hair pixel is an error."""
+    none = np.zeros_like(kept)
+    if not legend or "hair" not in legend:
+        return none
+    if "segmentation" in layers:
+        hair = layers["segmentation"] == legend["parts"]["hair"]
+        how = "segmentation"
+    elif "triangle_id" in layers and "depth" in layers:
+        hair = (layers["triangle_id"] < 0) & (layers["depth"] > 0)
+        how = "no triangle, depth > 0"
+    else:
+        hair = mask_usd & ~kept  # one-sided: only pixels the re-cast keeps and the mask does not
+        how = "one-sided (no segmentation, triangle_id or depth layer)"
+    sr.checks["skin_mask_hair_pixels_not_rederived"] = int(hair.sum())
+    sr.checks["skin_mask_hair_pixels_from"] = how
+    if np.any(kept & hair):
+        sr.errors.append(f"skin mask keeps {int(np.sum(kept & hair))} hair pixels")
+    return hair
 
 
 def _check_landmark_depth(sr, layers, rec, lz, cam) -> None:

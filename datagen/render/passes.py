@@ -4,6 +4,11 @@ Pixel (col i, row j) is sampled at (i + 0.5, j + 0.5) in the camera's pixel coor
 sampling.CameraSpec), so every geometric pass is exact at a stated position: integer AOVs
 (triangle ids) are never blended, and a surface point rebuilt from (triangle id,
 barycentrics) projects back onto the pixel centre.
+
+Shapes without face-model triangles that a contributor labels (`ground_truth_labels`: hair
+strands) get their part id in `segmentation`, their albedo, and their true position, depth and
+normal; `triangle_id` there is -1 (the background value: no triangle), barycentrics, uv and the
+skin mask 0. Emitters (area-light panels) stay unlabelled occluders.
 """
 
 from __future__ import annotations
@@ -46,18 +51,29 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     valid = si.is_valid() & ~si.shape.is_emitter()
     tri = si.shape.eval_attribute_1("face_tri_id", si)
     albedo = si.bsdf().eval_diffuse_reflectance(si)
-    dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo)
+    labels = _labelled(renderer)
+    on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
+    dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
     renderer.stats.gt_casts += 1
 
-    hit = np.array(valid, dtype=bool)
-    tri_id = np.where(hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
+    hit = np.array(valid, dtype=bool)  # any labelled surface: face-model parts and labelled shapes
+    label = np.zeros(len(hit), np.int64)  # part id of a labelled shape, 0 elsewhere
+    label_albedo = np.zeros((len(hit), 3), np.float32)
+    for (_, pid, rgb), on in zip(labels, on_label):
+        on = np.array(on, dtype=bool) & hit
+        label[on] = pid
+        label_albedo[on] = rgb
+    labelled = label > 0
+    mesh_hit = hit & ~labelled
+    tri_id = np.where(mesh_hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
     bary = np.stack([np.array(pi.prim_uv[0]), np.array(pi.prim_uv[1])], axis=1).astype(np.float32)
-    bary[~hit] = 0.0  # misses carry undefined values
+    bary[~mesh_hit] = 0.0  # misses (and curve hits) carry other values
     pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
     nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
     alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
+    alb = np.where(labelled[:, None], label_albedo, alb)
 
-    safe = np.where(hit, tri_id, 0)
+    safe = np.where(mesh_hit, tri_id, 0)
     # Barycentrics as Mitsuba reports them follow the mesh's corner order, which build_groups
     # keeps equal to the global triangle's corner order: p = (1-b1-b2) v0 + b1 v1 + b2 v2.
     b0 = 1.0 - bary[:, 0] - bary[:, 1]
@@ -69,17 +85,23 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     zero3 = np.zeros_like(pos)
     out = {
         "triangle_id": tri_id.astype(np.int32),
-        "barycentric": np.where(hit[:, None], bary, 0.0),
+        "barycentric": np.where(mesh_hit[:, None], bary, 0.0),
         "position": np.where(hit[:, None], pos, zero3),
         "normal": np.where(hit[:, None], nrm, zero3),
         "albedo": np.where(hit[:, None], alb, zero3),
-        "uv": np.where(hit[:, None], uv, 0.0).astype(np.float32),
+        "uv": np.where(mesh_hit[:, None], uv, 0.0).astype(np.float32),
         "depth": np.where(hit, depth, 0.0).astype(np.float32),
-        "segmentation": np.where(hit, topo.tri_part[safe], 0).astype(np.int32),
-        "skin_mask": (hit & keep_triangles[safe]).astype(np.float32),
+        "segmentation": np.where(mesh_hit, topo.tri_part[safe], label).astype(np.int32),
+        "skin_mask": (mesh_hit & keep_triangles[safe]).astype(np.float32),
         "hit": hit,
     }
     return {k: v.reshape((h, w) + v.shape[1:]) for k, v in out.items()}
+
+
+def _labelled(renderer) -> list:
+    """[(shape, part id, albedo)] of the renderer's labelled non-mesh shapes (none: [])."""
+    fn = getattr(renderer, "ground_truth_labels", None)
+    return fn() if fn is not None else []
 
 
 def landmark_visibility(renderer, points_world: np.ndarray, tol_cm: float = 0.01) -> np.ndarray:
@@ -140,6 +162,7 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
     o = np.array(o, np.float64)
     alive = np.ones(len(d), bool)
     found: dict[int, np.ndarray] = {}
+    labels = _labelled(renderer)
     for _ in range(max_layers):
         idx = np.nonzero(alive)[0]
         if idx.size == 0:
@@ -149,10 +172,16 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
         si = renderer.scene.ray_intersect(ray)
         tri = si.shape.eval_attribute_1("face_tri_id", si)
         light = si.shape.is_emitter()
-        dr.eval(si.t, tri, light)
+        on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
+        dr.eval(si.t, tri, light, *on_label)
         t = np.array(si.t, np.float64)
         hit = np.isfinite(t)
         part_hit = hit & ~np.array(light, dtype=bool)  # light panels are passed through
+        for (_, pid, _), on in zip(labels, on_label):
+            on = np.array(on, dtype=bool) & part_hit
+            if on.any():
+                found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
+            part_hit &= ~on
         tri_id = np.rint(np.array(tri)).astype(np.int64)
         for pid in np.unique(topo.tri_part[tri_id[part_hit]]):
             found.setdefault(int(pid), np.zeros(len(d), bool))[idx[part_hit][topo.tri_part[tri_id[part_hit]] == pid]] = True

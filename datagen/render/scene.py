@@ -86,6 +86,10 @@ class SceneRenderer:
         self._identity_key = None
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
+        # Contributors whose shapes move per sample: the face meshes, then the others in scene
+        # order (hair); the lights move in set_lights.
+        self._movers = self._face + [c for c in self.contributors
+                                     if not isinstance(c, (FaceMeshContributor, LightsContributor))]
         # Normals are summed over every rendered face-model triangle in scene order.
         mat = {name: k for k, name in enumerate(topology.material_names)}
         self.groups = sorted((g for c in self._face for g in c.groups), key=lambda g: (self._face[0].order[g.part], mat[g.material]))
@@ -118,6 +122,13 @@ class SceneRenderer:
         self.ctx = SceneContext(mi, self.params, self._update_geometry)
         self.stats.scene_builds += 1
 
+    def ground_truth_labels(self) -> list:
+        """[(shape, part id, albedo rgb)] of shapes without face-model triangles that the exact
+        casts label by part (contributors' `ground_truth_labels`, e.g. hair strands)."""
+        by_id = {s.id(): s for s in self.scene.shapes()}
+        return [(by_id[key], pid, albedo) for c in self.contributors
+                for key, pid, albedo in getattr(c, "ground_truth_labels", lambda: [])()]
+
     # ---------------------------------------------------------------- per-identity update
     def set_identity(self, identity) -> None:
         """Upload an identity's maps and colours (records.IdentityAssets); a no-op when that
@@ -137,7 +148,7 @@ class SceneRenderer:
     # ---------------------------------------------------------------- per-sample update
     def set_geometry(self, points_world: np.ndarray, spec=None):
         posed = _Posed(points_world, vertex_normals(points_world, self.topology.triangles[self._rendered_tris]))
-        for c in self._face:
+        for c in self._movers:
             t0 = time.perf_counter()
             c.set_sample(self.ctx, spec, posed)
             self.stats.add_time(c.name, "sample", time.perf_counter() - t0)

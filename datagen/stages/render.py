@@ -45,6 +45,11 @@ class RenderStage:
         self._renderer = None
 
     @property
+    def extra_parts(self) -> dict:
+        """{name: id} of part kinds beyond the face model's (hair), in contributor order."""
+        return {p.name: p.id for c in self.contributors for p in c.parts if p.name not in PART_ID}
+
+    @property
     def renderer(self):
         """The warm scene, built at first use (so a worker that only writes never boots Mitsuba)."""
         if self._renderer is None:
@@ -106,9 +111,9 @@ class RenderStage:
             passes["canonical_position"] = self.canonical_position(gt)
         if "part_masks" in m.render.passes:
             amodal = peel_parts(r, topo)
-            names = list(m.render.parts)
-            passes["visible"] = {p: (gt["segmentation"] == PART_ID[p]).astype(np.float32) for p in names}
-            passes["amodal"] = {p: amodal.get(PART_ID[p], np.zeros_like(gt["hit"])).astype(np.float32) for p in names}
+            ids = {**{p: PART_ID[p] for p in m.render.parts}, **self.extra_parts}
+            passes["visible"] = {p: (gt["segmentation"] == i).astype(np.float32) for p, i in ids.items()}
+            passes["amodal"] = {p: amodal.get(i, np.zeros_like(gt["hit"])).astype(np.float32) for p, i in ids.items()}
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
         if "beauty" in m.render.passes:

@@ -51,12 +51,19 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                           "meaning": "visible kept-region triangles at the pixel centre"},
             "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
                            for k, v in exr_io.LAYERS.items() if k in m.render.passes},
-            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in m.render.parts], "meaning": meaning}
+            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in [*m.render.parts, *extra]],
+                                          "meaning": meaning}
                                   for layer, meaning in exr_io.PART_LAYERS.items()}
                                  if "part_masks" in m.render.passes else {}),
             "composite_alpha": "pixels painted by the neural stage are marked by the composite's alpha; "
                                "no part label is claimed for them",
             "splits": dict(m.identity.splits) or {"all": 1.0},
+            **({"hair": {"part": "hair", "meaning": "ray-traced strands (B-spline curves, datagen.groom): segmentation "
+                         "holds the hair id; triangle_id is the background value and barycentric, uv, "
+                         "canonical_position and skin_mask are 0 there; depth, position and normal are the "
+                         "fibre's surface; albedo is the fibre colour of the identity's melanin",
+                         "usd": "not exported yet: the validator cannot re-derive hair pixels"}}
+               if m.hair.enabled else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -128,6 +135,9 @@ class WriterStage:
                 "textures": {k: Path(v).name for k, v in rel.items()},
                 "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
                 "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
+                **({"hair": {**identity.groom.params, "guides": identity.groom.n_guides,
+                             "points_per_strand": int(identity.groom.points.shape[1])}}
+                   if getattr(identity, "groom", None) is not None else {}),
             })
             commit_dir(staging, final)
         # One identity at a time is current (identities own contiguous samples).

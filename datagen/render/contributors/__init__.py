@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
+from .hair import HAIR_PART_ID, HairContributor
 from .head import HeadContributor
 from .lights import PARKED_RECTANGLE, LightsContributor
 from .teeth import TeethContributor
 
 __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup", "build_groups",
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
-           "PARKED_RECTANGLE", "build_contributors"]
+           "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "build_contributors"]
 
 
 def build_contributors(m, topology) -> list[SceneContributor]:
@@ -25,5 +26,7 @@ def build_contributors(m, topology) -> list[SceneContributor]:
              EyesContributor(topology, parts),
              TeethContributor(topology, parts)]
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
+    if m.hair.enabled:
+        found.append(HairContributor(m.hair))
     found.append(LightsContributor(m.lights.point.count[1], m.lights.area.count[1], m.lights.environment.resolution))
     return found
