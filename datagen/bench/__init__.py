@@ -12,3 +12,4 @@ def add_bench_parsers(sub) -> None:
     executors.add_parser(sub)
     __import__("datagen.bench.project", fromlist=["add_parser"]).add_parser(sub)  # datagen bench project
     __import__("datagen.bench.sequence", fromlist=["add_parser"]).add_parser(sub)  # datagen bench sequence
+    __import__("datagen.bench.hair", fromlist=["add_parser"]).add_parser(sub)  # datagen bench hair

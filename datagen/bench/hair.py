@@ -1,0 +1,112 @@
+"""`datagen bench hair`: what scalp hair adds to a sample's render, by resolution and strand count.
+
+For each resolution, a Worker per strand count (0 = hair off) renders `--samples` samples of the
+manifest (default the quickstart, neural completion off, nothing written) with hair.strands
+fixed to that count (so every identity fills every slot; a baldness pattern renders fewer).
+The first sample is cold (scene build, kernels, identity maps, groom) and left out; the warm
+ones give the mean seconds per render-stage step and the hair pixel share. The groom itself is
+timed apart (per identity, in the geometry stage).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from .spine import DEFAULT_MANIFEST
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("hair", help="added per-sample cost of ray-traced hair by resolution and strand count")
+    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
+    p.add_argument("--resolutions", default="128,256", help="comma-separated square resolutions")
+    p.add_argument("--strands", default="0,5000,20000", help="comma-separated strand counts (0 = no hair)")
+    p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
+    p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
+    p.add_argument("--json", help="write the figures here as JSON")
+    p.set_defaults(func=run)
+
+
+def bench_one(manifest, res: int, strands: int, n: int, spp: int) -> dict:
+    from ..pipeline import Worker
+    from ..sampling import plan_sample
+
+    hair = dataclasses.replace(manifest.hair, enabled=strands > 0, strands=[max(strands, 1)] * 2)
+    render = dataclasses.replace(manifest.render, spp=spp or manifest.render.spp)
+    m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
+                            job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
+                            projection=dataclasses.replace(manifest.projection, enabled=False),
+                            render=render, hair=hair)
+    per, stages, share, groom_s = [], [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        w = Worker(m, tmp)
+        for i in range(n):
+            spec = plan_sample(m, i)
+            t0 = time.perf_counter()
+            w.geometry.identity(spec)
+            groom_s.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            rs = w.render(spec, complete=False)
+            per.append(time.perf_counter() - t0)
+            stages.append(rs.timings)
+            seg = rs.passes.get("segmentation")
+            if seg is not None:
+                share.append(float((seg == 64).mean()))
+        # The last sample again, warm: the fastest of 3 (the least disturbed by other load) of
+        # the beauty render, the exact GT cast and the per-sample shape update (BVH rebuild).
+        from ..render.passes import cast_ground_truth
+
+        r, ident = w.renderer, w.geometry.identity(spec)
+        head = w.geometry.pose(spec, ident)
+        best = {"beauty": [], "gt_cast": [], "shape_update": []}
+        for _ in range(3):
+            t0 = time.perf_counter()
+            r.render_beauty(m.render.spp, 1)
+            best["beauty"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
+            best["gt_cast"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            r.set_geometry(head.points_world, spec)
+            best["shape_update"].append(time.perf_counter() - t0)
+    warm = stages[1:] or stages
+    keys = sorted({k for s in warm for k in s})
+    return {"resolution": res, "strands": strands, "spp": m.render.spp, "samples": n,
+            "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
+            "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
+            "hair_pixel_share": statistics.mean(share[1:] or share) if share else None,
+            "first_identity_s (maps + groom)": groom_s[0],
+            "min_of_3_s": {k: min(v) for k, v in best.items()}}
+
+
+def run(args) -> int:
+    from ..manifest import load_manifest
+
+    m = load_manifest(args.manifest)
+    rows = []
+    print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}")
+    for res in [int(x) for x in args.resolutions.split(",")]:
+        base = None
+        for strands in [int(x) for x in args.strands.split(",")]:
+            r = bench_one(m, res, strands, args.samples, args.spp)
+            if strands == 0:
+                base = r["warm_render_stage_mean_s"]
+            r["added_vs_no_hair_s"] = None if base is None else r["warm_render_stage_mean_s"] - base
+            rows.append(r)
+            st = r["warm_step_mean_s"]
+            added = "" if r["added_vs_no_hair_s"] is None else f"  added {r['added_vs_no_hair_s']:+.3f} s"
+            share = "" if r["hair_pixel_share"] is None else f"  hair px {r['hair_pixel_share']:.1%}"
+            b = r["min_of_3_s"]
+            print(f"{res:5d}^2 {strands:6d} strands spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
+                  f"{added} (update {st.get('scene_update', 0):.3f}, gt {st.get('ground_truth', 0):.3f}, "
+                  f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}){share}; fastest of 3: "
+                  f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, shape update {b['shape_update']:.3f}",
+                  flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
