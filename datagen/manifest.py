@@ -251,7 +251,9 @@ class HairSection:
     strands: list = field(default_factory=lambda: [12000, 20000], metadata=_meta(kind="int_range", min=1, max=200_000))
     guides: int = field(default=256, metadata=_meta(min=4, max=8192))
     points_per_strand: int = field(default=16, metadata=_meta(min=6, max=64))
-    radius_cm: list = field(default_factory=lambda: [0.003, 0.005], metadata=_meta(kind="range", min=1e-4, max=0.1))
+    # Fibre radius. A real scalp has ~100k hairs of 0.002-0.005 cm; 12-20k strands of that radius
+    # leave the scalp and the background showing through at 256 px, so a strand stands for a few.
+    radius_cm: list = field(default_factory=lambda: [0.008, 0.011], metadata=_meta(kind="range", min=1e-4, max=0.1))
     pattern_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_PATTERN_PROBABILITIES),
                                         metadata=_meta(kind="hair_patterns"))
     colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),
