@@ -28,6 +28,12 @@ def _field_schema(f, default) -> dict:
     if kind in NAME_LIST_KINDS:
         allowed = allowed_names(kind)
         return {"type": "array", "items": {"type": "string", "enum": list(allowed)}, "uniqueItems": True}
+    from ..manifest import PROBABILITY_KINDS
+
+    if kind in PROBABILITY_KINDS:
+        prob = {"type": "number", "minimum": 0, "maximum": 1}
+        return {"type": "object", "properties": {n: prob for n in allowed_names(kind)}, "additionalProperties": False,
+                "minProperties": 1, "description": "name = probability, summing to 1"}
     if kind in ("shape_ranges", "float_ranges"):
         return {"type": "object", "additionalProperties": {"type": "array", "items": num, "minItems": 2,
                                                            "maxItems": 2},
