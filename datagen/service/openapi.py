@@ -31,6 +31,12 @@ def _field_schema(f, default) -> dict:
         if kind == "env_sources":
             s["minItems"] = 1
         return s
+    from ..manifest import PROBABILITY_KINDS
+
+    if kind in PROBABILITY_KINDS:
+        prob = {"type": "number", "minimum": 0, "maximum": 1}
+        return {"type": "object", "properties": {n: prob for n in allowed_names(kind)}, "additionalProperties": False,
+                "minProperties": 1, "description": "name = probability, summing to 1"}
     if kind == "shape_ranges":
         return {"type": "object", "additionalProperties": {"type": "array", "minItems": 2, "maxItems": 2,
                                                            "items": {"type": "number", "minimum": 0.0,
