@@ -12,8 +12,9 @@ Per sample, in order (a sample stops at its first failing file check):
             - depth at visible landmarks matches the landmark's depth
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
               through the USD camera at a mesh built from the USD points (a fresh scene).
-              With hair (dataset.json legend "hair"): the USD holds no strands yet, so pixels
-              whose first hit is hair are occluders this cast cannot re-derive; they are left
+              With hair (dataset.json legend "hair"): this cast does not trace the USD's strands
+              (identities/<id>/groom.usdc) yet, so pixels whose first hit is hair are occluders
+              it cannot re-derive; they are left
               out of the comparison (counted in checks.skin_mask_hair_pixels_not_rederived)
               and must not be kept by the mask. Hair pixels are those the segmentation labels
               hair, else those with a surface (depth > 0) and no triangle; without either
@@ -80,7 +81,8 @@ class Report:
                 if "skin_mask_hair_pixels_not_rederived" in s.checks]
         if hair:
             lines.append(f"  note: {sum(hair)} hair pixels in {len(hair)} samples left out of the skin-mask re-cast "
-                         "(the USD holds no strands yet: hair occlusion is not re-derived)")
+                         "(the strands are in the USD, identities/<id>/groom.usdc, but this cast does not trace "
+                         "them yet: hair occlusion is not re-derived)")
         for s in bad:
             lines += [f"  sample {s.index} (shard {s.shard}): {e}" for e in s.errors]
         return "\n".join(lines)

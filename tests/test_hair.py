@@ -182,3 +182,47 @@ def test_validator_catches_a_skin_mask_on_hair_and_off_hair(hair_job, tmp_path):
         errs = " ".join(e for s in rep.samples for e in s.errors)
         assert not rep.ok
         assert ("keeps" in errs) if case == "on_hair" else ("skin mask differs" in errs), errs
+
+
+def test_the_groom_is_in_the_usd_once_per_identity_and_follows_the_head(hair_job):
+    """identities/<id>/groom.usdc holds the strands as B-spline BasisCurves (widths = 2 × radius);
+    each sample's /World/Hair references it under the head's transform, so a USD consumer sees
+    the strands exactly where the renderer traced them, and no sample copies the strands."""
+    from pxr import Usd, UsdGeom
+
+    from datagen.io.usd import read_groom_world_points, validate_usd
+    from datagen.render.contributors.hair import HairContributor
+    from datagen.sampling import plan_sample
+
+    m, root = hair_job
+    hair = HairContributor(m.hair)
+    seen = set()
+    for idx in sorted(root.glob("shards/*/index.json")):
+        for rec in json.loads(idx.read_text())["samples"]:
+            if rec["status"] != "ok":
+                continue
+            spec = plan_sample(m, rec["index"])
+            ident_dir = root / rec["identity_assets"]
+            stage = Usd.Stage.Open(str(ident_dir / "groom.usdc"))
+            assert stage.GetPrimAtPath("/Groom/Strands").IsValid(), [str(p.GetPath()) for p in stage.Traverse()]
+            groom = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Groom/Strands"))
+            assert groom.GetBasisAttr().Get() == "bspline" and groom.GetTypeAttr().Get() == "cubic"
+            info = json.loads((ident_dir / "identity.json").read_text())["hair"]
+            n, k = len(groom.GetCurveVertexCountsAttr().Get()), info["points_per_strand"]
+            model = np.asarray(groom.GetPointsAttr().Get(), np.float32).reshape(n, k, 3)
+            widths = np.asarray(groom.GetWidthsAttr().Get(), np.float32).reshape(n, k)
+            # The renderer's control points for this sample, from the same groom record.
+            hair._model[:n, :, :3], hair._model[:n, :, 3], hair._n = model, widths / 2, n
+            want = hair.posed(spec)[:n]
+            got = read_groom_world_points(root / idx.parent.relative_to(root) / rec["files"]["usd"]["path"])
+            assert got.shape == (n, k, 3)
+            assert np.abs(got - want[..., :3]).max() < 1e-4  # cm, float32 through a 4x4 transform
+            sample_usd = idx.parent / rec["files"]["usd"]["path"]
+            from pxr import Sdf
+
+            assert Sdf.Layer.FindOrOpen(str(sample_usd)).GetPrimAtPath("/World/Hair/Strands") is None  # referenced only
+            if rec["identity_assets"] not in seen:
+                seen.add(rec["identity_assets"])
+                assert validate_usd(ident_dir / "groom.usdc") == []
+            assert validate_usd(sample_usd) == []
+    assert seen

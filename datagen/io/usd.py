@@ -67,6 +67,8 @@ __all__ = [
     "write_topology_stage",
     "write_rig_stage",
     "write_sample_stage",
+    "write_groom_stage",
+    "read_groom_world_points",
     "read_sample_stage",
     "evaluate_rig",
     "project_points",
@@ -319,7 +321,7 @@ def _rig_info_for(sample_path, rig_relpath):
 
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
-                       material, parts=None, iris_rgb=None) -> None:
+                       material, parts=None, iris_rgb=None, groom_relpath=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -329,6 +331,9 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     `parts` are the parts the render shows (None: all but the real-time shells); the faces of
     every other part are listed in the Head's ``holeIndices`` (face ids stay those of the
     topology). `iris_rgb` is the identity's iris colour (recorded on the eyeball look).
+    `groom_relpath`: the identity's groom.usdc (write_groom_stage); ``/World/Hair`` references it
+    under the head's rigid transform (hair follows head pose, not expressions), so the strands
+    are stored once per identity, not copied into every sample.
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -351,7 +356,59 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         _write_eye_colours(head, iris_rgb)
     if material:
         _bind_looks(stage, head, "/World/Looks", material, iris_rgb)
+    if groom_relpath is not None:
+        hair = UsdGeom.Xform.Define(stage, "/World/Hair")
+        hair.GetPrim().GetReferences().AddReference(_anchored(groom_relpath))
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = np.asarray(head_rotation, np.float64), np.asarray(head_translation, np.float64)
+        _set_transform(hair.GetPrim(), pose)
     stage.GetRootLayer().Save()
+
+
+def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: float, params=None) -> None:
+    """One identity's groom in model space (defaultPrim ``/Groom``, a Xform holding
+    ``/Groom/Strands``): N strands of K control points as a cubic, non-periodic B-spline
+    BasisCurves, the curve the renderer's `bsplinecurve` traces from the same control points
+    (K - 3 segments per strand). `widths` are diameters (2 × the renderer's radii), per vertex;
+    `primvars:strandId` numbers the strands; the fibre's melanin and the groom's draws are in
+    customData (datagen:eumelanin, datagen:pheomelanin, datagen:groom)."""
+    pts = np.asarray(points, np.float32)
+    n, k = pts.shape[:2]
+    stage = _new_stage(path, "Groom")
+    UsdGeom.Xform.Define(stage, "/Groom")
+    curves = UsdGeom.BasisCurves.Define(stage, "/Groom/Strands")
+    curves.CreateTypeAttr(UsdGeom.Tokens.cubic)
+    curves.CreateBasisAttr(UsdGeom.Tokens.bspline)
+    curves.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n, k, np.int32)))
+    flat = pts.reshape(-1, 3)
+    curves.CreatePointsAttr(_vec3f_array(flat))
+    curves.CreateExtentAttr(_extent(flat))
+    curves.CreateWidthsAttr(Vt.FloatArray.FromNumpy(2.0 * np.asarray(radius, np.float32).reshape(-1)))
+    curves.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+    UsdGeom.PrimvarsAPI(curves).CreatePrimvar("strandId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+        Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
+    prim = curves.GetPrim()
+    prim.SetCustomDataByKey("datagen:eumelanin", float(eumelanin))
+    prim.SetCustomDataByKey("datagen:pheomelanin", float(pheomelanin))
+    if params:
+        prim.SetCustomDataByKey("datagen:groom", json.dumps(params, sort_keys=True, default=_jsonable))
+    stage.GetRootLayer().Save()
+
+
+def read_groom_world_points(sample_path) -> np.ndarray | None:
+    """(N, K, 3) world-space control points of the sample's hair (None without hair): the
+    referenced groom through ``/World/Hair``'s transform, as a USD consumer sees them."""
+    stage = _open(sample_path)
+    prim = stage.GetPrimAtPath("/World/Hair/Strands")
+    if not prim.IsValid():
+        return None
+    curves = UsdGeom.BasisCurves(prim)
+    counts = np.asarray(curves.GetCurveVertexCountsAttr().Get(), np.int64)
+    pts = np.asarray(curves.GetPointsAttr().Get(), np.float64)
+    m = _np_matrix(UsdGeom.XformCache(DEFAULT).GetLocalToWorldTransform(prim))
+    world = pts @ m[:3, :3].T + m[:3, 3]
+    return world.reshape(len(counts), int(counts[0]), 3)
 
 
 def _subsets(mesh: UsdGeom.Mesh, family: str) -> dict[str, UsdGeom.Subset]:

@@ -28,6 +28,7 @@ from ..registry import INPAINTED_LABEL, Registry
 from ..sampling import sample_identity
 
 IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
+GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
 
 
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
@@ -132,13 +133,17 @@ class WriterStage:
                 material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")},
                 rig_relpath="../../rig.usdc", identity_names=self.model.identity_names,
                 expression_names=self.model.expression_names)
+            if identity.groom is not None:
+                g = identity.groom
+                usd_io.write_groom_stage(staging / GROOM_FILE, points=g.points, radius=g.radius,
+                                         eumelanin=g.eumelanin, pheomelanin=g.pheomelanin, params=g.params)
             write_json_atomic(staging / "identity.json", {
                 "identity_index": identity.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
                 "textures": {k: Path(v).name for k, v in rel.items()},
                 "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
                 "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
-                **({"hair": {**identity.groom.params, "guides": identity.groom.n_guides,
+                **({"hair": {**identity.groom.params, "guides": identity.groom.n_guides, "usd": GROOM_FILE,
                              "points_per_strand": int(identity.groom.points.shape[1])}}
                    if getattr(identity, "groom", None) is not None else {}),
             })
@@ -177,7 +182,9 @@ class WriterStage:
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
             material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"},
-            parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb)
+            parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb,
+            groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
+                           if identity.groom is not None else None))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
