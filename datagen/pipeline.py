@@ -23,11 +23,9 @@ from .facemodel import FaceModel
 from .io.shards import DatasetLayout, write_json_atomic
 from .manifest import Manifest
 from .memory import trim_heap
-from .records import RenderedSample, nonfinite_layers  # noqa: F401  (re-exported)
+from .records import RenderedSample
 from .sampling import plan_sample, shard_ranges
-from .stages import (IMAGE_STAGES, GeometryStage, RenderStage, WriterStage, build_registry, dataset_header,  # noqa: F401
-                     ensure_dataset_files)
-from .stages.completion import BUNDLED_PRIOR  # noqa: F401  (re-exported)
+from .stages import IMAGE_STAGES, GeometryStage, RenderStage, WriterStage, build_registry, ensure_dataset_files
 
 
 class Worker:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import random
 
 import pytest
@@ -87,7 +86,7 @@ def test_each_bound_is_enforced_with_the_field_path(path, f, default):
 @pytest.mark.parametrize("name", sorted(APPEARANCE_BOUNDS))
 def test_appearance_ranges_are_bounded(name):
     lo, hi = APPEARANCE_BOUNDS[name]
-    parse_manifest(_set(BASE, f"appearance.ranges", {name: [lo, hi]}))
+    parse_manifest(_set(BASE, "appearance.ranges", {name: [lo, hi]}))
     with pytest.raises(ManifestError, match=rf"appearance\.ranges\.{name}\[1\]"):
         parse_manifest(_set(BASE, "appearance.ranges", {name: [lo, hi + 1.0]}))
 

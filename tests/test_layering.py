@@ -49,9 +49,15 @@ def test_a_rounded_spp_is_refused_with_the_count_the_sampler_would_use(make_mani
     assert make_manifest({"render": {"spp": 35, "sampler": "multijitter"}}).render.spp == 35
 
 
-def test_no_import_cycle_between_the_executors():
+def _imports(rel: str) -> set[str]:
     import ast
 
-    src = (REPO / "datagen" / "executors" / "ray_executor.py").read_text()
-    imported = {n.module for n in ast.walk(ast.parse(src)) if isinstance(n, ast.ImportFrom) and n.module}
-    assert "local" not in imported and "executors.local" not in imported
+    src = (REPO / "datagen" / rel).read_text()
+    return {n.module for n in ast.walk(ast.parse(src)) if isinstance(n, ast.ImportFrom) and n.module}
+
+
+def test_the_two_old_import_cycles_stay_gone():
+    # executors: Ray uses the shared worker/retry module, never the local executor
+    assert not {"local", "executors.local"} & _imports("executors/ray_executor.py")
+    # manifest <-> sampling: the manifest reads names from core, not from the sampler
+    assert "sampling" not in _imports("manifest.py") and "manifest" in _imports("sampling.py")

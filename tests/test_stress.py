@@ -54,7 +54,7 @@ def test_extreme_draws_write_no_nan_or_inf(make_manifest, tmp_path_factory, spre
     w.ensure_dataset_files()
     rs = w.render(spec)
     assert rs.status == "ok", rs.reason
-    from datagen.pipeline import nonfinite_layers
+    from datagen.records import nonfinite_layers
 
     assert nonfinite_layers(rs.passes) == []
     assert np.all(np.isfinite(rs.landmarks_2d[rs.landmarks_visible]))
@@ -95,7 +95,7 @@ def test_a_sample_that_goes_bad_is_quarantined_not_written_and_not_redrawn(make_
     verify_staged_shard(staging, [0, 1])  # the driver's pre-commit check: nulls the record's inf params
     commit_dir(staging, DatasetLayout(tmp_path).shard_dir(0))
     from datagen.executors.local import prepare_root
-    from datagen.pipeline import dataset_header
+    from datagen.stages import dataset_header
 
     prepare_root(m, tmp_path, dataset_header(m, w.model))
     rep = validate_dataset(tmp_path)
@@ -116,7 +116,7 @@ def test_reduced_precision_generator_stays_finite_on_extreme_styles(dtype):
 
     from datagen.neural.basis import SeededBasis
     from datagen.neural.checkpoints import open_generator
-    from datagen.pipeline import BUNDLED_PRIOR
+    from datagen.assets import BUNDLED_PRIOR
 
     G = open_generator(BUNDLED_PRIOR).eval()
     basis = SeededBasis(G, 16, seed=3, psi=0.7)

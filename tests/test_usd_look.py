@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pxr", reason="usd-core is not installed")
-from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
+from pxr import Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
 from datagen.facemodel import PART_ID, PART_NAMES, REALTIME_SHELLS  # noqa: E402
 from datagen.io import exr, usd  # noqa: E402

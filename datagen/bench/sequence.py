@@ -157,6 +157,7 @@ def run(args) -> int:
     diversity, truth_change = [], []
     _complete(m, seqs[0][:1], iterations=2, basis_size=args.basis)  # warm-up: first-call costs out of the timings
     for si, frames in enumerate(seqs):
+        joint_valid = None  # the joint row (configs[0], always first) sets the crop Telea is scored on
         for name, over in configs:
             if over is None:  # Telea on the display image, kept pixels only, per frame
                 from ..display import meter_exposure

@@ -21,7 +21,7 @@ from ..io.shards import (DatasetLayout, clear_stale_staging, commit_dir, verify_
                          write_json_atomic)
 from ..manifest import Manifest
 from ..sampling import shard_ranges
-from .common import MAX_SHARD_ATTEMPTS, ShardQueue, init_worker, run_shard_here  # noqa: F401
+from .common import ShardQueue, init_worker, run_shard_here
 
 @dataclass
 class JobSummary:

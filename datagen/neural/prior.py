@@ -63,7 +63,7 @@ from .networks import Generator
 __all__ = ["PriorConfig", "PriorTrainer", "load_training_images", "read_png", "build_prior_generator",
            "fit_mapping_gaussian", "codes_to_w", "add_prior_parser", "BUNDLED_PRIOR", "PRIOR_LICENCE"]
 
-BUNDLED_PRIOR = Path(__file__).resolve().parents[1] / "assets" / "prior" / "prior64.safetensors"
+from ..assets import BUNDLED_PRIOR  # noqa: E402  (one definition of the path)
 PRIOR_LICENCE = ("MIT (datagen's own weights; trained only on datagen's renders of the ICT face "
                  "model: no hair, no real backgrounds, no photographs)")
 LRELU_GAIN = math.sqrt(2.0)

@@ -15,7 +15,6 @@ import math
 import mimetypes
 import os
 import re
-import socket
 import threading
 import time
 import uuid

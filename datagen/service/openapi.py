@@ -10,7 +10,6 @@ from .. import __version__
 def _field_schema(f, default) -> dict:
     meta = f.metadata
     kind = meta.get("kind")
-    num = {"type": "number"}
     if kind in ("range", "range_or_empty", "int_range"):
         item = {"type": "integer" if kind == "int_range" else "number"}
         if "min" in meta:

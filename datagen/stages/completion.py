@@ -22,17 +22,16 @@ generator painted any part of as INPAINTED_LABEL, so no label claims a painted p
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
 from ..io import exr as exr_io
+from ..assets import BUNDLED_PRIOR
 from ..hashing import sha256_file
 from ..records import quarantine_nonfinite
 from ..registry import INPAINTED_LABEL, LayerSpec
 from ..sampling import STAGE_PROJECTION, STAGE_PROJECTION_NOISE, stage_seed
 
-BUNDLED_PRIOR = Path(__file__).resolve().parent.parent / "assets" / "prior" / "prior64.safetensors"
 
 
 class CompletionStage:
@@ -185,8 +184,11 @@ class CompletionStage:
         for v in range(pr.variants):
             seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
             noise_seed = stage_seed(self.m.job.seed, STAGE_PROJECTION_NOISE, key, *((v,) if v else ()))
+            basis = self.basis(seed)
+            if v == 0:
+                segments = basis.C
             out = complete_sequence(
-                self.generator, self.basis(seed), [s.passes["beauty"] for s in samples],
+                self.generator, basis, [s.passes["beauty"] for s in samples],
                 [s.passes["skin_mask"] for s in samples], [s.landmarks_2d for s in samples], options,
                 exposure=exposures, seg_net=self.face_parser, noise_seed=noise_seed,
                 ordered=sequence, camera_motion=motion,
@@ -212,10 +214,9 @@ class CompletionStage:
                                    "quality": quality, "skipped": bool(res.skipped),
                                    "background_fraction": out["background_fraction"][k]})
         dt = (time.perf_counter() - t0) / len(samples)
-        basis = self.basis(stage_seed(self.m.job.seed, STAGE_PROJECTION, key))
         group = {"samples": [s.spec.index for s in samples], "joint": len(samples) > 1, "ordered": sequence,
                  "lambdas": options.lambdas.as_dict(), "energy": res.energy or options.energy,
-                 "segments": basis.C, "grouping": pr.grouping,
+                 "segments": segments, "grouping": pr.grouping,
                  "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
                  "noise": res.noise_mode}
         for s, recs in zip(samples, records):
