@@ -7,6 +7,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
 ST=${SCHEMATHESIS:-$(dirname "$PY")/schemathesis}
+ST=$(realpath "$ST")  # it runs from a scratch folder below
 N=${1:-200}; shift || true
 work=$(mktemp -d)
 mkdir -p "$work/allowed" && echo "not a model" > "$work/allowed/model.npz"
