@@ -350,6 +350,8 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+# Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
+NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
 
@@ -385,7 +387,7 @@ def _check_kind(path, value, meta):
                 raise ManifestError(f"{path}[{k}]", x, f"one of {list(allowed)}")
         if len(set(value)) != len(value):
             raise ManifestError(path, value, "names without repeats")
-        if kind in ("env_sources", "hair_styles", "hair_textures") and not value:
+        if kind in NON_EMPTY_NAME_LISTS and not value:
             raise ManifestError(path, value, f"at least one of {list(allowed)}")
         return list(value)
     if kind in PROBABILITY_KINDS:

@@ -22,12 +22,12 @@ def _field_schema(f, default) -> dict:
     if kind == "resolution":
         return {"type": "array", "items": {"type": "integer", "minimum": 16, "maximum": 8192},
                 "minItems": 2, "maxItems": 2, "description": "[width, height]"}
-    from ..manifest import NAME_LIST_KINDS, allowed_names
+    from ..manifest import NAME_LIST_KINDS, NON_EMPTY_NAME_LISTS, allowed_names
 
     if kind in NAME_LIST_KINDS:
         allowed = allowed_names(kind)
         s = {"type": "array", "items": {"type": "string", "enum": list(allowed)}, "uniqueItems": True}
-        if kind == "env_sources":
+        if kind in NON_EMPTY_NAME_LISTS:
             s["minItems"] = 1
         return s
     from ..manifest import PROBABILITY_KINDS
@@ -107,7 +107,9 @@ CROSS_FIELD_RULES = (
     "with sequence.frames > 1, job.samples and job.shard_size are multiples of it; every [lo, hi] has "
     "lo <= hi; job.output is a relative path (no '..', components <= 255 bytes) not overlapping an active "
     "job's; every path field names a file inside the server's allowed directories; the job fits the "
-    "server's free disk space (checked before rendering).")
+    "server's free disk space (checked before rendering); hair.pattern_probabilities and "
+    "hair.colour_probabilities each sum to 1; every hair.styles entry reaches a length inside "
+    "hair.length_cm.")
 
 
 def _err(desc: str) -> dict:
