@@ -1,4 +1,4 @@
-"""`datagen` command line: run, validate, assets import-ict, bench.
+"""`datagen` command line: run, validate, export nerf, assets import-ict, bench.
 
 Exit codes: 0 success, 1 validation found problems, 2 bad input (manifest, paths, assets).
 """
@@ -79,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .bench import add_bench_parsers
 
     add_bench_parsers(bsub)
+
+    x = sub.add_parser("export", help="convert a dataset for other codebases")
+    xsub = x.add_subparsers(dest="export_command", required=True)
+    from .export.nerf import add_parser as add_export_nerf
+
+    add_export_nerf(xsub)  # datagen export nerf
 
     from .neural.prior import add_prior_parser  # `datagen prior train`
 

@@ -1,0 +1,173 @@
+"""`datagen export nerf`: a real sequence rendered by Mitsuba, exported, and read back by a reader
+written here from nerfstudio's documented transforms.json format (json + PIL + numpy, no datagen
+code): landmarks reproject through every frame's camera, depth back-projects onto the rendered
+surface, and the Δ3DMM field maps the posed surface onto the canonical one."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from datagen.executors.local import run_job
+    from datagen.manifest import parse_manifest
+
+    root = tmp_path_factory.mktemp("nerf")
+    m = parse_manifest({"job": {"seed": 21, "samples": 5, "shard_size": 5}, "identity": {"count": 1},
+                        "sequence": {"frames": 5, "vary": ["expression", "camera", "head_pose"], "keyframes": 2},
+                        "camera": {"resolution": [64, 48], "principal_point_jitter_px": 3.0},
+                        "head_pose": {"yaw_deg": [-20.0, 20.0], "translation_cm": [-2.0, 2.0]},
+                        "render": {"spp": 2, "subsurface": False}})
+    run_job(m, root / "ds", workers=1, progress=False)
+    out = root / "export"
+    cmd = [sys.executable, "-m", "datagen", "export", "nerf", str(root / "ds"), "--out", str(out),
+           "--view-every", "2", "--no-progress"]
+    subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
+    return root / "ds", out / "sequence_0000"
+
+
+# ------------------------------------------------------------------ the independent reader
+def ns_read(scene: Path) -> list[dict]:
+    """nerfstudio's format: per-frame (or top-level) intrinsics, OPENCV k1 k2 p1 p2, a
+    camera-to-world transform_matrix with OpenGL camera axes (x right, y up, z back), paths
+    relative to the file; pixel coordinates with pixel centres at i + 0.5."""
+    meta = json.loads((scene / "transforms.json").read_text())
+    frames = []
+    for f in meta["frames"]:
+        g = lambda k, d=None: f.get(k, meta.get(k, d))  # noqa: E731
+        frames.append({"fx": g("fl_x"), "fy": g("fl_y"), "cx": g("cx"), "cy": g("cy"), "w": g("w"), "h": g("h"),
+                       "model": g("camera_model"), "dist": [g(k, 0.0) for k in ("k1", "k2", "p1", "p2")],
+                       "c2w": np.array(f["transform_matrix"], float),
+                       "image": np.asarray(Image.open(scene / f["file_path"])),
+                       "mask": np.asarray(Image.open(scene / f["mask_path"])),
+                       "depth": np.asarray(Image.open(scene / f["depth_file_path"])).astype(np.float64) * 1e-3,
+                       "file_path": f["file_path"]})
+    return frames, meta
+
+
+def ns_project(fr: dict, pts: np.ndarray) -> np.ndarray:
+    w2c = np.linalg.inv(fr["c2w"])
+    pc = pts @ w2c[:3, :3].T + w2c[:3, 3]  # OpenGL camera: looks along -z, y up
+    x, y = pc[:, 0] / -pc[:, 2], -pc[:, 1] / -pc[:, 2]
+    k1, k2, p1, p2 = fr["dist"]
+    r2 = x * x + y * y
+    rad = 1 + k1 * r2 + k2 * r2 * r2
+    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([fr["fx"] * xd + fr["cx"], fr["fy"] * yd + fr["cy"]], axis=1)
+
+
+# ------------------------------------------------------------------ tests
+def test_landmarks_reproject_through_every_exported_camera(exported):
+    from datagen.io.dataset import Dataset
+
+    ds_dir, scene = exported
+    frames, meta = ns_read(scene)
+    params = np.load(scene / "face_params.npz")
+    ds = Dataset(ds_dir)
+    assert len(frames) == len(ds) == 5
+    assert meta["camera_model"] == "OPENCV" and all(f["model"] == "OPENCV" for f in frames)
+    for k, fr in enumerate(frames):
+        ref = ds.get(int(params["sample_index"][k]))  # the renderer's own 2D landmarks
+        xy = ns_project(fr, params["landmarks68_world_m"][k])
+        assert np.abs(xy - ref["landmarks68_xy"]).max() < 0.01
+        assert fr["image"].shape == (fr["h"], fr["w"], 3) and fr["image"].dtype == np.uint8
+        # The camera really is OpenGL: the head is in front of it (negative z).
+        w2c = np.linalg.inv(fr["c2w"])
+        assert np.all((params["landmarks68_world_m"][k] @ w2c[:3, :3].T + w2c[:3, 3])[:, 2] < 0)
+    # Nerfstudio's world is +Z up: the head's up axis (model +Y) points along +Z.
+    up = params["head_rotation"][0] @ np.array([0.0, 1.0, 0.0])
+    assert up[2] > 0.9
+    # Splits: the end of the performance is novel_expression, every 2nd other frame novel_view.
+    assert meta["test_filenames"] == [frames[-1]["file_path"]]
+    assert meta["val_filenames"] == [frames[1]["file_path"], frames[3]["file_path"]]
+    assert set(meta["train_filenames"]) == {frames[0]["file_path"], frames[2]["file_path"]}
+
+
+def test_depth_and_mask_back_project_onto_the_rendered_surface(exported):
+    from datagen.io.dataset import Dataset
+
+    ds_dir, scene = exported
+    frames, meta = ns_read(scene)
+    params = np.load(scene / "face_params.npz")
+    ds = Dataset(ds_dir, layers=["position", "segmentation"])
+    # The export world -> datagen world map the file documents (no datagen code to read it).
+    W = np.array(meta["datagen_world_from_export"])
+    for k, fr in enumerate(frames):
+        ref = ds.get(int(params["sample_index"][k]))
+        assert np.array_equal(fr["mask"] > 0, ref["segmentation"] != 0)
+        j, i = np.nonzero(fr["depth"] > 0)
+        z = fr["depth"][j, i]
+        # A ray through the pixel centre (i + 0.5), OpenGL camera axes, scaled to the z-depth.
+        d = np.stack([(i + 0.5 - fr["cx"]) / fr["fx"], -(j + 0.5 - fr["cy"]) / fr["fy"], -np.ones_like(z)], 1)
+        p = (d * z[:, None]) @ fr["c2w"][:3, :3].T + fr["c2w"][:3, 3]
+        p_cm = p @ W[:3, :3].T + W[:3, 3]
+        assert np.abs(p_cm - ref["position"][j, i]).max() < 0.06  # 16-bit mm quantisation: 0.05 cm
+
+
+def test_delta3dmm_maps_posed_surface_points_to_canonical_points(exported):
+    from datagen.export.deform import Delta3DMM
+
+    ds_dir, scene = exported
+    tri = np.load(scene / "meshes" / "triangles.npy")
+    canonical = np.load(scene / "meshes" / "canonical.npy").astype(np.float64)
+    topo = json.loads((ds_dir / "dataset.json").read_text())["legend"]["landmarks68_vertex_indices"]
+    params = np.load(scene / "face_params.npz")
+    rng = np.random.default_rng(0)
+    for k in (0, 4):
+        posed = np.load(scene / "meshes" / f"frame_{k:05d}.npy").astype(np.float64)
+        assert np.abs(posed[topo] - params["landmarks68_world_m"][k]).max() < 1e-6
+        field = Delta3DMM(posed, canonical, tri, falloff=0.01)
+        t = rng.integers(len(tri), size=400)
+        b = rng.dirichlet([1, 1, 1], size=400)
+        x = np.einsum("nk,nkd->nd", b, posed[tri[t]])
+        want = np.einsum("nk,nkd->nd", b, canonical[tri[t]])
+        delta, dist = field(x)
+        assert dist.max() < 1e-9
+        assert np.abs(x + delta - want).max() * 100 < 1e-4  # metres -> cm
+        # Off the surface the correction fades with the distance to the mesh.
+        far = x + np.array([0.0, 0.0, 0.5])
+        fd, fdist = field(far)
+        assert np.all(fdist > 0.1) and np.all(np.linalg.norm(fd, axis=1) <= np.linalg.norm(delta, axis=1) * np.exp(-10) + 1e-12)
+        # The per-pixel layer is the same field at the visible surface of every pixel.
+        layer = np.load(scene / "deformation" / f"frame_{k:05d}.npy")
+        from datagen.io.dataset import Dataset
+
+        ref = Dataset(ds_dir, layers=["position"]).get(int(params["sample_index"][k]))
+        W = np.array(json.loads((scene / "transforms.json").read_text())["datagen_world_from_export"])
+        fg = np.abs(layer).sum(-1) > 0
+        pos = ref["position"][fg].astype(np.float64)
+        pos_m = (pos - W[:3, 3]) @ np.linalg.inv(W[:3, :3]).T
+        d2, _ = field(pos_m)
+        assert fg.sum() > 50 and np.abs(d2 - layer[fg]).max() * 100 < 1e-3
+
+
+def test_export_params_carry_ict_and_arkit_names(exported):
+    from datagen.core import EXPRESSION_NAMES
+    from datagen.export.arkit import ARKIT_NAMES, ict_to_arkit, ict_to_arkit_mapping
+
+    _, scene = exported
+    doc = json.loads((scene / "face_params.json").read_text())
+    params = np.load(scene / "face_params.npz")
+    assert doc["ict_expression_names"] == list(EXPRESSION_NAMES) and len(doc["arkit_names"]) == 52
+    mapping = ict_to_arkit_mapping()
+    assert {v for v in mapping.values() if v} <= set(ARKIT_NAMES)
+    assert set(ARKIT_NAMES) - {v for v in mapping.values() if v} == {"tongueOut"}
+    ex = params["ict_expression"]
+    ar = params["arkit_expression"]
+    assert ex.shape == (5, 57) and ar.shape == (5, 52) and np.abs(ex[0] - ex[-1]).max() > 0.05
+    i, j = EXPRESSION_NAMES.index("jawOpen"), ARKIT_NAMES.index("jawOpen")
+    assert np.allclose(ar[:, j], ex[:, i])
+    bl, br = EXPRESSION_NAMES.index("browInnerUp_L"), EXPRESSION_NAMES.index("browInnerUp_R")
+    assert np.allclose(ar[:, ARKIT_NAMES.index("browInnerUp")], (ex[:, bl] + ex[:, br]) / 2)
+    assert np.allclose(ict_to_arkit(ex), ar, atol=1e-6)
