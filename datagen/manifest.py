@@ -15,6 +15,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .capture import CAPTURE_MODES
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
@@ -250,6 +251,18 @@ class SequenceSection:
     vary: list = field(default_factory=lambda: ["expression"], metadata=_meta(kind="sequence_vary"))
     keyframes: int = field(default=2, metadata=_meta(min=2, max=1000))
     joint: bool = True
+    # How the sequence is filmed (datagen.capture): "keyframes" (the camera follows `vary`),
+    # "handheld" (a phone sweeping around a still face) or "rig" (rig_cameras synchronised
+    # cameras; frames = instants x rig_cameras). fps, smoothness and arc_deg are drawn per sequence.
+    capture: str = field(default="keyframes", metadata=_meta(choices=CAPTURE_MODES))
+    fps: list = field(default_factory=lambda: [24.0, 30.0], metadata=_meta(kind="range", min=1.0, max=240.0))
+    smoothness: list = field(default_factory=lambda: [0.6, 1.0], metadata=_meta(kind="range", min=0.0, max=1.0))
+    arc_deg: list = field(default_factory=lambda: [40.0, 90.0], metadata=_meta(kind="range", min=0.0, max=340.0))
+    rig_cameras: int = field(default=4, metadata=_meta(min=2, max=64))
+    # The procedural facial performance (datagen.performance: blinks, saccades, viseme-like speech,
+    # expression episodes, head sway) drives the expression instead of the keyframes.
+    performance: bool = False
+    talk_fraction: float = field(default=0.5, metadata=_meta(min=0.0, max=1.0))
 
 
 @dataclass(frozen=True)
@@ -547,6 +560,9 @@ def _cross_checks(m: Manifest) -> None:
                                 f"at most the number of sequences ({m.n_sequences}): a sequence shows one identity")
         if not sq.vary:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
+        if sq.capture == "rig" and sq.frames % sq.rig_cameras:
+            raise ManifestError("sequence.frames", sq.frames, f"a multiple of sequence.rig_cameras ({sq.rig_cameras}) "
+                                "when capture = 'rig': every instant is filmed by every camera")
     _hair_cross_checks(m)
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")

@@ -18,6 +18,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from . import capture as _capture
+from . import performance as _performance
 from .colour import blackbody_rgb
 from .core import (CORE_EXPRESSIONS, EXPRESSION_NAMES, EXPRESSION_PRESETS, CameraSpec,  # noqa: F401
                    euler_yxz_deg)
@@ -36,6 +38,10 @@ from .manifest import Manifest, list_hdr_maps
 #   HAIR                                 the identity's groom (datagen.groom), by identity index
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
     STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK, STAGE_HAIR = range(14)
+# PERFORMANCE: the facial performance of a sequence (datagen.performance), by sequence index
+STAGE_PERFORMANCE = 28
+# CAPTURE: a sequence's capture draw (datagen.capture: frame rate, smoothness, arc, shake), by sequence index
+STAGE_CAPTURE = 29
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -357,12 +363,37 @@ def sequence_position(m: Manifest, index: int) -> dict:
     weight a of keyframe j + 1 (smoothstep: the motion slows into and out of every keyframe)."""
     sq = m.sequence
     f = index % sq.frames
-    t = f / (sq.frames - 1)
+    # A rig films every instant with all its cameras: time runs over instants, not frames.
+    V = sq.rig_cameras if sq.capture == "rig" else 1
+    steps, step = sq.frames // V, f // V
+    t = step / (steps - 1) if steps > 1 else 0.0
     u = t * (sq.keyframes - 1)
     j = min(int(u), sq.keyframes - 2)
     a = u - j
-    return {"index": sequence_of(m, index), "frame": f, "frames": sq.frames, "t": t, "keyframe": j,
-            "weight": float(a * a * (3 - 2 * a)), "vary": list(sq.vary), "joint": sq.joint}
+    pos = {"index": sequence_of(m, index), "frame": f, "frames": sq.frames, "t": t, "keyframe": j,
+           "weight": float(a * a * (3 - 2 * a)), "vary": list(sq.vary), "joint": sq.joint}
+    if _filmed(m):  # only the capture modes add keys: keyframe sequences keep their records
+        fps = sequence_capture(m, pos["index"])["fps"]
+        pos.update({"capture": sq.capture, "fps": fps, "time_s": step / fps, "duration_s": steps / fps,
+                    "instant": step, "camera_index": f % V, "rig_cameras": V})
+    return pos
+
+
+def _filmed(m: Manifest) -> bool:
+    return m.sequence.capture != "keyframes" or m.sequence.performance
+
+
+def sequence_capture(m: Manifest, sequence: int) -> dict:
+    """The capture draw of a sequence (datagen.capture.draw_capture), stage CAPTURE."""
+    return _capture.draw_capture(m.sequence, _keyframe_rng(m, STAGE_CAPTURE, sequence, 0))
+
+
+def sequence_performance(m: Manifest, sequence: int) -> "_performance.Performance":
+    """The facial performance of a sequence (datagen.performance), stage PERFORMANCE."""
+    cap = sequence_capture(m, sequence)
+    V = m.sequence.rig_cameras if m.sequence.capture == "rig" else 1
+    return _performance.make_performance(_keyframe_rng(m, STAGE_PERFORMANCE, sequence, 0),
+                                         (m.sequence.frames // V) / cap["fps"], m.sequence.talk_fraction)
 
 
 def _keyframe_rng(m: Manifest, stage: int, sequence: int, keyframe: int) -> np.random.Generator:
@@ -441,7 +472,31 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
             return draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, k), target,
                                eye=keyframe_camera(k).world_from_camera[:3, 3], like=first)
         lights = _lerp_lights(rig(keys[0]), rig(keys[1]), w, target)
+    if _filmed(m):
+        expression, preset, euler, camera = _filmed_frame(m, pos, expression, preset, euler, camera, target)
     return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
+
+
+def _filmed_frame(m: Manifest, pos: dict, expression, preset, euler, camera, target):
+    """Capture modes and the performance override what the keyframes gave (datagen.capture,
+    datagen.performance); the lights stay keyframe 0's rig."""
+    sq, s = m.sequence, pos["index"]
+    if sq.performance:
+        perf = sequence_performance(m, s)
+        expression = _performance.expression_at(perf, pos["time_s"])
+        preset = "performance"
+        euler = tuple((np.asarray(euler, np.float64) + _performance.head_sway_at(perf, pos["time_s"])).tolist())
+        pos["performance"] = perf.record()
+    if sq.capture != "keyframes":
+        cap = sequence_capture(m, s)
+        base = draw_camera(m, _keyframe_rng(m, STAGE_CAMERA, s, 0))
+        if sq.capture == "handheld":
+            p = _capture.handheld_camera(base, cap, pos["t"], pos["time_s"])
+        else:
+            p = _capture.rig_camera(base, cap, pos["camera_index"], pos["rig_cameras"])
+        camera = build_camera(m, p, target)
+        pos["smoothness"], pos["arc_deg"] = cap["smoothness"], cap["arc_deg"]
+    return expression, preset, euler, camera
 
 
 def sample_iris(m: Manifest, identity_index: int) -> str:

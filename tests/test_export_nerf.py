@@ -171,3 +171,29 @@ def test_export_params_carry_ict_and_arkit_names(exported):
     bl, br = EXPRESSION_NAMES.index("browInnerUp_L"), EXPRESSION_NAMES.index("browInnerUp_R")
     assert np.allclose(ar[:, ARKIT_NAMES.index("browInnerUp")], (ex[:, bl] + ex[:, br]) / 2)
     assert np.allclose(ict_to_arkit(ex), ar, atol=1e-6)
+
+
+def test_a_rig_sequence_exports_its_held_out_camera_as_novel_view(tmp_path):
+    from datagen.executors.local import run_job
+    from datagen.export.nerf import export_nerf
+    from datagen.io.dataset import Dataset
+    from datagen.manifest import parse_manifest
+
+    m = parse_manifest({"job": {"seed": 4, "samples": 6, "shard_size": 6}, "identity": {"count": 1},
+                        "sequence": {"frames": 6, "capture": "rig", "rig_cameras": 3, "performance": True,
+                                     "arc_deg": [60.0, 60.0]},
+                        "camera": {"resolution": [48, 48]}, "render": {"spp": 1, "subsurface": False}})
+    run_job(m, tmp_path / "ds", workers=1, progress=False)
+    export_nerf(tmp_path / "ds", tmp_path / "x", novel_expression=0.0, meshes=False)
+    frames, meta = ns_read(tmp_path / "x" / "sequence_0000")
+    params = np.load(tmp_path / "x" / "sequence_0000" / "face_params.npz")
+    ds = Dataset(tmp_path / "ds")
+    held = [f["file_path"] for f, r in zip(frames, json.loads((tmp_path / "x" / "sequence_0000" / "transforms.json")
+                                                              .read_text())["frames"]) if r["camera_index"] == 2]
+    assert meta["val_filenames"] == held and len(held) == 2 and not meta["test_filenames"]
+    for k, fr in enumerate(frames):
+        ref = ds.get(int(params["sample_index"][k]))
+        assert np.abs(ns_project(fr, params["landmarks68_world_m"][k]) - ref["landmarks68_xy"]).max() < 0.01
+    # One instant, three views: the same expression, three different camera centres.
+    assert np.array_equal(params["ict_expression"][0], params["ict_expression"][2])
+    assert len({tuple(np.round(f["c2w"][:3, 3], 6)) for f in frames[:3]}) == 3

@@ -178,7 +178,8 @@ class CompletionStage:
                      else [meter_exposure(s.passes["beauty"], s.passes["skin_mask"]) for s in samples])
         # The view changes between frames (camera or head motion, or another sample of the
         # identity): noise maps would stick to the image, and P̄ is not one image -> off.
-        motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary)))
+        motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary))
+                                       or sq.capture != "keyframes" or sq.performance)  # datagen.capture moves
         options = ProjectionOptions.from_section(pr, vgg=self.vgg)
         records = [[] for _ in samples]
         for v in range(pr.variants):
