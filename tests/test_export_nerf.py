@@ -197,3 +197,24 @@ def test_a_rig_sequence_exports_its_held_out_camera_as_novel_view(tmp_path):
     # One instant, three views: the same expression, three different camera centres.
     assert np.array_equal(params["ict_expression"][0], params["ict_expression"][2])
     assert len({tuple(np.round(f["c2w"][:3, 3], 6)) for f in frames[:3]}) == 3
+
+
+def test_preview_shows_every_frame_with_its_landmarks(exported):
+    from datagen.export.preview import write_preview, write_trajectories
+    from PIL import ImageSequence
+
+    _, scene = exported
+    path = write_preview(scene, fps=10.0)
+    frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(path))]
+    meta = json.loads((scene / "transforms.json").read_text())
+    params = np.load(scene / "face_params.npz")
+    assert len(frames) == len(meta["frames"]) == 5
+    s = frames[0].shape[0] // meta["frames"][0]["h"]
+    for k, img in enumerate(frames):
+        assert img.shape == (meta["frames"][k]["h"] * s, 3 * meta["frames"][k]["w"] * s, 3)
+        xy = ns_project(ns_read(scene)[0][k], params["landmarks68_world_m"][k]) * s
+        vis = params["landmarks68_visible"][k]
+        px = img[np.clip(xy[vis, 1].astype(int), 0, img.shape[0] - 1), np.clip(xy[vis, 0].astype(int), 0, img.shape[1] - 1)]
+        assert np.mean(np.all(px == (60, 230, 60), axis=1)) > 0.8  # the visible landmarks' green dots
+    fig = write_trajectories(scene)
+    assert Image.open(fig).size[0] > 300

@@ -210,18 +210,21 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
         tw = time.perf_counter()
         name = f"frame_{k:05d}"
         _write_png8(d / "images" / f"{name}.png", to_uint8(to_display(layers[image_layer], exposure)))
+        frame = {"file_path": f"images/{name}.png"}
         seg = layers.get("segmentation")
-        if seg is None:
-            seg = (layers["depth"] > 0).astype(np.uint32)
-        _write_png8(d / "masks" / f"{name}.png", np.where(seg != 0, 255, 0).astype(np.uint8))
-        depth_mm = np.clip(np.rint(layers["depth"] * 10.0), 0, 65535)
-        _write_png16(d / "depth" / f"{name}.png", depth_mm.astype(np.uint16))
-        frame = {"file_path": f"images/{name}.png", "mask_path": f"masks/{name}.png",
-                 "depth_file_path": f"depth/{name}.png",
-                 **_intrinsics(cam), "transform_matrix": c2w_opengl(cam["world_from_camera"]).tolist(),
+        if seg is None and "depth" in layers:
+            seg = layers["depth"] > 0
+        if seg is not None:
+            _write_png8(d / "masks" / f"{name}.png", np.where(seg != 0, 255, 0).astype(np.uint8))
+            frame["mask_path"] = f"masks/{name}.png"
+        if "depth" in layers:  # 16-bit millimetres: 0.5 mm steps up to 65.5 m
+            depth_mm = np.clip(np.rint(layers["depth"] * 10.0), 0, 65535)
+            _write_png16(d / "depth" / f"{name}.png", depth_mm.astype(np.uint16))
+            frame["depth_file_path"] = f"depth/{name}.png"
+        frame.update({**_intrinsics(cam), "transform_matrix": c2w_opengl(cam["world_from_camera"]).tolist(),
                  "datagen_sample_index": int(rec["index"]), "datagen_split": splits[k],
                  "frame_index": metas[k]["frame"], "camera_index": metas[k]["camera_index"],
-                 "time": metas[k]["t"] if metas[k]["time_s"] is None else metas[k]["time_s"]}
+                 "time": metas[k]["t"] if metas[k]["time_s"] is None else metas[k]["time_s"]})
         frames.append(frame)
         if isinstance(cam.get("noisy"), dict):  # calibration-noise hook (camera issue): perturbed camera
             noisy_frames.append({**frame, **_intrinsics({**cam, **cam["noisy"]}),
@@ -273,6 +276,8 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
         "datagen_pixel_convention": "origin at the top-left corner of the top-left pixel (pixel centres at "
                                     "i + 0.5), the same as nerfstudio and COLMAP: cx, cy copied unchanged",
         "datagen_image_layer": image_layer,
+        "datagen_fps": (recs[0]["params"].get("sequence") or {}).get("fps"),
+        "datagen_capture": (recs[0]["params"].get("sequence") or {}).get("capture", "keyframes"),
         "datagen_exposure": float(exposure if exposure is not None else 1.0),
         "datagen_canonical": "meshes/canonical.npy: the subject's own neutral expression at head pose R = I, t = 0",
         "datagen_deformation": {"pixel_layer": "deformation/frame_<f>.npy (H, W, 3) float32 m: Δ3DMM at the "
@@ -378,7 +383,7 @@ def add_parser(sub) -> None:
     e.add_argument("--novel-expression", type=float, default=0.2, help="held-out end fraction of the sequence")
     e.add_argument("--view-every", type=int, default=8, help="every n-th other frame is novel_view (0: none)")
     e.add_argument("--no-meshes", action="store_true", help="skip meshes/ and deformation/")
-    e.add_argument("--preview", action="store_true", help="also write preview.gif (GT overlays) per sequence")
+    e.add_argument("--preview", action="store_true", help="also write preview.webp (GT overlays) and trajectories.png per sequence")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=_cmd)
 
@@ -394,10 +399,11 @@ def _cmd(args) -> int:
                     novel_expression=args.novel_expression, view_every=args.view_every,
                     meshes=not args.no_meshes, progress=not args.no_progress)
     if args.preview:
-        from .preview import write_preview
+        from .preview import write_preview, write_trajectories
 
         for info in s["sequences"].values():
             write_preview(info["dir"])
+            write_trajectories(info["dir"])
     for seq, info in s["sequences"].items():
         print(f"{info['dir']}: {info['frames']} frames {info['splits']}")
     print(f"{s['frames']} frames in {s['wall_s']:.1f} s")
