@@ -39,6 +39,10 @@ camera issue: `camera.distortion = {k1, k2, p1, p2}` or top-level keys), else ze
 that also carries perturbed cameras (`camera.noisy`, the calibration-noise hook) gets a second
 file transforms_noisy.json with those cameras and the same frames.
 
+Time. Each frame's `time` is seconds since the sequence's start when the sequence has a frame
+rate (capture modes, performance), else the normalised trajectory position t in [0, 1];
+`frame_index` and `camera_index` (a rig's camera; 0 otherwise) come with it.
+
 Splits (deterministic, no random draw). Frames of a multi-camera rig's held-out camera(s)
 (sequence record `camera_index` >= rig cameras - held_out_cameras) are `novel_view`. Otherwise
 the last `novel_expression` fraction of the sequence's time is `novel_expression` (a new part of

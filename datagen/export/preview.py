@@ -51,7 +51,9 @@ def preview_frames(scene: str | Path, scale: int = 0) -> list[np.ndarray]:
     for k, fr in enumerate(frames):
         img = np.asarray(Image.open(scene / fr["file_path"]).convert("RGB"))
         h, w = img.shape[:2]
-        s = scale or max(1, 256 // max(h, w))
+        # Small frames are enlarged by an integer factor, large ones shrunk to 256 px (a 300-frame
+        # preview of 512² frames then holds ~180 MB of pixels, not 700).
+        s = scale or (max(1, 256 // max(h, w)) if max(h, w) <= 256 else 256 / max(h, w))
         depth = (np.asarray(Image.open(scene / fr["depth_file_path"])).astype(np.float64)
                  if "depth_file_path" in fr else np.zeros((h, w)))
         fg = depth > 0
@@ -61,7 +63,8 @@ def preview_frames(scene: str | Path, scale: int = 0) -> list[np.ndarray]:
             dimg[fg] = (255 - 200 * (depth[fg] - lo) / max(hi - lo, 1e-9)).astype(np.uint8)[:, None]
         delta = deltas[k] if deltas[k] is not None else np.zeros((h, w))
         himg = _heat(delta, 0.0, dmax) * (delta > 0)[..., None]
-        panel = Image.fromarray(np.concatenate([img, dimg, himg], axis=1)).resize((3 * w * s, h * s), Image.NEAREST)
+        panel = Image.fromarray(np.concatenate([img, dimg, himg], axis=1)).resize(
+            (int(round(3 * w * s)), int(round(h * s))), Image.NEAREST if s >= 1 else Image.BILINEAR)
         draw = ImageDraw.Draw(panel)
         xy = _project(fr, params["landmarks68_world_m"][k]) * s
         for (x, y), vis in zip(xy, params["landmarks68_visible"][k]):
@@ -70,7 +73,7 @@ def preview_frames(scene: str | Path, scale: int = 0) -> list[np.ndarray]:
         origin = R @ np.array([0.0, 0.005, 0.06]) + t  # the face centre (model cm 0, 0.5, 6)
         axes = _project(fr, np.stack([origin] + [origin + AXIS_M * R[:, i] for i in range(3)])) * s
         for i, col in enumerate(((255, 60, 60), (60, 255, 60), (80, 120, 255))):
-            draw.line([tuple(axes[0]), tuple(axes[i + 1])], fill=col, width=max(1, s // 2))
+            draw.line([tuple(axes[0]), tuple(axes[i + 1])], fill=col, width=max(1, int(s) // 2))
         draw.text((3, 2), f"{k} {fr.get('datagen_split', '')}", fill=(255, 255, 255))
         out.append(np.asarray(panel))
     return out
