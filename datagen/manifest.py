@@ -253,7 +253,8 @@ class SequenceSection:
     joint: bool = True
     # How the sequence is filmed (datagen.capture): "keyframes" (the camera follows `vary`),
     # "handheld" (a phone sweeping around a still face) or "rig" (rig_cameras synchronised
-    # cameras; frames = instants x rig_cameras). fps, smoothness and arc_deg are drawn per sequence.
+    # cameras; frames = instants x rig_cameras); the last two replace the camera `vary` would
+    # move. fps, smoothness and arc_deg are drawn per sequence.
     capture: str = field(default="keyframes", metadata=_meta(choices=CAPTURE_MODES))
     fps: list = field(default_factory=lambda: [24.0, 30.0], metadata=_meta(kind="range", min=1.0, max=240.0))
     smoothness: list = field(default_factory=lambda: [0.6, 1.0], metadata=_meta(kind="range", min=0.0, max=1.0))

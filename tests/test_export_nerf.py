@@ -135,6 +135,15 @@ def test_delta3dmm_maps_posed_surface_points_to_canonical_points(exported):
         delta, dist = field(x)
         assert dist.max() < 1e-9
         assert np.abs(x + delta - want).max() * 100 < 1e-4  # metres -> cm
+        # Off the surface: the closest point is the true one (brute force over every triangle).
+        from datagen.export.deform import closest_points_on_triangles
+
+        probe = x[:12] + rng.normal(0, 0.01, size=(12, 3))
+        _, _, _, dq = field.closest(probe)
+        for p, dd in zip(probe, dq):
+            P = np.repeat(p[None], len(tri), axis=0)
+            q, _ = closest_points_on_triangles(P, posed[tri[:, 0]], posed[tri[:, 1]], posed[tri[:, 2]])
+            assert dd == pytest.approx(np.linalg.norm(q - P, axis=1).min(), abs=1e-12)
         # Off the surface the correction fades with the distance to the mesh.
         far = x + np.array([0.0, 0.0, 0.5])
         fd, fdist = field(far)
