@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import lens as lens_model
+
 # The 57 ICT expression shapes in model order (a test keeps this in sync with the model file).
 EXPRESSION_NAMES = (
     "browDown_L browDown_R browInnerUp_L browInnerUp_R browOuterUp_L browOuterUp_R cheekPuff_L "
@@ -62,7 +64,9 @@ class CameraSpec:
     Pixel coordinates have their origin at the top-left corner of the top-left pixel, so the
     centre of pixel (col i, row j) is (i + 0.5, j + 0.5): x = fx X/Z + cx, y = fy Y/Z + cy.
     (For OpenCV's integer-centre convention subtract 0.5 from cx and cy.)
-    `world_from_camera` maps camera coordinates to world coordinates (4x4)."""
+    `world_from_camera` maps camera coordinates to world coordinates (4x4).
+    `lens`: None (a pinhole) or a lens-distortion record (datagen.lens): then x = fx a' + cx
+    with (a', b') the distorted normalised coordinates, and a pixel's ray is the undistorted one."""
 
     width: int
     height: int
@@ -73,6 +77,7 @@ class CameraSpec:
     world_from_camera: np.ndarray
     near: float = 1.0
     far: float = 1000.0
+    lens: dict | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -87,16 +92,28 @@ class CameraSpec:
         cw = self.camera_from_world
         pc = np.asarray(points_world, np.float64) @ cw[:3, :3].T + cw[:3, 3]
         z = pc[:, 2]
+        if self.lens is not None:
+            ab, _ = lens_model.project_camera(self.lens, pc)
+            return np.stack([self.fx * ab[:, 0] + self.cx, self.fy * ab[:, 1] + self.cy], axis=1), z
         xy = np.stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy], axis=1)
         return xy, z
+
+    def pixel_directions(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-space directions (not unit) of the rays through pixel positions (u, v)
+        (corner origin): through the lens centre, undistorted exactly (datagen.lens)."""
+        a = (np.asarray(u, np.float64) - self.cx) / self.fx
+        b = (np.asarray(v, np.float64) - self.cy) / self.fy
+        return lens_model.camera_directions(self.lens, a, b, min(self.fx, self.fy))
 
     def to_dict(self) -> dict:
         return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
                 "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,
-                "world_from_camera": np.asarray(self.world_from_camera).tolist()}
+                "world_from_camera": np.asarray(self.world_from_camera).tolist(),
+                **({"lens": dict(self.lens)} if self.lens is not None else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CameraSpec":
         return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]), fy=float(d["fy"]),
                    cx=float(d["cx"]), cy=float(d["cy"]), near=float(d.get("near", 1.0)),
-                   far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float))
+                   far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float),
+                   lens=dict(d["lens"]) if d.get("lens") else None)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
+from . import lens as lens_model  # pure numpy: the distortion models and their fold check
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import families as hair_families  # names only (pure data)
@@ -95,6 +96,23 @@ class HeadPoseSection:
 
 
 @dataclass(frozen=True)
+class LensSection:
+    """Lens distortion rendered by the camera's own rays (datagen.lens): OpenCV's Brown-Conrady
+    model (k1, k2, p1, p2, k3) or its Kannala-Brandt fisheye (k1-k4). Each coefficient is drawn
+    uniformly from its range per sample (per sequence in sequence jobs); "none" = a pinhole."""
+
+    model: str = field(default="none", metadata=_meta(choices=lens_model.MODELS))
+    # Fraction of samples that get a distorted lens (the rest are pinholes).
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    k1: list = _range(0.0, 0.0, -10.0, 10.0)
+    k2: list = _range(0.0, 0.0, -10.0, 10.0)
+    k3: list = _range(0.0, 0.0, -10.0, 10.0)
+    k4: list = _range(0.0, 0.0, -10.0, 10.0)  # fisheye only
+    p1: list = _range(0.0, 0.0, -1.0, 1.0)  # Brown-Conrady only (tangential)
+    p2: list = _range(0.0, 0.0, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
 class CameraSection:
     resolution: list = field(default_factory=lambda: [256, 256], metadata=_meta(kind="resolution"))
     # Horizontal field of view; a non-empty focal_length_mm (36 mm wide sensor) replaces it.
@@ -107,6 +125,7 @@ class CameraSection:
     principal_point_jitter_px: float = field(default=0.0, metadata=_meta(min=0.0, max=10000.0))
     # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
     framing: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    lens: LensSection = field(default_factory=LensSection)
 
 
 @dataclass(frozen=True)
@@ -548,6 +567,7 @@ def _cross_checks(m: Manifest) -> None:
         if not sq.vary:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
     _hair_cross_checks(m)
+    _lens_cross_checks(m)
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
@@ -595,6 +615,45 @@ def _hair_cross_checks(m: Manifest) -> None:
         if name not in fits:
             raise ManifestError(f"hair.styles[{k}]", name, f"a style whose lengths "
                                 f"{list(hair_families.STYLES[name]['length_cm'])} cm meet hair.length_cm {[lo, hi]}: {fits}")
+
+
+def _lens_cross_checks(m: Manifest) -> None:
+    """Coefficients the model has, and no lens drawn from the ranges folds the widest frame."""
+    c, L = m.camera, m.camera.lens
+    if L.model == "none":
+        return
+    names = lens_model.COEFFS[L.model]
+    for k in ("k1", "k2", "k3", "k4", "p1", "p2"):
+        if k not in names and getattr(L, k) != [0.0, 0.0]:
+            raise ManifestError(f"camera.lens.{k}", getattr(L, k), f"[0, 0]: the {L.model} model has only {list(names)}")
+    w, h = c.resolution
+    fx_min = (c.focal_length_mm[0] / 36.0 * w if c.focal_length_mm
+              else (w / 2) / math.tan(math.radians(c.fov_deg[1]) / 2))
+    j = c.principal_point_jitter_px
+    radius = math.hypot(w / 2 + j, h / 2 + j) / fx_min
+    radial = [k for k in names if k.startswith("k")]
+
+    def corners(zeroed=None):
+        import itertools
+
+        ranges = [[0.0, 0.0] if k == zeroed else getattr(L, k) for k in radial]
+        return [dict(zip(radial, combo)) for combo in itertools.product(*ranges)]
+
+    try:
+        lens_model.radial_limit(L.model, corners(), radius)
+    except lens_model.FoldError as exc:
+        culprit = "camera.lens"
+        for k in radial:  # name the first coefficient without which nothing folds
+            try:
+                lens_model.radial_limit(L.model, corners(k), radius)
+                culprit = f"camera.lens.{k}"
+                break
+            except lens_model.FoldError:
+                pass
+        raise ManifestError(culprit, getattr(L, culprit.rsplit(".", 1)[1]) if culprit != "camera.lens"
+                            else {k: getattr(L, k) for k in radial},
+                            f"coefficients whose radial map increases over the whole frame at the widest field of "
+                            f"view ({exc})") from None
 
 
 def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:

@@ -36,6 +36,13 @@ from .manifest import Manifest, list_hdr_maps
 #   HAIR                                 the identity's groom (datagen.groom), by identity index
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
     STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK, STAGE_HAIR = range(14)
+# The camera's lens (distortion coefficients; depth of field): by sample index (sequences: per
+# sequence, keyframe 0).
+STAGE_LENS = 24
+# The sensor and image pipeline (stages/sensor.py): exposure error, noise, white balance, JPEG.
+STAGE_SENSOR = 25
+# Calibration noise: the perturbed "estimated" copy of camera and expression (datagen.calibration).
+STAGE_CALIBRATION = 26
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -203,7 +210,23 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 
 
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
-    return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world)
+    return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world,
+                        lens=draw_lens(m, stage_rng(m.job.seed, STAGE_LENS, index)))
+
+
+def draw_lens(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """A lens-distortion record (datagen.lens) or None (a pinhole): camera.lens, always the same
+    number of draws, in a fixed order."""
+    L = m.camera.lens
+    if L.model == "none":
+        return None
+    on = rng.uniform() < L.probability
+    values = {k: _u(rng, getattr(L, k)) for k in ("k1", "k2", "k3", "k4", "p1", "p2")}
+    if not on:
+        return None
+    from .lens import COEFFS
+
+    return {"model": L.model, **{k: values[k] for k in COEFFS[L.model]}}
 
 
 def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
@@ -223,13 +246,13 @@ def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
             "jitter_x": float(jitter[0]), "jitter_y": float(jitter[1])}
 
 
-def build_camera(m: Manifest, p: dict, target_world: np.ndarray) -> CameraSpec:
+def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None) -> CameraSpec:
     w, h = m.camera.resolution
     dist = p["distance"]
     pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
     return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
                       world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
-                      far=dist * 20 + 1000)
+                      far=dist * 20 + 1000, lens=lens)
 
 
 def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,
@@ -428,7 +451,8 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
         return build_camera(m, draw_camera(m, _keyframe_rng(m, STAGE_CAMERA, s, k if "camera" in vary else 0)), target)
 
     c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
-    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target)
+    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
+                          lens=draw_lens(m, _keyframe_rng(m, STAGE_LENS, s, 0)))  # one lens per sequence
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])

@@ -521,7 +521,39 @@ def _write_camera(stage, path: str, cam: dict) -> Sdf.Path:
     usd_cam.CreateHorizontalApertureOffsetAttr((W / 2 - cx) * s)
     usd_cam.CreateVerticalApertureOffsetAttr((cy - H / 2) * s)
     usd_cam.CreateClippingRangeAttr(Gf.Vec2f(cam.get("near", 1.0), cam.get("far", 1000.0)))
+    if cam.get("lens"):
+        _write_lens(usd_cam.GetPrim(), cam["lens"])
     return usd_cam.GetPath()
+
+
+# USD has no lens-distortion schema: the coefficients are custom attributes on the camera prim.
+LENS_NS = "datagen:lens:"
+LENS_DOC = ("Lens distortion applied after the pinhole projection of this camera, on normalised OpenCV "
+            "camera coordinates (x right, y down): model 'brown_conrady' = OpenCV distCoeffs (k1, k2, p1, p2, k3), "
+            "'kannala_brandt' = OpenCV fisheye D (k1, k2, k3, k4); see datagen.lens. A rendered pixel's ray is "
+            "the undistorted ray of the distorted pixel position.")
+
+
+def _write_lens(prim, lens: dict) -> None:
+    from .. import lens as lens_model
+
+    a = prim.CreateAttribute(LENS_NS + "model", Sdf.ValueTypeNames.String, custom=True)
+    a.Set(str(lens["model"]))
+    a.SetDocumentation(LENS_DOC)
+    for k in lens_model.COEFFS[lens["model"]]:
+        c = prim.CreateAttribute(LENS_NS + k, Sdf.ValueTypeNames.Double, custom=True)
+        c.Set(float(lens[k]))
+        c.SetDocumentation(f"distortion coefficient {k} of the {lens['model']} model ({LENS_NS}model)")
+
+
+def _read_lens(prim) -> dict | None:
+    from .. import lens as lens_model
+
+    a = prim.GetAttribute(LENS_NS + "model")
+    if not a or not a.HasAuthoredValue():
+        return None
+    model = str(a.Get())
+    return {"model": model, **{k: float(prim.GetAttribute(LENS_NS + k).Get()) for k in lens_model.COEFFS[model]}}
 
 
 def _write_render_settings(stage, cam_path: Sdf.Path, cam: dict) -> None:
@@ -795,6 +827,7 @@ def _read_camera(stage) -> dict:
         "cy": H / 2 + cam.GetVerticalApertureOffsetAttr().Get() / sy,
         "near": float(near), "far": float(far),
         "world_from_camera": xf.tolist(),
+        **({"lens": lens} if (lens := _read_lens(cam.GetPrim())) else {}),
     }
 
 
@@ -884,7 +917,17 @@ def project_points(path, points_world) -> np.ndarray:
     p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     clip = np.concatenate([p, np.ones((len(p), 1))], axis=1) @ m
     ndc = clip[:, :2] / clip[:, 3:4]
-    return np.stack([(ndc[:, 0] + 1) * 0.5 * W, (1 - ndc[:, 1]) * 0.5 * H], axis=1)
+    xy = np.stack([(ndc[:, 0] + 1) * 0.5 * W, (1 - ndc[:, 1]) * 0.5 * H], axis=1)
+    lens = _read_lens(stage.GetPrimAtPath("/World/Camera"))
+    if lens is None:
+        return xy
+    # The pinhole pixel -> normalised coordinates (K from the USD camera) -> distorted pixel.
+    from .. import lens as lens_model
+
+    c = _read_camera(stage)
+    ab = np.stack([(xy[:, 0] - c["cx"]) / c["fx"], (xy[:, 1] - c["cy"]) / c["fy"], np.ones(len(xy))], axis=1)
+    ab_d, _ = lens_model.project_camera(lens, ab)
+    return np.stack([c["fx"] * ab_d[:, 0] + c["cx"], c["fy"] * ab_d[:, 1] + c["cy"]], axis=1)
 
 
 # ----------------------------------------------------------------------------- validation

@@ -20,12 +20,18 @@ from ..facemodel import FaceTopology
 BACKGROUND_TRI = -1
 
 
-def pixel_rays(cam, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """World-space origins and unit directions (H*W, 3) through every pixel centre."""
-    xs = (np.arange(width) + 0.5 - cam.cx) / cam.fx
-    ys = (np.arange(height) + 0.5 - cam.cy) / cam.fy
-    gx, gy = np.meshgrid(xs, ys)
-    d_cam = np.stack([gx, gy, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+def pixel_rays(cam, width: int, height: int, offset: tuple = (0.5, 0.5)) -> tuple[np.ndarray, np.ndarray]:
+    """World-space origins and unit directions (H*W, 3) through every pixel centre (or the
+    sub-pixel position `offset` of each pixel). Through the lens centre: with lens distortion
+    (cam.lens) a pixel's ray is the undistorted ray of that distorted pixel position."""
+    if getattr(cam, "lens", None) is not None:
+        gx, gy = np.meshgrid(np.arange(width) + offset[0], np.arange(height) + offset[1])
+        d_cam = cam.pixel_directions(gx.ravel(), gy.ravel())
+    else:
+        xs = (np.arange(width) + offset[0] - cam.cx) / cam.fx
+        ys = (np.arange(height) + offset[1] - cam.cy) / cam.fy
+        gx, gy = np.meshgrid(xs, ys)
+        d_cam = np.stack([gx, gy, np.ones_like(gx)], axis=-1).reshape(-1, 3)
     wfc = np.asarray(cam.world_from_camera, np.float64)
     d = d_cam @ wfc[:3, :3].T
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -137,9 +143,12 @@ def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
     acc = np.zeros(h * w, np.float32)
     for sy in range(n):
         for sx in range(n):
-            # Shifting the principal point moves every ray by the same sub-pixel offset.
-            c = dataclasses.replace(cam, cx=cam.cx - ((sx + 0.5) / n - 0.5), cy=cam.cy - ((sy + 0.5) / n - 0.5))
-            o, d = pixel_rays(c, w, h)
+            if cam.lens is None:
+                # Shifting the principal point moves every ray by the same sub-pixel offset.
+                c = dataclasses.replace(cam, cx=cam.cx - ((sx + 0.5) / n - 0.5), cy=cam.cy - ((sy + 0.5) / n - 0.5))
+                o, d = pixel_rays(c, w, h)
+            else:  # a distorted lens: the sub-pixel position itself, undistorted
+                o, d = pixel_rays(cam, w, h, offset=((sx + 0.5) / n, (sy + 0.5) / n))
             ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                            mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
             hit = renderer.scene.ray_test(ray)

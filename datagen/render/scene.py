@@ -254,13 +254,35 @@ class SceneRenderer:
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
-        ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
-                                                     mi.Point2f(0.5))
-        ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
+        if self.camera.lens is not None:
+            ray, weight = self._camera_rays(pos), 1.0
+        else:
+            ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
+                                                         mi.Point2f(0.5))
+            ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
         dr.eval(radiance)
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
         return rgb.astype(np.float64)
+
+    def _camera_rays(self, pos):
+        """datagen's own primary rays for a lens Mitsuba's sensors lack (distortion): the
+        sampled film positions (pixels, corner origin) through the exact inverse of the lens
+        (datagen.lens, Newton to 1e-6 px), from the camera centre. No ray differentials (the
+        scene's textures are not mip-mapped)."""
+        mi = self.mi
+        import drjit as dr
+
+        dr.eval(pos)
+        cam = self.camera
+        d = cam.pixel_directions(np.array(pos.x, np.float64), np.array(pos.y, np.float64))
+        wfc = np.asarray(cam.world_from_camera, np.float64)
+        d = d @ wfc[:3, :3].T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o = wfc[:3, 3]
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.full(len(d), o[k], np.float32)) for k in range(3)]),
+                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+        return mi.RayDifferential3f(ray)
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""

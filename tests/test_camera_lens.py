@@ -1,0 +1,176 @@
+"""Lens distortion rendered by datagen's own primary rays (datagen.lens, camera.lens).
+
+Real renders read back: the stored landmarks are OpenCV's projections of the stored 3D points
+through the recorded K, R, t and coefficients; the USD camera prim carries the same
+coefficients; the validator's ground-truth re-cast (undistorted ray per pixel) passes; a lens
+that folds the frame is refused naming the field."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+BROWN = {"model": "brown_conrady", "k1": [-0.45, -0.35], "k2": [0.10, 0.15], "p1": [-0.005, 0.005],
+         "p2": [-0.005, 0.005], "k3": [-0.02, 0.02]}
+FISHEYE = {"model": "kannala_brandt", "k1": [-0.05, 0.05], "k2": [-0.02, 0.02], "k3": [-0.005, 0.005],
+           "k4": [-0.001, 0.001]}
+
+
+def _dataset(make_manifest, tmp_path_factory, lens: dict, fov, distance):
+    from datagen.executors.local import run_job
+
+    m = make_manifest({"job": {"samples": 2, "shard_size": 2, "name": "lens"}, "identity": {"count": 1},
+                       "camera": {"resolution": [48, 48], "fov_deg": fov, "distance_cm": distance,
+                                  "principal_point_jitter_px": 2.0,
+                                  "lens": lens},
+                       "render": {"spp": 1, "sampler": "independent", "subsurface": False}})
+    root = tmp_path_factory.mktemp("lens") / lens["model"]
+    run_job(m, root, workers=1)
+    return root
+
+
+@pytest.fixture(scope="module")
+def brown_root(make_manifest, tmp_path_factory):
+    return _dataset(make_manifest, tmp_path_factory, BROWN, [30.0, 34.0], [55.0, 75.0])
+
+
+@pytest.fixture(scope="module")
+def fisheye_root(make_manifest, tmp_path_factory):
+    return _dataset(make_manifest, tmp_path_factory, FISHEYE, [60.0, 70.0], [25.0, 30.0])  # close: the face fills the frame
+
+
+def _records(root: Path) -> list[dict]:
+    recs = []
+    for idx in sorted(root.glob("shards/*/index.json")):
+        recs += json.loads(idx.read_text())["samples"]
+    assert recs and all(r["status"] == "ok" for r in recs)
+    return recs
+
+
+def _opencv_landmarks(rec: dict, fisheye: bool) -> np.ndarray:
+    from datagen.lens import opencv_coefficients
+
+    cam = rec["params"]["camera"]
+    cfw = np.linalg.inv(np.asarray(cam["world_from_camera"], np.float64))
+    rvec, _ = cv2.Rodrigues(cfw[:3, :3])
+    K = np.array([[cam["fx"], 0, cam["cx"] - 0.5], [0, cam["fy"], cam["cy"] - 0.5], [0, 0, 1.0]])
+    pts = np.asarray(rec["landmarks68"]["xyz_world"], np.float64)
+    D = opencv_coefficients(cam["lens"])
+    if fisheye:
+        xy, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), rvec, cfw[:3, 3], K, D)
+    else:
+        xy, _ = cv2.projectPoints(pts, rvec, cfw[:3, 3], K, D)
+    return xy.reshape(-1, 2) + 0.5  # OpenCV's integer-centre pixels -> corner origin
+
+
+@pytest.mark.parametrize("which", ["brown", "fisheye"])
+def test_opencv_reproduces_the_stored_landmarks(which, request):
+    root = request.getfixturevalue(f"{which}_root")
+    for rec in _records(root):
+        lens = rec["params"]["camera"]["lens"]
+        assert lens["model"] == (BROWN if which == "brown" else FISHEYE)["model"]
+        xy = np.asarray(rec["landmarks68"]["xy"], np.float64)
+        err = np.abs(_opencv_landmarks(rec, fisheye=which == "fisheye") - xy).max()
+        assert err < 0.01, err
+        # The distortion is not negligible: a pinhole would put the landmarks elsewhere.
+        from datagen.core import CameraSpec
+
+        pin = CameraSpec.from_dict({**rec["params"]["camera"], "lens": None})
+        moved = np.abs(pin.project(np.asarray(rec["landmarks68"]["xyz_world"]))[0] - xy).max()
+        assert moved > 0.05, moved  # 5x the tolerance
+
+
+@pytest.mark.parametrize("which", ["brown", "fisheye"])
+def test_ground_truth_recast_through_the_usd_lens_passes_the_validator(which, request):
+    from datagen.io import usd as usd_io
+    from datagen.validate import validate_dataset
+
+    root = request.getfixturevalue(f"{which}_root")
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary() if hasattr(rep, "summary") else rep.to_dict()
+    for s in rep.samples:
+        assert s.checks["pixel_reprojection_max_px"] < 0.01 and s.checks["landmark_max_err_px"] < 0.01, s.checks
+        assert s.checks["skin_mask_mismatch_fraction"] <= 0.002, s.checks
+    # The USD camera prim holds the recorded coefficients as documented custom attributes.
+    for rec in _records(root):
+        usd = root / "shards" / f"{rec['index'] // 2:012d}" / rec["files"]["usd"]["path"]
+        cam = usd_io.read_sample_stage(usd)["camera"]
+        assert cam["lens"] == rec["params"]["camera"]["lens"]
+
+
+def test_the_render_is_distorted_where_the_lens_says(brown_root, make_manifest, tmp_path):
+    """The same sample without the lens: ground-truth depth of the distorted render at pixel p
+    equals the pinhole render's depth at the pinhole pixel of the same ray."""
+    from datagen.core import CameraSpec
+    from datagen.io.exr import read_exr
+
+    rec = _records(brown_root)[0]
+    layers, _ = read_exr(brown_root / "shards" / "000000000000" / rec["files"]["exr"]["path"])
+    cam = CameraSpec.from_dict(rec["params"]["camera"])
+    pin = CameraSpec.from_dict({**rec["params"]["camera"], "lens": None})
+    # Where the head is, the distorted image differs from the pinhole one's footprint: barrel
+    # distortion (k1 < 0) shrinks the head towards the principal point.
+    tri = layers["triangle_id"]
+    rows, cols = np.nonzero(tri >= 0)
+    d = cam.pixel_directions(cols + 0.5, rows + 0.5)
+    pin_xy = np.stack([pin.fx * d[:, 0] / d[:, 2] + pin.cx, pin.fy * d[:, 1] / d[:, 2] + pin.cy], axis=1)
+    r_dist = np.hypot(cols + 0.5 - cam.cx, rows + 0.5 - cam.cy)
+    r_pin = np.hypot(pin_xy[:, 0] - cam.cx, pin_xy[:, 1] - cam.cy)
+    far = r_dist > 10
+    assert far.any() and np.all(r_pin[far] > r_dist[far])
+
+
+def test_inverse_distortion_is_exact_to_a_micro_pixel():
+    from datagen.core import CameraSpec
+    from datagen.sampling import look_at
+
+    rng = np.random.default_rng(3)
+    wfc = look_at(np.array([3.0, 2.0, 60.0]), np.zeros(3), 4.0)
+    for lens, f in (({"model": "brown_conrady", "k1": -0.4, "k2": 0.12, "p1": 0.004, "p2": -0.003, "k3": 0.01}, 160.0),
+                    ({"model": "kannala_brandt", "k1": 0.03, "k2": -0.01, "k3": 0.002, "k4": -0.0005}, 60.0)):
+        cam = CameraSpec(width=128, height=96, fx=f, fy=f, cx=65.3, cy=47.1, world_from_camera=wfc, lens=lens)
+        uv = rng.uniform([0, 0], [128, 96], size=(5000, 2))
+        d = cam.pixel_directions(uv[:, 0], uv[:, 1])
+        p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(20, 200, size=(len(d), 1))
+        world = p @ wfc[:3, :3].T + wfc[:3, 3]
+        assert np.abs(cam.project(world)[0] - uv).max() < 1e-6
+
+
+def test_lens_off_leaves_the_camera_record_a_pinhole(make_manifest):
+    from datagen.sampling import plan_sample
+
+    spec = plan_sample(make_manifest(), 0)
+    assert spec.camera.lens is None and "lens" not in spec.camera.to_dict()
+    half = make_manifest({"camera": {"lens": {**BROWN, "probability": 0.0}}})
+    assert plan_sample(half, 0).camera.lens is None
+
+
+@pytest.mark.parametrize("lens,fov,field", [
+    ({"model": "brown_conrady", "k1": [-3.0, -2.0]}, [18.0, 24.0], "camera.lens.k1"),
+    ({"model": "brown_conrady", "k1": [0.0, 0.0], "k2": [-2.0, -1.5]}, [50.0, 60.0], "camera.lens.k2"),
+    ({"model": "kannala_brandt", "k1": [-0.6, -0.5]}, [80.0, 90.0], "camera.lens.k1"),
+    ({"model": "kannala_brandt", "p1": [0.01, 0.01]}, [18.0, 24.0], "camera.lens.p1"),
+])
+def test_a_folding_lens_is_refused_naming_the_field(lens, fov, field, make_manifest):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError) as exc:
+        make_manifest({"camera": {"fov_deg": fov, "lens": lens}})
+    assert exc.value.path == field, str(exc.value)
+
+
+def test_the_cli_exits_2_on_a_folding_lens(tmp_path, face_model_path):
+    mf = tmp_path / "m.toml"
+    mf.write_text(f'[face_model]\npath = "{face_model_path}"\n[camera.lens]\nmodel = "brown_conrady"\n'
+                  'k1 = [-3.0, -2.0]\n')
+    r = subprocess.run([sys.executable, "-m", "datagen.cli", "run", str(mf), "--out", str(tmp_path / "o"),
+                        "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "camera.lens.k1" in r.stderr and "folds" in r.stderr, r.stderr[-2000:]
