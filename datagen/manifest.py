@@ -298,6 +298,36 @@ class HairSection:
 
 
 @dataclass(frozen=True)
+class SensorSection:
+    """The camera's sensor and image pipeline (datagen.isp, stages/sensor.py), drawn per sample:
+    the processed 8-bit `image` layer is the training input; `beauty` stays the clean linear render."""
+
+    enabled: bool = False
+    metering_target: float = field(default=0.18, metadata=_meta(min=0.001, max=1.0))  # linear mid-grey
+    ev_error: list = _range(-0.7, 0.7, -10.0, 10.0)  # stops, uniform
+    # Off-diagonal mixing of the camera's colour filters (each of the 6 drawn uniformly).
+    crosstalk: list = _range(0.05, 0.25, 0.0, 0.45)
+    bayer: str = field(default="RGGB", metadata=_meta(choices=("RGGB", "BGGR", "GRBG", "GBRG")))
+    # ISO drawn log-uniformly; noise variance lambda_shot x + lambda_read (raw units, [0, 1] full scale).
+    iso: list = field(default_factory=lambda: [100.0, 1600.0], metadata=_meta(kind="range", min=1.0, max=409600.0))
+    shot_noise_iso100: float = field(default=1e-4, metadata=_meta(min=0.0, max=1.0))
+    read_noise_iso100: float = field(default=1e-8, metadata=_meta(min=0.0, max=1.0))
+    # True white-balance gains (Brooks et al. 2019 ranges) and the camera's log-gain error (sigma).
+    wb_red_gain: list = _range(1.9, 2.4, 0.1, 10.0)
+    wb_blue_gain: list = _range(1.5, 1.9, 0.1, 10.0)
+    wb_error: float = field(default=0.05, metadata=_meta(min=0.0, max=2.0))
+    tone_strength: list = _range(0.5, 1.0, 0.0, 1.0)
+    sharpen_amount: list = _range(0.0, 0.6, 0.0, 5.0)
+    sharpen_sigma_px: float = field(default=1.0, metadata=_meta(min=0.1, max=20.0))
+    jpeg_quality: list = field(default_factory=lambda: [70, 95], metadata=_meta(kind="int_range", min=1, max=100))
+    chroma_subsampling: str = field(default="4:2:0", metadata=_meta(choices=("4:4:4", "4:2:2", "4:2:0")))
+    # Low-resolution faces: with this probability the image is down-scaled by a factor from
+    # downscale_factor before the JPEG and up-scaled back after it.
+    downscale_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    downscale_factor: list = _range(0.25, 0.6, 0.02, 1.0)
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -311,6 +341,7 @@ class Manifest:
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
+    sensor: SensorSection = field(default_factory=SensorSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -2,8 +2,8 @@
 
 Every pass is stored as float32 (HDR and geometry; half would overflow at 65504 and lose
 sub-millimetre precision) except integer labels, stored as uint32. The header carries a JSON
-attribute `datagen` describing each layer: meaning, units, encoding (all linear; no channel is
-display-encoded), and background value.
+attribute `datagen` describing each layer: meaning, units, encoding (linear, except the
+camera's processed `image`, which is sRGB as a camera saves it: DISPLAY_ENCODED), and background value.
 """
 
 from __future__ import annotations
@@ -42,7 +42,13 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "composite_segmentation": (("id",), "uint32", "labels of the composite: the render's part id where the "
                                "composite keeps the render (neural_alpha = 1), 255 (inpainted) where the "
                                "generator painted any part of the pixel"),
+    "image": (("R", "G", "B"), "float32", "the camera's processed image (sensor section, datagen.isp): "
+              "exposure, Bayer mosaic, noise, white balance, demosaic, colour matrix, tone curve, "
+              "sharpening, sRGB, chroma subsampling and JPEG, decoded; display-encoded sRGB, exactly "
+              "k / 255 (round(255 x) is the 8-bit pixel); the training input, beauty stays linear"),
 }
+# Layers stored display-encoded (sRGB) rather than linear.
+DISPLAY_ENCODED = {"image": "sRGB (IEC 61966-2-1), 8-bit values k / 255"}
 # Layers whose channels are the rendered part names (one 0/1 float32 channel per part).
 PART_LAYERS = {
     "visible": "1 where the part is the first surface at the pixel centre",
@@ -110,7 +116,7 @@ def write_exr(path: str | os.PathLike, passes: dict[str, np.ndarray], attributes
         else:
             _, dtype, meaning = layer_spec(k)
             meta["layers"][k] = {"channels": _channel_names(k), "dtype": dtype, "meaning": meaning,
-                                 "encoding": "linear"}
+                                 "encoding": DISPLAY_ENCODED.get(k, "linear")}
     if attributes:
         meta.update(attributes)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, "datagen": json.dumps(meta)}

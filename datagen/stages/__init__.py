@@ -1,7 +1,7 @@
 """The stages of one sample, each built from its own manifest section (see docs/stages.md).
 
     plan_sample (sampling) -> GeometryStage -> RenderStage (scene contributors) ->
-    image stages in IMAGE_STAGES order (completion; camera/sensor next) -> WriterStage
+    image stages in IMAGE_STAGES order (completion, sensor) -> WriterStage
 
 Adding an image stage = a module here with a class that has `name`, `layers`, `enabled`,
 `groups(specs)` (or none: one sample at a time) and `process(samples)`, plus one line in
@@ -14,12 +14,13 @@ from ..registry import Registry
 from .completion import CompletionStage
 from .geometry import GeometryStage
 from .render import RenderStage, configure_threads
+from .sensor import SensorStage
 from .writer import WriterStage, dataset_header, ensure_dataset_files
 
 # Image stages run after the render, in this order, on groups of rendered samples.
-IMAGE_STAGES = (CompletionStage,)
+IMAGE_STAGES = (CompletionStage, SensorStage)
 
-__all__ = ["GeometryStage", "RenderStage", "CompletionStage", "WriterStage", "IMAGE_STAGES", "build_registry",
+__all__ = ["GeometryStage", "RenderStage", "CompletionStage", "SensorStage", "WriterStage", "IMAGE_STAGES", "build_registry",
            "configure_threads", "dataset_header", "ensure_dataset_files"]
 
 

@@ -51,7 +51,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             "skin_mask": {"kept_vertex_ranges": m.render.keep_region,
                           "meaning": "visible kept-region triangles at the pixel centre"},
             "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
-                           for k, v in exr_io.LAYERS.items() if k in m.render.passes},
+                           for k, v in exr_io.LAYERS.items()
+                           if k in m.render.passes or (k == "image" and m.sensor.enabled)},
             "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in [*m.render.parts, *extra]],
                                           "meaning": meaning}
                                   for layer, meaning in exr_io.PART_LAYERS.items()}

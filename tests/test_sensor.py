@@ -1,0 +1,128 @@
+"""The sensor and image pipeline (datagen.isp, stages/sensor.py): real renders read back.
+
+The clean linear render is the same with the pipeline on; the processed `image` is an 8-bit
+sRGB JPEG decode recorded with every parameter; the raw noise of a flat patch has the model's
+variance; bad ISO and JPEG quality are refused naming the field."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+
+def _run(make_manifest, root, sensor: dict | None):
+    from datagen.executors.local import run_job
+
+    over = {"job": {"samples": 2, "shard_size": 2, "name": "sensor"}, "identity": {"count": 1},
+            "camera": {"resolution": [48, 48]}, "render": {"spp": 2, "sampler": "independent", "subsurface": False}}
+    if sensor is not None:
+        over["sensor"] = sensor
+    run_job(make_manifest(over), root, workers=1)
+    recs = json.loads((root / "shards" / "000000000000" / "index.json").read_text())["samples"]
+    return recs
+
+
+@pytest.fixture(scope="module")
+def pair(make_manifest, tmp_path_factory):
+    base = tmp_path_factory.mktemp("sensor")
+    off = _run(make_manifest, base / "off", None)
+    on = _run(make_manifest, base / "on", {"enabled": True, "iso": [800.0, 800.0], "jpeg_quality": [80, 80],
+                                          "downscale_probability": 1.0, "downscale_factor": [0.5, 0.5]})
+    return base, off, on
+
+
+def test_the_clean_render_is_unchanged_by_the_pipeline(pair):
+    from datagen.io.exr import read_exr
+
+    base, off, on = pair
+    for a, b in zip(off, on):
+        la, _ = read_exr(base / "off" / "shards" / "000000000000" / a["files"]["exr"]["path"])
+        lb, meta = read_exr(base / "on" / "shards" / "000000000000" / b["files"]["exr"]["path"])
+        assert "image" not in la and "image" in lb
+        for k in la:  # every layer of the pipeline-off run, bit for bit
+            if isinstance(la[k], dict):
+                continue
+            assert np.array_equal(la[k], lb[k]), k
+        img = lb["image"]
+        assert img.shape == (48, 48, 3) and np.abs(np.rint(img * 255.0) - img * 255.0).max() < 1e-3  # k / 255
+        # Not the display transform of the beauty: the pipeline did something.
+        assert np.abs(img - np.clip(lb["beauty"], 0, 1)).mean() > 0.01
+
+
+def test_every_parameter_is_recorded_and_reproduces_the_image(pair):
+    """Re-running datagen.isp from the record (and its seeded stream) gives the same bytes."""
+    from datagen import isp
+    from datagen.io.exr import read_exr
+    from datagen.sampling import STAGE_SENSOR, stage_rng
+
+    base, _, on = pair
+    for rec in on:
+        s = rec["sensor"]
+        for k in ("exposure", "ev_error", "cam_from_rgb", "bayer", "iso", "lambda_shot", "lambda_read", "wb_true",
+                  "wb_applied", "tone_strength", "sharpen_amount", "jpeg_quality", "chroma_subsampling", "downscale"):
+            assert k in s, k
+        assert s["iso"] == 800.0 and s["jpeg_quality"] == 80 and s["downscale"] == [24, 24]
+        layers, _ = read_exr(base / "on" / "shards" / "000000000000" / rec["files"]["exr"]["path"])
+        rng = stage_rng(7, STAGE_SENSOR, rec["index"])
+        from datagen.manifest import SensorSection
+        from datagen.stages.sensor import draw_sensor
+
+        draw_sensor(SensorSection(iso=[800.0, 800.0], jpeg_quality=[80, 80], downscale_probability=1.0,
+                                  downscale_factor=[0.5, 0.5]), rng, 48, 48)  # the same draws, in order
+        again, _ = isp.process(layers["beauty"], s, rng)
+        assert np.array_equal(again, layers["image"])
+
+
+def test_flat_patch_noise_variance_matches_the_model():
+    from datagen import isp
+
+    rng = np.random.default_rng(0)
+    for iso in (100.0, 1600.0, 6400.0):
+        p = {"exposure": 1.0, "cam_from_rgb": np.eye(3).tolist(), "wb_true": [2.0, 1.7], "bayer": "RGGB",
+             "lambda_shot": 1e-4 * iso / 100, "lambda_read": 1e-8 * (iso / 100) ** 2}
+        flat = np.full((256, 256, 3), 0.3)
+        raw, masks = isp.to_raw(flat, p)
+        noisy = isp.add_noise(raw, p, rng)
+        g = masks[..., 1] > 0
+        x = raw[g][0]
+        var = float(np.var(noisy[g]))
+        want = isp.noise_variance(x, p)
+        assert abs(var / want - 1) < 0.05, (iso, var, want)
+        assert abs(float(np.mean(noisy[g])) - x) < 4 * np.sqrt(want / g.sum())
+
+
+def test_a_neutral_pipeline_is_the_srgb_of_the_exposed_render():
+    """No noise, no colour mixing, exact white balance, no tone curve or sharpening, JPEG 100 at
+    4:4:4: on a smooth image the camera's output is sRGB(exposure x input) up to demosaicing
+    and 8-bit rounding."""
+    from datagen import isp
+    from datagen.colour import srgb_encode
+
+    yy, xx = np.mgrid[0:64, 0:64] / 64.0
+    img = np.stack([0.2 + 0.3 * xx, 0.15 + 0.2 * yy, 0.1 + 0.1 * xx * yy], axis=-1)
+    p = {"exposure": 1.5, "cam_from_rgb": isp.cam_from_rgb([0.0] * 6).tolist(), "wb_true": [2.1, 1.6],
+         "wb_applied": [2.1, 1.6], "bayer": "GRBG", "noise": False, "lambda_shot": 0.0, "lambda_read": 0.0,
+         "tone_strength": 0.0, "sharpen_amount": 0.0, "sharpen_sigma_px": 1.0, "jpeg_quality": 100,
+         "chroma_subsampling": "4:4:4", "downscale": None}
+    out, _ = isp.process(img, p, np.random.default_rng(0))
+    want = srgb_encode(np.clip(img * 1.5, 0, 1))
+    err = np.abs(out - want)[2:-2, 2:-2]
+    assert err.max() < 5 / 255 and err.mean() < 1 / 255, (err.max() * 255, err.mean() * 255)  # JPEG 100's rounding
+    # Before the JPEG it is exact: bilinear demosaicing reproduces a linear gradient.
+    raw, masks = isp.to_raw(img, p)
+    rgb = isp.demosaic_bilinear(raw, masks) * np.array([2.1, 1.0, 1.6])
+    assert np.abs(rgb - img * 1.5)[2:-2, 2:-2].max() < 1e-12
+
+
+@pytest.mark.parametrize("field,value,path", [("iso", [0.0, 100.0], "sensor.iso[0]"),
+                                              ("iso", [-100.0, 100.0], "sensor.iso[0]"),
+                                              ("jpeg_quality", [0, 90], "sensor.jpeg_quality[0]"),
+                                              ("jpeg_quality", [90, 101], "sensor.jpeg_quality[1]")])
+def test_bad_iso_and_jpeg_quality_are_refused(field, value, path, make_manifest):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError) as exc:
+        make_manifest({"sensor": {"enabled": True, field: value}})
+    assert exc.value.path == path, str(exc.value)
