@@ -78,6 +78,10 @@ class CameraSpec:
     near: float = 1.0
     far: float = 1000.0
     lens: dict | None = None
+    # Thin lens (depth of field): None = a pinhole, else {"f_stop", "focus_distance_cm" (along
+    # the optical axis), "focal_length_cm", "aperture_radius_cm"}. Ground truth and landmarks
+    # always use the ray through the lens centre.
+    aperture: dict | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -109,11 +113,13 @@ class CameraSpec:
         return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
                 "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,
                 "world_from_camera": np.asarray(self.world_from_camera).tolist(),
-                **({"lens": dict(self.lens)} if self.lens is not None else {})}
+                **({"lens": dict(self.lens)} if self.lens is not None else {}),
+                **({"aperture": dict(self.aperture)} if self.aperture is not None else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CameraSpec":
         return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]), fy=float(d["fy"]),
                    cx=float(d["cx"]), cy=float(d["cy"]), near=float(d.get("near", 1.0)),
                    far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float),
-                   lens=dict(d["lens"]) if d.get("lens") else None)
+                   lens=dict(d["lens"]) if d.get("lens") else None,
+                   aperture=dict(d["aperture"]) if d.get("aperture") else None)

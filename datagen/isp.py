@@ -4,6 +4,7 @@ The steps and their order follow Brooks et al. 2019 ("Unprocessing images for le
 denoising"), run forwards as a camera runs them:
 
     linear Rec.709 render
+      0. natural vignetting (optics): times (1 - s) + s cos^4(theta) of each pixel's chief ray
       1. exposure: scale so the metered luminance lands at the metering target, times 2^EV error
       2. inverse colour matrix: Rec.709 -> camera RGB (cam_from_rgb, rows summing to 1)
       3. inverse white balance (the scene's cast the sensor sees: red / gain_r, blue / gain_b),
@@ -50,6 +51,15 @@ def meter(linear: np.ndarray, mask: np.ndarray | None) -> float:
     yy, xx = np.mgrid[0:h, 0:w]
     wgt = np.exp(-(((xx + 0.5) / w - 0.5) ** 2 + ((yy + 0.5) / h - 0.5) ** 2) / (2 * 0.25**2))
     return float(np.sum(lum * wgt) / np.sum(wgt))
+
+
+def vignetting_gain(cam, strength: float) -> np.ndarray:
+    """(H, W) (1 - s) + s cos^4(theta), theta the angle of each pixel centre's chief ray (through
+    the lens centre, undistorted: CameraSpec.pixel_directions) to the optical axis."""
+    gx, gy = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    d = cam.pixel_directions(gx.ravel(), gy.ravel())
+    cos = d[:, 2] / np.linalg.norm(d, axis=1)
+    return ((1.0 - strength) + strength * cos**4).reshape(cam.height, cam.width)
 
 
 def cam_from_rgb(crosstalk: np.ndarray) -> np.ndarray:

@@ -110,6 +110,11 @@ class LensSection:
     k4: list = _range(0.0, 0.0, -10.0, 10.0)  # fisheye only
     p1: list = _range(0.0, 0.0, -1.0, 1.0)  # Brown-Conrady only (tangential)
     p2: list = _range(0.0, 0.0, -1.0, 1.0)
+    # Thin-lens depth of field: f-number drawn uniformly from f_stop (empty: a pinhole, all in
+    # focus), focus distance = the camera's distance to the face centre + focus_offset_cm. The
+    # lens's focal length is the camera's (36 mm wide sensor).
+    f_stop: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=0.5, max=128.0))
+    focus_offset_cm: list = _range(-3.0, 3.0, -1000.0, 1000.0)
 
 
 @dataclass(frozen=True)
@@ -305,6 +310,9 @@ class SensorSection:
     enabled: bool = False
     metering_target: float = field(default=0.18, metadata=_meta(min=0.001, max=1.0))  # linear mid-grey
     ev_error: list = _range(-0.7, 0.7, -10.0, 10.0)  # stops, uniform
+    # Natural vignetting: the image is multiplied by (1 - s) + s cos^4(theta), theta the angle of
+    # the pixel's chief ray to the optical axis, s drawn from this range (0: none).
+    vignetting: list = _range(0.0, 0.0, 0.0, 1.0)
     # Off-diagonal mixing of the camera's colour filters (each of the 6 drawn uniformly).
     crosstalk: list = _range(0.05, 0.25, 0.0, 0.45)
     bayer: str = field(default="RGGB", metadata=_meta(choices=("RGGB", "BGGR", "GRBG", "GBRG")))
@@ -328,6 +336,19 @@ class SensorSection:
 
 
 @dataclass(frozen=True)
+class CalibrationSection:
+    """Calibration noise (datagen.calibration): each index record gets a perturbed "estimated"
+    copy of its camera and expression weights beside the exact ones, flagged as such."""
+
+    enabled: bool = False
+    focal_rel_sigma: float = field(default=0.02, metadata=_meta(min=0.0, max=1.0))
+    principal_point_px: float = field(default=2.0, metadata=_meta(min=0.0, max=1000.0))
+    rotation_deg: float = field(default=0.5, metadata=_meta(min=0.0, max=45.0))
+    translation_cm: float = field(default=0.5, metadata=_meta(min=0.0, max=100.0))
+    expression_sigma: float = field(default=0.05, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -342,6 +363,7 @@ class Manifest:
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
     sensor: SensorSection = field(default_factory=SensorSection)
+    calibration: CalibrationSection = field(default_factory=CalibrationSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -651,6 +673,10 @@ def _hair_cross_checks(m: Manifest) -> None:
 def _lens_cross_checks(m: Manifest) -> None:
     """Coefficients the model has, and no lens drawn from the ranges folds the widest frame."""
     c, L = m.camera, m.camera.lens
+    if L.f_stop and c.distance_cm[0] + L.focus_offset_cm[0] <= 1.0:
+        raise ManifestError("camera.lens.focus_offset_cm", L.focus_offset_cm,
+                            f"offsets that keep the focus distance beyond 1 cm (camera.distance_cm starts at "
+                            f"{c.distance_cm[0]:g})")
     if L.model == "none":
         return
     names = lens_model.COEFFS[L.model]

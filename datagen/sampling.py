@@ -210,8 +210,18 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 
 
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
+    rng = stage_rng(m.job.seed, STAGE_LENS, index)
     return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world,
-                        lens=draw_lens(m, stage_rng(m.job.seed, STAGE_LENS, index)))
+                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng))
+
+
+def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """Thin-lens draws (camera.lens.f_stop, focus_offset_cm) after the distortion's, or None
+    (a pinhole) when f_stop is empty."""
+    L = m.camera.lens
+    if not L.f_stop:
+        return None
+    return {"f_stop": _u(rng, L.f_stop), "focus_offset_cm": _u(rng, L.focus_offset_cm)}
 
 
 def draw_lens(m: Manifest, rng: np.random.Generator) -> dict | None:
@@ -246,13 +256,22 @@ def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
             "jitter_x": float(jitter[0]), "jitter_y": float(jitter[1])}
 
 
-def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None) -> CameraSpec:
+def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None,
+                 aperture: dict | None = None) -> CameraSpec:
     w, h = m.camera.resolution
     dist = p["distance"]
     pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
     return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
                       world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
-                      far=dist * 20 + 1000, lens=lens)
+                      far=dist * 20 + 1000, lens=lens, aperture=None if aperture is None else thin_lens(
+                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]))
+
+
+def thin_lens(fx: float, width: int, f_stop: float, focus_distance_cm: float) -> dict:
+    """The thin-lens record of a camera: focal length from fx on a 36 mm wide sensor."""
+    f_cm = fx * 3.6 / width
+    return {"f_stop": float(f_stop), "focus_distance_cm": float(focus_distance_cm), "focal_length_cm": f_cm,
+            "aperture_radius_cm": f_cm / (2.0 * f_stop)}
 
 
 def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,
@@ -451,8 +470,9 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
         return build_camera(m, draw_camera(m, _keyframe_rng(m, STAGE_CAMERA, s, k if "camera" in vary else 0)), target)
 
     c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
+    lens_rng = _keyframe_rng(m, STAGE_LENS, s, 0)  # one lens per sequence
     camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
-                          lens=draw_lens(m, _keyframe_rng(m, STAGE_LENS, s, 0)))  # one lens per sequence
+                          lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng))
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])

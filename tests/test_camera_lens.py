@@ -174,3 +174,43 @@ def test_the_cli_exits_2_on_a_folding_lens(tmp_path, face_model_path):
                         "--no-progress"], capture_output=True, text=True)
     assert r.returncode == 2, r.stderr[-2000:]
     assert "camera.lens.k1" in r.stderr and "folds" in r.stderr, r.stderr[-2000:]
+
+
+def test_the_focus_plane_is_sharpest_at_the_recorded_distance(make_manifest, tmp_path):
+    """Thin lens at f/1.4: the skin is closest to the all-in-focus (pinhole) render when the
+    recorded focus distance is the skin's depth, and worse either side of it (focus a quarter
+    of the skin's dioptre nearer or farther: blur circles of about the same size)."""
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    over = {"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+            "camera": {"resolution": [64, 64], "fov_deg": [28.0, 28.0], "distance_cm": [40.0, 40.0]},
+            "render": {"spp": 16, "subsurface": False, "passes": ["beauty", "depth", "skin_mask"]}}
+
+    def render(lens):
+        m = make_manifest({**over, "camera": {**over["camera"], "lens": lens}})
+        rs = Worker(m, tmp_path / "w").render(plan_sample(m, 0))
+        return rs, m
+
+    pin, _ = render({})
+    skin = pin.passes["skin_mask"] > 0.5
+    z = float(np.median(pin.passes["depth"][skin]))
+    errs = {}
+    for side in (-1, 0, 1):
+        zf = z / (1.0 - 0.25 * side)
+        off = zf - 40.0
+        rs, _ = render({"f_stop": [1.4, 1.4], "focus_offset_cm": [off, off]})
+        ap = rs.spec.camera.aperture
+        assert ap["f_stop"] == 1.4 and abs(ap["focus_distance_cm"] - zf) < 1e-6
+        assert rs.spec.record()["camera"]["aperture"] == ap  # recorded in the index
+        np.testing.assert_array_equal(rs.passes["depth"], pin.passes["depth"])  # GT: the ray through the lens centre
+        errs[side] = float(np.mean((rs.passes["beauty"] - pin.passes["beauty"])[skin] ** 2))
+    assert errs[0] < errs[-1] and errs[0] < errs[1], errs
+
+
+def test_a_negative_f_stop_is_refused(make_manifest):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError) as exc:
+        make_manifest({"camera": {"lens": {"f_stop": [-2.0, 4.0]}}})
+    assert exc.value.path == "camera.lens.f_stop[0]", str(exc.value)

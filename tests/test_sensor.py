@@ -126,3 +126,35 @@ def test_bad_iso_and_jpeg_quality_are_refused(field, value, path, make_manifest)
     with pytest.raises(ManifestError) as exc:
         make_manifest({"sensor": {"enabled": True, field: value}})
     assert exc.value.path == path, str(exc.value)
+
+
+def test_vignetting_is_cos4_of_the_chief_ray():
+    from datagen import isp
+    from datagen.core import CameraSpec
+
+    cam = CameraSpec(width=64, height=48, fx=50.0, fy=50.0, cx=32.0, cy=24.0, world_from_camera=np.eye(4))
+    g = isp.vignetting_gain(cam, 0.7)
+    r2 = ((np.arange(64) + 0.5 - 32.0)[None, :] ** 2 + (np.arange(48) + 0.5 - 24.0)[:, None] ** 2) / 50.0**2
+    np.testing.assert_allclose(g, 0.3 + 0.7 / (1 + r2) ** 2, rtol=1e-12)
+    assert g[0, 0] < g[24, 32] < 1.0
+
+
+def test_calibration_estimate_is_a_recorded_pure_function(make_manifest, tmp_path):
+    from datagen import calibration
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+                       "camera": {"resolution": [32, 32]}, "render": {"spp": 1, "sampler": "independent",
+                                                                      "subsurface": False, "passes": ["depth"]},
+                       "calibration": {"enabled": True, "focal_rel_sigma": 0.05, "rotation_deg": 1.0}})
+    spec = plan_sample(m, 0)
+    rs = Worker(m, tmp_path / "w").render(spec)
+    est = rs.extra_records["calibration_estimate"]
+    assert est["estimated"] is True and est["error_model"]["focal_rel_sigma"] == 0.05
+    again = calibration.estimate(spec.camera.to_dict(), spec.expression, est["error_model"],
+                                 calibration.calibration_rng(m.job.seed, 0))
+    assert again["camera"] == est["camera"] and again["expression"] == est["expression"]
+    assert est["camera"]["fx"] != spec.camera.fx and spec.record()["camera"]["fx"] == spec.camera.fx  # exact kept
+    R = np.asarray(est["camera"]["world_from_camera"])[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)

@@ -523,6 +523,9 @@ def _write_camera(stage, path: str, cam: dict) -> Sdf.Path:
     usd_cam.CreateClippingRangeAttr(Gf.Vec2f(cam.get("near", 1.0), cam.get("far", 1000.0)))
     if cam.get("lens"):
         _write_lens(usd_cam.GetPrim(), cam["lens"])
+    if cam.get("aperture"):  # thin lens: USD's own depth-of-field attributes (scene units = cm)
+        usd_cam.CreateFStopAttr(float(cam["aperture"]["f_stop"]))
+        usd_cam.CreateFocusDistanceAttr(float(cam["aperture"]["focus_distance_cm"]))
     return usd_cam.GetPath()
 
 

@@ -41,6 +41,19 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return (n / np.where(norm > 0, norm, 1.0)).astype(np.float32)
 
 
+def concentric_disk(u: np.ndarray) -> np.ndarray:
+    """(N, 2) uniform square samples -> uniform unit-disk points (Shirley and Chiu's concentric
+    map: strata stay compact, so the sampler's stratification carries over to the aperture)."""
+    a, b = 2.0 * u[:, 0] - 1.0, 2.0 * u[:, 1] - 1.0
+    first = np.abs(a) > np.abs(b)
+    safe_a = np.where(a == 0, 1.0, a)
+    safe_b = np.where(b == 0, 1.0, b)
+    r = np.where(first, a, b)
+    phi = np.where(first, (np.pi / 4) * (b / safe_a), np.pi / 2 - (np.pi / 4) * (a / safe_b))
+    r = np.where((a == 0) & (b == 0), 0.0, r)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+
+
 @dataclass
 class RenderStats:
     """Counters the skip-rule tests read: work that was (not) done."""
@@ -254,8 +267,9 @@ class SceneRenderer:
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
-        if self.camera.lens is not None:
-            ray, weight = self._camera_rays(pos), 1.0
+        if self.camera.lens is not None or self.camera.aperture is not None:
+            aperture_sample = sampler.next_2d() if self.camera.aperture is not None else None
+            ray, weight = self._camera_rays(pos, aperture_sample), 1.0
         else:
             ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
                                                          mi.Point2f(0.5))
@@ -265,22 +279,31 @@ class SceneRenderer:
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
         return rgb.astype(np.float64)
 
-    def _camera_rays(self, pos):
-        """datagen's own primary rays for a lens Mitsuba's sensors lack (distortion): the
-        sampled film positions (pixels, corner origin) through the exact inverse of the lens
-        (datagen.lens, Newton to 1e-6 px), from the camera centre. No ray differentials (the
-        scene's textures are not mip-mapped)."""
+    def _camera_rays(self, pos, aperture_sample=None):
+        """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
+        principal point; a thin lens with one): the sampled film positions (pixels, corner
+        origin) through the exact inverse of the distortion (datagen.lens, Newton to 1e-6 px)
+        give the chief ray through the lens centre; a thin lens then starts the ray at a
+        uniform point of its aperture disk and aims it at where the chief ray meets the focus
+        plane (z = focus distance). No ray differentials (the textures are not mip-mapped)."""
         mi = self.mi
         import drjit as dr
 
-        dr.eval(pos)
+        dr.eval(pos) if aperture_sample is None else dr.eval(pos, aperture_sample)
         cam = self.camera
         d = cam.pixel_directions(np.array(pos.x, np.float64), np.array(pos.y, np.float64))
+        o = np.zeros_like(d)
+        if cam.aperture is not None:
+            a = cam.aperture
+            focus = d * (a["focus_distance_cm"] / d[:, 2:3])
+            u = np.stack([np.array(aperture_sample.x, np.float64), np.array(aperture_sample.y, np.float64)], axis=1)
+            o[:, :2] = concentric_disk(u) * a["aperture_radius_cm"]
+            d = focus - o
         wfc = np.asarray(cam.world_from_camera, np.float64)
         d = d @ wfc[:3, :3].T
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        o = wfc[:3, 3]
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.full(len(d), o[k], np.float32)) for k in range(3)]),
+        o = o @ wfc[:3, :3].T + wfc[:3, 3]
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                        mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
         return mi.RayDifferential3f(ray)
 

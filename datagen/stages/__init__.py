@@ -1,7 +1,7 @@
 """The stages of one sample, each built from its own manifest section (see docs/stages.md).
 
     plan_sample (sampling) -> GeometryStage -> RenderStage (scene contributors) ->
-    image stages in IMAGE_STAGES order (completion, sensor) -> WriterStage
+    image stages in IMAGE_STAGES order (completion, sensor, calibration) -> WriterStage
 
 Adding an image stage = a module here with a class that has `name`, `layers`, `enabled`,
 `groups(specs)` (or none: one sample at a time) and `process(samples)`, plus one line in
@@ -11,6 +11,7 @@ IMAGE_STAGES. Adding a scene contributor: see render/contributors/__init__.py.
 from __future__ import annotations
 
 from ..registry import Registry
+from .calibration import CalibrationStage
 from .completion import CompletionStage
 from .geometry import GeometryStage
 from .render import RenderStage, configure_threads
@@ -18,9 +19,9 @@ from .sensor import SensorStage
 from .writer import WriterStage, dataset_header, ensure_dataset_files
 
 # Image stages run after the render, in this order, on groups of rendered samples.
-IMAGE_STAGES = (CompletionStage, SensorStage)
+IMAGE_STAGES = (CompletionStage, SensorStage, CalibrationStage)
 
-__all__ = ["GeometryStage", "RenderStage", "CompletionStage", "SensorStage", "WriterStage", "IMAGE_STAGES", "build_registry",
+__all__ = ["GeometryStage", "RenderStage", "CompletionStage", "SensorStage", "CalibrationStage", "WriterStage", "IMAGE_STAGES", "build_registry",
            "configure_threads", "dataset_header", "ensure_dataset_files"]
 
 

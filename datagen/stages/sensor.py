@@ -30,6 +30,7 @@ def draw_sensor(section, rng: np.random.Generator, width: int, height: int) -> d
         return float(r[0]) if r[0] == r[1] else float(rng.uniform(r[0], r[1]))
 
     ev = u(s.ev_error)
+    vignetting = u(s.vignetting)
     crosstalk = [u(s.crosstalk) for _ in range(6)]
     iso = float(s.iso[0]) if s.iso[0] == s.iso[1] else float(math.exp(u([math.log(s.iso[0]), math.log(s.iso[1])])))
     wb_true = [u(s.wb_red_gain), u(s.wb_blue_gain)]
@@ -41,7 +42,7 @@ def draw_sensor(section, rng: np.random.Generator, width: int, height: int) -> d
     factor = u(s.downscale_factor)
     gain = iso / 100.0
     return {
-        "metering_target": s.metering_target, "ev_error": ev, "crosstalk": crosstalk,
+        "metering_target": s.metering_target, "ev_error": ev, "vignetting": vignetting, "crosstalk": crosstalk,
         "cam_from_rgb": isp.cam_from_rgb(crosstalk).tolist(), "bayer": s.bayer, "iso": iso,
         "lambda_shot": s.shot_noise_iso100 * gain, "lambda_read": s.read_noise_iso100 * gain**2,
         "noise": bool(s.shot_noise_iso100 > 0 or s.read_noise_iso100 > 0),
@@ -79,6 +80,8 @@ class SensorStage:
             rng = stage_rng(self.m.job.seed, STAGE_SENSOR, rs.spec.index)
             p = draw_sensor(self.m.sensor, rng, cam.width, cam.height)
             linear = rs.passes[source]
+            if p["vignetting"] > 0:  # optics, before the meter and the sensor see the image
+                linear = linear * isp.vignetting_gain(cam, p["vignetting"])[..., None]
             metered = isp.meter(linear, rs.passes.get("skin_mask"))
             p["metered_luminance"] = metered
             p["exposure"] = float(p["metering_target"] / max(metered, 1e-12) * 2.0 ** p["ev_error"])
