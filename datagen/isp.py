@@ -12,7 +12,8 @@ denoising"), run forwards as a camera runs them:
       4. Poisson-Gaussian noise by ISO: y = lambda_shot * Poisson(x / lambda_shot) + N(0, lambda_read),
          so Var[y] = lambda_shot x + lambda_read (lambda_shot = shot_iso100 ISO/100,
          lambda_read = read_iso100 (ISO/100)^2); clip to [0, 1]
-      5. white balance with the camera's estimate (true gains times exp(N(0, wb_error)))
+      5. white balance with the camera's estimate (true gains times exp(N(0, wb_error))), on the
+         mosaic, clipped to [0, 1]
       6. bilinear demosaic
       7. colour matrix (the inverse of step 2), clip to [0, 1]
       8. tone curve: Brooks' smoothstep on gamma-encoded values, as a curve on linear values:
@@ -128,8 +129,11 @@ def process(linear: np.ndarray, p: dict, rng: np.random.Generator) -> tuple[np.n
     JPEG's size in bytes)."""
     raw, masks = to_raw(linear, p)
     raw = np.clip(add_noise(raw, p, rng), 0.0, 1.0) if p["noise"] else raw
+    # White balance on the mosaic, clipped at the sensor's white (as Brooks et al. do): a
+    # highlight clipped in one channel becomes white, not magenta, after the colour matrix.
     wb = np.array([p["wb_applied"][0], 1.0, p["wb_applied"][1]])
-    rgb = demosaic_bilinear(raw, masks) * wb
+    raw = np.clip(raw * np.sum(masks * wb, axis=-1), 0.0, 1.0)
+    rgb = demosaic_bilinear(raw, masks)
     rgb = np.clip(rgb @ np.linalg.inv(np.asarray(p["cam_from_rgb"])).T, 0.0, 1.0)
     s = p["tone_strength"]
     e = srgb_encode(rgb)

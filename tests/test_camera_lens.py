@@ -18,7 +18,7 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 
 BROWN = {"model": "brown_conrady", "k1": [-0.45, -0.35], "k2": [0.10, 0.15], "p1": [-0.005, 0.005],
-         "p2": [-0.005, 0.005], "k3": [-0.02, 0.02]}
+         "p2": [-0.005, 0.005], "k3": [-0.02, 0.02], "f_stop": [8.0, 11.0]}  # with a thin lens too
 FISHEYE = {"model": "kannala_brandt", "k1": [-0.05, 0.05], "k2": [-0.02, 0.02], "k3": [-0.005, 0.005],
            "k4": [-0.001, 0.001]}
 
@@ -103,6 +103,14 @@ def test_ground_truth_recast_through_the_usd_lens_passes_the_validator(which, re
         usd = root / "shards" / f"{rec['index'] // 2:012d}" / rec["files"]["usd"]["path"]
         cam = usd_io.read_sample_stage(usd)["camera"]
         assert cam["lens"] == rec["params"]["camera"]["lens"]
+        if which == "brown":  # the thin lens in USD's own attributes
+            from pxr import Usd, UsdGeom
+
+            stage = Usd.Stage.Open(str(usd))
+            ucam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+            ap = rec["params"]["camera"]["aperture"]
+            assert abs(ucam.GetFStopAttr().Get() - ap["f_stop"]) < 1e-5
+            assert abs(ucam.GetFocusDistanceAttr().Get() - ap["focus_distance_cm"]) < 1e-4
 
 
 def test_the_render_is_distorted_where_the_lens_says(brown_root, make_manifest, tmp_path):

@@ -112,7 +112,7 @@ def test_a_neutral_pipeline_is_the_srgb_of_the_exposed_render():
     assert err.max() < 5 / 255 and err.mean() < 1 / 255, (err.max() * 255, err.mean() * 255)  # JPEG 100's rounding
     # Before the JPEG it is exact: bilinear demosaicing reproduces a linear gradient.
     raw, masks = isp.to_raw(img, p)
-    rgb = isp.demosaic_bilinear(raw, masks) * np.array([2.1, 1.0, 1.6])
+    rgb = isp.demosaic_bilinear(raw * np.sum(masks * [2.1, 1.0, 1.6], axis=-1), masks)
     assert np.abs(rgb - img * 1.5)[2:-2, 2:-2].max() < 1e-12
 
 

@@ -75,6 +75,14 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                       "top-left corner of the top-left pixel (pixel centres at i+0.5); "
                       "world_from_camera maps camera to world coordinates",
             "usd_camera": "UsdGeom.Camera looks along -Z, +Y up; transform = world_from_camera @ diag(1,-1,-1,1)",
+            **({"lens": "camera.lens = OpenCV distortion coefficients (brown_conrady: distCoeffs k1,k2,p1,p2,k3; "
+                        "kannala_brandt: fisheye D k1..k4) applied to normalised coordinates before K; USD custom "
+                        "attributes datagen:lens:*; 2D landmarks are distorted; rays and ground truth use the "
+                        "undistorted ray of each distorted pixel position (datagen.lens)"}
+               if m.camera.lens.model != "none" else {}),
+            **({"aperture": "camera.aperture = thin lens (f_stop, focus_distance_cm along the axis, focal_length_cm, "
+                            "aperture_radius_cm); USD fStop/focusDistance; ground truth and landmarks use the ray "
+                            "through the lens centre, never blurred"} if m.camera.lens.f_stop else {}),
             "depth": "camera-space Z along the optical axis, cm, sampled at pixel centres; 0 = background",
             "normals": "world space, unit, interpolated shading normal without the normal map",
             "head_pose": "p_world = R p_model + t; R = Ry(yaw) Rx(pitch) Rz(roll), degrees",
