@@ -82,6 +82,9 @@ class CameraSpec:
     # the optical axis), "focal_length_cm", "aperture_radius_cm"}. Ground truth and landmarks
     # always use the ray through the lens centre.
     aperture: dict | None = None
+    # Lateral chromatic aberration: None, or {"red_magnification", "blue_magnification"}, the red
+    # and blue images scaled about the principal point against green (project() is green's).
+    chromatic: dict | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -102,11 +105,13 @@ class CameraSpec:
         xy = np.stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy], axis=1)
         return xy, z
 
-    def pixel_directions(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def pixel_directions(self, u: np.ndarray, v: np.ndarray, magnification=1.0) -> np.ndarray:
         """(N, 3) camera-space directions (not unit) of the rays through pixel positions (u, v)
-        (corner origin): through the lens centre, undistorted exactly (datagen.lens)."""
-        a = (np.asarray(u, np.float64) - self.cx) / self.fx
-        b = (np.asarray(v, np.float64) - self.cy) / self.fy
+        (corner origin): through the lens centre, undistorted exactly (datagen.lens).
+        `magnification` (scalar or (N,)): the image of a colour channel scaled by it about the
+        principal point (lateral chromatic aberration; 1 = green, the reference)."""
+        a = (np.asarray(u, np.float64) - self.cx) / (self.fx * magnification)
+        b = (np.asarray(v, np.float64) - self.cy) / (self.fy * magnification)
         return lens_model.camera_directions(self.lens, a, b, min(self.fx, self.fy))
 
     def to_dict(self) -> dict:
@@ -114,7 +119,8 @@ class CameraSpec:
                 "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,
                 "world_from_camera": np.asarray(self.world_from_camera).tolist(),
                 **({"lens": dict(self.lens)} if self.lens is not None else {}),
-                **({"aperture": dict(self.aperture)} if self.aperture is not None else {})}
+                **({"aperture": dict(self.aperture)} if self.aperture is not None else {}),
+                **({"chromatic_aberration": dict(self.chromatic)} if self.chromatic is not None else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CameraSpec":
@@ -122,4 +128,5 @@ class CameraSpec:
                    cx=float(d["cx"]), cy=float(d["cy"]), near=float(d.get("near", 1.0)),
                    far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float),
                    lens=dict(d["lens"]) if d.get("lens") else None,
-                   aperture=dict(d["aperture"]) if d.get("aperture") else None)
+                   aperture=dict(d["aperture"]) if d.get("aperture") else None,
+                   chromatic=dict(d["chromatic_aberration"]) if d.get("chromatic_aberration") else None)

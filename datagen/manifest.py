@@ -115,6 +115,11 @@ class LensSection:
     # lens's focal length is the camera's (36 mm wide sensor).
     f_stop: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=0.5, max=128.0))
     focus_offset_cm: list = _range(-3.0, 3.0, -1000.0, 1000.0)
+    # Lateral chromatic aberration: the red and blue images are magnified by 1 + these (drawn
+    # uniformly) about the principal point against the green one (landmarks and ground truth are
+    # green's). Each of a pixel's samples traces one colour channel (stratified: needs spp >= 3).
+    lateral_ca_red: list = _range(0.0, 0.0, -0.05, 0.05)
+    lateral_ca_blue: list = _range(0.0, 0.0, -0.05, 0.05)
 
 
 @dataclass(frozen=True)
@@ -677,6 +682,10 @@ def _lens_cross_checks(m: Manifest) -> None:
         raise ManifestError("camera.lens.focus_offset_cm", L.focus_offset_cm,
                             f"offsets that keep the focus distance beyond 1 cm (camera.distance_cm starts at "
                             f"{c.distance_cm[0]:g})")
+    ca = L.lateral_ca_red != [0.0, 0.0] or L.lateral_ca_blue != [0.0, 0.0]
+    if ca and m.render.spp < 3:
+        raise ManifestError("render.spp", m.render.spp, "at least 3 with lateral chromatic aberration "
+                            "(camera.lens.lateral_ca_*): every pixel traces each colour channel")
     if L.model == "none":
         return
     names = lens_model.COEFFS[L.model]
@@ -687,7 +696,8 @@ def _lens_cross_checks(m: Manifest) -> None:
     fx_min = (c.focal_length_mm[0] / 36.0 * w if c.focal_length_mm
               else (w / 2) / math.tan(math.radians(c.fov_deg[1]) / 2))
     j = c.principal_point_jitter_px
-    radius = math.hypot(w / 2 + j, h / 2 + j) / fx_min
+    # A channel magnified by 1 + d < 1 looks further out through the lens.
+    radius = math.hypot(w / 2 + j, h / 2 + j) / fx_min / (1.0 + min(0.0, L.lateral_ca_red[0], L.lateral_ca_blue[0]))
     radial = [k for k in names if k.startswith("k")]
 
     def corners(zeroed=None):

@@ -212,7 +212,7 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
     rng = stage_rng(m.job.seed, STAGE_LENS, index)
     return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world,
-                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng))
+                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng), chromatic=draw_chromatic(m, rng))
 
 
 def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
@@ -222,6 +222,14 @@ def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
     if not L.f_stop:
         return None
     return {"f_stop": _u(rng, L.f_stop), "focus_offset_cm": _u(rng, L.focus_offset_cm)}
+
+
+def draw_chromatic(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """Lateral chromatic aberration (after the thin lens's draws), or None when both ranges are 0."""
+    L = m.camera.lens
+    if L.lateral_ca_red == [0.0, 0.0] and L.lateral_ca_blue == [0.0, 0.0]:
+        return None
+    return {"red_magnification": 1.0 + _u(rng, L.lateral_ca_red), "blue_magnification": 1.0 + _u(rng, L.lateral_ca_blue)}
 
 
 def draw_lens(m: Manifest, rng: np.random.Generator) -> dict | None:
@@ -257,14 +265,14 @@ def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
 
 
 def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None,
-                 aperture: dict | None = None) -> CameraSpec:
+                 aperture: dict | None = None, chromatic: dict | None = None) -> CameraSpec:
     w, h = m.camera.resolution
     dist = p["distance"]
     pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
     return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
                       world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
                       far=dist * 20 + 1000, lens=lens, aperture=None if aperture is None else thin_lens(
-                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]))
+                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]), chromatic=chromatic)
 
 
 def thin_lens(fx: float, width: int, f_stop: float, focus_distance_cm: float) -> dict:
@@ -472,7 +480,8 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
     c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
     lens_rng = _keyframe_rng(m, STAGE_LENS, s, 0)  # one lens per sequence
     camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
-                          lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng))
+                          lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng),
+                          chromatic=draw_chromatic(m, lens_rng))
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])

@@ -222,3 +222,36 @@ def test_a_negative_f_stop_is_refused(make_manifest):
     with pytest.raises(ManifestError) as exc:
         make_manifest({"camera": {"lens": {"f_stop": [-2.0, 4.0]}}})
     assert exc.value.path == "camera.lens.f_stop[0]", str(exc.value)
+
+
+def test_lateral_chromatic_aberration_magnifies_red_and_blue_about_the_principal_point(make_manifest, tmp_path):
+    """Each channel of the aberrated render is that channel of a pinhole render with the
+    channel's magnification on fx; green (and every ground-truth layer) is the plain pinhole's."""
+    import dataclasses
+
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+                       "camera": {"resolution": [64, 64], "fov_deg": [22.0, 22.0], "distance_cm": [45.0, 45.0],
+                                  "lens": {"lateral_ca_red": [0.04, 0.04], "lateral_ca_blue": [-0.04, -0.04]}},
+                       "render": {"spp": 12, "subsurface": False, "passes": ["beauty", "depth"]}})
+    spec = plan_sample(m, 0)
+    assert spec.camera.chromatic == {"red_magnification": 1.04, "blue_magnification": 0.96}
+    assert spec.record()["camera"]["chromatic_aberration"] == spec.camera.chromatic
+    w = Worker(m, tmp_path / "w")
+    ca = w.render(spec, complete=False).passes
+    r = w.renderer
+    plain = dataclasses.replace(spec.camera, chromatic=None)
+    ref = {}
+    for name, scale in (("red", 1.04), ("green", 1.0), ("blue", 0.96)):
+        r.set_camera(dataclasses.replace(plain, fx=plain.fx * scale, fy=plain.fy * scale))
+        ref[name] = r.render_beauty(12, spec.seeds["render"])
+    for k, name in enumerate(("red", "green", "blue")):
+        err = {o: float(np.mean((ca["beauty"][..., k] - ref[o][..., k]) ** 2)) for o in ref}
+        assert min(err, key=err.get) == name, (name, err)
+    r.set_camera(plain)
+    from datagen.render.passes import cast_ground_truth
+
+    gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
+    np.testing.assert_array_equal(gt["depth"], ca["depth"])

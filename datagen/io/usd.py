@@ -523,6 +523,12 @@ def _write_camera(stage, path: str, cam: dict) -> Sdf.Path:
     usd_cam.CreateClippingRangeAttr(Gf.Vec2f(cam.get("near", 1.0), cam.get("far", 1000.0)))
     if cam.get("lens"):
         _write_lens(usd_cam.GetPrim(), cam["lens"])
+    if cam.get("chromatic_aberration"):  # lateral CA: red/blue image scale against green
+        for k, v in cam["chromatic_aberration"].items():
+            a = usd_cam.GetPrim().CreateAttribute(LENS_NS + k, Sdf.ValueTypeNames.Double, custom=True)
+            a.Set(float(v))
+            a.SetDocumentation(f"lateral chromatic aberration: the {k.split('_')[0]} image is scaled by this about "
+                               "the principal point against green (landmarks and ground truth are green's)")
     if cam.get("aperture"):  # thin lens: USD's own depth-of-field attributes (scene units = cm)
         usd_cam.CreateFStopAttr(float(cam["aperture"]["f_stop"]))
         usd_cam.CreateFocusDistanceAttr(float(cam["aperture"]["focus_distance_cm"]))

@@ -236,7 +236,7 @@ class SceneRenderer:
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
-            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk)).sum(axis=2)
+            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk), first=done, total=spp).sum(axis=2)
             done += n
             chunk += 1
         return (acc / spp).astype(np.float32)
@@ -248,8 +248,9 @@ class SceneRenderer:
         return max(d for d in range(1, min(spp, limit) + 1)
                    if spp % d == 0 and sampler_sample_count(self.sampler, d) == d)
 
-    def _trace_chunk(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, spp, 3) float64 radiance samples of one kernel launch."""
+    def _trace_chunk(self, spp: int, seed: int, first: int = 0, total: int | None = None) -> np.ndarray:
+        """(H, W, spp, 3) float64 radiance samples of one kernel launch: samples first ..
+        first + spp - 1 of a render of `total` samples per pixel."""
         mi = self.mi
         import drjit as dr
 
@@ -267,9 +268,13 @@ class SceneRenderer:
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
-        if self.camera.lens is not None or self.camera.aperture is not None:
-            aperture_sample = sampler.next_2d() if self.camera.aperture is not None else None
-            ray, weight = self._camera_rays(pos, aperture_sample), 1.0
+        cam = self.camera
+        if cam.lens is not None or cam.aperture is not None or cam.chromatic is not None:
+            aperture_sample = sampler.next_2d() if cam.aperture is not None else None
+            mag, weight = 1.0, 1.0
+            if cam.chromatic is not None:
+                mag, weight = self._channel_lanes(w * h, spp, first, total or spp)
+            ray = self._camera_rays(pos, aperture_sample, mag)
         else:
             ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
                                                          mi.Point2f(0.5))
@@ -279,19 +284,36 @@ class SceneRenderer:
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
         return rgb.astype(np.float64)
 
-    def _camera_rays(self, pos, aperture_sample=None):
+    def _channel_lanes(self, pixels: int, spp: int, first: int, total: int):
+        """Lateral chromatic aberration: sample g of pixel p traces colour channel (p + g) mod 3
+        through that channel's magnification, weighted total / (samples of that channel in the
+        pixel), so each channel's mean is exact whatever the chunking (total >= 3)."""
+        if total < 3:
+            raise ValueError("lateral chromatic aberration needs at least 3 samples per pixel (render.spp)")
+        lanes = np.arange(pixels * spp)
+        pix, g = lanes // spp, first + lanes % spp
+        c = (pix + g) % 3
+        count = (total - ((c - pix) % 3) + 2) // 3
+        ch = self.camera.chromatic
+        mag = np.array([ch["red_magnification"], 1.0, ch["blue_magnification"]])[c]
+        wgt = np.zeros((len(lanes), 3), np.float32)
+        wgt[lanes, c] = total / count
+        return mag, self.mi.Color3f(*[self.mi.Float(wgt[:, k]) for k in range(3)])
+
+    def _camera_rays(self, pos, aperture_sample=None, magnification=1.0):
         """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
         principal point; a thin lens with one): the sampled film positions (pixels, corner
         origin) through the exact inverse of the distortion (datagen.lens, Newton to 1e-6 px)
         give the chief ray through the lens centre; a thin lens then starts the ray at a
         uniform point of its aperture disk and aims it at where the chief ray meets the focus
-        plane (z = focus distance). No ray differentials (the textures are not mip-mapped)."""
+        plane (z = focus distance). `magnification`: per-lane colour-channel scale (lateral
+        chromatic aberration). No ray differentials (the textures are not mip-mapped)."""
         mi = self.mi
         import drjit as dr
 
         dr.eval(pos) if aperture_sample is None else dr.eval(pos, aperture_sample)
         cam = self.camera
-        d = cam.pixel_directions(np.array(pos.x, np.float64), np.array(pos.y, np.float64))
+        d = cam.pixel_directions(np.array(pos.x, np.float64), np.array(pos.y, np.float64), magnification)
         o = np.zeros_like(d)
         if cam.aperture is not None:
             a = cam.aperture
