@@ -255,3 +255,17 @@ def test_lateral_chromatic_aberration_magnifies_red_and_blue_about_the_principal
 
     gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
     np.testing.assert_array_equal(gt["depth"], ca["depth"])
+
+
+def test_a_sequence_keeps_one_lens_while_the_camera_moves(make_manifest):
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 8, "shard_size": 4}, "identity": {"count": 1},
+                       "sequence": {"frames": 4, "vary": ["camera"]}, "render": {"spp": 3},
+                       "camera": {"lens": {**BROWN, "lateral_ca_blue": [-0.01, 0.0]}}})
+    frames = [plan_sample(m, i).camera for i in range(8)]
+    for seq in (frames[:4], frames[4:]):
+        assert all(c.lens == seq[0].lens and c.chromatic == seq[0].chromatic for c in seq)
+        assert len({round(c.fx, 9) for c in seq}) > 1  # the camera itself moves
+        assert all(c.aperture["f_stop"] == seq[0].aperture["f_stop"] for c in seq)
+    assert frames[0].lens != frames[4].lens  # a new sequence draws a new lens

@@ -158,3 +158,29 @@ def test_calibration_estimate_is_a_recorded_pure_function(make_manifest, tmp_pat
     assert est["camera"]["fx"] != spec.camera.fx and spec.record()["camera"]["fx"] == spec.camera.fx  # exact kept
     R = np.asarray(est["camera"]["world_from_camera"])[:3, :3]
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+
+
+def test_every_camera_effect_gives_the_same_bytes_on_one_or_two_workers(make_manifest, tmp_path):
+    """Distortion, thin lens, chromatic aberration, sensor pipeline and calibration record: a
+    dataset written by 1 worker and by 2 (two shards in parallel) is the same, file for file."""
+    import hashlib
+
+    from datagen.executors.local import run_job
+
+    m = make_manifest({"job": {"samples": 2, "shard_size": 1, "name": "camera-det"}, "identity": {"count": 1},
+                       "camera": {"resolution": [40, 40], "fov_deg": [30.0, 34.0],
+                                  "lens": {"model": "brown_conrady", "k1": [-0.3, -0.1], "f_stop": [2.0, 4.0],
+                                           "lateral_ca_red": [0.01, 0.02]}},
+                       "render": {"spp": 3, "sampler": "independent", "subsurface": False},
+                       "sensor": {"enabled": True, "downscale_probability": 0.5},
+                       "calibration": {"enabled": True}})
+
+    def hashes(root):
+        return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"
+                and not (p.parent == root and p.name.startswith("."))}
+
+    run_job(m, tmp_path / "w1", workers=1)
+    run_job(m, tmp_path / "w2", workers=2, threads_per_worker=1)
+    a, b = hashes(tmp_path / "w1"), hashes(tmp_path / "w2")
+    assert any(k.endswith(".exr") for k in a) and a == b, sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
