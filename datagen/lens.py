@@ -49,25 +49,61 @@ def opencv_coefficients(lens: dict) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- forward maps
-def distort_normalised(lens: dict, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Brown-Conrady: undistorted (a, b) -> distorted (a', b') normalised coordinates."""
-    k1, k2, p1, p2, k3 = coeffs(lens)
+# The maps and their derivatives as plain arithmetic on coefficient tuples, so the same code
+# runs on numpy arrays here and on Dr.Jit arrays in the renderer's ray generation.
+def bc_map(c, a, b):
+    """Brown-Conrady forward map of (a, b); c = (k1, k2, p1, p2, k3)."""
+    k1, k2, p1, p2, k3 = c
     r2 = a * a + b * b
     R = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     return (a * R + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a),
             b * R + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b)
 
 
+def bc_newton_step(c, a, b, a_d, b_d):
+    """One Newton step towards bc_map(a, b) = (a_d, b_d); returns (a, b, residual_a, residual_b)."""
+    k1, k2, p1, p2, k3 = c
+    fa, fb = bc_map(c, a, b)
+    ea, eb = fa - a_d, fb - b_d
+    r2 = a * a + b * b
+    R = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dR = k1 + r2 * (2.0 * k2 + r2 * 3.0 * k3)  # dR / d(r2)
+    j11 = R + 2.0 * a * a * dR + 2.0 * p1 * b + 6.0 * p2 * a
+    j12 = 2.0 * a * b * dR + 2.0 * p1 * a + 2.0 * p2 * b
+    j22 = R + 2.0 * b * b * dR + 6.0 * p1 * b + 2.0 * p2 * a
+    det = j11 * j22 - j12 * j12  # the Jacobian is symmetric (j21 = j12)
+    return a - (j22 * ea - j12 * eb) / det, b - (j11 * eb - j12 * ea) / det, ea, eb
+
+
+def kb_map(c, t):
+    """Kannala-Brandt theta_d(theta); c = (k1, k2, k3, k4)."""
+    k1, k2, k3, k4 = c
+    t2 = t * t
+    return t * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+
+
+def kb_slope(c, t):
+    k1, k2, k3, k4 = c
+    t2 = t * t
+    return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+
+
+# Newton steps the renderer takes without a convergence test (quadratic convergence from the
+# distorted point; a test checks these rays against the converged inverse).
+FIXED_NEWTON = 12
+
+
+def distort_normalised(lens: dict, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brown-Conrady: undistorted (a, b) -> distorted (a', b') normalised coordinates."""
+    return bc_map(coeffs(lens), a, b)
+
+
 def _theta_d(lens: dict, theta: np.ndarray) -> np.ndarray:
-    k1, k2, k3, k4 = coeffs(lens)
-    t2 = theta * theta
-    return theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    return kb_map(coeffs(lens), theta)
 
 
 def _theta_d_prime(lens: dict, theta: np.ndarray) -> np.ndarray:
-    k1, k2, k3, k4 = coeffs(lens)
-    t2 = theta * theta
-    return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    return kb_slope(coeffs(lens), theta)
 
 
 def project_camera(lens: dict | None, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,23 +142,13 @@ def camera_directions(lens: dict | None, a_d: np.ndarray, b_d: np.ndarray, f_px:
 
 
 def _undistort_bc(lens, a_d, b_d, tol):
-    k1, k2, p1, p2, k3 = coeffs(lens)
+    c = coeffs(lens)
     a, b = a_d.copy(), b_d.copy()
     for _ in range(MAX_NEWTON):
-        fa, fb = distort_normalised(lens, a, b)
-        ea, eb = fa - a_d, fb - b_d
+        na, nb, ea, eb = bc_newton_step(c, a, b, a_d, b_d)
         if float(np.max(np.abs(ea), initial=0.0)) < tol and float(np.max(np.abs(eb), initial=0.0)) < tol:
             return a, b
-        r2 = a * a + b * b
-        R = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dR = k1 + r2 * (2.0 * k2 + r2 * 3.0 * k3)  # dR / d(r2)
-        j11 = R + 2.0 * a * a * dR + 2.0 * p1 * b + 6.0 * p2 * a
-        j12 = 2.0 * a * b * dR + 2.0 * p1 * a + 2.0 * p2 * b
-        j21 = 2.0 * a * b * dR + 2.0 * p1 * a + 2.0 * p2 * b
-        j22 = R + 2.0 * b * b * dR + 6.0 * p1 * b + 2.0 * p2 * a
-        det = j11 * j22 - j12 * j21
-        a = a - (j22 * ea - j12 * eb) / det
-        b = b - (j11 * eb - j21 * ea) / det
+        a, b = na, nb
     raise FoldError(f"Brown-Conrady inverse did not converge to {UNDISTORT_TOL_PX} px in {MAX_NEWTON} steps")
 
 

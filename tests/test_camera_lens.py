@@ -269,3 +269,41 @@ def test_a_sequence_keeps_one_lens_while_the_camera_moves(make_manifest):
         assert len({round(c.fx, 9) for c in seq}) > 1  # the camera itself moves
         assert all(c.aperture["f_stop"] == seq[0].aperture["f_stop"] for c in seq)
     assert frames[0].lens != frames[4].lens  # a new sequence draws a new lens
+
+
+def test_the_render_kernels_rays_are_the_exact_inverse(make_manifest, tmp_path):
+    """The beauty's rays (Dr.Jit, fixed Newton steps, float32 rays) point where the converged
+    float64 inverse (CameraSpec.pixel_directions, which the ground truth uses) says, for both
+    models and a chromatic magnification, to float32 precision (< 1e-6 rad here; 1e-4 px)."""
+    import dataclasses
+
+    import drjit as dr
+
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+                       "camera": {"resolution": [32, 32], "fov_deg": [50.0, 50.0]},
+                       "render": {"spp": 1, "passes": ["depth"], "subsurface": False}})
+    spec = plan_sample(m, 0)
+    w = Worker(m, tmp_path / "w")
+    w.render(spec, complete=False)
+    r, mi = w.renderer, w.renderer.mi
+    uv = np.random.default_rng(0).uniform(0, 32, (4000, 2)).astype(np.float32)
+    pos = mi.Vector2f(mi.Float(uv[:, 0]), mi.Float(uv[:, 1]))
+    for lens in ({"model": "brown_conrady", "k1": -0.4, "k2": 0.12, "p1": 0.004, "p2": -0.003, "k3": 0.01},
+                 {"model": "kannala_brandt", "k1": 0.03, "k2": -0.01, "k3": 0.002, "k4": -0.0005}):
+        cam = dataclasses.replace(spec.camera, lens=lens)
+        r.set_camera(cam)
+        for mag in (1.0, 1.03):
+            ray = r._camera_rays(pos, None, mag)
+            dr.eval(ray.d)
+            d = np.stack([np.array(ray.d[k], np.float64) for k in range(3)], axis=1)
+            ref = cam.pixel_directions(uv[:, 0].astype(np.float64), uv[:, 1].astype(np.float64), mag)
+            ref = ref @ cam.world_from_camera[:3, :3].T
+            ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+            assert np.abs(d - ref).max() < 1e-6, (lens["model"], mag, np.abs(d - ref).max())
+            # and the distortion is large here: a pinhole ray would be far off
+            pin = dataclasses.replace(cam, lens=None).pixel_directions(uv[:, 0], uv[:, 1], mag) @ cam.world_from_camera[:3, :3].T
+            pin /= np.linalg.norm(pin, axis=1, keepdims=True)
+            assert np.abs(pin - ref).max() > 1e-3

@@ -41,19 +41,6 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return (n / np.where(norm > 0, norm, 1.0)).astype(np.float32)
 
 
-def concentric_disk(u: np.ndarray) -> np.ndarray:
-    """(N, 2) uniform square samples -> uniform unit-disk points (Shirley and Chiu's concentric
-    map: strata stay compact, so the sampler's stratification carries over to the aperture)."""
-    a, b = 2.0 * u[:, 0] - 1.0, 2.0 * u[:, 1] - 1.0
-    first = np.abs(a) > np.abs(b)
-    safe_a = np.where(a == 0, 1.0, a)
-    safe_b = np.where(b == 0, 1.0, b)
-    r = np.where(first, a, b)
-    phi = np.where(first, (np.pi / 4) * (b / safe_a), np.pi / 2 - (np.pi / 4) * (a / safe_b))
-    r = np.where((a == 0) & (b == 0), 0.0, r)
-    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
-
-
 @dataclass
 class RenderStats:
     """Counters the skip-rule tests read: work that was (not) done."""
@@ -287,47 +274,68 @@ class SceneRenderer:
     def _channel_lanes(self, pixels: int, spp: int, first: int, total: int):
         """Lateral chromatic aberration: sample g of pixel p traces colour channel (p + g) mod 3
         through that channel's magnification, weighted total / (samples of that channel in the
-        pixel), so each channel's mean is exact whatever the chunking (total >= 3)."""
-        if total < 3:
-            raise ValueError("lateral chromatic aberration needs at least 3 samples per pixel (render.spp)")
-        lanes = np.arange(pixels * spp)
-        pix, g = lanes // spp, first + lanes % spp
-        c = (pix + g) % 3
-        count = (total - ((c - pix) % 3) + 2) // 3
-        ch = self.camera.chromatic
-        mag = np.array([ch["red_magnification"], 1.0, ch["blue_magnification"]])[c]
-        wgt = np.zeros((len(lanes), 3), np.float32)
-        wgt[lanes, c] = total / count
-        return mag, self.mi.Color3f(*[self.mi.Float(wgt[:, k]) for k in range(3)])
-
-    def _camera_rays(self, pos, aperture_sample=None, magnification=1.0):
-        """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
-        principal point; a thin lens with one): the sampled film positions (pixels, corner
-        origin) through the exact inverse of the distortion (datagen.lens, Newton to 1e-6 px)
-        give the chief ray through the lens centre; a thin lens then starts the ray at a
-        uniform point of its aperture disk and aims it at where the chief ray meets the focus
-        plane (z = focus distance). `magnification`: per-lane colour-channel scale (lateral
-        chromatic aberration). No ray differentials (the textures are not mip-mapped)."""
+        pixel), so each channel's mean is exact whatever the chunking (total >= 3). Dr.Jit
+        arrays: computed inside the render kernel."""
         mi = self.mi
         import drjit as dr
 
-        dr.eval(pos) if aperture_sample is None else dr.eval(pos, aperture_sample)
-        cam = self.camera
-        d = cam.pixel_directions(np.array(pos.x, np.float64), np.array(pos.y, np.float64), magnification)
-        o = np.zeros_like(d)
+        if total < 3:
+            raise ValueError("lateral chromatic aberration needs at least 3 samples per pixel (render.spp)")
+        lane = dr.arange(mi.UInt32, pixels * spp)
+        pix, g = lane // spp, first + lane % spp
+        c = (pix + g) % 3
+        count = mi.Float((total - ((c + 3 - pix % 3) % 3) + 2) // 3)
+        wgt = mi.Float(float(total)) / count
+        ch = self.camera.chromatic
+        red, blue = self.ctx.opaque(mi.Float64(ch["red_magnification"])), self.ctx.opaque(mi.Float64(ch["blue_magnification"]))
+        mag = dr.select(c == 0, red, dr.select(c == 2, blue, mi.Float64(1.0)))
+        zero = mi.Float(0.0)
+        return mag, mi.Color3f(dr.select(c == 0, wgt, zero), dr.select(c == 1, wgt, zero), dr.select(c == 2, wgt, zero))
+
+    def _camera_rays(self, pos, aperture_sample=None, magnification=1.0):
+        """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
+        principal point; a thin lens with one), as Dr.Jit arithmetic fused into the render
+        kernel, every camera value opaque (no recompile per sample). The sampled film positions
+        (pixels, corner origin) go through the inverse of the distortion (lens.FIXED_NEWTON
+        Newton steps in float64 on datagen.lens's own maps; `tests/test_camera_lens.py` checks
+        them against the converged inverse) to the chief ray through the lens centre; a thin
+        lens then starts the ray at a uniform point of its aperture disk and aims it at where
+        the chief ray meets the focus plane (z = focus distance). `magnification`: the colour
+        channel's scale (lateral chromatic aberration). No ray differentials (the textures are
+        not mip-mapped)."""
+        mi = self.mi
+        import drjit as dr
+
+        from .. import lens as lens_model
+
+        cam, o64 = self.camera, (lambda v: self.ctx.opaque(mi.Float64(float(v))))
+        a_d = (mi.Float64(pos.x) - o64(cam.cx)) / (o64(cam.fx) * magnification)
+        b_d = (mi.Float64(pos.y) - o64(cam.cy)) / (o64(cam.fy) * magnification)
+        x, y, z = a_d, b_d, mi.Float64(1.0)
+        if cam.lens is not None and cam.lens["model"] == "brown_conrady":
+            c = tuple(o64(v) for v in lens_model.coeffs(cam.lens))
+            x, y = a_d, b_d
+            for _ in range(lens_model.FIXED_NEWTON):
+                x, y, _, _ = lens_model.bc_newton_step(c, x, y, a_d, b_d)
+        elif cam.lens is not None and cam.lens["model"] == "kannala_brandt":
+            c = tuple(o64(v) for v in lens_model.coeffs(cam.lens))
+            rd = dr.sqrt(a_d * a_d + b_d * b_d)
+            t = dr.minimum(rd, lens_model.MAX_THETA)
+            for _ in range(lens_model.FIXED_NEWTON):
+                t = dr.clip(t - (lens_model.kb_map(c, t) - rd) / lens_model.kb_slope(c, t), 0.0, math.pi / 2)
+            s = dr.select(rd > 0, dr.sin(t) / dr.select(rd > 0, rd, 1.0), 0.0)
+            x, y, z = a_d * s, b_d * s, dr.cos(t)
+        d = mi.Vector3f(mi.Float(x), mi.Float(y), mi.Float(z))
+        o = mi.Vector3f(0.0)
         if cam.aperture is not None:
             a = cam.aperture
-            focus = d * (a["focus_distance_cm"] / d[:, 2:3])
-            u = np.stack([np.array(aperture_sample.x, np.float64), np.array(aperture_sample.y, np.float64)], axis=1)
-            o[:, :2] = concentric_disk(u) * a["aperture_radius_cm"]
+            focus = d * (self.ctx.opaque(mi.Float(a["focus_distance_cm"])) / d.z)
+            disk = mi.warp.square_to_uniform_disk_concentric(aperture_sample)
+            r = self.ctx.opaque(mi.Float(a["aperture_radius_cm"]))
+            o = mi.Vector3f(disk.x * r, disk.y * r, 0.0)
             d = focus - o
-        wfc = np.asarray(cam.world_from_camera, np.float64)
-        d = d @ wfc[:3, :3].T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        o = o @ wfc[:3, :3].T + wfc[:3, 3]
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
-        return mi.RayDifferential3f(ray)
+        to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
+        return mi.RayDifferential3f(mi.Ray3f(to_world @ mi.Point3f(o), dr.normalize(to_world @ d)))
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
