@@ -85,6 +85,9 @@ class CameraSpec:
     # Lateral chromatic aberration: None, or {"red_magnification", "blue_magnification"}, the red
     # and blue images scaled about the principal point against green (project() is green's).
     chromatic: dict | None = None
+    # Motion blur: None, or the shutter interval and the head's rigid motion over it (about the
+    # framing target), rendered as subframes; ground truth is at the shutter midpoint.
+    motion: dict | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -120,7 +123,8 @@ class CameraSpec:
                 "world_from_camera": np.asarray(self.world_from_camera).tolist(),
                 **({"lens": dict(self.lens)} if self.lens is not None else {}),
                 **({"aperture": dict(self.aperture)} if self.aperture is not None else {}),
-                **({"chromatic_aberration": dict(self.chromatic)} if self.chromatic is not None else {})}
+                **({"chromatic_aberration": dict(self.chromatic)} if self.chromatic is not None else {}),
+                **({"motion_blur": dict(self.motion)} if self.motion is not None else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CameraSpec":
@@ -129,4 +133,5 @@ class CameraSpec:
                    far=float(d.get("far", 1000.0)), world_from_camera=np.asarray(d["world_from_camera"], float),
                    lens=dict(d["lens"]) if d.get("lens") else None,
                    aperture=dict(d["aperture"]) if d.get("aperture") else None,
-                   chromatic=dict(d["chromatic_aberration"]) if d.get("chromatic_aberration") else None)
+                   chromatic=dict(d["chromatic_aberration"]) if d.get("chromatic_aberration") else None,
+                   motion=dict(d["motion_blur"]) if d.get("motion_blur") else None)

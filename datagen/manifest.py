@@ -123,6 +123,21 @@ class LensSection:
 
 
 @dataclass(frozen=True)
+class MotionBlurSection:
+    """Motion blur from the head's rigid motion during the shutter (Mitsuba 3 has no animated
+    shapes): `subframes` renders at instants spread over the shutter interval, render.spp / subframes
+    samples each, averaged. Ground truth is at the shutter's midpoint. Drawn per sample."""
+
+    enabled: bool = False
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    subframes: int = field(default=4, metadata=_meta(min=2, max=64))  # the budget: BVH rebuilds per sample
+    shutter_s: list = _range(1 / 250, 1 / 30, 1e-5, 1.0)
+    # Speeds, each about / along a uniformly random direction.
+    angular_velocity_deg_s: list = _range(0.0, 60.0, 0.0, 3600.0)
+    linear_velocity_cm_s: list = _range(0.0, 20.0, 0.0, 1000.0)
+
+
+@dataclass(frozen=True)
 class CameraSection:
     resolution: list = field(default_factory=lambda: [256, 256], metadata=_meta(kind="resolution"))
     # Horizontal field of view; a non-empty focal_length_mm (36 mm wide sensor) replaces it.
@@ -136,6 +151,7 @@ class CameraSection:
     # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
     framing: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     lens: LensSection = field(default_factory=LensSection)
+    motion_blur: MotionBlurSection = field(default_factory=MotionBlurSection)
 
 
 @dataclass(frozen=True)
@@ -626,6 +642,13 @@ def _cross_checks(m: Manifest) -> None:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
     _hair_cross_checks(m)
     _lens_cross_checks(m)
+    mb = m.camera.motion_blur
+    if mb.enabled:
+        per = m.render.spp // mb.subframes
+        if m.render.spp % mb.subframes or sampler_sample_count(m.render.sampler, per) != per:
+            raise ManifestError("camera.motion_blur.subframes", mb.subframes,
+                                f"a divisor of render.spp ({m.render.spp}) leaving a sample count per subframe the "
+                                f"{m.render.sampler!r} sampler takes as given")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 

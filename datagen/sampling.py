@@ -212,7 +212,8 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
     rng = stage_rng(m.job.seed, STAGE_LENS, index)
     return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world,
-                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng), chromatic=draw_chromatic(m, rng))
+                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng), chromatic=draw_chromatic(m, rng),
+                        motion=draw_motion(m, rng))
 
 
 def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
@@ -222,6 +223,25 @@ def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
     if not L.f_stop:
         return None
     return {"f_stop": _u(rng, L.f_stop), "focus_offset_cm": _u(rng, L.focus_offset_cm)}
+
+
+def draw_motion(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """The head's rigid motion over the shutter (camera.motion_blur, after the chromatic draws),
+    or None (no blur): always the same number of draws."""
+    mb = m.camera.motion_blur
+    if not mb.enabled:
+        return None
+    on = rng.uniform() < mb.probability
+    shutter = _u(rng, mb.shutter_s)
+    axes = rng.standard_normal((2, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    w, v = _u(rng, mb.angular_velocity_deg_s), _u(rng, mb.linear_velocity_cm_s)
+    if not on:
+        return None
+    return {"subframes": mb.subframes, "shutter_s": shutter, "interval_s": [-shutter / 2, shutter / 2],
+            "angular_velocity_deg_s": (axes[0] * w).tolist(), "linear_velocity_cm_s": (axes[1] * v).tolist(),
+            "ground_truth_at": "shutter midpoint (t = 0)",
+            "subframe_times_s": [((k + 0.5) / mb.subframes - 0.5) * shutter for k in range(mb.subframes)]}
 
 
 def draw_chromatic(m: Manifest, rng: np.random.Generator) -> dict | None:
@@ -265,14 +285,16 @@ def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
 
 
 def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None,
-                 aperture: dict | None = None, chromatic: dict | None = None) -> CameraSpec:
+                 aperture: dict | None = None, chromatic: dict | None = None,
+                 motion: dict | None = None) -> CameraSpec:
     w, h = m.camera.resolution
     dist = p["distance"]
     pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
     return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
                       world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
                       far=dist * 20 + 1000, lens=lens, aperture=None if aperture is None else thin_lens(
-                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]), chromatic=chromatic)
+                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]), chromatic=chromatic,
+                      motion=motion)
 
 
 def thin_lens(fx: float, width: int, f_stop: float, focus_distance_cm: float) -> dict:
@@ -481,7 +503,7 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
     lens_rng = _keyframe_rng(m, STAGE_LENS, s, 0)  # one lens per sequence
     camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
                           lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng),
-                          chromatic=draw_chromatic(m, lens_rng))
+                          chromatic=draw_chromatic(m, lens_rng), motion=draw_motion(m, lens_rng))
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])

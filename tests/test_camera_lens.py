@@ -307,3 +307,52 @@ def test_the_render_kernels_rays_are_the_exact_inverse(make_manifest, tmp_path):
             pin = dataclasses.replace(cam, lens=None).pixel_directions(uv[:, 0], uv[:, 1], mag) @ cam.world_from_camera[:3, :3].T
             pin /= np.linalg.norm(pin, axis=1, keepdims=True)
             assert np.abs(pin - ref).max() > 1e-3
+
+
+def test_motion_blur_is_the_mean_of_the_subframes_with_ground_truth_at_the_midpoint(make_manifest, tmp_path):
+    import dataclasses
+
+    from datagen.pipeline import Worker
+    from datagen.sampling import STAGE_SENSOR, plan_sample, stage_seed
+
+    over = {"job": {"samples": 1, "shard_size": 1}, "identity": {"count": 1},
+            "camera": {"resolution": [48, 48],
+                       "motion_blur": {"enabled": True, "subframes": 3, "shutter_s": [0.05, 0.05],
+                                       "angular_velocity_deg_s": [40.0, 40.0], "linear_velocity_cm_s": [30.0, 30.0]}},
+            "render": {"spp": 6, "sampler": "independent", "subsurface": False, "passes": ["beauty", "depth"]}}
+    m = make_manifest(over)
+    spec = plan_sample(m, 0)
+    mo = spec.camera.motion
+    assert mo["subframes"] == 3 and mo["interval_s"] == [-0.025, 0.025]
+    assert np.allclose(mo["subframe_times_s"], [-0.025 * 2 / 3, 0.0, 0.025 * 2 / 3])
+    assert spec.record()["camera"]["motion_blur"] == mo
+    w = Worker(m, tmp_path / "w")
+    rs = w.render(spec, complete=False)
+    still = dataclasses.replace(spec, camera=dataclasses.replace(spec.camera, motion=None))
+    ref = w.render(still, complete=False)
+    np.testing.assert_array_equal(rs.passes["depth"], ref.passes["depth"])  # GT at the midpoint
+    np.testing.assert_array_equal(rs.landmarks_2d, ref.landmarks_2d)
+    assert np.abs(rs.passes["beauty"] - ref.passes["beauty"]).mean() > 1e-3  # it moved
+    # The blurred beauty is exactly the mean of still renders of the moved head at the subframe times.
+    from datagen.stages.render import _rotation
+    from datagen.sampling import FACE_CENTRE_CM
+
+    stage, r = w.render_stage, w.renderer
+    head = w.geometry.pose(spec, w.geometry.identity(spec))
+    R0, t0 = np.asarray(spec.head_rotation), np.asarray(spec.head_translation)
+    c = R0 @ FACE_CENTRE_CM + t0
+    acc = 0.0
+    for k, tk in enumerate(mo["subframe_times_s"]):
+        Rd = _rotation(np.radians(mo["angular_velocity_deg_s"]) * tk)
+        pts = ((head.points_world.astype(np.float64) - c) @ Rd.T + c + np.asarray(mo["linear_velocity_cm_s"]) * tk)
+        r.set_geometry(pts.astype(np.float32), spec)
+        acc = acc + r.render_beauty(2, stage_seed(spec.seeds["render"], STAGE_SENSOR, k)).astype(np.float64)
+    np.testing.assert_array_equal((acc / 3).astype(np.float32), rs.passes["beauty"])
+
+
+def test_motion_blur_subframes_must_divide_spp(make_manifest):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError) as exc:
+        make_manifest({"camera": {"motion_blur": {"enabled": True, "subframes": 4}}, "render": {"spp": 6}})
+    assert exc.value.path == "camera.motion_blur.subframes"

@@ -3,7 +3,8 @@
 One warm Worker per resolution renders sample 0 of the manifest (default the quickstart; hair,
 subsurface and completion off, nothing written); then the same scene is rendered with each
 camera in turn: the pinhole (Mitsuba's sensor), Brown-Conrady distortion, the Kannala-Brandt
-fisheye, a thin lens (f/2), and distortion + thin lens (all datagen's own rays). For each the
+fisheye, a thin lens (f/2), and distortion + thin lens (all datagen's own rays), and the pinhole
+with motion blur (4 subframes, the head moved and the BVH rebuilt for each). For each the
 fastest of `--repeat` beauty renders and exact GT casts is reported (least disturbed by other
 load) and the difference to the pinhole. The image-stage effects (sensor pipeline, vignetting,
 calibration record) are timed on the pinhole beauty the same way.
@@ -85,6 +86,15 @@ def bench_resolution(manifest, res: int, spp: int, repeat: int) -> list[dict]:
             rows.append({"resolution": res, "spp": m.render.spp, "effect": name, "beauty_s": b, "gt_cast_s": g,
                          "added_s": (b - base[0]) + (g - base[1])})
         r.set_camera(cam0)
+        # Motion blur: 4 subframes of spp / 4 samples (a shape update, BVH rebuild, each).
+        motion = {"subframes": 4, "subframe_times_s": [((k + 0.5) / 4 - 0.5) * 0.02 for k in range(4)],
+                  "angular_velocity_deg_s": [0.0, 30.0, 0.0], "linear_velocity_cm_s": [10.0, 0.0, 0.0]}
+        if m.render.spp % 4 == 0:
+            moving = dataclasses.replace(spec, camera=dataclasses.replace(cam0, motion=motion))
+            head = w.geometry.pose(spec, w.geometry.identity(spec))
+            b = _best(lambda: w.render_stage.motion_blurred_beauty(moving, head), repeat)
+            rows.append({"resolution": res, "spp": m.render.spp, "effect": "motion_blur (4 subframes)", "beauty_s": b,
+                         "gt_cast_s": base[1], "added_s": b - base[0]})
         sec = SensorSection(enabled=True, iso=[800.0, 800.0])
         p = draw_sensor(sec, stage_rng(0, STAGE_SENSOR, 0), res, res)
         p["exposure"] = float(0.18 / isp.meter(beauty, None))

@@ -21,6 +21,16 @@ from ..registry import LayerSpec
 GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
 
 
+def _rotation(axis_angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation by |v| radians about v."""
+    th = float(np.linalg.norm(axis_angle))
+    if th == 0.0:
+        return np.eye(3)
+    k = axis_angle / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
 def configure_threads(device: str, threads: int) -> None:
     """Start Mitsuba with the job's device and give Dr.Jit `threads` render threads."""
     from ..render.mitsuba_env import mitsuba
@@ -117,7 +127,7 @@ class RenderStage:
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
         if "beauty" in m.render.passes:
-            passes["beauty"] = self._beauty(spec, gt, t, apply_subsurface)
+            passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface)
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
@@ -130,11 +140,39 @@ class RenderStage:
         quarantine_nonfinite(out)
         return out
 
-    def _beauty(self, spec, gt, t, apply_subsurface) -> np.ndarray:
+    def motion_blurred_beauty(self, spec, head: PosedHead) -> np.ndarray:
+        """The mean of camera.motion's subframe renders (render.spp / subframes samples each, seeds
+        SeedSequence(render seed, spawn_key=(STAGE_SENSOR, subframe))): the head moved rigidly
+        about the framing target by its velocities times each subframe's time, hair with it.
+        The scene is back at the shutter midpoint afterwards (what the ground truth shows)."""
+        import dataclasses
+
+        from ..sampling import FACE_CENTRE_CM, STAGE_SENSOR, stage_seed
+
+        r, mo = self.renderer, spec.camera.motion
+        R0, t0 = np.asarray(spec.head_rotation, np.float64), np.asarray(spec.head_translation, np.float64)
+        centre = R0 @ FACE_CENTRE_CM + t0
+        per = self.m.render.spp // mo["subframes"]
+        acc = None
+        for k, tk in enumerate(mo["subframe_times_s"]):
+            Rd = _rotation(np.radians(np.asarray(mo["angular_velocity_deg_s"])) * tk)
+            shift = np.asarray(mo["linear_velocity_cm_s"]) * tk
+            pts = ((head.points_world.astype(np.float64) - centre) @ Rd.T + centre + shift).astype(np.float32)
+            moved = dataclasses.replace(spec, head_rotation=Rd @ R0, head_translation=Rd @ (t0 - centre) + centre + shift)
+            r.set_geometry(pts, moved)
+            img = r.render_beauty(per, stage_seed(spec.seeds["render"], STAGE_SENSOR, k)).astype(np.float64)
+            acc = img if acc is None else acc + img
+        r.set_geometry(head.points_world, spec)
+        return (acc / len(mo["subframe_times_s"])).astype(np.float32)
+
+    def _beauty(self, spec, head, gt, t, apply_subsurface) -> np.ndarray:
         m, r = self.m, self.renderer
         t0 = time.perf_counter()
         seed = spec.seeds["render"]
-        beauty = r.render_beauty(m.render.spp, seed)
+        if spec.camera.motion is None:
+            beauty = r.render_beauty(m.render.spp, seed)
+        else:
+            beauty = self.motion_blurred_beauty(spec, head)
         t["render"] = time.perf_counter() - t0
         if m.render.subsurface and m.render.subsurface_scale > 0:
             t0 = time.perf_counter()
