@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .capture import CAPTURE_MODES
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
+from . import lens as lens_model  # pure numpy: the distortion models and their fold check
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import families as hair_families  # names only (pure data)
@@ -96,6 +97,48 @@ class HeadPoseSection:
 
 
 @dataclass(frozen=True)
+class LensSection:
+    """Lens distortion rendered by the camera's own rays (datagen.lens): OpenCV's Brown-Conrady
+    model (k1, k2, p1, p2, k3) or its Kannala-Brandt fisheye (k1-k4). Each coefficient is drawn
+    uniformly from its range per sample (per sequence in sequence jobs); "none" = a pinhole."""
+
+    model: str = field(default="none", metadata=_meta(choices=lens_model.MODELS))
+    # Fraction of samples that get a distorted lens (the rest are pinholes).
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    k1: list = _range(0.0, 0.0, -10.0, 10.0)
+    k2: list = _range(0.0, 0.0, -10.0, 10.0)
+    k3: list = _range(0.0, 0.0, -10.0, 10.0)
+    k4: list = _range(0.0, 0.0, -10.0, 10.0)  # fisheye only
+    p1: list = _range(0.0, 0.0, -1.0, 1.0)  # Brown-Conrady only (tangential)
+    p2: list = _range(0.0, 0.0, -1.0, 1.0)
+    # Thin-lens depth of field: f-number drawn uniformly from f_stop (empty: a pinhole, all in
+    # focus), focus distance = the camera's distance to the face centre + focus_offset_cm. The
+    # lens's focal length is the camera's (36 mm wide sensor).
+    f_stop: list = field(default_factory=list, metadata=_meta(kind="range_or_empty", min=0.5, max=128.0))
+    focus_offset_cm: list = _range(-3.0, 3.0, -1000.0, 1000.0)
+    # Lateral chromatic aberration: the red and blue images are magnified by 1 + these (drawn
+    # uniformly) about the principal point against the green one (landmarks and ground truth are
+    # green's). Each of a pixel's samples traces one colour channel (stratified: needs spp >= 3).
+    lateral_ca_red: list = _range(0.0, 0.0, -0.05, 0.05)
+    lateral_ca_blue: list = _range(0.0, 0.0, -0.05, 0.05)
+
+
+@dataclass(frozen=True)
+class MotionBlurSection:
+    """Motion blur from the head's rigid motion during the shutter (Mitsuba 3 has no animated
+    shapes): `subframes` renders at instants spread over the shutter interval, render.spp / subframes
+    samples each, averaged. Ground truth is at the shutter's midpoint. Drawn per sample."""
+
+    enabled: bool = False
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    subframes: int = field(default=4, metadata=_meta(min=2, max=64))  # the budget: BVH rebuilds per sample
+    shutter_s: list = _range(1 / 250, 1 / 30, 1e-5, 1.0)
+    # Speeds, each about / along a uniformly random direction.
+    angular_velocity_deg_s: list = _range(0.0, 60.0, 0.0, 3600.0)
+    linear_velocity_cm_s: list = _range(0.0, 20.0, 0.0, 1000.0)
+
+
+@dataclass(frozen=True)
 class CameraSection:
     resolution: list = field(default_factory=lambda: [256, 256], metadata=_meta(kind="resolution"))
     # Horizontal field of view; a non-empty focal_length_mm (36 mm wide sensor) replaces it.
@@ -108,6 +151,8 @@ class CameraSection:
     principal_point_jitter_px: float = field(default=0.0, metadata=_meta(min=0.0, max=10000.0))
     # Keep the face in frame: the distance is raised if needed so the head fits (fraction of width).
     framing: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    lens: LensSection = field(default_factory=LensSection)
+    motion_blur: MotionBlurSection = field(default_factory=MotionBlurSection)
 
 
 @dataclass(frozen=True)
@@ -293,6 +338,52 @@ class HairSection:
 
 
 @dataclass(frozen=True)
+class SensorSection:
+    """The camera's sensor and image pipeline (datagen.isp, stages/sensor.py), drawn per sample:
+    the processed 8-bit `image` layer is the training input; `beauty` stays the clean linear render."""
+
+    enabled: bool = False
+    metering_target: float = field(default=0.18, metadata=_meta(min=0.001, max=1.0))  # linear mid-grey
+    ev_error: list = _range(-0.7, 0.7, -10.0, 10.0)  # stops, uniform
+    # Natural vignetting: the image is multiplied by (1 - s) + s cos^4(theta), theta the angle of
+    # the pixel's chief ray to the optical axis, s drawn from this range (0: none).
+    vignetting: list = _range(0.0, 0.0, 0.0, 1.0)
+    # Off-diagonal mixing of the camera's colour filters (each of the 6 drawn uniformly).
+    crosstalk: list = _range(0.05, 0.25, 0.0, 0.45)
+    bayer: str = field(default="RGGB", metadata=_meta(choices=("RGGB", "BGGR", "GRBG", "GBRG")))
+    # ISO drawn log-uniformly; noise variance lambda_shot x + lambda_read (raw units, [0, 1] full scale).
+    iso: list = field(default_factory=lambda: [100.0, 1600.0], metadata=_meta(kind="range", min=1.0, max=409600.0))
+    shot_noise_iso100: float = field(default=1e-4, metadata=_meta(min=0.0, max=1.0))
+    read_noise_iso100: float = field(default=1e-8, metadata=_meta(min=0.0, max=1.0))
+    # True white-balance gains (Brooks et al. 2019 ranges) and the camera's log-gain error (sigma).
+    wb_red_gain: list = _range(1.9, 2.4, 0.1, 10.0)
+    wb_blue_gain: list = _range(1.5, 1.9, 0.1, 10.0)
+    wb_error: float = field(default=0.05, metadata=_meta(min=0.0, max=2.0))
+    tone_strength: list = _range(0.5, 1.0, 0.0, 1.0)
+    sharpen_amount: list = _range(0.0, 0.6, 0.0, 5.0)
+    sharpen_sigma_px: float = field(default=1.0, metadata=_meta(min=0.1, max=20.0))
+    jpeg_quality: list = field(default_factory=lambda: [70, 95], metadata=_meta(kind="int_range", min=1, max=100))
+    chroma_subsampling: str = field(default="4:2:0", metadata=_meta(choices=("4:4:4", "4:2:2", "4:2:0")))
+    # Low-resolution faces: with this probability the image is down-scaled by a factor from
+    # downscale_factor before the JPEG and up-scaled back after it.
+    downscale_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    downscale_factor: list = _range(0.25, 0.6, 0.02, 1.0)
+
+
+@dataclass(frozen=True)
+class CalibrationSection:
+    """Calibration noise (datagen.calibration): each index record gets a perturbed "estimated"
+    copy of its camera and expression weights beside the exact ones, flagged as such."""
+
+    enabled: bool = False
+    focal_rel_sigma: float = field(default=0.02, metadata=_meta(min=0.0, max=1.0))
+    principal_point_px: float = field(default=2.0, metadata=_meta(min=0.0, max=1000.0))
+    rotation_deg: float = field(default=0.5, metadata=_meta(min=0.0, max=45.0))
+    translation_cm: float = field(default=0.5, metadata=_meta(min=0.0, max=100.0))
+    expression_sigma: float = field(default=0.05, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -306,6 +397,8 @@ class Manifest:
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
+    sensor: SensorSection = field(default_factory=SensorSection)
+    calibration: CalibrationSection = field(default_factory=CalibrationSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -565,6 +658,14 @@ def _cross_checks(m: Manifest) -> None:
             raise ManifestError("sequence.frames", sq.frames, f"a multiple of sequence.rig_cameras ({sq.rig_cameras}) "
                                 "when capture = 'rig': every instant is filmed by every camera")
     _hair_cross_checks(m)
+    _lens_cross_checks(m)
+    mb = m.camera.motion_blur
+    if mb.enabled:
+        per = m.render.spp // mb.subframes
+        if m.render.spp % mb.subframes or sampler_sample_count(m.render.sampler, per) != per:
+            raise ManifestError("camera.motion_blur.subframes", mb.subframes,
+                                f"a divisor of render.spp ({m.render.spp}) leaving a sample count per subframe the "
+                                f"{m.render.sampler!r} sampler takes as given")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
@@ -612,6 +713,54 @@ def _hair_cross_checks(m: Manifest) -> None:
         if name not in fits:
             raise ManifestError(f"hair.styles[{k}]", name, f"a style whose lengths "
                                 f"{list(hair_families.STYLES[name]['length_cm'])} cm meet hair.length_cm {[lo, hi]}: {fits}")
+
+
+def _lens_cross_checks(m: Manifest) -> None:
+    """Coefficients the model has, and no lens drawn from the ranges folds the widest frame."""
+    c, L = m.camera, m.camera.lens
+    if L.f_stop and c.distance_cm[0] + L.focus_offset_cm[0] <= 1.0:
+        raise ManifestError("camera.lens.focus_offset_cm", L.focus_offset_cm,
+                            f"offsets that keep the focus distance beyond 1 cm (camera.distance_cm starts at "
+                            f"{c.distance_cm[0]:g})")
+    ca = L.lateral_ca_red != [0.0, 0.0] or L.lateral_ca_blue != [0.0, 0.0]
+    if ca and m.render.spp < 3:
+        raise ManifestError("render.spp", m.render.spp, "at least 3 with lateral chromatic aberration "
+                            "(camera.lens.lateral_ca_*): every pixel traces each colour channel")
+    if L.model == "none":
+        return
+    names = lens_model.COEFFS[L.model]
+    for k in ("k1", "k2", "k3", "k4", "p1", "p2"):
+        if k not in names and getattr(L, k) != [0.0, 0.0]:
+            raise ManifestError(f"camera.lens.{k}", getattr(L, k), f"[0, 0]: the {L.model} model has only {list(names)}")
+    w, h = c.resolution
+    fx_min = (c.focal_length_mm[0] / 36.0 * w if c.focal_length_mm
+              else (w / 2) / math.tan(math.radians(c.fov_deg[1]) / 2))
+    j = c.principal_point_jitter_px
+    # A channel magnified by 1 + d < 1 looks further out through the lens.
+    radius = math.hypot(w / 2 + j, h / 2 + j) / fx_min / (1.0 + min(0.0, L.lateral_ca_red[0], L.lateral_ca_blue[0]))
+    radial = [k for k in names if k.startswith("k")]
+
+    def corners(zeroed=None):
+        import itertools
+
+        ranges = [[0.0, 0.0] if k == zeroed else getattr(L, k) for k in radial]
+        return [dict(zip(radial, combo)) for combo in itertools.product(*ranges)]
+
+    try:
+        lens_model.radial_limit(L.model, corners(), radius)
+    except lens_model.FoldError as exc:
+        culprit = "camera.lens"
+        for k in radial:  # name the first coefficient without which nothing folds
+            try:
+                lens_model.radial_limit(L.model, corners(k), radius)
+                culprit = f"camera.lens.{k}"
+                break
+            except lens_model.FoldError:
+                pass
+        raise ManifestError(culprit, getattr(L, culprit.rsplit(".", 1)[1]) if culprit != "camera.lens"
+                            else {k: getattr(L, k) for k in radial},
+                            f"coefficients whose radial map increases over the whole frame at the widest field of "
+                            f"view ({exc})") from None
 
 
 def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:

@@ -42,6 +42,13 @@ STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, ST
 STAGE_PERFORMANCE = 28
 # CAPTURE: a sequence's capture draw (datagen.capture: frame rate, smoothness, arc, shake), by sequence index
 STAGE_CAPTURE = 29
+# The camera's lens (distortion coefficients; depth of field): by sample index (sequences: per
+# sequence, keyframe 0).
+STAGE_LENS = 24
+# The sensor and image pipeline (stages/sensor.py): exposure error, noise, white balance, JPEG.
+STAGE_SENSOR = 25
+# Calibration noise: the perturbed "estimated" copy of camera and expression (datagen.calibration).
+STAGE_CALIBRATION = 26
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -209,7 +216,61 @@ def orbit_direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 
 
 def sample_camera(m: Manifest, index: int, target_world: np.ndarray) -> CameraSpec:
-    return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world)
+    rng = stage_rng(m.job.seed, STAGE_LENS, index)
+    return build_camera(m, draw_camera(m, stage_rng(m.job.seed, STAGE_CAMERA, index)), target_world,
+                        lens=draw_lens(m, rng), aperture=draw_aperture(m, rng), chromatic=draw_chromatic(m, rng),
+                        motion=draw_motion(m, rng))
+
+
+def draw_aperture(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """Thin-lens draws (camera.lens.f_stop, focus_offset_cm) after the distortion's, or None
+    (a pinhole) when f_stop is empty."""
+    L = m.camera.lens
+    if not L.f_stop:
+        return None
+    return {"f_stop": _u(rng, L.f_stop), "focus_offset_cm": _u(rng, L.focus_offset_cm)}
+
+
+def draw_motion(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """The head's rigid motion over the shutter (camera.motion_blur, after the chromatic draws),
+    or None (no blur): always the same number of draws."""
+    mb = m.camera.motion_blur
+    if not mb.enabled:
+        return None
+    on = rng.uniform() < mb.probability
+    shutter = _u(rng, mb.shutter_s)
+    axes = rng.standard_normal((2, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    w, v = _u(rng, mb.angular_velocity_deg_s), _u(rng, mb.linear_velocity_cm_s)
+    if not on:
+        return None
+    return {"subframes": mb.subframes, "shutter_s": shutter, "interval_s": [-shutter / 2, shutter / 2],
+            "angular_velocity_deg_s": (axes[0] * w).tolist(), "linear_velocity_cm_s": (axes[1] * v).tolist(),
+            "ground_truth_at": "shutter midpoint (t = 0)",
+            "subframe_times_s": [((k + 0.5) / mb.subframes - 0.5) * shutter for k in range(mb.subframes)]}
+
+
+def draw_chromatic(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """Lateral chromatic aberration (after the thin lens's draws), or None when both ranges are 0."""
+    L = m.camera.lens
+    if L.lateral_ca_red == [0.0, 0.0] and L.lateral_ca_blue == [0.0, 0.0]:
+        return None
+    return {"red_magnification": 1.0 + _u(rng, L.lateral_ca_red), "blue_magnification": 1.0 + _u(rng, L.lateral_ca_blue)}
+
+
+def draw_lens(m: Manifest, rng: np.random.Generator) -> dict | None:
+    """A lens-distortion record (datagen.lens) or None (a pinhole): camera.lens, always the same
+    number of draws, in a fixed order."""
+    L = m.camera.lens
+    if L.model == "none":
+        return None
+    on = rng.uniform() < L.probability
+    values = {k: _u(rng, getattr(L, k)) for k in ("k1", "k2", "k3", "k4", "p1", "p2")}
+    if not on:
+        return None
+    from .lens import COEFFS
+
+    return {"model": L.model, **{k: values[k] for k in COEFFS[L.model]}}
 
 
 def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
@@ -229,13 +290,24 @@ def draw_camera(m: Manifest, rng: np.random.Generator) -> dict:
             "jitter_x": float(jitter[0]), "jitter_y": float(jitter[1])}
 
 
-def build_camera(m: Manifest, p: dict, target_world: np.ndarray) -> CameraSpec:
+def build_camera(m: Manifest, p: dict, target_world: np.ndarray, lens: dict | None = None,
+                 aperture: dict | None = None, chromatic: dict | None = None,
+                 motion: dict | None = None) -> CameraSpec:
     w, h = m.camera.resolution
     dist = p["distance"]
     pos = target_world + dist * orbit_direction(p["yaw"], p["pitch"])
     return CameraSpec(width=w, height=h, fx=p["fx"], fy=p["fx"], cx=w / 2 + p["jitter_x"], cy=h / 2 + p["jitter_y"],
                       world_from_camera=look_at(pos, target_world, p["roll"]), near=max(0.1, dist * 0.05),
-                      far=dist * 20 + 1000)
+                      far=dist * 20 + 1000, lens=lens, aperture=None if aperture is None else thin_lens(
+                          p["fx"], w, aperture["f_stop"], dist + aperture["focus_offset_cm"]), chromatic=chromatic,
+                      motion=motion)
+
+
+def thin_lens(fx: float, width: int, f_stop: float, focus_distance_cm: float) -> dict:
+    """The thin-lens record of a camera: focal length from fx on a 36 mm wide sensor."""
+    f_cm = fx * 3.6 / width
+    return {"f_stop": float(f_stop), "focus_distance_cm": float(focus_distance_cm), "focal_length_cm": f_cm,
+            "aperture_radius_cm": f_cm / (2.0 * f_stop)}
 
 
 def rectangle_blocks_view(to_world: np.ndarray, width: float, height: float, eye: np.ndarray,
@@ -459,7 +531,10 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
         return build_camera(m, draw_camera(m, _keyframe_rng(m, STAGE_CAMERA, s, k if "camera" in vary else 0)), target)
 
     c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
-    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target)
+    lens_rng = _keyframe_rng(m, STAGE_LENS, s, 0)  # one lens per sequence
+    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
+                          lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng),
+                          chromatic=draw_chromatic(m, lens_rng), motion=draw_motion(m, lens_rng))
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])

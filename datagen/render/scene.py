@@ -223,7 +223,7 @@ class SceneRenderer:
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
-            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk)).sum(axis=2)
+            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk), first=done, total=spp).sum(axis=2)
             done += n
             chunk += 1
         return (acc / spp).astype(np.float32)
@@ -235,8 +235,9 @@ class SceneRenderer:
         return max(d for d in range(1, min(spp, limit) + 1)
                    if spp % d == 0 and sampler_sample_count(self.sampler, d) == d)
 
-    def _trace_chunk(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, spp, 3) float64 radiance samples of one kernel launch."""
+    def _trace_chunk(self, spp: int, seed: int, first: int = 0, total: int | None = None) -> np.ndarray:
+        """(H, W, spp, 3) float64 radiance samples of one kernel launch: samples first ..
+        first + spp - 1 of a render of `total` samples per pixel."""
         mi = self.mi
         import drjit as dr
 
@@ -254,13 +255,87 @@ class SceneRenderer:
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
-        ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
-                                                     mi.Point2f(0.5))
-        ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
+        cam = self.camera
+        if cam.lens is not None or cam.aperture is not None or cam.chromatic is not None:
+            aperture_sample = sampler.next_2d() if cam.aperture is not None else None
+            mag, weight = 1.0, 1.0
+            if cam.chromatic is not None:
+                mag, weight = self._channel_lanes(w * h, spp, first, total or spp)
+            ray = self._camera_rays(pos, aperture_sample, mag)
+        else:
+            ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
+                                                         mi.Point2f(0.5))
+            ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
         dr.eval(radiance)
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
         return rgb.astype(np.float64)
+
+    def _channel_lanes(self, pixels: int, spp: int, first: int, total: int):
+        """Lateral chromatic aberration: sample g of pixel p traces colour channel (p + g) mod 3
+        through that channel's magnification, weighted total / (samples of that channel in the
+        pixel), so each channel's mean is exact whatever the chunking (total >= 3). Dr.Jit
+        arrays: computed inside the render kernel."""
+        mi = self.mi
+        import drjit as dr
+
+        if total < 3:
+            raise ValueError("lateral chromatic aberration needs at least 3 samples per pixel (render.spp)")
+        lane = dr.arange(mi.UInt32, pixels * spp)
+        pix, g = lane // spp, first + lane % spp
+        c = (pix + g) % 3
+        count = mi.Float((total - ((c + 3 - pix % 3) % 3) + 2) // 3)
+        wgt = mi.Float(float(total)) / count
+        ch = self.camera.chromatic
+        red, blue = self.ctx.opaque(mi.Float64(ch["red_magnification"])), self.ctx.opaque(mi.Float64(ch["blue_magnification"]))
+        mag = dr.select(c == 0, red, dr.select(c == 2, blue, mi.Float64(1.0)))
+        zero = mi.Float(0.0)
+        return mag, mi.Color3f(dr.select(c == 0, wgt, zero), dr.select(c == 1, wgt, zero), dr.select(c == 2, wgt, zero))
+
+    def _camera_rays(self, pos, aperture_sample=None, magnification=1.0):
+        """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
+        principal point; a thin lens with one), as Dr.Jit arithmetic fused into the render
+        kernel, every camera value opaque (no recompile per sample). The sampled film positions
+        (pixels, corner origin) go through the inverse of the distortion (lens.FIXED_NEWTON
+        Newton steps in float64 on datagen.lens's own maps; `tests/test_camera_lens.py` checks
+        them against the converged inverse) to the chief ray through the lens centre; a thin
+        lens then starts the ray at a uniform point of its aperture disk and aims it at where
+        the chief ray meets the focus plane (z = focus distance). `magnification`: the colour
+        channel's scale (lateral chromatic aberration). No ray differentials (the textures are
+        not mip-mapped)."""
+        mi = self.mi
+        import drjit as dr
+
+        from .. import lens as lens_model
+
+        cam, o64 = self.camera, (lambda v: self.ctx.opaque(mi.Float64(float(v))))
+        a_d = (mi.Float64(pos.x) - o64(cam.cx)) / (o64(cam.fx) * magnification)
+        b_d = (mi.Float64(pos.y) - o64(cam.cy)) / (o64(cam.fy) * magnification)
+        x, y, z = a_d, b_d, mi.Float64(1.0)
+        if cam.lens is not None and cam.lens["model"] == "brown_conrady":
+            c = tuple(o64(v) for v in lens_model.coeffs(cam.lens))
+            x, y = a_d, b_d
+            for _ in range(lens_model.FIXED_NEWTON):
+                x, y, _, _ = lens_model.bc_newton_step(c, x, y, a_d, b_d)
+        elif cam.lens is not None and cam.lens["model"] == "kannala_brandt":
+            c = tuple(o64(v) for v in lens_model.coeffs(cam.lens))
+            rd = dr.sqrt(a_d * a_d + b_d * b_d)
+            t = dr.minimum(rd, lens_model.MAX_THETA)
+            for _ in range(lens_model.FIXED_NEWTON):
+                t = dr.clip(t - (lens_model.kb_map(c, t) - rd) / lens_model.kb_slope(c, t), 0.0, math.pi / 2)
+            s = dr.select(rd > 0, dr.sin(t) / dr.select(rd > 0, rd, 1.0), 0.0)
+            x, y, z = a_d * s, b_d * s, dr.cos(t)
+        d = mi.Vector3f(mi.Float(x), mi.Float(y), mi.Float(z))
+        o = mi.Vector3f(0.0)
+        if cam.aperture is not None:
+            a = cam.aperture
+            focus = d * (self.ctx.opaque(mi.Float(a["focus_distance_cm"])) / d.z)
+            disk = mi.warp.square_to_uniform_disk_concentric(aperture_sample)
+            r = self.ctx.opaque(mi.Float(a["aperture_radius_cm"]))
+            o = mi.Vector3f(disk.x * r, disk.y * r, 0.0)
+            d = focus - o
+        to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
+        return mi.RayDifferential3f(mi.Ray3f(to_world @ mi.Point3f(o), dr.normalize(to_world @ d)))
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
