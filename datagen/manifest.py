@@ -18,6 +18,7 @@ from pathlib import Path
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
+from .groom import facial_names as hair_facial  # names only (pure data)
 from .groom import families as hair_families  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
@@ -253,6 +254,42 @@ class SequenceSection:
 
 
 @dataclass(frozen=True)
+class LashesSection:
+    """Eyelashes as strands on both lids, following ICT's (animated) lash cards; the cards are
+    then not rendered. Counts are per eye."""
+
+    enabled: bool = False
+    upper: list = field(default_factory=lambda: [90, 130], metadata=_meta(kind="int_range", min=0, max=400))
+    lower: list = field(default_factory=lambda: [25, 40], metadata=_meta(kind="int_range", min=0, max=200))
+    # Length relative to ICT's card (about 0.75 cm upper, 0.5 cm lower).
+    length_scale: list = field(default_factory=lambda: [0.85, 1.15], metadata=_meta(kind="range", min=0.1, max=3.0))
+    radius_cm: list = field(default_factory=lambda: [0.0045, 0.006], metadata=_meta(kind="range", min=1e-4, max=0.05))
+
+
+@dataclass(frozen=True)
+class BrowsSection:
+    """Eyebrows as strands (the painted brows in the albedo fade to a faint tint). Counts per brow."""
+
+    enabled: bool = False
+    strands: list = field(default_factory=lambda: [450, 700], metadata=_meta(kind="int_range", min=0, max=5000))
+    length_cm: list = field(default_factory=lambda: [0.6, 1.0], metadata=_meta(kind="range", min=0.05, max=5.0))
+    radius_cm: list = field(default_factory=lambda: [0.005, 0.007], metadata=_meta(kind="range", min=1e-4, max=0.05))
+
+
+@dataclass(frozen=True)
+class FacialHairSection:
+    """A facial-hair style per identity: none, stubble (albedo: appearance's beard shadow),
+    moustache or beard (strands). `strands` is a full beard's; a moustache grows a share."""
+
+    enabled: bool = False
+    style_probabilities: dict = field(default_factory=lambda: dict(hair_facial.DEFAULT_FACIAL_STYLE_PROBABILITIES),
+                                      metadata=_meta(kind="facial_styles"))
+    strands: list = field(default_factory=lambda: [2500, 4000], metadata=_meta(kind="int_range", min=0, max=50_000))
+    length_cm: list = field(default_factory=lambda: [0.4, 2.0], metadata=_meta(kind="range", min=0.05, max=30.0))
+    radius_cm: list = field(default_factory=lambda: [0.006, 0.008], metadata=_meta(kind="range", min=1e-4, max=0.05))
+
+
+@dataclass(frozen=True)
 class HairSection:
     """Procedural scalp hair as ray-traced strands (datagen.groom, render/contributors/hair.py).
 
@@ -276,6 +313,9 @@ class HairSection:
                                         metadata=_meta(kind="hair_patterns"))
     colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),
                                        metadata=_meta(kind="hair_colours"))
+    lashes: LashesSection = field(default_factory=LashesSection)
+    brows: BrowsSection = field(default_factory=BrowsSection)
+    facial: FacialHairSection = field(default_factory=FacialHairSection)
 
 
 @dataclass(frozen=True)
@@ -295,6 +335,13 @@ class Manifest:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @property
+    def rendered_parts(self) -> list:
+        """The face-model parts the render shows: render.parts, less ICT's eyelash card when
+        strand lashes (hair.lashes) replace it."""
+        lashes = self.hair.enabled and self.hair.lashes.enabled
+        return [p for p in self.render.parts if not (lashes and p == "eyelashes")]
 
     @property
     def samples_per_identity(self) -> int:
@@ -353,7 +400,7 @@ NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary",
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
-PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
+PROBABILITY_KINDS = ("hair_patterns", "hair_colours", "facial_styles")
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
@@ -361,7 +408,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
-            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
+            "facial_styles": hair_facial.FACIAL_STYLES}[kind]
 
 
 def _check_kind(path, value, meta):

@@ -416,7 +416,9 @@ def _hair_pixels(sr, layers, legend, kept, mask_usd) -> np.ndarray:
     if not legend or "hair" not in legend:
         return none
     if "segmentation" in layers:
-        hair = layers["segmentation"] == legend["parts"]["hair"]
+        # Every strand part (scalp, and brows/lashes/beard where the legend lists them).
+        ids = [legend["parts"][p] for p in legend["hair"].get("strand_parts", ["hair"]) if p in legend["parts"]]
+        hair = np.isin(layers["segmentation"], ids)
         how = "segmentation"
     elif "triangle_id" in layers and "depth" in layers:
         hair = (layers["triangle_id"] < 0) & (layers["depth"] > 0)

@@ -69,6 +69,8 @@ class Groom:
     pheomelanin: float
     n_guides: int
     params: dict = field(default_factory=dict)  # JSON-ready draws (style, length, pattern, colour, ...)
+    # Face-bound strands (datagen.groom.facial): {part: FaceStrands}, deforming with the face.
+    face: dict = field(default_factory=dict)
 
     @property
     def n_strands(self) -> int:

@@ -321,7 +321,7 @@ def _rig_info_for(sample_path, rig_relpath):
 
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
-                       material, parts=None, iris_rgb=None, groom_relpath=None) -> None:
+                       material, parts=None, iris_rgb=None, groom_relpath=None, face_strands=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -334,6 +334,9 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     `groom_relpath`: the identity's groom.usdc (write_groom_stage); ``/World/Hair`` references it
     under the head's rigid transform (hair follows head pose, not expressions), so the strands
     are stored once per identity, not copied into every sample.
+    `face_strands`: {prim path: (points (N, K, 3) world, radii (N, K), eumelanin, pheomelanin)}
+    of the strands that deform with the face (lashes, brows, beard), written per sample as
+    B-spline BasisCurves in world space.
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -362,7 +365,46 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = np.asarray(head_rotation, np.float64), np.asarray(head_translation, np.float64)
         _set_transform(hair.GetPrim(), pose)
+    for prim_path, (pts, radius, eu, pheo) in sorted((face_strands or {}).items()):
+        parent = prim_path.rsplit("/", 1)[0]
+        if not stage.GetPrimAtPath(parent).IsValid():
+            UsdGeom.Scope.Define(stage, parent)
+        _define_bspline_curves(stage, prim_path, pts, radius, eu, pheo)
     stage.GetRootLayer().Save()
+
+
+def _define_bspline_curves(stage, prim_path: str, points, radius, eumelanin: float, pheomelanin: float):
+    """Cubic non-periodic B-spline BasisCurves (widths = 2 x radii, per vertex; strandId)."""
+    pts = np.asarray(points, np.float32)
+    n, k = pts.shape[:2]
+    curves = UsdGeom.BasisCurves.Define(stage, prim_path)
+    curves.CreateTypeAttr(UsdGeom.Tokens.cubic)
+    curves.CreateBasisAttr(UsdGeom.Tokens.bspline)
+    curves.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n, k, np.int32)))
+    flat = pts.reshape(-1, 3)
+    curves.CreatePointsAttr(_vec3f_array(flat))
+    curves.CreateExtentAttr(_extent(flat))
+    curves.CreateWidthsAttr(Vt.FloatArray.FromNumpy(2.0 * np.asarray(radius, np.float32).reshape(-1)))
+    curves.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+    UsdGeom.PrimvarsAPI(curves).CreatePrimvar("strandId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+        Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
+    prim = curves.GetPrim()
+    prim.SetCustomDataByKey("datagen:eumelanin", float(eumelanin))
+    prim.SetCustomDataByKey("datagen:pheomelanin", float(pheomelanin))
+    return curves
+
+
+def read_face_strands(sample_path, prim_path: str) -> np.ndarray | None:
+    """(N, K, 3) world-space control points of one per-sample strand prim (None if absent)."""
+    stage = _open(sample_path)  # held: a prim expires with its stage
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim.IsValid():
+        return None
+    curves = UsdGeom.BasisCurves(prim)
+    counts = np.asarray(curves.GetCurveVertexCountsAttr().Get(), np.int64)
+    pts = np.asarray(curves.GetPointsAttr().Get(), np.float64)
+    return pts.reshape(len(counts), int(counts[0]) if len(counts) else 0, 3)
 
 
 def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: float, params=None) -> None:

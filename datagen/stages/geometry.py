@@ -8,6 +8,8 @@ Built from the `face_model`, `identity` and `appearance` sections (through the S
 
 from __future__ import annotations
 
+import dataclasses
+
 from ..appearance import AppearanceParams, UVAtlas, make_appearance_maps
 from ..facemodel import FaceModel, pose_points
 from ..records import IdentityAssets, PosedHead
@@ -22,6 +24,7 @@ class GeometryStage:
         self.model = model
         self._atlas = None
         self._scalp = None
+        self._face_rig = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -32,14 +35,34 @@ class GeometryStage:
         mesh = self.model.identity_mesh(spec.identity)
         if self._atlas is None:
             self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
-        maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
+        facial = self.facial_params(spec)
+        maps = make_appearance_maps(self.appearance(spec, facial), self._atlas.with_vertices(mesh),
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh))
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial))
         self.identity_builds += 1
         return self._identity
 
-    def groom(self, spec, mesh):
+    def facial_params(self, spec) -> dict | None:
+        """The identity's lash/brow/facial-hair draws (datagen.groom.facial), None without hair."""
+        if not self.m.hair.enabled:
+            return None
+        from ..groom.facial import draw_facial_params
+
+        return draw_facial_params(self.m.hair, self.m.job.seed, spec.identity_index)
+
+    def appearance(self, spec, facial) -> AppearanceParams:
+        """The sample's skin parameters; strands take over what they replace (a faint tint of
+        the painted brows under strand brows, the stubble shadow from the facial-hair style)."""
+        params = AppearanceParams(**spec.appearance)
+        if facial is None:
+            return params
+        from ..groom.facial import appearance_overrides, brow_tint
+
+        return dataclasses.replace(params, brow_darkness=params.brow_darkness * brow_tint(self.m.hair),
+                                   **appearance_overrides(self.m.hair, facial))
+
+    def groom(self, spec, mesh, facial=None):
         """The identity's hair (datagen.groom), or None when the manifest has no hair."""
         if not self.m.hair.enabled:
             return None
@@ -47,8 +70,19 @@ class GeometryStage:
 
         if self._scalp is None:
             self._scalp = Scalp(self.model.topology, self.model.neutral)
-        return make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
-                          self.model.neutral, scalp=self._scalp)
+        g = make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
+                       self.model.neutral, scalp=self._scalp)
+        h = self.m.hair
+        if not (h.lashes.enabled or h.brows.enabled or h.facial.enabled):
+            return g
+        from ..groom.facial import FaceRig, make_face_strands
+
+        if self._face_rig is None:
+            self._face_rig = FaceRig(self.model.topology, self.model.neutral)
+        facial = facial if facial is not None else self.facial_params(spec)
+        face = make_face_strands(h, self.m.job.seed, spec.identity_index, mesh, self._face_rig,
+                                 (g.eumelanin, g.pheomelanin), facial)
+        return dataclasses.replace(g, face=face, params={**g.params, **facial})
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

@@ -111,7 +111,7 @@ class RenderStage:
             passes["canonical_position"] = self.canonical_position(gt)
         if "part_masks" in m.render.passes:
             amodal = peel_parts(r, topo)
-            ids = {**{p: PART_ID[p] for p in m.render.parts}, **self.extra_parts}
+            ids = {**{p: PART_ID[p] for p in m.rendered_parts}, **self.extra_parts}
             passes["visible"] = {p: (gt["segmentation"] == i).astype(np.float32) for p, i in ids.items()}
             passes["amodal"] = {p: amodal.get(i, np.zeros_like(gt["hit"])).astype(np.float32) for p, i in ids.items()}
         if "alpha" in m.render.passes:

@@ -47,12 +47,12 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             "parts": {**{name: PART_ID[name] for name in PART_ID}, **extra},
             "background_part_id": 0,
             "landmarks68_vertex_indices": model.topology.landmarks68.tolist(),
-            "rendered_parts": list(m.render.parts),
+            "rendered_parts": list(m.rendered_parts),
             "skin_mask": {"kept_vertex_ranges": m.render.keep_region,
                           "meaning": "visible kept-region triangles at the pixel centre"},
             "exr_layers": {k: {"channels": [f"{k}.{c}" for c in v[0]], "dtype": v[1], "meaning": v[2]}
                            for k, v in exr_io.LAYERS.items() if k in m.render.passes},
-            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in [*m.render.parts, *extra]],
+            "part_mask_layers": ({layer: {"channels": [f"{layer}.{p}" for p in [*m.rendered_parts, *extra]],
                                           "meaning": meaning}
                                   for layer, meaning in exr_io.PART_LAYERS.items()}
                                  if "part_masks" in m.render.passes else {}),
@@ -64,7 +64,12 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "holds the hair id; triangle_id is the background value and barycentric, uv, "
                          "canonical_position and skin_mask are 0 there; depth, position and normal are the "
                          "fibre's surface; albedo is the fibre colour of the identity's melanin",
-                         "usd": "not exported yet: the validator cannot re-derive hair pixels"}}
+                         "usd": "not exported yet: the validator cannot re-derive hair pixels",
+                         "strand_parts": ["hair", *[p for p in ("brows", "lashes", "beard") if p in extra]],
+                         "face_strands": "brows, lashes and beard (datagen.groom.facial) deform with the face: "
+                                         "each sample's USD holds them in world space under /World/FaceHair; "
+                                         "with strand lashes ICT's eyelash card is not rendered (not in "
+                                         "rendered_parts, holeIndices in the USD)"}}
                if m.hair.enabled else {}),
         },
         "conventions": {
@@ -182,9 +187,10 @@ class WriterStage:
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
             material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"},
-            parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb,
+            parts=list(self.m.rendered_parts), iris_rgb=identity.iris_rgb,
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
-                           if identity.groom is not None else None))
+                           if identity.groom is not None else None),
+            face_strands=face_strands_for_usd(identity, rs.points_world))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -209,6 +215,16 @@ class WriterStage:
             out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
                          "direction_camera": (cfw[:3, :3] @ g).tolist()}
         return out
+
+
+def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:
+    """{USD prim: (points, radii, eumelanin, pheomelanin)} of the identity's face-bound strands
+    (lashes, brows, beard) on this sample's posed mesh: they deform, so each sample holds its own."""
+    from ..groom.facial import FACE_HAIR_PRIMS
+
+    face = getattr(getattr(identity, "groom", None), "face", None) or {}
+    return {f"{FACE_HAIR_PRIMS[p]}/Strands": (fs.posed(points_world), fs.radius, fs.eumelanin, fs.pheomelanin)
+            for p, fs in face.items() if fs.n_strands}
 
 
 def ensure_dataset_files(layout: DatasetLayout, model: FaceModel) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
+from .face_hair import FACE_HAIR_PART_IDS, FaceHairContributor
 from .hair import HAIR_PART_ID, HairContributor
 from .head import HeadContributor
 from .lights import PARKED_RECTANGLE, LightsContributor
@@ -16,17 +17,21 @@ from .teeth import TeethContributor
 
 __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup", "build_groups",
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
-           "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "build_contributors"]
+           "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "FaceHairContributor", "FACE_HAIR_PART_IDS",
+           "build_contributors"]
 
 
 def build_contributors(m, topology) -> list[SceneContributor]:
     """The contributors a manifest switches on, in scene order (meshes before lights)."""
-    parts = list(m.render.parts)
+    parts = list(m.rendered_parts)  # without the lash card under strand lashes
     found = [HeadContributor(topology, parts, m.appearance.texture_resolution),
              EyesContributor(topology, parts),
              TeethContributor(topology, parts)]
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
     if m.hair.enabled:
         found.append(HairContributor(m.hair))
+        face_hair = FaceHairContributor(m.hair)
+        if face_hair.active():
+            found.append(face_hair)
     found.append(LightsContributor(m.lights.point.count[1], m.lights.area.count[1], m.lights.environment.resolution))
     return found

@@ -42,6 +42,22 @@ def parked_strand(k: int) -> np.ndarray:
     return out
 
 
+def curve_shape(mi, slots: int, k: int):
+    """A `bsplinecurve` of `slots` parked strands of k control points with the hair BSDF.
+
+    Mitsuba loads curves from a text file: "x y z radius" per control point, a blank line
+    between strands. Its content only fixes the structure; set_identity fills the values."""
+    fd, path = tempfile.mkstemp(suffix=".txt", prefix="datagen-hair-")
+    try:
+        block = "\n".join(" ".join(f"{v:.6g}" for v in row) for row in parked_strand(k))
+        with os.fdopen(fd, "w") as f:
+            f.write(("\n\n".join([block] * slots)) + "\n")
+        return mi.load_dict({"type": "bsplinecurve", "filename": path,
+                             "bsdf": {"type": "hair", "eumelanin": 1.3, "pheomelanin": 0.2, **FIBRE}})
+    finally:
+        os.unlink(path)
+
+
 class HairContributor(SceneContributor):
     name = "hair"
     parts = (PartSpec(name="hair", id=HAIR_PART_ID, usd_prim="/World/Hair"),)
@@ -56,18 +72,7 @@ class HairContributor(SceneContributor):
         self.groom = None
 
     def objects(self, mi) -> list:
-        # Mitsuba loads curves from a text file: "x y z radius" per control point, a blank line
-        # between strands. Its content only fixes the structure; set_identity fills the values.
-        fd, path = tempfile.mkstemp(suffix=".txt", prefix="datagen-hair-")
-        try:
-            block = "\n".join(" ".join(f"{v:.6g}" for v in row) for row in parked_strand(self.k))
-            with os.fdopen(fd, "w") as f:
-                f.write(("\n\n".join([block] * self.slots)) + "\n")
-            shape = mi.load_dict({"type": "bsplinecurve", "filename": path,
-                                  "bsdf": {"type": "hair", "eumelanin": 1.3, "pheomelanin": 0.2, **FIBRE}})
-        finally:
-            os.unlink(path)
-        return [(HAIR_ORDER, HAIR_KEY, shape)]
+        return [(HAIR_ORDER, HAIR_KEY, curve_shape(mi, self.slots, self.k))]
 
     def bind(self, params) -> None:
         n = len(params[f"{HAIR_KEY}.control_points"])
