@@ -259,11 +259,11 @@ class LashesSection:
     then not rendered. Counts are per eye."""
 
     enabled: bool = False
-    upper: list = field(default_factory=lambda: [90, 130], metadata=_meta(kind="int_range", min=0, max=400))
+    upper: list = field(default_factory=lambda: [100, 140], metadata=_meta(kind="int_range", min=0, max=400))
     lower: list = field(default_factory=lambda: [25, 40], metadata=_meta(kind="int_range", min=0, max=200))
     # Length relative to ICT's card (about 0.75 cm upper, 0.5 cm lower).
     length_scale: list = field(default_factory=lambda: [0.85, 1.15], metadata=_meta(kind="range", min=0.1, max=3.0))
-    radius_cm: list = field(default_factory=lambda: [0.0045, 0.006], metadata=_meta(kind="range", min=1e-4, max=0.05))
+    radius_cm: list = field(default_factory=lambda: [0.005, 0.0065], metadata=_meta(kind="range", min=1e-4, max=0.05))
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""`datagen bench hair`: what scalp hair adds to a sample's render, by resolution and strand count.
+"""`datagen bench hair`: what scalp hair adds to a sample's render, by resolution and strand count,
+and what the face-bound strands add on top (`--face off,lashes,brows,beard,all`).
 
 For each resolution, a Worker per strand count (0 = hair off) renders `--samples` samples of the
 manifest (default the quickstart, neural completion off, nothing written) with hair.strands
@@ -28,15 +29,33 @@ def add_parser(sub) -> None:
     p.add_argument("--strands", default="0,5000,20000", help="comma-separated strand counts (0 = no hair)")
     p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
     p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
+    p.add_argument("--face", default="manifest", help="comma-separated face-bound strand sets per strand count: "
+                   "manifest (as the manifest says), off, lashes, brows, beard (every identity bearded), all")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
 
-def bench_one(manifest, res: int, strands: int, n: int, spp: int) -> dict:
+FACE_SETS = ("manifest", "off", "lashes", "brows", "beard", "all")
+
+
+def face_hair(hair, face: str):
+    """The hair section with one set of face-bound strands (lashes, brows, beard) switched on."""
+    if face not in FACE_SETS:
+        raise ValueError(f"--face: {face!r} is not one of {FACE_SETS}")
+    if face == "manifest":
+        return hair
+    on = {"lashes": face in ("lashes", "all"), "brows": face in ("brows", "all"), "beard": face in ("beard", "all")}
+    return dataclasses.replace(
+        hair, lashes=dataclasses.replace(hair.lashes, enabled=on["lashes"]),
+        brows=dataclasses.replace(hair.brows, enabled=on["brows"]),
+        facial=dataclasses.replace(hair.facial, enabled=on["beard"], style_probabilities={"beard": 1.0}))
+
+
+def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "manifest") -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    hair = dataclasses.replace(manifest.hair, enabled=strands > 0, strands=[max(strands, 1)] * 2)
+    hair = face_hair(dataclasses.replace(manifest.hair, enabled=strands > 0, strands=[max(strands, 1)] * 2), face)
     render = dataclasses.replace(manifest.render, spp=spp or manifest.render.spp)
     m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
                             job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
@@ -56,7 +75,7 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int) -> dict:
             stages.append(rs.timings)
             seg = rs.passes.get("segmentation")
             if seg is not None:
-                share.append(float((seg == 64).mean()))
+                share.append(float((seg >= 64).mean()))
         # The last sample again, warm: the fastest of 3 (the least disturbed by other load) of
         # the beauty render, the exact GT cast and the per-sample shape update (BVH rebuild).
         from ..render.passes import cast_ground_truth
@@ -76,7 +95,7 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int) -> dict:
             best["shape_update"].append(time.perf_counter() - t0)
     warm = stages[1:] or stages
     keys = sorted({k for s in warm for k in s})
-    return {"resolution": res, "strands": strands, "spp": m.render.spp, "samples": n,
+    return {"resolution": res, "strands": strands, "face": face, "spp": m.render.spp, "samples": n,
             "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
             "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
             "hair_pixel_share": statistics.mean(share[1:] or share) if share else None,
@@ -92,9 +111,9 @@ def run(args) -> int:
     print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}")
     for res in [int(x) for x in args.resolutions.split(",")]:
         base = None
-        for strands in [int(x) for x in args.strands.split(",")]:
-            r = bench_one(m, res, strands, args.samples, args.spp)
-            if strands == 0:
+        for strands, face in [(int(x), f) for x in args.strands.split(",") for f in args.face.split(",")]:
+            r = bench_one(m, res, strands, args.samples, args.spp, face)
+            if strands == 0 and base is None:
                 base = r["warm_render_stage_mean_s"]
             r["added_vs_no_hair_s"] = None if base is None else r["warm_render_stage_mean_s"] - base
             rows.append(r)
@@ -102,7 +121,7 @@ def run(args) -> int:
             added = "" if r["added_vs_no_hair_s"] is None else f"  added {r['added_vs_no_hair_s']:+.3f} s"
             share = "" if r["hair_pixel_share"] is None else f"  hair px {r['hair_pixel_share']:.1%}"
             b = r["min_of_3_s"]
-            print(f"{res:5d}^2 {strands:6d} strands spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
+            print(f"{res:5d}^2 {strands:6d} strands face {face:8s} spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
                   f"{added} (update {st.get('scene_update', 0):.3f}, gt {st.get('ground_truth', 0):.3f}, "
                   f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}){share}; fastest of 3: "
                   f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, shape update {b['shape_update']:.3f}",

@@ -52,7 +52,7 @@ BEARD_K = 6
 CARD_COLUMNS, CARD_ROWS = 19, 6
 BROW_TINT = 0.3  # the painted brows keep this share of their darkness under strand brows
 # appearance beard_density (the stubble/shadow channel) per facial style: (lo, hi).
-BEARD_SHADOW = {"none": (0.0, 0.25), "stubble": (0.7, 1.0), "moustache": (0.3, 0.6), "beard": (0.5, 0.9)}
+BEARD_SHADOW = {"none": (0.0, 0.25), "stubble": (0.7, 1.0), "moustache": (0.1, 0.3), "beard": (0.5, 0.9)}
 _SUB_PARAMS, _SUB_LASHES, _SUB_BROWS, _SUB_BEARD = 0, 1, 2, 3
 
 
