@@ -49,6 +49,8 @@ STAGE_LENS = 24
 STAGE_SENSOR = 25
 # Calibration noise: the perturbed "estimated" copy of camera and expression (datagen.calibration).
 STAGE_CALIBRATION = 26
+# Lashes, brows and facial hair of an identity (datagen.groom.facial), by identity index and sub-draw.
+STAGE_FACIAL_HAIR = 14
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
