@@ -532,9 +532,9 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
 
     c0, c1 = draw(STAGE_CAMERA, "camera", lambda r: draw_camera(m, r))
     lens_rng = _keyframe_rng(m, STAGE_LENS, s, 0)  # one lens per sequence
-    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target,
-                          lens=draw_lens(m, lens_rng), aperture=draw_aperture(m, lens_rng),
-                          chromatic=draw_chromatic(m, lens_rng), motion=draw_motion(m, lens_rng))
+    optics = {"lens": draw_lens(m, lens_rng), "aperture": draw_aperture(m, lens_rng),
+              "chromatic": draw_chromatic(m, lens_rng), "motion": draw_motion(m, lens_rng)}
+    camera = build_camera(m, c0 if c1 is None else {k: float(_lerp(c0[k], c1[k], w)) for k in c0}, target, **optics)
     # Each keyframe's panels are placed clear of that keyframe's camera; later keyframes keep the
     # first one's environment source and light counts, so the rigs can blend.
     first = draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, 0), target, eye=keyframe_camera(0).world_from_camera[:3, 3])
@@ -548,13 +548,14 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
                                eye=keyframe_camera(k).world_from_camera[:3, 3], like=first)
         lights = _lerp_lights(rig(keys[0]), rig(keys[1]), w, target)
     if _filmed(m):
-        expression, preset, euler, camera = _filmed_frame(m, pos, expression, preset, euler, camera, target)
+        expression, preset, euler, camera = _filmed_frame(m, pos, expression, preset, euler, camera, target, optics)
     return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
 
 
-def _filmed_frame(m: Manifest, pos: dict, expression, preset, euler, camera, target):
+def _filmed_frame(m: Manifest, pos: dict, expression, preset, euler, camera, target, optics: dict):
     """Capture modes and the performance override what the keyframes gave (datagen.capture,
-    datagen.performance); the lights stay keyframe 0's rig."""
+    datagen.performance); the lights stay keyframe 0's rig. A capture camera keeps the
+    sequence's optics (lens, thin lens focused at its own distance, chromatic aberration, blur)."""
     sq, s = m.sequence, pos["index"]
     if sq.performance:
         perf = sequence_performance(m, s)
@@ -569,7 +570,7 @@ def _filmed_frame(m: Manifest, pos: dict, expression, preset, euler, camera, tar
             p = _capture.handheld_camera(base, cap, pos["t"], pos["time_s"])
         else:
             p = _capture.rig_camera(base, cap, pos["camera_index"], pos["rig_cameras"])
-        camera = build_camera(m, p, target)
+        camera = build_camera(m, p, target, **optics)
         pos["smoothness"], pos["arc_deg"] = cap["smoothness"], cap["arc_deg"]
     return expression, preset, euler, camera
 

@@ -1,7 +1,10 @@
 """`datagen export nerf`: a real sequence rendered by Mitsuba, exported, and read back by a reader
 written here from nerfstudio's documented transforms.json format (json + PIL + numpy, no datagen
 code): landmarks reproject through every frame's camera, depth back-projects onto the rendered
-surface, and the Δ3DMM field maps the posed surface onto the canonical one."""
+surface, and the Δ3DMM field maps the posed surface onto the canonical one. Handheld sequences
+with a Brown-Conrady and a Kannala-Brandt lens reproject through OpenCV (cv2.projectPoints,
+cv2.fisheye.projectPoints) from the exported coefficients; with `[calibration]` on the perturbed
+cameras in transforms_noisy.json differ from the exact ones by exactly the recorded errors."""
 
 from __future__ import annotations
 
@@ -37,16 +40,17 @@ def exported(tmp_path_factory):
 
 
 # ------------------------------------------------------------------ the independent reader
-def ns_read(scene: Path) -> list[dict]:
-    """nerfstudio's format: per-frame (or top-level) intrinsics, OPENCV k1 k2 p1 p2, a
+def ns_read(scene: Path, name: str = "transforms.json") -> list[dict]:
+    """nerfstudio's format: per-frame (or top-level) intrinsics, camera_model OPENCV (radial
+    1 + k1 r^2 + k2 r^4 + k3 r^6 + k4 r^8, tangential p1 p2) or OPENCV_FISHEYE (k1..k4), a
     camera-to-world transform_matrix with OpenGL camera axes (x right, y up, z back), paths
     relative to the file; pixel coordinates with pixel centres at i + 0.5."""
-    meta = json.loads((scene / "transforms.json").read_text())
+    meta = json.loads((scene / name).read_text())
     frames = []
     for f in meta["frames"]:
         g = lambda k, d=None: f.get(k, meta.get(k, d))  # noqa: E731
         frames.append({"fx": g("fl_x"), "fy": g("fl_y"), "cx": g("cx"), "cy": g("cy"), "w": g("w"), "h": g("h"),
-                       "model": g("camera_model"), "dist": [g(k, 0.0) for k in ("k1", "k2", "p1", "p2")],
+                       "model": g("camera_model"), "dist": [g(k, 0.0) for k in ("k1", "k2", "k3", "k4", "p1", "p2")],
                        "c2w": np.array(f["transform_matrix"], float),
                        "image": np.asarray(Image.open(scene / f["file_path"])),
                        "mask": np.asarray(Image.open(scene / f["mask_path"])),
@@ -58,13 +62,46 @@ def ns_read(scene: Path) -> list[dict]:
 def ns_project(fr: dict, pts: np.ndarray) -> np.ndarray:
     w2c = np.linalg.inv(fr["c2w"])
     pc = pts @ w2c[:3, :3].T + w2c[:3, 3]  # OpenGL camera: looks along -z, y up
-    x, y = pc[:, 0] / -pc[:, 2], -pc[:, 1] / -pc[:, 2]
-    k1, k2, p1, p2 = fr["dist"]
-    r2 = x * x + y * y
-    rad = 1 + k1 * r2 + k2 * r2 * r2
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    k1, k2, k3, k4, p1, p2 = fr["dist"]
+    if fr["model"] == "OPENCV_FISHEYE":  # equidistant: theta_d = theta (1 + k1 th^2 + ... + k4 th^8)
+        rho = np.hypot(pc[:, 0], pc[:, 1])
+        th = np.arctan2(rho, -pc[:, 2])
+        t2 = th * th
+        s = th * (1 + k1 * t2 + k2 * t2**2 + k3 * t2**3 + k4 * t2**4) / rho
+        xd, yd = pc[:, 0] * s, -pc[:, 1] * s
+    else:
+        x, y = pc[:, 0] / -pc[:, 2], -pc[:, 1] / -pc[:, 2]
+        r2 = x * x + y * y
+        rad = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3 + k4 * r2**4
+        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return np.stack([fr["fx"] * xd + fr["cx"], fr["fy"] * yd + fr["cy"]], axis=1)
+
+
+def cv_project(fr: dict, pts: np.ndarray) -> np.ndarray:
+    """The same camera through OpenCV: OpenCV camera axes (y down, z forward), integer pixel
+    centres (cx - 0.5, cy - 0.5), distCoeffs (k1, k2, p1, p2, k3) or fisheye D (k1..k4)."""
+    import cv2
+
+    w2c = np.linalg.inv(fr["c2w"] @ np.diag([1.0, -1.0, -1.0, 1.0]))
+    rvec, _ = cv2.Rodrigues(w2c[:3, :3])
+    K = np.array([[fr["fx"], 0, fr["cx"] - 0.5], [0, fr["fy"], fr["cy"] - 0.5], [0, 0, 1.0]])
+    k1, k2, k3, k4, p1, p2 = fr["dist"]
+    if fr["model"] == "OPENCV_FISHEYE":
+        assert p1 == p2 == 0.0
+        xy, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), rvec, w2c[:3, 3], K, np.array([k1, k2, k3, k4]))
+    else:
+        assert fr["model"] == "OPENCV" and k4 == 0.0  # OpenCV's 5-coefficient model has no r^8 term
+        xy, _ = cv2.projectPoints(pts, rvec, w2c[:3, 3], K, np.array([k1, k2, p1, p2, k3]))
+    return xy.reshape(-1, 2) + 0.5
+
+
+def index_records(ds_dir: Path) -> dict[int, dict]:
+    """The dataset's index records read as plain JSON, by sample index."""
+    recs = {}
+    for idx in sorted(ds_dir.glob("shards/*/index.json")):
+        recs.update({r["index"]: r for r in json.loads(idx.read_text())["samples"]})
+    return recs
 
 
 # ------------------------------------------------------------------ tests
@@ -227,3 +264,111 @@ def test_preview_shows_every_frame_with_its_landmarks(exported):
         assert np.mean(np.all(px == (60, 230, 60), axis=1)) > 0.8  # the visible landmarks' green dots
     fig = write_trajectories(scene)
     assert Image.open(fig).size[0] > 300
+
+
+# ------------------------------------------------------------------ lenses and calibration noise
+# One handheld sequence per lens model (4 frames at 64², 1 spp). The Brown-Conrady one also has
+# `[calibration]` on; the fisheye one has it off.
+LENSES = {
+    "brown_conrady": ({"model": "brown_conrady", "k1": [-0.30, -0.25], "k2": [0.05, 0.08], "p1": [-0.004, 0.004],
+                       "p2": [-0.004, 0.004], "k3": [-0.01, 0.01]}, [40.0, 45.0], [40.0, 50.0]),
+    "kannala_brandt": ({"model": "kannala_brandt", "k1": [-0.05, 0.05], "k2": [-0.02, 0.02], "k3": [-0.005, 0.005],
+                        "k4": [-0.001, 0.001]}, [60.0, 70.0], [25.0, 30.0]),
+}
+CALIBRATION = {"enabled": True, "focal_rel_sigma": 0.05, "principal_point_px": 3.0, "rotation_deg": 1.0,
+               "translation_cm": 1.0, "expression_sigma": 0.1}
+
+
+@pytest.fixture(scope="module", params=sorted(LENSES))
+def lens_exported(request, tmp_path_factory):
+    from datagen.executors.local import run_job
+    from datagen.export.nerf import export_nerf
+    from datagen.manifest import parse_manifest
+
+    lens, fov, dist = LENSES[request.param]
+    root = tmp_path_factory.mktemp(request.param)
+    doc = {"job": {"seed": 19, "samples": 4, "shard_size": 4}, "identity": {"count": 1},
+           "sequence": {"frames": 4, "capture": "handheld", "arc_deg": [30.0, 40.0], "vary": ["expression"]},
+           "camera": {"resolution": [64, 64], "fov_deg": fov, "distance_cm": dist, "principal_point_jitter_px": 2.0,
+                      "lens": lens},
+           "render": {"spp": 1, "subsurface": False}}
+    if request.param == "brown_conrady":
+        doc["calibration"] = CALIBRATION
+    run_job(parse_manifest(doc), root / "ds", workers=1, progress=False)
+    export_nerf(root / "ds", root / "x", meshes=False)
+    return request.param, root / "ds", root / "x" / "sequence_0000"
+
+
+def test_lens_landmarks_reproject_through_opencv(lens_exported):
+    pytest.importorskip("cv2")
+    model, ds_dir, scene = lens_exported
+    frames, meta = ns_read(scene)
+    params = np.load(scene / "face_params.npz")
+    recs = index_records(ds_dir)
+    want = {"brown_conrady": "OPENCV", "kannala_brandt": "OPENCV_FISHEYE"}[model]
+    assert len(frames) == 4 and meta["camera_model"] == want and all(f["model"] == want for f in frames)
+    for k, fr in enumerate(frames):
+        rec = recs[int(meta["frames"][k]["datagen_sample_index"])]
+        lens = rec["params"]["camera"]["lens"]  # what the renderer used
+        assert lens["model"] == model and rec["params"]["sequence"]["capture"] == "handheld"
+        named = dict(zip(("k1", "k2", "k3", "k4", "p1", "p2"), fr["dist"]))
+        assert all(named[c] == lens[c] for c in lens if c != "model")
+        assert abs(named["k1"]) > 1e-4  # really distorted
+        pts = params["landmarks68_world_m"][k]
+        stored = np.asarray(rec["landmarks68"]["xy"], np.float64)
+        assert np.abs(cv_project(fr, pts) - stored).max() < 0.01
+        assert np.abs(ns_project(fr, pts) - stored).max() < 0.01  # nerfstudio's own formula agrees
+        # The coefficients matter: without them the projection misses by many times the tolerance
+        # (a fraction of a pixel at 64², the face near the frame's centre).
+        pinhole = ns_project({**fr, "model": "OPENCV", "dist": [0.0] * 6}, pts)
+        assert np.abs(pinhole - stored).max() > 0.05
+    # The handheld camera moves around the face.
+    assert len({tuple(np.round(f["c2w"][:3, 3], 6)) for f in frames}) == 4
+    if model == "kannala_brandt":  # no [calibration]: no estimate anywhere
+        assert not (scene / "transforms_noisy.json").exists()
+        assert "ict_expression_estimated" not in params.files
+
+
+def test_calibration_noise_exports_flagged_cameras_off_by_the_recorded_errors(lens_exported):
+    cv2 = pytest.importorskip("cv2")
+    model, ds_dir, scene = lens_exported
+    if model != "brown_conrady":
+        pytest.skip("the calibration record is on in the Brown-Conrady dataset")
+    exact, meta = ns_read(scene)
+    noisy, nmeta = ns_read(scene, "transforms_noisy.json")
+    recs = index_records(ds_dir)
+    assert nmeta["datagen_estimated"] is True and "datagen_estimated" not in meta
+    assert nmeta["datagen_error_model"]["focal_rel_sigma"] == CALIBRATION["focal_rel_sigma"]
+    assert [f["file_path"] for f in noisy] == [f["file_path"] for f in exact]
+    assert nmeta["train_filenames"] == meta["train_filenames"] and nmeta["camera_model"] == meta["camera_model"]
+    W = np.array(meta["datagen_world_from_export"])  # export (m) -> datagen world (cm)
+    F = np.diag([1.0, -1.0, -1.0])  # OpenGL <-> OpenCV camera axes
+    params = np.load(scene / "face_params.npz")
+    for k, (e, n) in enumerate(zip(exact, noisy)):
+        fj = nmeta["frames"][k]
+        rec = recs[int(fj["datagen_sample_index"])]
+        est = rec["calibration_estimate"]
+        err = est["errors"]
+        assert fj["datagen_estimated"] is True and est["estimated"] is True and fj["datagen_calibration_errors"] == err
+        assert err["focal_scale"] != 1.0 and min(map(abs, err["principal_point_px"] + err["translation_cm"])) > 0
+        assert n["fx"] == pytest.approx(e["fx"] * err["focal_scale"], rel=1e-12)
+        assert n["fy"] == pytest.approx(e["fy"] * err["focal_scale"], rel=1e-12)
+        assert n["cx"] == pytest.approx(e["cx"] + err["principal_point_px"][0], abs=1e-9)
+        assert n["cy"] == pytest.approx(e["cy"] + err["principal_point_px"][1], abs=1e-9)
+        assert n["dist"] == e["dist"] and (n["w"], n["h"]) == (e["w"], e["h"])  # the lens is not perturbed
+        # Rotation: R_opencv turned about its own axes by the recorded axis-angle.
+        turn = F @ e["c2w"][:3, :3].T @ n["c2w"][:3, :3] @ F
+        R_err, _ = cv2.Rodrigues(np.array(err["rotation_axis_angle_rad"]))
+        assert np.abs(turn - R_err).max() < 1e-9 and np.abs(turn - np.eye(3)).max() > 1e-4
+        # Translation: the camera centre moved by the recorded cm, in the export world's metres.
+        moved_cm = W[:3, :3] @ (n["c2w"][:3, 3] - e["c2w"][:3, 3])
+        assert np.abs(moved_cm - np.array(err["translation_cm"])).max() < 1e-9
+        # The perturbed camera no longer reproduces the stored landmarks.
+        stored = np.asarray(rec["landmarks68"]["xy"], np.float64)
+        assert np.abs(cv_project(n, params["landmarks68_world_m"][k]) - stored).max() > 0.5
+        # The estimated expression sits beside the exact one.
+        assert np.allclose(params["ict_expression_estimated"][k], est["expression"], atol=1e-6)
+        assert np.abs(params["ict_expression_estimated"][k] - params["ict_expression"][k]).max() > 0.01
+    doc = json.loads((scene / "face_params.json").read_text())
+    assert "ESTIMATED" in doc["arrays"]["ict_expression_estimated"] and doc["calibration_estimate"].startswith("present")
+    assert params["arkit_expression_estimated"].shape == (4, 52)

@@ -3,16 +3,20 @@
 Reads only the written dataset (dataset.json, shard index records, EXR, USD, identity files) and
 writes, per sequence (one subject), `DIR2/sequence_<s>/`:
 
-    transforms.json        nerfstudio format: per frame fl_x fl_y cx cy w h camera_model "OPENCV"
-                           k1 k2 p1 p2, transform_matrix (camera-to-world, OpenGL camera axes),
-                           file_path, mask_path, depth_file_path; train/val/test_filenames
+    transforms.json        nerfstudio format: per frame fl_x fl_y cx cy w h camera_model ("OPENCV"
+                           or "OPENCV_FISHEYE") k1 k2 k3 k4 p1 p2, transform_matrix (camera-to-world,
+                           OpenGL camera axes), file_path, mask_path, depth_file_path;
+                           train/val/test_filenames
+    transforms_noisy.json  only when the dataset has `[calibration]` on: the same frames with the
+                           estimated (perturbed) cameras, flagged "datagen_estimated": true
     images/frame_<f>.png   8-bit sRGB of the EXR `beauty` layer (the ray-traced render, never the
                            neural composite), one exposure for the whole sequence (no flicker)
     masks/frame_<f>.png    8-bit, 255 = the subject (segmentation != 0), 0 = background
     depth/frame_<f>.png    16-bit, camera-space Z (along the optical axis) in millimetres, 0 = none
                            (nerfstudio's default depth_unit_scale_factor 1e-3 turns it into metres)
     face_params.npz        per frame arrays (layout in face_params.json): ICT identity and
-                           expression weights, ARKit weights, head pose, landmarks 2D/3D
+                           expression weights, ARKit weights, head pose, landmarks 2D/3D; with
+                           `[calibration]` also the estimated expression weights (*_estimated)
     face_params.json       the names, units and conventions of face_params.npz, ICT->ARKit map
     meshes/canonical.npy   (V, 3) the subject's canonical mesh: its own neutral expression, head
                            pose R = I, t = 0 (RigNeRF's canonical space)
@@ -34,10 +38,27 @@ convention, which its colmap import copies as is). So cx_nerfstudio = cx_datagen
 cy_nerfstudio = cy_datagen, no shift; OpenCV's cv2.projectPoints (integer pixel centres) needs
 cx - 0.5, cy - 0.5.
 
-Distortion. k1 k2 p1 p2 come from the index record's camera when present (the lens model of the
-camera issue: `camera.distortion = {k1, k2, p1, p2}` or top-level keys), else zeros. A record
-that also carries perturbed cameras (`camera.noisy`, the calibration-noise hook) gets a second
-file transforms_noisy.json with those cameras and the same frames.
+Distortion. From the index record's lens (`params.camera.lens`, datagen.lens; one lens per
+sequence): "brown_conrady" (OpenCV's k1 k2 p1 p2 k3) -> camera_model "OPENCV" with k1 k2 k3 p1 p2
+and k4 = 0 (nerfstudio's OPENCV radial term is 1 + k1 r^2 + k2 r^4 + k3 r^6 + k4 r^8, OpenCV's
+with k4 = 0); "kannala_brandt" (OpenCV's fisheye k1..k4) -> "OPENCV_FISHEYE" with k1 k2 k3 k4 and
+p1 = p2 = 0; no lens (a pinhole) -> "OPENCV" with zeros. The coefficients act on normalised
+coordinates before K in both tools, so they are copied unchanged. nerfstudio reads camera_model
+(and, when present, the coefficients) from the top of the file, so both are written there as well
+as per frame; a sequence whose frames do not share one lens is refused.
+
+Calibration noise. When the dataset was made with `[calibration]` on, every index record carries
+`calibration_estimate` (datagen.calibration: {"estimated": true, "error_model", "camera" (the
+perturbed camera), "expression" (perturbed weights, model order), "errors"}), one independent
+draw per frame, as a per-frame estimator (COLMAP, DECA) would give. The export then writes
+transforms_noisy.json: the same frames and images with the estimated fl_x fl_y cx cy and
+transform_matrix (the lens is copied unchanged by the error model), each frame flagged
+"datagen_estimated": true with its "datagen_calibration_errors" (focal_scale,
+principal_point_px, rotation_axis_angle_rad about the OpenCV camera axes, translation_cm in the
+datagen world), the top level with "datagen_estimated": true and the error model; and in
+face_params.npz `ict_expression_estimated` / `arkit_expression_estimated` beside the exact
+`ict_expression` / `arkit_expression` (face_params.json says which are estimates). The exact
+transforms.json is never changed by it.
 
 Time. Each frame's `time` is seconds since the sequence's start when the sequence has a frame
 rate (capture modes, performance), else the normalised trajectory position t in [0, 1];
@@ -83,10 +104,20 @@ def c2w_opengl(world_from_camera: np.ndarray) -> np.ndarray:
     return m
 
 
-def distortion_of(cam: dict) -> dict:
-    """k1 k2 p1 p2 of a camera record (zeros when the dataset has no lens model)."""
-    src = cam.get("distortion") or cam
-    return {k: float(src.get(k, 0.0)) for k in ("k1", "k2", "p1", "p2")}
+NS_COEFFS = ("k1", "k2", "k3", "k4", "p1", "p2")
+NS_MODEL = {"brown_conrady": "OPENCV", "kannala_brandt": "OPENCV_FISHEYE"}
+
+
+def lens_fields(cam: dict) -> dict:
+    """nerfstudio's camera_model and k1 k2 k3 k4 p1 p2 of a camera record's lens (datagen.lens
+    record, or none: a pinhole, "OPENCV" with zeros). See the module docstring."""
+    lens = cam.get("lens") or {"model": "none"}
+    model = lens["model"]
+    if model == "none":
+        return {"camera_model": "OPENCV", **{k: 0.0 for k in NS_COEFFS}}
+    if model not in NS_MODEL:
+        raise ValueError(f"camera.lens.model {model!r}: the nerf export knows {sorted(NS_MODEL)} and 'none'")
+    return {"camera_model": NS_MODEL[model], **{k: float(lens.get(k, 0.0)) for k in NS_COEFFS}}
 
 
 def assign_splits(frames: list[dict], novel_expression: float = 0.2, view_every: int = 8,
@@ -187,8 +218,14 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
     splits = assign_splits(metas, novel_expression, view_every, held_out_cameras)
     exposure = None
     frames, noisy_frames = [], []
+    estimates = [r.get("calibration_estimate") for r in recs]
+    calibrated = [isinstance(e, dict) and e.get("estimated") is True for e in estimates]
+    if any(calibrated) and not all(calibrated):
+        raise ValueError(f"{d.name}: only {sum(calibrated)} of {len(recs)} frames carry calibration_estimate")
+    calibrated = all(calibrated)
     n = len(recs)
     ict_ex = np.zeros((n, len(EXPRESSION_NAMES)), np.float32)
+    ict_ex_est = np.zeros((n, len(EXPRESSION_NAMES)), np.float32)
     ident = None
     head_R = np.zeros((n, 3, 3))
     head_t = np.zeros((n, 3))
@@ -230,10 +267,12 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
                  "frame_index": metas[k]["frame"], "camera_index": metas[k]["camera_index"],
                  "time": metas[k]["t"] if metas[k]["time_s"] is None else metas[k]["time_s"]})
         frames.append(frame)
-        if isinstance(cam.get("noisy"), dict):  # calibration-noise hook (camera issue): perturbed camera
-            noisy_frames.append({**frame, **_intrinsics({**cam, **cam["noisy"]}),
-                                 "transform_matrix": c2w_opengl(cam["noisy"].get("world_from_camera",
-                                                                                 cam["world_from_camera"])).tolist()})
+        if calibrated:  # the recorded estimate (datagen.calibration), beside the exact camera
+            est = estimates[k]
+            noisy_frames.append({**frame, **_intrinsics(est["camera"]),
+                                 "transform_matrix": c2w_opengl(est["camera"]["world_from_camera"]).tolist(),
+                                 "datagen_estimated": True, "datagen_calibration_errors": est["errors"]})
+            ict_ex_est[k] = np.asarray(est["expression"], np.float32)
         # Face parameters.
         ident = np.asarray(p["identity"], np.float32) if ident is None else ident
         ex = p.get("expression", {})
@@ -266,8 +305,13 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
             bar.update(1)
     split_names = {sp: [f["file_path"] for f, s in zip(frames, splits) if s == sp]
                    for sp in ("train", "novel_view", "novel_expression")}
+    lens = {key: frames[0][key] for key in ("camera_model", *NS_COEFFS)}
+    for f in frames + noisy_frames:  # nerfstudio takes the model (and coefficients) from the top
+        if any(f[key] != v for key, v in lens.items()):
+            raise ValueError(f"{d.name}: frame {f['file_path']} has lens {[f[x] for x in lens]}, the first frame "
+                             f"{list(lens.values())}: nerfstudio's transforms.json has one camera model per file")
     header = {
-        "camera_model": "OPENCV",
+        **lens,
         "frames": frames,
         "train_filenames": split_names["train"],
         "val_filenames": split_names["novel_view"],
@@ -290,23 +334,30 @@ def _export_sequence(ds, recs, d: Path, triangles, image_layer, novel_expression
                                          f"falloff={falloff_m})"},
     }
     _write_json(d / "transforms.json", header)
-    if noisy_frames:
-        _write_json(d / "transforms_noisy.json", {**header, "frames": noisy_frames,
-                                                  "datagen_note": "perturbed cameras (calibration noise); "
-                                                                  "exact ones in transforms.json"})
+    if calibrated:
+        _write_json(d / "transforms_noisy.json", {
+            **header, "frames": noisy_frames, "datagen_estimated": True,
+            "datagen_error_model": estimates[0]["error_model"],
+            "datagen_note": "ESTIMATED cameras: the exact ones (transforms.json) perturbed by the recorded error "
+                            "model (datagen.calibration), one draw per frame; the lens is the exact one; "
+                            "datagen_calibration_errors per frame: focal_scale (fl *= s), principal_point_px "
+                            "(cx, cy += d), rotation_axis_angle_rad (world_from_camera R_opencv <- R_opencv "
+                            "Rodrigues(a)), translation_cm (camera centre += d, datagen world cm)"})
+    estimated = ({"ict_expression_estimated": ict_ex_est,
+                  "arkit_expression_estimated": ict_to_arkit(ict_ex_est).astype(np.float32)} if calibrated else {})
     np.savez_compressed(d / "face_params.npz", ict_identity=np.asarray(ident, np.float32), ict_expression=ict_ex,
-                        arkit_expression=ict_to_arkit(ict_ex).astype(np.float32),
+                        arkit_expression=ict_to_arkit(ict_ex).astype(np.float32), **estimated,
                         head_rotation=head_R, head_translation_m=head_t, head_yaw_pitch_roll_deg=head_euler,
                         head_in_camera_rotation_opencv=hic_R, head_in_camera_translation_m=hic_t,
                         landmarks68_world_m=lm3, landmarks68_xy=lm2, landmarks68_visible=lmv,
                         sample_index=np.array([r["index"] for r in recs]), split=np.array(splits))
-    _write_json(d / "face_params.json", face_params_doc())
-    return {"frames": n, "splits": {k: len(v) for k, v in split_names.items()}, "timings_s": timings}
+    _write_json(d / "face_params.json", face_params_doc(calibrated))
+    return {"frames": n, "calibration_estimate": calibrated, "splits": {k: len(v) for k, v in split_names.items()}, "timings_s": timings}
 
 
 def _intrinsics(cam: dict) -> dict:
     return {"fl_x": float(cam["fx"]), "fl_y": float(cam["fy"]), "cx": float(cam["cx"]), "cy": float(cam["cy"]),
-            "w": int(cam["width"]), "h": int(cam["height"]), "camera_model": "OPENCV", **distortion_of(cam)}
+            "w": int(cam["width"]), "h": int(cam["height"]), **lens_fields(cam)}
 
 
 def _world_from_export() -> np.ndarray:
@@ -327,8 +378,16 @@ def pixel_delta(triangle_id, barycentric, posed, canonical, triangles) -> np.nda
     return out
 
 
-def face_params_doc() -> dict:
+def face_params_doc(calibrated: bool = False) -> dict:
+    estimated = {
+        "ict_expression_estimated": "(F, 57) ESTIMATED ICT expression weights: ict_expression + N(0, "
+                                    "expression_sigma) clipped to [0, 1] (the recorded calibration error model; "
+                                    "transforms_noisy.json has the estimated cameras)",
+        "arkit_expression_estimated": "(F, 52) the same estimate as ARKit weights",
+    } if calibrated else {}
     return {
+        "calibration_estimate": ("present: the *_estimated arrays are perturbed copies (flagged estimated), the "
+                                 "others exact" if calibrated else "absent: every array is exact"),
         "arrays": {
             "ict_identity": "(n_identity,) ICT identity weights of the subject (model order, dataset.json rig)",
             "ict_expression": "(F, 57) ICT expression weights, names in ict_expression_names",
@@ -344,6 +403,7 @@ def face_params_doc() -> dict:
             "landmarks68_visible": "(F, 68) unoccluded from the camera centre",
             "sample_index": "(F,) the dataset sample of each frame",
             "split": "(F,) train | novel_view | novel_expression",
+            **estimated,
         },
         "ict_expression_names": list(EXPRESSION_NAMES),
         "arkit_names": list(ARKIT_NAMES),

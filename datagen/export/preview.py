@@ -19,10 +19,23 @@ AXIS_M = 0.05
 
 
 def _project(fr: dict, pts: np.ndarray) -> np.ndarray:
+    """Pixels of export-world points through a transforms.json frame, its lens included."""
     w2c = np.linalg.inv(np.asarray(fr["transform_matrix"], float))
     pc = pts @ w2c[:3, :3].T + w2c[:3, 3]
-    z = -pc[:, 2]
-    return np.stack([fr["fl_x"] * pc[:, 0] / z + fr["cx"], fr["fl_y"] * -pc[:, 1] / z + fr["cy"]], axis=1)
+    x, y, z = pc[:, 0], -pc[:, 1], -pc[:, 2]  # OpenGL -> OpenCV camera axes
+    k1, k2, k3, k4, p1, p2 = (float(fr.get(k, 0.0)) for k in ("k1", "k2", "k3", "k4", "p1", "p2"))
+    if fr.get("camera_model") == "OPENCV_FISHEYE":
+        rho = np.hypot(x, y)
+        th = np.arctan2(rho, z)
+        t2 = th * th
+        s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / np.where(rho > 0, rho, 1.0)
+        a, b = x * s, y * s
+    else:
+        a, b = x / z, y / z
+        r2 = a * a + b * b
+        rad = 1 + r2 * (k1 + r2 * (k2 + r2 * (k3 + r2 * k4)))
+        a, b = a * rad + 2 * p1 * a * b + p2 * (r2 + 2 * a * a), b * rad + p1 * (r2 + 2 * b * b) + 2 * p2 * a * b
+    return np.stack([fr["fl_x"] * a + fr["cx"], fr["fl_y"] * b + fr["cy"]], axis=1)
 
 
 def _heat(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
