@@ -19,6 +19,7 @@ from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import families as hair_families  # names only (pure data)
+from .body import names as body_names  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
 ALL_PASSES = (
@@ -279,6 +280,37 @@ class HairSection:
 
 
 @dataclass(frozen=True)
+class BodySection:
+    """Shoulders and torso joined to the ICT neck (datagen.body, render/contributors/body.py).
+
+    Drawn once per identity; widths and depths scale with the identity's neck (a broader neck,
+    broader shoulders). The shoulders follow `torso_share` of the head's rotation, about the
+    base of the neck; the neck bends the rest."""
+
+    enabled: bool = False
+    shoulder_width_cm: list = _range(38.0, 46.0, 25.0, 70.0)
+    shoulder_slope_deg: list = _range(12.0, 24.0, 0.0, 45.0)
+    chest_depth_cm: list = _range(20.0, 26.0, 10.0, 45.0)
+    neck_length_cm: list = _range(0.0, 2.0, 0.0, 8.0)
+    build: list = _range(-1.0, 1.0, -1.0, 1.0)
+    torso_share: float = field(default=0.35, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
+class ClothingSection:
+    """A procedural garment over the torso (datagen.body.garment); needs [body]. Per identity:
+    whether it wears one (`probability`), the neckline from `necklines` (name = probability), a
+    fabric from `fabrics`, a colour from the palette, stripes with `stripe_probability`."""
+
+    enabled: bool = False
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    necklines: dict = field(default_factory=lambda: {"crew": 0.6, "vneck": 0.4}, metadata=_meta(kind="necklines"))
+    fabrics: list = field(default_factory=lambda: list(body_names.FABRICS), metadata=_meta(kind="fabrics"))
+    stripe_probability: float = field(default=0.25, metadata=_meta(min=0.0, max=1.0))
+    thickness_cm: list = _range(0.25, 0.5, 0.05, 3.0)
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -292,6 +324,8 @@ class Manifest:
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
+    body: BodySection = field(default_factory=BodySection)
+    clothing: ClothingSection = field(default_factory=ClothingSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -350,10 +384,13 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+NAME_LIST_KINDS += ("fabrics",)
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
+NON_EMPTY_NAME_LISTS += ("fabrics",)
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
+PROBABILITY_KINDS += ("necklines",)
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
@@ -361,7 +398,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
-            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
+            "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES}[kind]
 
 
 def _check_kind(path, value, meta):
@@ -548,6 +586,8 @@ def _cross_checks(m: Manifest) -> None:
         if not sq.vary:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
     _hair_cross_checks(m)
+    if m.clothing.enabled and not m.body.enabled:
+        raise ManifestError("clothing.enabled", True, "false unless body.enabled is true (garments dress the torso)")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 

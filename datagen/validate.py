@@ -19,6 +19,8 @@ Per sample, in order (a sample stops at its first failing file check):
               and must not be kept by the mask. Hair pixels are those the segmentation labels
               hair, else those with a surface (depth > 0) and no triangle; without either
               layer only "the mask keeps nothing the re-cast does not" is checked.
+              With a body (legend "body"), torso and garment pixels are left out the same
+              way (the re-cast traces the head mesh only; they are counted in the same check).
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
 Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
@@ -80,9 +82,10 @@ class Report:
         hair = [s.checks["skin_mask_hair_pixels_not_rederived"] for s in self.samples
                 if "skin_mask_hair_pixels_not_rederived" in s.checks]
         if hair:
-            lines.append(f"  note: {sum(hair)} hair pixels in {len(hair)} samples left out of the skin-mask re-cast "
-                         "(the strands are in the USD, identities/<id>/groom.usdc, but this cast does not trace "
-                         "them yet: hair occlusion is not re-derived)")
+            lines.append(f"  note: {sum(hair)} hair pixels (torso and garment pixels included) in {len(hair)} samples left out of the "
+                         "skin-mask re-cast (they are in the USD, the strands in identities/<id>/groom.usdc and the "
+                         "body under /World/Body, but this cast traces the head mesh only: their occlusion is not "
+                         "re-derived)")
         for s in bad:
             lines += [f"  sample {s.index} (shard {s.shard}): {e}" for e in s.errors]
         return "\n".join(lines)
@@ -413,10 +416,12 @@ def _hair_pixels(sr, layers, legend, kept, mask_usd) -> np.ndarray:
     """Pixels whose first hit is hair (not in the USD yet, so not re-derivable): see the module
     docstring. Records what was left out; a mask that keeps a hair pixel is an error."""
     none = np.zeros_like(kept)
-    if not legend or "hair" not in legend:
+    if not legend or not ({"hair", "body"} & set(legend)):
         return none
     if "segmentation" in layers:
-        hair = layers["segmentation"] == legend["parts"]["hair"]
+        # Every part the re-cast's head mesh lacks: hair, and the body's torso and garment.
+        extra = [legend["parts"][p] for p in ("hair", "torso", "garment") if p in legend["parts"]]
+        hair = np.isin(layers["segmentation"], extra)
         how = "segmentation"
     elif "triangle_id" in layers and "depth" in layers:
         hair = (layers["triangle_id"] < 0) & (layers["depth"] > 0)

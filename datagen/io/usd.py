@@ -321,7 +321,7 @@ def _rig_info_for(sample_path, rig_relpath):
 
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
-                       material, parts=None, iris_rgb=None, groom_relpath=None) -> None:
+                       material, parts=None, iris_rgb=None, groom_relpath=None, extra_meshes=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -334,6 +334,7 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     `groom_relpath`: the identity's groom.usdc (write_groom_stage); ``/World/Hair`` references it
     under the head's rigid transform (hair follows head pose, not expressions), so the strands
     are stored once per identity, not copied into every sample.
+    `extra_meshes`: meshes of other contributors (the torso and garment), see _write_extra_mesh.
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -362,7 +363,49 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = np.asarray(head_rotation, np.float64), np.asarray(head_translation, np.float64)
         _set_transform(hair.GetPrim(), pose)
+    for mesh in extra_meshes or []:
+        _write_extra_mesh(stage, **mesh)
     stage.GetRootLayer().Save()
+
+
+def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
+                      look: dict | None = None) -> None:
+    """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
+    points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
+    the print is in customData) and the part it is labelled with in the segmentation."""
+    path = Sdf.Path(prim)
+    for parent in reversed(path.GetParentPath().GetPrefixes()):
+        if not stage.GetPrimAtPath(parent).IsValid():
+            UsdGeom.Xform.Define(stage, parent)
+    m = UsdGeom.Mesh.Define(stage, path)
+    pts = np.asarray(points, np.float32)
+    f = np.asarray(faces, np.int32)
+    m.CreatePointsAttr(_vec3f_array(pts))
+    m.CreateExtentAttr(_extent(pts))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    if colors is not None:
+        c = np.asarray(colors, np.float32).reshape(-1, 3)
+        pv = m.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex if len(c) == len(pts) else UsdGeom.Tokens.constant)
+        pv.Set(_vec3f_array(c))
+    p = m.GetPrim()
+    p.SetCustomDataByKey("datagen:part", part)
+    p.SetCustomDataByKey("datagen:partId", int(part_id))
+    if look:
+        p.SetCustomDataByKey("datagen:look", json.dumps(look, sort_keys=True, default=_jsonable))
+
+
+def read_extra_mesh(sample_path, prim: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(points (n, 3) world, faces (f, 3)) of a mesh written by _write_extra_mesh, or None."""
+    stage = _open(sample_path)
+    p = stage.GetPrimAtPath(prim)
+    if not p.IsValid():
+        return None
+    m = UsdGeom.Mesh(p)
+    pts = np.asarray(m.GetPointsAttr().Get(), np.float64)
+    faces = np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+    return pts, faces
 
 
 def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: float, params=None) -> None:

@@ -6,7 +6,8 @@ sampling.CameraSpec), so every geometric pass is exact at a stated position: int
 barycentrics) projects back onto the pixel centre.
 
 Shapes without face-model triangles that a contributor labels (`ground_truth_labels`: hair
-strands) get their part id in `segmentation`, their albedo, and their true position, depth and
+strands, torso, garment) get their part id in `segmentation`, their albedo (the label's colour,
+or the BSDF's own where the label gives none), and their true position, depth and
 normal; `triangle_id` there is -1 (the background value: no triangle), barycentrics, uv and the
 skin mask 0. Emitters (area-light panels) stay unlabelled occluders.
 """
@@ -59,10 +60,14 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     hit = np.array(valid, dtype=bool)  # any labelled surface: face-model parts and labelled shapes
     label = np.zeros(len(hit), np.int64)  # part id of a labelled shape, 0 elsewhere
     label_albedo = np.zeros((len(hit), 3), np.float32)
+    own_albedo = np.zeros(len(hit), bool)  # labelled meshes whose BSDF gives the albedo (rgb None)
     for (_, pid, rgb), on in zip(labels, on_label):
         on = np.array(on, dtype=bool) & hit
         label[on] = pid
-        label_albedo[on] = rgb
+        if rgb is None:
+            own_albedo |= on
+        else:
+            label_albedo[on] = rgb
     labelled = label > 0
     mesh_hit = hit & ~labelled
     tri_id = np.where(mesh_hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
@@ -71,7 +76,7 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
     nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
     alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
-    alb = np.where(labelled[:, None], label_albedo, alb)
+    alb = np.where((labelled & ~own_albedo)[:, None], label_albedo, alb)
 
     safe = np.where(mesh_hit, tri_id, 0)
     # Barycentrics as Mitsuba reports them follow the mesh's corner order, which build_groups

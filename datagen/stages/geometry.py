@@ -22,6 +22,7 @@ class GeometryStage:
         self.model = model
         self._atlas = None
         self._scalp = None
+        self._neck = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -35,7 +36,8 @@ class GeometryStage:
         maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh))
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh),
+                                        body=self.body(spec, mesh))
         self.identity_builds += 1
         return self._identity
 
@@ -49,6 +51,17 @@ class GeometryStage:
             self._scalp = Scalp(self.model.topology, self.model.neutral)
         return make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
                           self.model.neutral, scalp=self._scalp)
+
+    def body(self, spec, mesh):
+        """The identity's torso and garment (datagen.body), or None without [body]."""
+        if not self.m.body.enabled:
+            return None
+        from ..body.assets import make_body
+        from ..body.torso import neck_loop_ids
+
+        if self._neck is None:  # the loop's order comes from the generic neutral, once
+            self._neck = neck_loop_ids(self.model.topology, self.model.neutral)
+        return make_body(self.m, spec.identity_index, mesh, self.model.topology, loop_ids=self._neck)
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

@@ -138,7 +138,9 @@ class RenderStage:
         t["render"] = time.perf_counter() - t0
         if m.render.subsurface and m.render.subsurface_scale > 0:
             t0 = time.perf_counter()
-            skin = (gt["segmentation"] == PART_ID["face"]) | (gt["segmentation"] == PART_ID["head_neck"])
+            skin_ids = [PART_ID["face"], PART_ID["head_neck"],
+                        *(i for c in self.contributors for i in getattr(c, "skin_part_ids", ()))]
+            skin = np.isin(gt["segmentation"], skin_ids)
             irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), spec.seeds["irradiance"])
             zs = gt["depth"][skin]
             px_per_mm = spec.camera.fx / (10.0 * float(np.median(zs))) if zs.size else 0.0

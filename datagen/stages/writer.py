@@ -66,6 +66,13 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "fibre's surface; albedo is the fibre colour of the identity's melanin",
                          "usd": "not exported yet: the validator cannot re-derive hair pixels"}}
                if m.hair.enabled else {}),
+            **({"body": {"parts": ["torso", "garment"] if m.clothing.enabled else ["torso"],
+                         "meaning": "parametric shoulders/torso joined to the ICT neck's cut (datagen.body) and a "
+                         "garment over it: segmentation holds their ids; triangle_id is the background value "
+                         "(no face-model triangle) and barycentric, uv, canonical_position and skin_mask are 0 "
+                         "there; depth, position, normal and albedo are the surface's own",
+                         "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
+               if m.body.enabled else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -166,6 +173,8 @@ class WriterStage:
             rec["gaze"] = self.gaze(rs.points_world, spec)
         if rs.neural is not None:
             rec["neural"] = rs.neural
+        if getattr(identity, "body", None) is not None:
+            rec["body"] = identity.body.record()
         rec.update(rs.extra_records)
         if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
             return rec
@@ -184,7 +193,8 @@ class WriterStage:
             material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"},
             parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb,
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
-                           if identity.groom is not None else None))
+                           if identity.groom is not None else None),
+            extra_meshes=self.body_meshes(rs, identity))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -195,6 +205,24 @@ class WriterStage:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def body_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
+        """The torso and garment as USD meshes (posed as the renderer posed them)."""
+        body = getattr(identity, "body", None)
+        if body is None:
+            return []
+        from ..body.assets import posed_garment, posed_torso
+        from ..body.names import GARMENT_PART_ID, TORSO_PART_ID
+
+        out = [{"prim": "/World/Body/Torso", "points": posed_torso(body, rs.spec, rs.points_world),
+                "faces": body.torso_faces, "part": "torso", "part_id": TORSO_PART_ID,
+                "look": {"bsdf": "principled", "base_color": "the neck's albedo at the seam, then its median"}}]
+        if body.garment is not None:
+            out.append({"prim": "/World/Body/Garment", "points": posed_garment(body, rs.spec),
+                        "faces": body.garment_faces, "part": "garment", "part_id": GARMENT_PART_ID,
+                        "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
+                                                               **body.garment.to_dict()}})
+        return out
 
     def gaze(self, points_world: np.ndarray, spec) -> dict:
         """Per eye: eyeball centre and unit gaze direction (world and OpenCV camera axes)."""

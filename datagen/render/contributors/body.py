@@ -1,0 +1,173 @@
+"""Shoulders and torso (skin) and a garment over them: datagen.body's meshes in the scene.
+
+Fixed slots: the torso is one mesh of (neck-loop vertices) x (torso rows), the garment one of
+(loop + 1) x GARMENT_ROWS, whatever the identity; an identity without a garment parks it 1 km
+below the head. Per identity: the torso's vertex colours (the neck's own albedo at the seam,
+blending into the neck's median albedo a few rows down, so the seam has no colour step either)
+and the garment's fabric tile. Per sample: both meshes posed with datagen.body (row 0 of the
+torso is the posed neck's edge itself; its normals are the head's normals there).
+
+Materials: the torso's skin is `principled` (roughness and specular close to the head's mean;
+the subsurface pass blurs it with the head's skin: it is listed in `skin_part_ids`). The garment
+is `principled` with sheen (Mitsuba 3 has no cloth BSDF: sheen brightens fibres at grazing
+angles, high roughness keeps the body matte) and a bitmap base colour.
+
+Ground truth: `ground_truth_labels` names both meshes (segmentation ids TORSO_PART_ID,
+GARMENT_PART_ID; albedo from the BSDF); they carry no face-model triangle (triangle_id -1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...body.garment import GARMENT_ROWS, TEXTURE_RES
+from ...body.names import GARMENT_PART_ID, TORSO_PART_ID
+from ...body.torso import neck_loop_size, torso_rows
+from ...registry import PartSpec
+from .base import SceneContext, SceneContributor
+
+TORSO_KEY, GARMENT_KEY = "torso", "garment"
+BODY_ORDER = (1 << 28,)  # after the face meshes, before hair and the lights
+PARK_Y_CM = -1e5
+# Skin of the torso: the head's skin maps average about these (appearance.py).
+TORSO_SKIN = {"roughness": 0.5, "specular": 0.35}
+FABRIC = {"roughness": 0.85, "specular": 0.2, "sheen": 0.7, "sheen_tint": 0.4}
+SEAM_BLEND_ROWS = 5  # rows over which the torso's colour goes from the neck's edge to its median
+
+
+def _normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    from ..scene import vertex_normals
+
+    return vertex_normals(points, faces.astype(np.int64))
+
+
+def vertex_albedo(albedo_map: np.ndarray, topology, vertex_ids: np.ndarray) -> np.ndarray:
+    """(n, 3) skin albedo at the given ICT vertices (nearest texel of one of their UVs)."""
+    res_v, res_u = albedo_map.shape[:2]
+    first = {}
+    tris, tuvs = topology.triangles.ravel(), topology.tri_uvs.ravel()
+    wanted = set(int(v) for v in vertex_ids)
+    for v, uv in zip(tris, tuvs):
+        if int(v) in wanted and int(v) not in first:
+            first[int(v)] = int(uv)
+    uv = topology.uvs[[first[int(v)] for v in vertex_ids]].astype(np.float64)
+    col = np.clip((uv[:, 0] / 2.0 * res_u).astype(int), 0, res_u - 1)
+    row = np.clip(((1.0 - uv[:, 1]) * res_v).astype(int), 0, res_v - 1)
+    return albedo_map[row, col].astype(np.float32)
+
+
+class BodyContributor(SceneContributor):
+    name = "body"
+
+    def __init__(self, topology, clothing: bool):
+        self.topology = topology
+        self.n = neck_loop_size(topology)
+        self.rows = len(torso_rows())
+        self.clothing = bool(clothing)
+        self.parts = (PartSpec(name="torso", id=TORSO_PART_ID, usd_prim="/World/Body/Torso"),)
+        if self.clothing:
+            self.parts += (PartSpec(name="garment", id=GARMENT_PART_ID, usd_prim="/World/Body/Garment"),)
+        self.skin_part_ids = (TORSO_PART_ID,)
+        self.body = None
+        self._colours = None
+        self._loop_inner = None
+
+    def _mesh(self, mi, key, n_verts, faces, bsdf, uv=None):
+        props = mi.Properties()
+        props["bsdf"] = bsdf
+        mesh = mi.Mesh(key, n_verts, len(faces), props=props, has_vertex_normals=True,
+                       has_vertex_texcoords=uv is not None)
+        p = mi.traverse(mesh)
+        park = np.zeros((n_verts, 3), np.float32)
+        park[:, 0] = np.linspace(0.0, 0.1, n_verts)
+        park[:, 1] = PARK_Y_CM
+        p["vertex_positions"] = mi.Float(park.ravel())
+        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), n_verts))
+        if uv is not None:
+            p["vertex_texcoords"] = mi.Float(uv.ravel())
+        p["faces"] = mi.UInt32(faces.ravel())
+        p.update()
+        # No face-model triangle: the casts read -1 here (the label decides the part).
+        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(len(faces), -1.0, np.float32)))
+        return mesh
+
+    def objects(self, mi) -> list:
+        from ...body.garment import open_grid_faces
+        from ...body.torso import grid_faces
+
+        nv = self.n * self.rows
+        skin = mi.load_dict({"type": "principled", "base_color": {"type": "mesh_attribute", "name": "vertex_color"},
+                             **TORSO_SKIN})
+        torso = self._mesh(mi, TORSO_KEY, nv, grid_faces(self.n, self.rows), skin)
+        torso.add_attribute("vertex_color", 3, mi.Float(np.full(nv * 3, 0.5, np.float32)))
+        out = [(BODY_ORDER + (0,), TORSO_KEY, torso)]
+        if self.clothing:
+            ng = (self.n + 1) * GARMENT_ROWS
+            tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "repeat",
+                   "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+            cloth = mi.load_dict({"type": "principled", "base_color": tex, **FABRIC})
+            uv = np.zeros((ng, 2), np.float32)
+            out.append((BODY_ORDER + (1,), GARMENT_KEY,
+                        self._mesh(mi, GARMENT_KEY, ng, open_grid_faces(self.n + 1, GARMENT_ROWS), cloth, uv)))
+        return out
+
+    def bind(self, params) -> None:
+        n = len(params[f"{TORSO_KEY}.vertex_positions"]) // 3
+        if n != self.n * self.rows:
+            raise RuntimeError(f"torso mesh holds {n} vertices, expected {self.n} x {self.rows}")
+
+    def ground_truth_labels(self) -> list:
+        """[(scene key, part id, albedo)]: albedo None = the BSDF's own (vertex colours, fabric)."""
+        out = [(TORSO_KEY, TORSO_PART_ID, None)]
+        if self.clothing:
+            out.append((GARMENT_KEY, GARMENT_PART_ID, None))
+        return out
+
+    def set_identity(self, ctx: SceneContext, identity) -> None:
+        body = getattr(identity, "body", None)
+        if body is None:
+            raise ValueError("body is enabled but the identity carries no body (GeometryStage builds it)")
+        if len(body.loop) != self.n:
+            raise ValueError(f"body of {len(body.loop)} columns does not fit the scene's {self.n}")
+        self.body = body
+        mi, p = ctx.mi, ctx.params
+        edge = vertex_albedo(np.asarray(identity.maps.albedo), self.topology, body.loop)
+        median = np.median(edge, axis=0)
+        w = np.clip(np.arange(self.rows) / SEAM_BLEND_ROWS, 0.0, 1.0)[None, :, None]
+        self._colours = ((1 - w) * edge[:, None, :] + w * median[None, None, :]).astype(np.float32).reshape(-1, 3)
+        p[f"{TORSO_KEY}.vertex_color"] = mi.Float(self._colours.ravel())
+        if self.clothing and body.garment is not None:
+            p[f"{GARMENT_KEY}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(body.fabric))
+            p[f"{GARMENT_KEY}.vertex_texcoords"] = mi.Float(body.garment_uv.ravel())
+
+    def set_sample(self, ctx: SceneContext, spec, head) -> None:
+        from ...body.assets import posed_garment, posed_torso
+
+        if spec is None:
+            raise ValueError("the body follows the head's pose: set_geometry needs the sample's spec")
+        mi, p, b = ctx.mi, ctx.params, self.body
+        pts = posed_torso(b, spec, head.points_world)
+        faces = b.torso_faces
+        nrm = _normals(pts, faces).reshape(self.n, self.rows, 3)
+        nrm[:, 0] = head.normals[b.loop]  # the neck's own normals at the seam: no shading step
+        p[f"{TORSO_KEY}.vertex_positions"] = mi.Float(pts.ravel())
+        p[f"{TORSO_KEY}.vertex_normals"] = mi.Float(nrm.ravel())
+        if not self.clothing:
+            return
+        if b.garment is None:
+            park = np.zeros(((self.n + 1) * GARMENT_ROWS, 3), np.float32)
+            park[:, 0] = np.linspace(0.0, 0.1, len(park))
+            park[:, 1] = PARK_Y_CM
+            p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(park.ravel())
+            return
+        g = posed_garment(b, spec)
+        p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(g.ravel())
+        p[f"{GARMENT_KEY}.vertex_normals"] = mi.Float(_normals(g, b.garment_faces).ravel())
+
+    def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
+        if self._colours is None:
+            return
+        mi, p = ctx.mi, ctx.params
+        col = np.ones_like(self._colours) if on else self._colours
+        p[f"{TORSO_KEY}.vertex_color"] = mi.Float(col.ravel())
+        p[f"{TORSO_KEY}.bsdf.specular"] = 0.0 if on else TORSO_SKIN["specular"]

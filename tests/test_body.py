@@ -1,0 +1,200 @@
+"""Shoulders, torso and garment (datagen.body, render/contributors/body.py): real Mitsuba renders
+of the ICT head with its body, real files, the validator."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from datagen.body.torso import neck_loop_ids, surface
+from datagen.core import euler_yxz_deg
+from datagen.errors import ManifestError
+from datagen.facemodel import PART_ID
+from datagen.sampling import plan_sample
+
+BODY = {"body": {"enabled": True}, "clothing": {"enabled": True}}
+# A frontal view far enough back that the shoulders are in frame.
+FRONTAL = {"camera": {"resolution": [64, 64], "distance_cm": [120.0, 120.0], "fov_deg": [20.0, 20.0],
+                      "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+           "head_pose": {"yaw_deg": [6.0, 14.0], "pitch_deg": [-5.0, 5.0], "roll_deg": [0.0, 0.0],
+                         "translation_cm": [0.0, 0.0]},
+           "lights": {"area": {"count": [0, 0]}}}
+PASSES = ["beauty", "skin_mask", "segmentation", "depth", "triangle_id", "barycentric", "albedo", "normal",
+          "part_masks"]
+TORSO, GARMENT = 80, 81
+
+
+# ------------------------------------------------------------------------------------ manifest
+@pytest.mark.parametrize("over, field", [
+    ({"clothing": {"enabled": True}}, "clothing.enabled"),  # a garment needs the torso
+    ({**BODY, "clothing": {"enabled": True, "necklines": {"turtle": 1.0}}}, "clothing.necklines.turtle"),
+    ({**BODY, "clothing": {"enabled": True, "necklines": {"crew": 1.5}}}, "clothing.necklines.crew"),
+    ({**BODY, "clothing": {"enabled": True, "necklines": {"crew": 0.5}}}, "clothing.necklines"),  # sum != 1
+    ({**BODY, "clothing": {"enabled": True, "probability": 1.2}}, "clothing.probability"),
+    ({**BODY, "clothing": {"enabled": True, "fabrics": ["denim"]}}, "clothing.fabrics[0]"),
+    ({**BODY, "clothing": {"enabled": True, "fabrics": []}}, "clothing.fabrics"),
+    ({"body": {"enabled": True, "shoulder_width_cm": [20.0, 40.0]}}, "body.shoulder_width_cm[0]"),
+    ({"body": {"enabled": True, "torso_share": -0.1}}, "body.torso_share"),
+])
+def test_bad_body_and_clothing_fields_name_the_field(make_manifest, over, field):
+    with pytest.raises(ManifestError) as e:
+        make_manifest(over)
+    assert e.value.path == field
+
+
+# ------------------------------------------------------------------------------------ scene
+@pytest.fixture(scope="module")
+def body_worker(make_manifest):
+    import tempfile
+
+    from datagen.pipeline import Worker
+
+    m = make_manifest({**BODY, **FRONTAL, "job": {"samples": 4}, "identity": {"count": 2},
+                       "render": {"passes": PASSES}})
+    w = Worker(m, tempfile.mkdtemp())
+    w.ensure_dataset_files()
+    return w
+
+
+def _body(w):
+    return next(c for c in w.render_stage.contributors if c.name == "body")
+
+
+def test_parts_are_registered_with_their_ids(body_worker):
+    reg = body_worker.registry
+    assert reg.part_id("torso") == TORSO and reg.part_id("garment") == GARMENT
+    assert reg.owner_of_part("torso") == reg.owner_of_part("garment") == "body"
+
+
+def test_torso_starts_exactly_on_the_posed_neck_and_shoulders_turn_less_than_the_head(body_worker):
+    """Row 0 of the torso in the scene is the posed head's own loop (bit for bit: no crack); the
+    wall far below turns by torso_share of the head's yaw about the neck, not with the head."""
+    w = body_worker
+    c = _body(w)
+    for i in (0, 3):
+        spec = plan_sample(w.m, i)
+        ident = w.geometry.identity(spec)
+        head = w.geometry.pose(spec, ident)
+        w.render_stage.load(spec, ident, head)
+        pts = np.array(w.renderer.params["torso.vertex_positions"]).reshape(c.n, c.rows, 3)
+        assert np.array_equal(pts[:, 0], head.points_world[ident.body.loop])
+        # The rotation that takes the model-space wall bottom to the scene's (Kabsch fit).
+        model = surface(ident.body.frame, np.array([2.0]))[:, 0]
+        a, b = model - model.mean(0), pts[:, -1] - pts[:, -1].mean(0)
+        u, _, vt = np.linalg.svd(b.T @ a)
+        r_fit = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+        share = w.m.body.torso_share
+        want = euler_yxz_deg(*[share * e for e in spec.head_euler_deg])
+        assert np.abs(r_fit - want).max() < 1e-4
+        head_angle = np.degrees(np.arccos((np.trace(spec.head_rotation) - 1) / 2))
+        body_angle = np.degrees(np.arccos(np.clip((np.trace(r_fit) - 1) / 2, -1, 1)))
+        assert head_angle > 5.0 and body_angle == pytest.approx(share * head_angle, rel=0.05)
+
+
+def test_frontal_render_has_no_gap_between_neck_and_body(body_worker):
+    """Below the neck's lowest pixel in every column through the neck comes torso or garment,
+    never background; torso and garment pixels lie below the neck, carry no triangle, a real
+    depth, and their own part masks; the validator's GT layers agree."""
+    w = body_worker
+    rs = w.render(plan_sample(w.m, 0), complete=False)
+    p = rs.passes
+    seg = p["segmentation"]
+    neck = seg == PART_ID["head_neck"]
+    body = np.isin(seg, [TORSO, GARMENT])
+    assert (seg == GARMENT).sum() > 100 and body.sum() > 150
+    rows = np.nonzero(neck.any(axis=1))[0]
+    assert np.nonzero(body.any(axis=1))[0].mean() > rows.mean()
+    cols = np.nonzero(neck.any(axis=0))[0]
+    mid = cols[len(cols) // 4: 3 * len(cols) // 4]  # the neck's columns (its flanks meet the shoulders)
+    checked = 0
+    for col in mid:
+        low = np.nonzero(neck[:, col])[0].max()
+        if low + 1 < seg.shape[0]:
+            assert seg[low + 1, col] in (TORSO, GARMENT), (col, low, seg[low + 1, col])
+            checked += 1
+    assert checked > 5
+    assert np.all(p["triangle_id"][body] == -1) and np.all(p["depth"][body] > 0)
+    assert np.all(p["skin_mask"][body] == 0)
+    assert np.array_equal(p["visible"]["garment"] > 0.5, seg == GARMENT)
+    assert np.all(p["amodal"]["torso"][seg == GARMENT] > 0.5) or (p["amodal"]["torso"] > 0.5).sum() > body.sum() * 0.5
+    # The garment's albedo is its fabric's (the BSDF's), not a constant.
+    g = p["albedo"][seg == GARMENT]
+    assert np.all(g >= 0) and np.ptp(g[:, 0]) > 0
+    # Outward normals: the body faces the camera (+Z world) where it is seen from the front.
+    assert np.median(p["normal"][body][:, 2]) > 0.3
+    # The torso is skin: subsurface blurs it with the head (it is in the skin set).
+    assert TORSO in _body(w).skin_part_ids
+
+
+def test_no_garment_parks_it_and_no_body_costs_nothing(make_manifest):
+    import tempfile
+
+    from datagen.pipeline import Worker
+
+    m = make_manifest({**FRONTAL, "body": {"enabled": True}, "clothing": {"enabled": True, "probability": 0.0},
+                       "job": {"samples": 1}, "identity": {"count": 1}, "render": {"passes": ["segmentation"]}})
+    w = Worker(m, tempfile.mkdtemp())
+    rs = w.render(plan_sample(m, 0), complete=False)
+    seg = rs.passes["segmentation"]
+    assert (seg == TORSO).sum() > 100 and not np.any(seg == GARMENT)
+    assert w.geometry.identity(plan_sample(m, 0)).body.garment is None
+    off = make_manifest({})
+    w2 = Worker(off, tempfile.mkdtemp())
+    assert not any(c.name == "body" for c in w2.render_stage.contributors)
+    assert w2.geometry.identity(plan_sample(off, 0)).body is None
+    assert "torso" not in w2.registry.parts
+
+
+# ------------------------------------------------------------------------------------ jobs
+@pytest.fixture(scope="module")
+def body_job(make_manifest, tmp_path_factory):
+    from datagen.executors.local import run_job
+
+    m = make_manifest({**BODY, **FRONTAL, "render": {"passes": PASSES}})
+    root = tmp_path_factory.mktemp("body") / "d1"
+    run_job(m, root, workers=1)
+    return m, root
+
+
+def _tree_hashes(root):
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"}
+
+
+def test_body_job_is_the_same_bytes_with_two_workers(body_job, tmp_path):
+    from datagen.executors.local import run_job
+
+    m, root = body_job
+    run_job(m, tmp_path / "d2", workers=2)
+    assert _tree_hashes(tmp_path / "d2") == _tree_hashes(root)
+
+
+def test_body_job_validates_and_the_usd_holds_the_body_where_it_was_rendered(body_job):
+    from datagen.body.assets import make_body, posed_torso
+    from datagen.facemodel import FaceModel
+    from datagen.io.usd import read_extra_mesh, read_sample_stage, validate_usd
+    from datagen.validate import validate_dataset
+
+    m, root = body_job
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary()
+    header = json.loads((root / "dataset.json").read_text())
+    assert header["legend"]["parts"]["torso"] == TORSO and header["legend"]["parts"]["garment"] == GARMENT
+    assert "body" in header["legend"]
+    model = FaceModel(m.face_model.path)
+    index_path = sorted(root.glob("shards/*/index.json"))[-1]
+    rec = json.loads(index_path.read_text())["samples"][0]
+    usd = index_path.parent / rec["files"]["usd"]["path"]
+    assert validate_usd(usd) == []
+    torso = read_extra_mesh(usd, "/World/Body/Torso")
+    garment = read_extra_mesh(usd, "/World/Body/Garment")
+    assert torso is not None and garment is not None
+    spec = plan_sample(m, rec["index"])
+    body = make_body(m, spec.identity_index, model.identity_mesh(spec.identity), model.topology,
+                     loop_ids=neck_loop_ids(model.topology, model.neutral))
+    pts = read_sample_stage(usd)["points"]
+    assert np.allclose(torso[0], posed_torso(body, spec, pts), atol=1e-5)
+    assert rec["body"]["torso"]["shoulder_width_cm"] == pytest.approx(body.params.shoulder_width_cm)
