@@ -19,6 +19,7 @@ from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import families as hair_families  # names only (pure data)
+from .accessories import names as accessory_names  # names only (pure data)
 from .body import names as body_names  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
@@ -311,6 +312,20 @@ class ClothingSection:
 
 
 @dataclass(frozen=True)
+class AccessoriesSection:
+    """Accessories fitted to the face (datagen.accessories): eyeglasses per identity with
+    `glasses_probability`, of which `sunglasses_probability` have dark lenses."""
+
+    enabled: bool = False
+    glasses_probability: float = field(default=0.3, metadata=_meta(min=0.0, max=1.0))
+    sunglasses_probability: float = field(default=0.2, metadata=_meta(min=0.0, max=1.0))
+    rim_shapes: list = field(default_factory=lambda: list(accessory_names.RIM_SHAPES), metadata=_meta(kind="rim_shapes"))
+    lens_width_cm: list = _range(4.6, 5.6, 3.0, 7.5)
+    lens_height_cm: list = _range(3.0, 4.2, 2.0, 6.0)
+    frame_radius_cm: list = _range(0.08, 0.16, 0.03, 0.5)
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -326,6 +341,7 @@ class Manifest:
     hair: HairSection = field(default_factory=HairSection)
     body: BodySection = field(default_factory=BodySection)
     clothing: ClothingSection = field(default_factory=ClothingSection)
+    accessories: AccessoriesSection = field(default_factory=AccessoriesSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -384,10 +400,10 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
-NAME_LIST_KINDS += ("fabrics",)
+NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
-NON_EMPTY_NAME_LISTS += ("fabrics",)
+NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
 PROBABILITY_KINDS += ("necklines",)
@@ -399,7 +415,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
             "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
-            "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES}[kind]
+            "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
+            "rim_shapes": accessory_names.RIM_SHAPES}[kind]
 
 
 def _check_kind(path, value, meta):

@@ -33,6 +33,7 @@ class IdentityAssets:
     iris_rgb: tuple  # linear Rec.709 base colour of the irises
     groom: object = None  # groom.Groom when hair is enabled (model space, rigid with the head)
     body: object = None  # body.assets.BodyAssets when [body] is on (model space torso, garment)
+    accessories: object = None  # accessories.assets.Accessories when [accessories] is on (model space)
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

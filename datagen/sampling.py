@@ -40,6 +40,8 @@ STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, ST
 STAGE_BODY = 20
 # The identity's garment (neckline, fabric, palette, print), by identity index.
 STAGE_GARMENT = 21
+# The identity's accessories (glasses: whether, rim, size, colours, tint), by identity index.
+STAGE_ACCESSORIES = 22
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}

@@ -19,8 +19,8 @@ Per sample, in order (a sample stops at its first failing file check):
               and must not be kept by the mask. Hair pixels are those the segmentation labels
               hair, else those with a surface (depth > 0) and no triangle; without either
               layer only "the mask keeps nothing the re-cast does not" is checked.
-              With a body (legend "body"), torso and garment pixels are left out the same
-              way (the re-cast traces the head mesh only; they are counted in the same check).
+              Torso, garment and glasses pixels (every part id >= 64 in the legend) are left
+              out the same way (the re-cast traces the head mesh only; same check counts them).
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
 Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .io.shards import DatasetLayout, nonfinite_paths, sha256_file
+from .registry import FIRST_FREE_PART_ID
 
 REPROJECTION_TOL_PX = 0.01
 DEPTH_TOL_CM = 1e-3
@@ -416,11 +417,12 @@ def _hair_pixels(sr, layers, legend, kept, mask_usd) -> np.ndarray:
     """Pixels whose first hit is hair (not in the USD yet, so not re-derivable): see the module
     docstring. Records what was left out; a mask that keeps a hair pixel is an error."""
     none = np.zeros_like(kept)
-    if not legend or not ({"hair", "body"} & set(legend)):
+    # Every part kind beyond the face model's (ids >= 64: hair, torso, garment, glasses) is
+    # missing from the re-cast's head mesh.
+    extra = [i for i in (legend or {}).get("parts", {}).values() if i >= FIRST_FREE_PART_ID]
+    if not extra:
         return none
     if "segmentation" in layers:
-        # Every part the re-cast's head mesh lacks: hair, and the body's torso and garment.
-        extra = [legend["parts"][p] for p in ("hair", "torso", "garment") if p in legend["parts"]]
         hair = np.isin(layers["segmentation"], extra)
         how = "segmentation"
     elif "triangle_id" in layers and "depth" in layers:

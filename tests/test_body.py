@@ -1,5 +1,6 @@
-"""Shoulders, torso and garment (datagen.body, render/contributors/body.py): real Mitsuba renders
-of the ICT head with its body, real files, the validator."""
+"""Shoulders, torso and garment (datagen.body, render/contributors/body.py) and eyeglasses
+(datagen.accessories, render/contributors/glasses.py): real Mitsuba renders of the ICT head with
+its body, real files, the validator."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from datagen.facemodel import PART_ID
 from datagen.sampling import plan_sample
 
 BODY = {"body": {"enabled": True}, "clothing": {"enabled": True}}
+GLASSES = {"accessories": {"enabled": True, "glasses_probability": 1.0}}
 # A frontal view far enough back that the shoulders are in frame.
 FRONTAL = {"camera": {"resolution": [64, 64], "distance_cm": [120.0, 120.0], "fov_deg": [20.0, 20.0],
                       "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
@@ -24,7 +26,7 @@ FRONTAL = {"camera": {"resolution": [64, 64], "distance_cm": [120.0, 120.0], "fo
            "lights": {"area": {"count": [0, 0]}}}
 PASSES = ["beauty", "skin_mask", "segmentation", "depth", "triangle_id", "barycentric", "albedo", "normal",
           "part_masks"]
-TORSO, GARMENT = 80, 81
+TORSO, GARMENT, FRAME, LENS = 80, 81, 82, 83
 
 
 # ------------------------------------------------------------------------------------ manifest
@@ -38,6 +40,10 @@ TORSO, GARMENT = 80, 81
     ({**BODY, "clothing": {"enabled": True, "fabrics": []}}, "clothing.fabrics"),
     ({"body": {"enabled": True, "shoulder_width_cm": [20.0, 40.0]}}, "body.shoulder_width_cm[0]"),
     ({"body": {"enabled": True, "torso_share": -0.1}}, "body.torso_share"),
+    ({"accessories": {"enabled": True, "glasses_probability": 1.5}}, "accessories.glasses_probability"),
+    ({"accessories": {"enabled": True, "sunglasses_probability": -0.5}}, "accessories.sunglasses_probability"),
+    ({"accessories": {"enabled": True, "rim_shapes": ["cat_eye"]}}, "accessories.rim_shapes[0]"),
+    ({"accessories": {"enabled": True, "lens_width_cm": [4.0, 9.0]}}, "accessories.lens_width_cm[1]"),
 ])
 def test_bad_body_and_clothing_fields_name_the_field(make_manifest, over, field):
     with pytest.raises(ManifestError) as e:
@@ -52,7 +58,7 @@ def body_worker(make_manifest):
 
     from datagen.pipeline import Worker
 
-    m = make_manifest({**BODY, **FRONTAL, "job": {"samples": 4}, "identity": {"count": 2},
+    m = make_manifest({**BODY, **GLASSES, **FRONTAL, "job": {"samples": 4}, "identity": {"count": 2},
                        "render": {"passes": PASSES}})
     w = Worker(m, tempfile.mkdtemp())
     w.ensure_dataset_files()
@@ -67,6 +73,7 @@ def test_parts_are_registered_with_their_ids(body_worker):
     reg = body_worker.registry
     assert reg.part_id("torso") == TORSO and reg.part_id("garment") == GARMENT
     assert reg.owner_of_part("torso") == reg.owner_of_part("garment") == "body"
+    assert reg.part_id("glasses_frame") == FRAME and reg.part_id("glasses_lens") == LENS
 
 
 def test_torso_starts_exactly_on_the_posed_neck_and_shoulders_turn_less_than_the_head(body_worker):
@@ -129,23 +136,54 @@ def test_frontal_render_has_no_gap_between_neck_and_body(body_worker):
     assert TORSO in _body(w).skin_part_ids
 
 
+def test_glasses_sit_in_front_of_the_eyes_clear_of_the_face(body_worker):
+    """Frontal render: the eye landmarks fall on lens pixels, the rims on frame pixels; the
+    eyes behind the lenses are in their amodal masks; no frame or lens vertex comes within the
+    clearance of the identity's own face (nothing pokes through)."""
+    from scipy.spatial import cKDTree
+
+    w = body_worker
+    spec = plan_sample(w.m, 0)
+    rs = w.render(spec, complete=False)
+    seg = rs.passes["segmentation"]
+    assert (seg == FRAME).sum() > 20 and (seg == LENS).sum() > 40
+    xy = np.floor(rs.landmarks_2d[36:48]).astype(int)
+    on_lens = seg[xy[:, 1], xy[:, 0]] == LENS
+    assert on_lens.mean() > 0.8, seg[xy[:, 1], xy[:, 0]]
+    assert not rs.landmarks_visible[36:48][on_lens].any()  # behind a lens counts as occluded
+    assert np.any((rs.passes["amodal"]["face"] > 0.5) & (seg == LENS))
+    ident = w.geometry.identity(spec)
+    g = ident.accessories.glasses
+    topo = w.model.topology
+    face = np.unique(topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    tree = cKDTree(ident.mesh[face])
+    # The temples run along the head's side by design; the rims, bridge and lenses must clear it.
+    n_front = 2 * 48 * 6 + 10 * 6
+    d_front, _ = tree.query(g.frame_points[:n_front])
+    d_lens, _ = tree.query(g.lens_points)
+    assert d_front.min() > 0.1 and d_lens.min() > 0.2, (d_front.min(), d_lens.min())
+    d_temple, _ = tree.query(g.frame_points[n_front:])
+    assert np.median(d_temple) < 1.5  # the temples follow the side of the head
+
+
 def test_no_garment_parks_it_and_no_body_costs_nothing(make_manifest):
     import tempfile
 
     from datagen.pipeline import Worker
 
     m = make_manifest({**FRONTAL, "body": {"enabled": True}, "clothing": {"enabled": True, "probability": 0.0},
+                       "accessories": {"enabled": True, "glasses_probability": 0.0},
                        "job": {"samples": 1}, "identity": {"count": 1}, "render": {"passes": ["segmentation"]}})
     w = Worker(m, tempfile.mkdtemp())
     rs = w.render(plan_sample(m, 0), complete=False)
     seg = rs.passes["segmentation"]
-    assert (seg == TORSO).sum() > 100 and not np.any(seg == GARMENT)
+    assert (seg == TORSO).sum() > 100 and not np.any(np.isin(seg, [GARMENT, FRAME, LENS]))
     assert w.geometry.identity(plan_sample(m, 0)).body.garment is None
     off = make_manifest({})
     w2 = Worker(off, tempfile.mkdtemp())
     assert not any(c.name == "body" for c in w2.render_stage.contributors)
     assert w2.geometry.identity(plan_sample(off, 0)).body is None
-    assert "torso" not in w2.registry.parts
+    assert "torso" not in w2.registry.parts and "glasses_lens" not in w2.registry.parts
 
 
 # ------------------------------------------------------------------------------------ jobs
@@ -153,7 +191,7 @@ def test_no_garment_parks_it_and_no_body_costs_nothing(make_manifest):
 def body_job(make_manifest, tmp_path_factory):
     from datagen.executors.local import run_job
 
-    m = make_manifest({**BODY, **FRONTAL, "render": {"passes": PASSES}})
+    m = make_manifest({**BODY, **GLASSES, **FRONTAL, "render": {"passes": PASSES}})
     root = tmp_path_factory.mktemp("body") / "d1"
     run_job(m, root, workers=1)
     return m, root
@@ -198,3 +236,6 @@ def test_body_job_validates_and_the_usd_holds_the_body_where_it_was_rendered(bod
     pts = read_sample_stage(usd)["points"]
     assert np.allclose(torso[0], posed_torso(body, spec, pts), atol=1e-5)
     assert rec["body"]["torso"]["shoulder_width_cm"] == pytest.approx(body.params.shoulder_width_cm)
+    lens = read_extra_mesh(usd, "/World/Accessories/GlassesLens")
+    assert lens is not None and rec["accessories"]["glasses"]["rim"] in m.accessories.rim_shapes
+    assert "accessories" in header["legend"] and header["legend"]["parts"]["glasses_lens"] == LENS

@@ -37,7 +37,7 @@ class GeometryStage:
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh),
-                                        body=self.body(spec, mesh))
+                                        body=self.body(spec, mesh), accessories=self.accessories(spec, mesh))
         self.identity_builds += 1
         return self._identity
 
@@ -62,6 +62,14 @@ class GeometryStage:
         if self._neck is None:  # the loop's order comes from the generic neutral, once
             self._neck = neck_loop_ids(self.model.topology, self.model.neutral)
         return make_body(self.m, spec.identity_index, mesh, self.model.topology, loop_ids=self._neck)
+
+    def accessories(self, spec, mesh):
+        """The identity's glasses (datagen.accessories), or None without [accessories]."""
+        if not self.m.accessories.enabled:
+            return None
+        from ..accessories.assets import make_accessories
+
+        return make_accessories(self.m, spec.identity_index, mesh, self.model.topology)
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

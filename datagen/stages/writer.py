@@ -73,6 +73,13 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "there; depth, position, normal and albedo are the surface's own",
                          "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
                if m.body.enabled else {}),
+            **({"accessories": {"parts": ["glasses_frame", "glasses_lens"],
+                                "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
+                                "their ids where they are the first surface (through a lens the eye is in its "
+                                "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
+                                "background value there",
+                                "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
+               if m.accessories.enabled else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -175,6 +182,8 @@ class WriterStage:
             rec["neural"] = rs.neural
         if getattr(identity, "body", None) is not None:
             rec["body"] = identity.body.record()
+        if getattr(identity, "accessories", None) is not None:
+            rec["accessories"] = identity.accessories.record()
         rec.update(rs.extra_records)
         if rs.status != "ok":  # keep the index entry, never write a bad image as a good one
             return rec
@@ -194,7 +203,7 @@ class WriterStage:
             parts=list(self.m.render.parts), iris_rgb=identity.iris_rgb,
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
                            if identity.groom is not None else None),
-            extra_meshes=self.body_meshes(rs, identity))
+            extra_meshes=self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -223,6 +232,23 @@ class WriterStage:
                         "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
                                                                **body.garment.to_dict()}})
         return out
+
+    def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
+        """The glasses' frame and lenses as USD meshes (rigid with the head, as rendered)."""
+        acc = getattr(identity, "accessories", None)
+        if acc is None or acc.glasses is None:
+            return []
+        from ..accessories.names import GLASSES_FRAME_PART_ID, GLASSES_LENS_PART_ID
+        from ..facemodel import pose_points
+
+        g, s = acc.glasses, rs.spec
+        look = g.params.to_dict()
+        return [{"prim": "/World/Accessories/GlassesFrame", "part": "glasses_frame", "part_id": GLASSES_FRAME_PART_ID,
+                 "points": pose_points(g.frame_points, s.head_rotation, s.head_translation), "faces": g.frame_faces,
+                 "colors": [g.params.frame_rgb], "look": {"bsdf": "principled", **look}},
+                {"prim": "/World/Accessories/GlassesLens", "part": "glasses_lens", "part_id": GLASSES_LENS_PART_ID,
+                 "points": pose_points(g.lens_points, s.head_rotation, s.head_translation), "faces": g.lens_faces,
+                 "colors": [g.params.tint_rgb], "look": {"bsdf": "thindielectric, ior 1.5", **look}}]
 
     def gaze(self, points_world: np.ndarray, spec) -> dict:
         """Per eye: eyeball centre and unit gaze direction (world and OpenCV camera axes)."""

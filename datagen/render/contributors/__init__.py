@@ -8,6 +8,7 @@ See base.py for the contract.
 from __future__ import annotations
 
 from .body import GARMENT_PART_ID, TORSO_PART_ID, BodyContributor
+from .glasses import GlassesContributor
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
 from .hair import HAIR_PART_ID, HairContributor
@@ -18,7 +19,7 @@ from .teeth import TeethContributor
 __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup", "build_groups",
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
            "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "build_contributors",
-           "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID"]
+           "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID", "GlassesContributor"]
 
 
 def build_contributors(m, topology) -> list[SceneContributor]:
@@ -30,6 +31,8 @@ def build_contributors(m, topology) -> list[SceneContributor]:
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
     if m.body.enabled:
         found.append(BodyContributor(topology, m.clothing.enabled))
+    if m.accessories.enabled:
+        found.append(GlassesContributor())
     if m.hair.enabled:
         found.append(HairContributor(m.hair))
     found.append(LightsContributor(m.lights.point.count[1], m.lights.area.count[1], m.lights.environment.resolution))

@@ -1,0 +1,1 @@
+"""Accessories fitted to one identity's face: eyeglasses and sunglasses (glasses.py)."""

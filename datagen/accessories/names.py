@@ -1,0 +1,7 @@
+"""Names the manifest validates against (pure data: parsing imports no geometry)."""
+
+# Segmentation ids of the accessories' part kinds (registry: new kinds state their id, >= 64).
+GLASSES_FRAME_PART_ID = 82
+GLASSES_LENS_PART_ID = 83
+
+RIM_SHAPES = ("round", "soft_square", "rectangle")
