@@ -44,13 +44,10 @@ def _normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def vertex_albedo(albedo_map: np.ndarray, topology, vertex_ids: np.ndarray) -> np.ndarray:
     """(n, 3) skin albedo at the given ICT vertices (nearest texel of one of their UVs)."""
     res_v, res_u = albedo_map.shape[:2]
-    first = {}
-    tris, tuvs = topology.triangles.ravel(), topology.tri_uvs.ravel()
-    wanted = set(int(v) for v in vertex_ids)
-    for v, uv in zip(tris, tuvs):
-        if int(v) in wanted and int(v) not in first:
-            first[int(v)] = int(uv)
-    uv = topology.uvs[[first[int(v)] for v in vertex_ids]].astype(np.float64)
+    # The UV of each vertex's first triangle corner (assigned in reverse: the first one wins).
+    first = np.full(topology.n_vertices, -1, np.int64)
+    first[topology.triangles.ravel()[::-1]] = topology.tri_uvs.ravel()[::-1]
+    uv = topology.uvs[first[np.asarray(vertex_ids)]].astype(np.float64)
     col = np.clip((uv[:, 0] / 2.0 * res_u).astype(int), 0, res_u - 1)
     row = np.clip(((1.0 - uv[:, 1]) * res_v).astype(int), 0, res_v - 1)
     return albedo_map[row, col].astype(np.float32)
