@@ -22,6 +22,8 @@ from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import facial_names as hair_facial  # names only (pure data)
 from .groom import families as hair_families  # names only (pure data)
+from .accessories import names as accessory_names  # names only (pure data)
+from .body import names as body_names  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
 ALL_PASSES = (
@@ -424,6 +426,51 @@ class CalibrationSection:
 
 
 @dataclass(frozen=True)
+class BodySection:
+    """Shoulders and torso joined to the ICT neck (datagen.body, render/contributors/body.py).
+
+    Drawn once per identity; widths and depths scale with the identity's neck (a broader neck,
+    broader shoulders). The shoulders follow `torso_share` of the head's rotation, about the
+    base of the neck; the neck bends the rest."""
+
+    enabled: bool = False
+    shoulder_width_cm: list = _range(38.0, 46.0, 25.0, 70.0)
+    shoulder_slope_deg: list = _range(12.0, 24.0, 0.0, 45.0)
+    chest_depth_cm: list = _range(20.0, 26.0, 10.0, 45.0)
+    neck_length_cm: list = _range(0.0, 2.0, 0.0, 8.0)
+    build: list = _range(-1.0, 1.0, -1.0, 1.0)
+    torso_share: float = field(default=0.35, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
+class ClothingSection:
+    """A procedural garment over the torso (datagen.body.garment); needs [body]. Per identity:
+    whether it wears one (`probability`), the neckline from `necklines` (name = probability), a
+    fabric from `fabrics`, a colour from the palette, stripes with `stripe_probability`."""
+
+    enabled: bool = False
+    probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    necklines: dict = field(default_factory=lambda: {"crew": 0.6, "vneck": 0.4}, metadata=_meta(kind="necklines"))
+    fabrics: list = field(default_factory=lambda: list(body_names.FABRICS), metadata=_meta(kind="fabrics"))
+    stripe_probability: float = field(default=0.25, metadata=_meta(min=0.0, max=1.0))
+    thickness_cm: list = _range(0.25, 0.5, 0.05, 3.0)
+
+
+@dataclass(frozen=True)
+class AccessoriesSection:
+    """Accessories fitted to the face (datagen.accessories): eyeglasses per identity with
+    `glasses_probability`, of which `sunglasses_probability` have dark lenses."""
+
+    enabled: bool = False
+    glasses_probability: float = field(default=0.3, metadata=_meta(min=0.0, max=1.0))
+    sunglasses_probability: float = field(default=0.2, metadata=_meta(min=0.0, max=1.0))
+    rim_shapes: list = field(default_factory=lambda: list(accessory_names.RIM_SHAPES), metadata=_meta(kind="rim_shapes"))
+    lens_width_cm: list = _range(4.6, 5.6, 3.0, 7.5)
+    lens_height_cm: list = _range(3.0, 4.2, 2.0, 6.0)
+    frame_radius_cm: list = _range(0.08, 0.16, 0.03, 0.5)
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -439,6 +486,9 @@ class Manifest:
     hair: HairSection = field(default_factory=HairSection)
     sensor: SensorSection = field(default_factory=SensorSection)
     calibration: CalibrationSection = field(default_factory=CalibrationSection)
+    body: BodySection = field(default_factory=BodySection)
+    clothing: ClothingSection = field(default_factory=ClothingSection)
+    accessories: AccessoriesSection = field(default_factory=AccessoriesSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -504,10 +554,12 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
+NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
-PROBABILITY_KINDS = ("hair_patterns", "hair_colours", "facial_styles")
+PROBABILITY_KINDS = ("hair_patterns", "hair_colours", "facial_styles", "necklines")
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
@@ -516,7 +568,9 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
             "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
-            "facial_styles": hair_facial.FACIAL_STYLES}[kind]
+            "facial_styles": hair_facial.FACIAL_STYLES,
+            "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
+            "rim_shapes": accessory_names.RIM_SHAPES}[kind]
 
 
 def _check_kind(path, value, meta):
@@ -714,6 +768,8 @@ def _cross_checks(m: Manifest) -> None:
             raise ManifestError("camera.motion_blur.subframes", mb.subframes,
                                 f"a divisor of render.spp ({m.render.spp}) leaving a sample count per subframe the "
                                 f"{m.render.sampler!r} sampler takes as given")
+    if m.clothing.enabled and not m.body.enabled:
+        raise ManifestError("clothing.enabled", True, "false unless body.enabled is true (garments dress the torso)")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 

@@ -25,6 +25,7 @@ class GeometryStage:
         self._atlas = None
         self._scalp = None
         self._face_rig = None
+        self._neck = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -39,7 +40,8 @@ class GeometryStage:
         maps = make_appearance_maps(self.appearance(spec, facial), self._atlas.with_vertices(mesh),
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial))
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial),
+                                        body=self.body(spec, mesh), accessories=self.accessories(spec, mesh))
         self.identity_builds += 1
         return self._identity
 
@@ -83,6 +85,25 @@ class GeometryStage:
         face = make_face_strands(h, self.m.job.seed, spec.identity_index, mesh, self._face_rig,
                                  (g.eumelanin, g.pheomelanin), facial)
         return dataclasses.replace(g, face=face, params={**g.params, **facial})
+
+    def body(self, spec, mesh):
+        """The identity's torso and garment (datagen.body), or None without [body]."""
+        if not self.m.body.enabled:
+            return None
+        from ..body.assets import make_body
+        from ..body.torso import neck_loop_ids
+
+        if self._neck is None:  # the loop's order comes from the generic neutral, once
+            self._neck = neck_loop_ids(self.model.topology, self.model.neutral)
+        return make_body(self.m, spec.identity_index, mesh, self.model.topology, loop_ids=self._neck)
+
+    def accessories(self, spec, mesh):
+        """The identity's glasses (datagen.accessories), or None without [accessories]."""
+        if not self.m.accessories.enabled:
+            return None
+        from ..accessories.assets import make_accessories
+
+        return make_accessories(self.m, spec.identity_index, mesh, self.model.topology)
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

@@ -7,6 +7,8 @@ See base.py for the contract.
 
 from __future__ import annotations
 
+from .body import GARMENT_PART_ID, TORSO_PART_ID, BodyContributor
+from .glasses import GlassesContributor
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
 from .face_hair import FACE_HAIR_PART_IDS, FaceHairContributor
@@ -18,7 +20,7 @@ from .teeth import TeethContributor
 __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup", "build_groups",
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
            "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "FaceHairContributor", "FACE_HAIR_PART_IDS",
-           "build_contributors"]
+           "build_contributors", "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID", "GlassesContributor"]
 
 
 def build_contributors(m, topology) -> list[SceneContributor]:
@@ -28,6 +30,10 @@ def build_contributors(m, topology) -> list[SceneContributor]:
              EyesContributor(topology, parts),
              TeethContributor(topology, parts)]
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
+    if m.body.enabled:
+        found.append(BodyContributor(topology, m.clothing.enabled))
+    if m.accessories.enabled:
+        found.append(GlassesContributor())
     if m.hair.enabled:
         found.append(HairContributor(m.hair))
         face_hair = FaceHairContributor(m.hair)
