@@ -279,6 +279,27 @@ class HairSection:
 
 
 @dataclass(frozen=True)
+class EyesSection:
+    """Procedural eyes (datagen/eyes.py, render/contributors/eyes.py): a textured iris per
+    identity from one of `families`, a pupil per sample from the light level, sclera veins.
+
+    `textured = false` keeps the old per-vertex colouring (no pupil draw, no texture).
+    `luminance_scale` says how many cd/m^2 one unit of scene radiance stands for (it sets the
+    pupil: Moon & Spencer's fit); `pupil_jitter` is the log-normal spread between people.
+    `extra_spp`: Monte Carlo samples added to every pixel that sees an eye (the iris is lit
+    only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
+    of a face); 0 switches it off, and a sample with its eyes closed costs nothing."""
+
+    textured: bool = True
+    families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
+    texture_resolution: int = field(default=256, metadata=_meta(choices=(128, 256, 512, 1024)))
+    pupil_diameter_mm: list = field(default_factory=lambda: [2.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))
+    pupil_jitter: float = field(default=0.12, metadata=_meta(min=0.0, max=1.0))
+    luminance_scale: float = field(default=100.0, metadata=_meta(min=1e-6, max=1e9))
+    extra_spp: int = field(default=48, metadata=_meta(min=0, max=65536))
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -292,6 +313,7 @@ class Manifest:
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
+    eyes: EyesSection = field(default_factory=EyesSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -349,9 +371,12 @@ APPEARANCE_BOUNDS = {
 # about the framing target is under this (ICT head and neck, cm).
 HEAD_CLEARANCE_CM = 20.0
 
-NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures",
+                   "iris_families")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
-NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
+NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
+# Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
+IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
 
@@ -361,7 +386,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
-            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
+            "iris_families": IRIS_FAMILIES}[kind]
 
 
 def _check_kind(path, value, meta):

@@ -21,7 +21,7 @@ import numpy as np
 from .colour import blackbody_rgb
 from .core import (CORE_EXPRESSIONS, EXPRESSION_NAMES, EXPRESSION_PRESETS, CameraSpec,  # noqa: F401
                    euler_yxz_deg)
-from .manifest import Manifest, list_hdr_maps
+from .manifest import IRIS_FAMILIES, Manifest, list_hdr_maps
 
 # Stage ids in the seed spawn keys: every random draw of datagen is keyed by one of these, in
 # SeedSequence(job_seed, spawn_key=(stage, key, ...)). Never renumber: datasets record their seeds.
@@ -36,11 +36,19 @@ from .manifest import Manifest, list_hdr_maps
 #   HAIR                                 the identity's groom (datagen.groom), by identity index
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
     STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK, STAGE_HAIR = range(14)
+# EYE_DETAIL: the iris pattern and sclera, by (identity index, EYE_LOOK); the pupil's jitter by
+# (sample index, or SEQUENCE_TAG and sequence index, EYE_PUPIL); the eye pass's Monte Carlo seed by
+# (sample index, EYE_RENDER).
+STAGE_EYE_DETAIL = 18
+EYE_LOOK, EYE_PUPIL, EYE_RENDER = 0, 1, 2
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
+assert tuple(sorted(IRIS_PALETTE)) == IRIS_FAMILIES
 # Target the camera looks at, in model space: between the eyes and the mouth, inside the head.
 FACE_CENTRE_CM = np.array([0.0, 0.5, 6.0])
+# Between the two eyeballs' centres on the neutral ICT head (model space, cm).
+EYES_MIDPOINT_CM = np.array([0.0, 3.6, 8.4])
 
 
 def stage_rng(job_seed: int, stage: int, key: int) -> np.random.Generator:
@@ -75,6 +83,7 @@ class SampleSpec:
     appearance: dict  # AppearanceParams as a dict (per identity)
     seeds: dict = field(default_factory=dict)
     iris: str = "brown"  # IRIS_PALETTE key (per identity)
+    pupil_mm: float | None = None  # pupil diameter (eyes.textured), from the light level
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
 
@@ -93,7 +102,8 @@ class SampleSpec:
             "camera": self.camera.to_dict(),
             "lights": self.lights,
             "appearance": self.appearance,
-            "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris])},
+            "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris]),
+                     **({"pupil_diameter_mm": self.pupil_mm} if self.pupil_mm is not None else {})},
             "seeds": self.seeds,
             **({"sequence": self.sequence} if self.sequence is not None else {}),
         }
@@ -323,6 +333,8 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
              "irradiance": stage_seed(m.job.seed, STAGE_IRRADIANCE, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
+    if m.eyes.extra_spp > 0:
+        seeds["eyes"] = stage_seed(m.job.seed, STAGE_EYE_DETAIL, index, EYE_RENDER)
     if sequence is not None:
         seeds["sequence_spawn_key_convention"] = \
             f"SeedSequence(job_seed, spawn_key=(stage, {SEQUENCE_TAG}, sequence_index, keyframe))"
@@ -332,6 +344,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         head_translation=np.asarray(trans), camera=camera, lights=lights,
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence,
+        pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence),
     )
 
 
@@ -444,8 +457,23 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
     return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
 
 
+def sample_pupil(m: Manifest, index: int, lights: list, euler, trans, sequence=None) -> float | None:
+    """Pupil diameter (mm) from the light reaching the eyes; the jitter is one draw per sample
+    (per sequence in a sequence job, so a pupil changes only with the light)."""
+    if not m.eyes.textured:
+        return None
+    from .eyes import pupil_diameter_mm
+
+    key = (SEQUENCE_TAG, sequence["index"]) if sequence is not None else (index,)
+    rng = np.random.default_rng(np.random.SeedSequence(m.job.seed, spawn_key=(STAGE_EYE_DETAIL, *key, EYE_PUPIL)))
+    eyes_world = euler_yxz_deg(*euler) @ EYES_MIDPOINT_CM + np.asarray(trans, np.float64)
+    e = m.eyes
+    return pupil_diameter_mm(lights, eyes_world, rng, e.luminance_scale, e.pupil_jitter, *e.pupil_diameter_mm)
+
+
 def sample_iris(m: Manifest, identity_index: int) -> str:
-    names = sorted(IRIS_PALETTE)
+    # The draw over the full palette is kept when every family is allowed (same irises as before).
+    names = [n for n in sorted(IRIS_PALETTE) if n in m.eyes.families]
     return names[int(stage_rng(m.job.seed, STAGE_EYES, identity_index).integers(len(names)))]
 
 

@@ -262,6 +262,38 @@ class SceneRenderer:
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
         return rgb.astype(np.float64)
 
+    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int) -> np.ndarray:
+        """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
+        (row-major), traced alone: extra samples where a few pixels are much noisier than the
+        rest (the eyes). An independent sampler (any count), its own seed, a fixed lane order
+        and per-pixel sums in numpy: bit-identical at any thread count, like the beauty."""
+        mi = self.mi
+        import drjit as dr
+
+        pixels = np.asarray(pixels, np.int64)
+        w, h = self.width, self.height
+        sensor = self.scene.sensors()[0]
+        per = max(1, MAX_LANES // max(1, spp))  # pixels per launch
+        out = np.zeros((len(pixels), 3), np.float64)
+        for k, start in enumerate(range(0, len(pixels), per)):
+            px = pixels[start:start + per]
+            n = len(px) * spp
+            sampler = mi.load_dict({"type": "independent", "sample_count": spp})
+            seed_var = mi.UInt32(render_chunk_seed(seed, k) & 0xFFFFFFFF)
+            dr.make_opaque(seed_var)
+            sampler.seed(seed_var, n)
+            lane_px = mi.UInt32(np.repeat(px, spp).astype(np.uint32))
+            pos = mi.Vector2f(mi.Float(lane_px % w), mi.Float(lane_px // w)) + sampler.next_2d()
+            wavelength_sample = sampler.next_1d()
+            ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
+                                                         mi.Point2f(0.5))
+            ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
+            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+            dr.eval(radiance)
+            rgb = np.stack([np.array(radiance[c]) for c in range(3)], axis=-1).astype(np.float64)
+            out[start:start + per] = rgb.reshape(len(px), spp, 3).mean(axis=1)
+        return out.astype(np.float32)
+
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
         self._sampler = self.mi.load_dict({"type": sampler, "sample_count": 4})

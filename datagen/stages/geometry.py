@@ -22,6 +22,7 @@ class GeometryStage:
         self.model = model
         self._atlas = None
         self._scalp = None
+        self._eye_atlas = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -35,9 +36,25 @@ class GeometryStage:
         maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh))
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh),
+                                        eyes=self.eyes(spec))
         self.identity_builds += 1
         return self._identity
+
+    def eyes(self, spec):
+        """The identity's iris patterns and sclera (datagen.eyes), or None when eyes.textured is off."""
+        if not self.m.eyes.textured:
+            return None
+        import numpy as np
+
+        from ..eyes import eye_atlas, make_eye_look
+        from ..sampling import EYE_LOOK, STAGE_EYE_DETAIL
+
+        if self._eye_atlas is None:
+            self._eye_atlas = eye_atlas(self.model.topology, self.model.neutral, self.m.eyes.texture_resolution)
+        rng = np.random.default_rng(np.random.SeedSequence(self.m.job.seed,
+                                                           spawn_key=(STAGE_EYE_DETAIL, spec.identity_index, EYE_LOOK)))
+        return make_eye_look(rng, spec.iris, IRIS_PALETTE[spec.iris], self._eye_atlas)
 
     def groom(self, spec, mesh):
         """The identity's hair (datagen.groom), or None when the manifest has no hair."""

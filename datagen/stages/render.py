@@ -130,12 +130,30 @@ class RenderStage:
         quarantine_nonfinite(out)
         return out
 
+    def _eye_samples(self, spec, gt, beauty, t) -> np.ndarray:
+        """Add eyes.extra_spp samples to the pixels that see an eye (their iris is lit only
+        through the dielectric cornea); nothing to do when no eye is visible (eyes closed)."""
+        eye = np.isin(gt["segmentation"], (PART_ID["eye_left"], PART_ID["eye_right"])).reshape(-1)
+        t["eye_pixels"] = int(eye.sum())
+        if not eye.any():
+            return beauty
+        t0 = time.perf_counter()
+        n0, n1 = self.m.render.spp, self.m.eyes.extra_spp
+        idx = np.flatnonzero(eye)
+        extra = self.renderer.render_pixels(idx, n1, spec.seeds["eyes"])
+        out = beauty.reshape(-1, 3).copy()
+        out[idx] = (out[idx].astype(np.float64) * n0 + extra.astype(np.float64) * n1) / (n0 + n1)
+        t["eyes"] = time.perf_counter() - t0
+        return out.reshape(beauty.shape).astype(np.float32)
+
     def _beauty(self, spec, gt, t, apply_subsurface) -> np.ndarray:
         m, r = self.m, self.renderer
         t0 = time.perf_counter()
         seed = spec.seeds["render"]
         beauty = r.render_beauty(m.render.spp, seed)
         t["render"] = time.perf_counter() - t0
+        if m.eyes.extra_spp > 0:
+            beauty = self._eye_samples(spec, gt, beauty, t)
         if m.render.subsurface and m.render.subsurface_scale > 0:
             t0 = time.perf_counter()
             skin = (gt["segmentation"] == PART_ID["face"]) | (gt["segmentation"] == PART_ID["head_neck"])

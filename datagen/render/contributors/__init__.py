@@ -23,7 +23,7 @@ def build_contributors(m, topology) -> list[SceneContributor]:
     """The contributors a manifest switches on, in scene order (meshes before lights)."""
     parts = list(m.render.parts)
     found = [HeadContributor(topology, parts, m.appearance.texture_resolution),
-             EyesContributor(topology, parts),
+             EyesContributor(topology, parts, m.eyes.textured, m.eyes.texture_resolution),
              TeethContributor(topology, parts)]
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
     if m.hair.enabled:
