@@ -237,7 +237,9 @@ def compose_eyeball(look: EyeLook, texels: EyeTexels, side: str, pupil_diameter_
     col = np.asarray(PUPIL_RGB)[None, None, :] * (1 - pupil) + iris * pupil
     lim = (_smoothstep(IRIS_RADIUS_CM - 0.5 * LIMBUS_WIDTH_CM, IRIS_RADIUS_CM + 0.5 * LIMBUS_WIDTH_CM, rho)
            * 1.0)[..., None]
-    lim = np.where(texels.front[..., None], lim, 1.0)
+    # No front-only test: the ICT eyeball has a tube from its front to its back cap beside the
+    # pupil, and the back cap shows through it; painted by its distance from the axis like the
+    # rest, it continues the iris instead of showing as a second, dark pupil.
     col = col * (1 - lim) + look.sclera[side] * lim
     return np.ascontiguousarray(col, np.float32)
 

@@ -283,14 +283,17 @@ class EyesSection:
     """Procedural eyes (datagen/eyes.py, render/contributors/eyes.py): a textured iris per
     identity from one of `families`, a pupil per sample from the light level, sclera veins.
 
-    `textured = false` keeps the old per-vertex colouring (no pupil draw, no texture).
+    `textured` is off by default: ICT's eyeball has a deep well beside the axis the gaze ground
+    truth uses (centre -> most forward vertex), unlit inside, which shows as a second dark
+    pupil next to a painted one; until the eye's axis is re-derived from that well (and the
+    gaze with it) the default keeps the old per-vertex colouring (no pupil draw, no texture).
     `luminance_scale` says how many cd/m^2 one unit of scene radiance stands for (it sets the
     pupil: Moon & Spencer's fit); `pupil_jitter` is the log-normal spread between people.
     `extra_spp`: Monte Carlo samples added to every pixel that sees an eye (the iris is lit
     only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
     of a face); 0 switches it off, and a sample with its eyes closed costs nothing."""
 
-    textured: bool = True
+    textured: bool = False
     families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
     texture_resolution: int = field(default=256, metadata=_meta(choices=(128, 256, 512, 1024)))
     pupil_diameter_mm: list = field(default_factory=lambda: [2.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))

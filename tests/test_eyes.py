@@ -1,0 +1,128 @@
+"""Eyes: the textured iris's pupil sits on the gaze axis, pupils follow the light, bad [eyes]
+input names its field, and the extra eye samples lower the iris noise (real renders)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def atlas(face_model):
+    from datagen.eyes import eye_atlas
+
+    return eye_atlas(face_model.topology, face_model.neutral, 128)
+
+
+@pytest.mark.parametrize("family", ["blue", "dark_brown", "hazel"])
+def test_painted_pupil_is_centred_on_the_gaze_axis_and_has_the_sampled_size(face_model, atlas, family):
+    from datagen.eyes import PUPIL_RGB, eye_axes, make_eye_look
+    from datagen.sampling import IRIS_PALETTE
+
+    look = make_eye_look(np.random.default_rng(3), family, IRIS_PALETTE[family], atlas)
+    counts = []
+    for d_mm in (2.5, 6.0):
+        for side, mat in (("left", "M_IrisLeft"), ("right", "M_IrisRight")):
+            tex, tx = look.texture(side, d_mm), atlas[side]
+            _, _, axis = eye_axes(face_model.neutral, face_model.topology, mat)
+            front = tx.axial > 0.8  # the front surface (the cornea side)
+            dark = front & np.all(np.abs(tex - np.asarray(PUPIL_RGB)) < 1e-3, axis=-1)
+            inside = front & (tx.rho < 0.05 * d_mm - 0.01)
+            outside = front & (tx.rho > 0.05 * d_mm + 0.01)
+            assert dark[inside].all() and not dark[outside].any()
+            # the pupil's mean direction is the axis the gaze ground truth uses
+            mean = tx.direction[dark].mean(axis=0)
+            assert np.degrees(np.arccos(mean @ axis / np.linalg.norm(mean))) < 1.0
+            counts.append(int(dark.sum()))
+    assert counts[2] > 3 * counts[0]  # a 6 mm pupil covers ~(6/2.5)^2 the texels of a 2.5 mm one
+
+
+def test_iris_textures_are_seeded_and_differ_between_identities(atlas):
+    from datagen.eyes import make_eye_look
+    from datagen.sampling import IRIS_PALETTE
+
+    a = make_eye_look(np.random.default_rng(1), "green", IRIS_PALETTE["green"], atlas).texture("left", 4.0)
+    b = make_eye_look(np.random.default_rng(1), "green", IRIS_PALETTE["green"], atlas).texture("left", 4.0)
+    c = make_eye_look(np.random.default_rng(2), "green", IRIS_PALETTE["green"], atlas).texture("left", 4.0)
+    assert np.array_equal(a, b) and np.abs(a - c).max() > 0.05
+
+
+def test_pupil_narrows_in_bright_light_and_stays_in_range():
+    from datagen.eyes import pupil_diameter_mm
+
+    def env(scale):
+        return [{"type": "environment", "source": "studio", "radiance_scale": scale, "tint_rgb": [1, 1, 1]}]
+
+    at = np.zeros(3)
+    d = [pupil_diameter_mm(env(s), at, np.random.default_rng(0), 100.0, 0.0, 1.0, 9.0) for s in (1e-5, 0.1, 10, 1000)]
+    assert all(a > b for a, b in zip(d, d[1:])), d
+    assert 6.5 < d[0] < 8.0 and 1.9 < d[-1] < 3.0  # Moon & Spencer's dark and bright ends
+    assert pupil_diameter_mm(env(1e-6), at, np.random.default_rng(0), 100.0, 0.0, 2.0, 5.0) == 5.0
+
+
+def test_plan_sample_draws_the_pupil_only_with_textured_eyes(make_manifest):
+    from datagen.sampling import plan_sample
+
+    off = plan_sample(make_manifest({}), 0)
+    on = make_manifest({"eyes": {"textured": True}})
+    s = plan_sample(on, 0)
+    assert off.pupil_mm is None and "pupil_diameter_mm" not in off.record()["iris"]
+    assert 2.0 <= s.pupil_mm <= 8.0 and s.record()["iris"]["pupil_diameter_mm"] == s.pupil_mm
+    assert plan_sample(on, 0).pupil_mm == s.pupil_mm
+
+
+@pytest.mark.parametrize("field,value", [("families", ["violet"]), ("families", []), ("pupil_jitter", 1.5),
+                                         ("pupil_diameter_mm", [0.5, 8.0]), ("extra_spp", -1)])
+def test_bad_eye_settings_name_their_field(make_manifest, field, value):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError, match=rf"eyes\.{field}"):
+        make_manifest({"eyes": {field: value}})
+
+
+def _eye_render(face_model, make_manifest, tmp_path, extra_spp, seeds, expression="neutral", textured=False,
+                parts=("face", "head_neck", "eye_socket", "eye_left", "eye_right")):
+    from datagen.core import EXPRESSION_NAMES, EXPRESSION_PRESETS
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"camera": {"resolution": [96, 96], "fov_deg": [6.0, 6.0], "distance_cm": [70.0, 70.0],
+                                  "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0]},
+                       "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+                       "render": {"spp": 4, "sampler": "independent", "subsurface": False, "denoise": False,
+                                  "passes": ["beauty", "segmentation"],
+                                  "parts": list(parts)},
+                       "eyes": {"extra_spp": extra_spp, "textured": textured}})
+    w = Worker(m, tmp_path / f"ds{extra_spp}")
+    w.model = face_model
+    ex = np.zeros(len(EXPRESSION_NAMES), np.float32)
+    for n, v in EXPRESSION_PRESETS[expression].items():
+        ex[EXPRESSION_NAMES.index(n)] = v
+    out = []
+    for seed in seeds:
+        s = plan_sample(m, 0)
+        s = dataclasses.replace(s, expression=ex, seeds={**s.seeds, "render": seed, "eyes": seed + 1})
+        out.append(w.render(s, complete=False))
+    return out
+
+
+def test_extra_eye_samples_lower_the_iris_noise_and_scale_with_the_visible_eye(face_model, make_manifest, tmp_path):
+    from datagen.facemodel import PART_ID
+
+    base = _eye_render(face_model, make_manifest, tmp_path, 0, (11, 12))
+    more = _eye_render(face_model, make_manifest, tmp_path, 60, (11, 12))
+    eye = np.isin(base[0].passes["segmentation"], (PART_ID["eye_left"], PART_ID["eye_right"]))
+    assert eye.sum() > 50
+
+    def noise(pair):  # two seeds: their difference is noise only
+        return float(np.sqrt(np.mean((pair[0].passes["beauty"] - pair[1].passes["beauty"])[eye] ** 2)))
+
+    assert noise(more) < 0.5 * noise(base)  # 64 vs 4 samples: ~1/4 the noise, allow half
+    skin = ~eye & (base[0].passes["segmentation"] > 0)  # pixels without an eye are untouched
+    assert np.array_equal(more[0].passes["beauty"][skin], base[0].passes["beauty"][skin])
+    assert more[0].timings["eye_pixels"] == int(eye.sum())
+    # no eye in view, no extra pass
+    none = _eye_render(face_model, make_manifest, tmp_path, 60, (11,), parts=("face", "head_neck", "eye_socket"))[0]
+    assert none.timings["eye_pixels"] == 0 and "eyes" not in none.timings
