@@ -2,8 +2,8 @@
 
 Geometry. ICT's "iris" object is the whole eyeball. Every texel of its UV layout is rasterised
 once (`EyeAtlas`) and mapped to its point on the neutral eyeball, then described around the
-eye's forward axis, the same axis the gaze ground truth uses (centre of the eyeball's vertices
--> its most forward vertex, see facemodel._eye_angles and WriterStage.gaze):
+eye's axis, the one the gaze ground truth uses (centre of the eyeball's vertices -> centre of
+its pupil aperture's rim, see facemodel.pupil_rim and WriterStage.gaze):
     rho    distance from the axis (cm), on the front half (axial > 0)
     theta  azimuth about the axis (radians, 0 = towards model +X, pi/2 = up)
 The pupil is a disc of radius d/2 around the axis, the iris the annulus out to IRIS_RADIUS_CM,
@@ -73,11 +73,10 @@ class EyeTexels:
 
 def eye_axes(neutral: np.ndarray, topology, material: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(vertex ids, centre, unit axis) of one eyeball: the definition the gaze GT uses."""
-    verts = np.unique(topology.triangles[topology.tri_material == topology.material_names.index(material)])
-    p = neutral[verts].astype(np.float64)
-    centre = p.mean(axis=0)
-    front = p[np.argmax(p[:, 2])]
-    axis = (front - centre) / np.linalg.norm(front - centre)
+    from .facemodel import eye_axis
+
+    verts, rim = topology.eye_rims[material]
+    centre, axis = eye_axis(neutral, verts, rim)
     return verts, centre, axis
 
 
@@ -237,9 +236,8 @@ def compose_eyeball(look: EyeLook, texels: EyeTexels, side: str, pupil_diameter_
     col = np.asarray(PUPIL_RGB)[None, None, :] * (1 - pupil) + iris * pupil
     lim = (_smoothstep(IRIS_RADIUS_CM - 0.5 * LIMBUS_WIDTH_CM, IRIS_RADIUS_CM + 0.5 * LIMBUS_WIDTH_CM, rho)
            * 1.0)[..., None]
-    # No front-only test: the ICT eyeball has a tube from its front to its back cap beside the
-    # pupil, and the back cap shows through it; painted by its distance from the axis like the
-    # rest, it continues the iris instead of showing as a second, dark pupil.
+    # By distance from the axis alone: what shows through the pupil aperture (the inside of the
+    # eyeball's back) is painted pupil-dark as well.
     col = col * (1 - lim) + look.sclera[side] * lim
     return np.ascontiguousarray(col, np.float32)
 

@@ -11,6 +11,7 @@ The model file is data the repository never carries: see `locate_face_model` and
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from functools import cached_property
@@ -117,6 +118,9 @@ class FaceTopology:
     # (V,) degrees between a vertex of an eyeball ("iris" object) and that eye's forward axis on
     # the neutral mesh; NaN for every other vertex. Drives the procedural iris/pupil colouring.
     eye_angle_deg: np.ndarray | None = None
+    # {"M_IrisLeft"/"M_IrisRight": (eyeball vertex ids, pupil-rim vertex ids)}: the eye's axis
+    # runs from the mean of the first through the mean of the second (see pupil_rim, eye_axis).
+    eye_rims: dict | None = None
 
     def triangle_mask(self, parts) -> np.ndarray:
         ids = [PART_ID[p] for p in parts]
@@ -182,7 +186,9 @@ class FaceModel:
             triangles=tris, tri_uvs=tri_uvs, uvs=uvs, tri_part=tri_part, tri_polygon=src,
             landmarks68=landmarks, n_vertices=len(self.neutral),
             tri_material=face_material[src], material_names=material_names,
-            eye_angle_deg=_eye_angles(self.neutral, tris, face_material[src], material_names),
+            eye_rims=(rims := {n: pupil_rim(self.neutral, tris, face_material[src], material_names, n)
+                               for n in ("M_IrisLeft", "M_IrisRight") if n in material_names}),
+            eye_angle_deg=_eye_angles(self.neutral, rims),
         )
         v = len(self.neutral)
         self._id_flat = self.identity_basis.reshape(len(self.identity_basis), v * 3)
@@ -224,18 +230,63 @@ def _blend(weights: np.ndarray, basis: np.ndarray) -> np.ndarray:
     return np.einsum("i,ij->j", weights, basis, optimize=False)
 
 
-def _eye_angles(neutral, tris, tri_material, material_names) -> np.ndarray:
-    """Angle of each eyeball vertex from its eye's forward axis (centre -> most forward point)."""
-    out = np.full(len(neutral), np.nan, np.float32)
-    for name in ("M_IrisLeft", "M_IrisRight"):
-        if name not in material_names:
+def pupil_rim(neutral, tris, tri_material, material_names, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(eyeball vertex ids, pupil-rim vertex ids) of one ICT eyeball ("iris" object).
+
+    The eyeball is a thick shell with a round aperture, the pupil, which is not where its most
+    forward vertex is (that one sits on the iris 2.5 mm nasal of it). The aperture is found
+    where the front surface seen along +Z is missing (the deepest surface there lies behind
+    the centre); its rim is the front vertices on that circle. The eye's axis runs from the
+    mean of the eyeball's vertices through the mean of the rim's (gaze ground truth included).
+    """
+    tri = tris[tri_material == material_names.index(name)]
+    verts = np.unique(tri)
+    p = neutral.astype(np.float64)
+    c = p[verts].mean(axis=0)
+    h = 0.01  # cm grid of the front view, 2.6 cm square round the centre
+    n = int(round(2.6 / h))
+    xs, ys = c[0] - 1.3 + h * np.arange(n), c[1] - 1.3 + h * np.arange(n)
+    zmax = np.full((n, n), -np.inf)
+    for a, b, cc in p[tri]:
+        i0, i1 = np.searchsorted(xs, min(a[0], b[0], cc[0])), np.searchsorted(xs, max(a[0], b[0], cc[0]))
+        j0, j1 = np.searchsorted(ys, min(a[1], b[1], cc[1])), np.searchsorted(ys, max(a[1], b[1], cc[1]))
+        den = (b[1] - cc[1]) * (a[0] - cc[0]) + (cc[0] - b[0]) * (a[1] - cc[1])
+        if i1 <= i0 or j1 <= j0 or abs(den) < 1e-12:
             continue
-        verts = np.unique(tris[tri_material == material_names.index(name)])
-        p = neutral[verts].astype(np.float64)
-        centre = p.mean(axis=0)
-        front = p[np.argmax(p[:, 2])]
-        axis = (front - centre) / np.linalg.norm(front - centre)
-        d = p - centre
+        X, Y = np.meshgrid(xs[i0:i1], ys[j0:j1])
+        l0 = ((b[1] - cc[1]) * (X - cc[0]) + (cc[0] - b[0]) * (Y - cc[1])) / den
+        l1 = ((cc[1] - a[1]) * (X - cc[0]) + (a[0] - cc[0]) * (Y - cc[1])) / den
+        inside = (l0 >= 0) & (l1 >= 0) & (l0 + l1 <= 1)
+        z = l0 * a[2] + l1 * b[2] + (1 - l0 - l1) * cc[2]
+        sub = zmax[j0:j1, i0:i1]
+        zmax[j0:j1, i0:i1] = np.where(inside, np.maximum(sub, z), sub)
+    near = ((xs[None, :] - c[0]) ** 2 + (ys[:, None] - c[1]) ** 2) < 0.5 ** 2
+    hole = near & np.isfinite(zmax) & (zmax < c[2])
+    jj, ii = np.nonzero(hole)
+    if len(ii) < 10:  # no aperture (another eye model): the most forward vertex
+        return verts, verts[[int(np.argmax(p[verts, 2]))]]
+    hc = np.array([xs[ii].mean(), ys[jj].mean()])
+    r = math.sqrt(len(ii) * h * h / math.pi)
+    dxy = np.linalg.norm(p[verts, :2] - hc, axis=1)
+    rim = verts[(np.abs(dxy - r) < 0.03) & (p[verts, 2] > c[2])]
+    return verts, rim
+
+
+def eye_axis(points, verts, rim) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, unit axis) of an eyeball in `points` (neutral or posed): mean of its vertices ->
+    mean of its pupil rim's."""
+    p = np.asarray(points, np.float64)
+    centre = p[verts].mean(axis=0)
+    g = p[rim].mean(axis=0) - centre
+    return centre, g / np.linalg.norm(g)
+
+
+def _eye_angles(neutral, rims: dict) -> np.ndarray:
+    """Angle of each eyeball vertex from its eye's axis (centre -> pupil, see pupil_rim)."""
+    out = np.full(len(neutral), np.nan, np.float32)
+    for verts, rim in rims.values():
+        centre, axis = eye_axis(neutral, verts, rim)
+        d = neutral[verts].astype(np.float64) - centre
         cos = (d @ axis) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
         out[verts] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
     return out

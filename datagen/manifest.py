@@ -283,20 +283,18 @@ class EyesSection:
     """Procedural eyes (datagen/eyes.py, render/contributors/eyes.py): a textured iris per
     identity from one of `families`, a pupil per sample from the light level, sclera veins.
 
-    `textured` is off by default: ICT's eyeball has a deep well beside the axis the gaze ground
-    truth uses (centre -> most forward vertex), unlit inside, which shows as a second dark
-    pupil next to a painted one; until the eye's axis is re-derived from that well (and the
-    gaze with it) the default keeps the old per-vertex colouring (no pupil draw, no texture).
+    `textured = false` keeps the old per-vertex colouring (no pupil draw, no texture). ICT's
+    eyeball has a real pupil aperture of 2.7 mm (dark inside): a painted pupil is never smaller.
     `luminance_scale` says how many cd/m^2 one unit of scene radiance stands for (it sets the
     pupil: Moon & Spencer's fit); `pupil_jitter` is the log-normal spread between people.
     `extra_spp`: Monte Carlo samples added to every pixel that sees an eye (the iris is lit
     only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
     of a face); 0 switches it off, and a sample with its eyes closed costs nothing."""
 
-    textured: bool = False
+    textured: bool = True
     families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
     texture_resolution: int = field(default=256, metadata=_meta(choices=(128, 256, 512, 1024)))
-    pupil_diameter_mm: list = field(default_factory=lambda: [2.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))
+    pupil_diameter_mm: list = field(default_factory=lambda: [3.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))
     pupil_jitter: float = field(default=0.12, metadata=_meta(min=0.0, max=1.0))
     luminance_scale: float = field(default=100.0, metadata=_meta(min=1e-6, max=1e9))
     extra_spp: int = field(default=48, metadata=_meta(min=0, max=65536))

@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +24,7 @@ def test_painted_pupil_is_centred_on_the_gaze_axis_and_has_the_sampled_size(face
 
     look = make_eye_look(np.random.default_rng(3), family, IRIS_PALETTE[family], atlas)
     counts = []
-    for d_mm in (2.5, 6.0):
+    for d_mm in (3.5, 7.0):
         for side, mat in (("left", "M_IrisLeft"), ("right", "M_IrisRight")):
             tex, tx = look.texture(side, d_mm), atlas[side]
             _, _, axis = eye_axes(face_model.neutral, face_model.topology, mat)
@@ -36,7 +37,7 @@ def test_painted_pupil_is_centred_on_the_gaze_axis_and_has_the_sampled_size(face
             mean = tx.direction[dark].mean(axis=0)
             assert np.degrees(np.arccos(mean @ axis / np.linalg.norm(mean))) < 1.0
             counts.append(int(dark.sum()))
-    assert counts[2] > 3 * counts[0]  # a 6 mm pupil covers ~(6/2.5)^2 the texels of a 2.5 mm one
+    assert counts[2] > 3 * counts[0]  # the painted ring round the 2.7 mm aperture grows with the pupil
 
 
 def test_iris_textures_are_seeded_and_differ_between_identities(atlas):
@@ -65,11 +66,11 @@ def test_pupil_narrows_in_bright_light_and_stays_in_range():
 def test_plan_sample_draws_the_pupil_only_with_textured_eyes(make_manifest):
     from datagen.sampling import plan_sample
 
-    off = plan_sample(make_manifest({}), 0)
-    on = make_manifest({"eyes": {"textured": True}})
+    off = plan_sample(make_manifest({"eyes": {"textured": False}}), 0)
+    on = make_manifest({})
     s = plan_sample(on, 0)
     assert off.pupil_mm is None and "pupil_diameter_mm" not in off.record()["iris"]
-    assert 2.0 <= s.pupil_mm <= 8.0 and s.record()["iris"]["pupil_diameter_mm"] == s.pupil_mm
+    assert 3.0 <= s.pupil_mm <= 8.0 and s.record()["iris"]["pupil_diameter_mm"] == s.pupil_mm
     assert plan_sample(on, 0).pupil_mm == s.pupil_mm
 
 
@@ -83,12 +84,12 @@ def test_bad_eye_settings_name_their_field(make_manifest, field, value):
 
 
 def _eye_render(face_model, make_manifest, tmp_path, extra_spp, seeds, expression="neutral", textured=False,
-                parts=("face", "head_neck", "eye_socket", "eye_left", "eye_right")):
+                parts=("face", "head_neck", "eye_socket", "eye_left", "eye_right"), size=96, fov=6.0):
     from datagen.core import EXPRESSION_NAMES, EXPRESSION_PRESETS
     from datagen.pipeline import Worker
     from datagen.sampling import plan_sample
 
-    m = make_manifest({"camera": {"resolution": [96, 96], "fov_deg": [6.0, 6.0], "distance_cm": [70.0, 70.0],
+    m = make_manifest({"camera": {"resolution": [size, size], "fov_deg": [fov, fov], "distance_cm": [70.0, 70.0],
                                   "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0]},
                        "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
                        "render": {"spp": 4, "sampler": "independent", "subsurface": False, "denoise": False,
@@ -126,3 +127,24 @@ def test_extra_eye_samples_lower_the_iris_noise_and_scale_with_the_visible_eye(f
     # no eye in view, no extra pass
     none = _eye_render(face_model, make_manifest, tmp_path, 60, (11,), parts=("face", "head_neck", "eye_socket"))[0]
     assert none.timings["eye_pixels"] == 0 and "eyes" not in none.timings
+
+
+def test_rendered_pupil_lies_on_the_gaze_ground_truth(face_model, make_manifest, tmp_path):
+    """The darkest blob of each rendered eye (the pupil, seen through the cornea) is where the
+    gaze record's line from the eyeball's centre meets the front of the eye."""
+    from datagen.facemodel import PART_ID
+
+    rs = _eye_render(face_model, make_manifest, tmp_path, 60, (5,), textured=True, size=192, fov=10.0)[0]
+    from datagen.stages.writer import WriterStage  # its gaze is what datasets record
+
+    gaze = WriterStage.gaze(type("W", (), {"model": face_model})(), rs.points_world, rs.spec)
+    lum = rs.passes["beauty"] @ np.array([0.2126, 0.7152, 0.0722])
+    seg = rs.passes["segmentation"]
+    for side, part in (("left", "eye_left"), ("right", "eye_right")):
+        g = gaze[side]
+        tip = np.asarray(g["centre_world_cm"]) + 1.0 * np.asarray(g["direction_world"])
+        (u, v), = rs.spec.camera.project(tip[None])[0]
+        eye = seg == PART_ID[part]
+        dark, _ = ndimage.label(eye & (lum < np.quantile(lum[eye], 0.04)))
+        ys, xs = np.nonzero(dark == np.argmax(np.bincount(dark.ravel())[1:]) + 1)  # the largest blob
+        assert np.hypot(xs.mean() + 0.5 - u, ys.mean() + 0.5 - v) < 1.5, (side, xs.mean(), ys.mean(), u, v)

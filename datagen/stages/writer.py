@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import SCHEMA_VERSION, __version__
-from ..facemodel import PART_ID, FaceModel
+from ..facemodel import PART_ID, FaceModel, eye_axis
 from ..io import exr as exr_io
 from ..io import usd as usd_io
 from ..io.shards import DatasetLayout, commit_dir, identity_name, sample_name, sha256_file, write_json_atomic
@@ -201,11 +201,8 @@ class WriterStage:
         topo, out = self.model.topology, {}
         cfw = spec.camera.camera_from_world
         for side, mat in (("left", "M_IrisLeft"), ("right", "M_IrisRight")):
-            verts = np.unique(topo.triangles[topo.tri_material == topo.material_names.index(mat)])
-            front = verts[np.nanargmin(topo.eye_angle_deg[verts])]
-            centre = points_world[verts].astype(np.float64).mean(axis=0)
-            g = points_world[front] - centre
-            g = g / np.linalg.norm(g)
+            # centre of the eyeball -> centre of its pupil (facemodel.pupil_rim)
+            centre, g = eye_axis(points_world, *topo.eye_rims[mat])
             out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
                          "direction_camera": (cfw[:3, :3] @ g).tolist()}
         return out
