@@ -33,6 +33,7 @@ class IdentityAssets:
     iris_rgb: tuple  # linear Rec.709 base colour of the irises
     groom: object = None  # groom.Groom when hair is enabled (model space, rigid with the head)
     eyes: object = None  # eyes.EyeLook when eyes.textured (iris patterns, sclera textures)
+    mouth: object = None  # mouth.MouthLook: teeth shade, gums, tongue
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

@@ -41,6 +41,10 @@ STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, ST
 # (sample index, EYE_RENDER).
 STAGE_EYE_DETAIL = 18
 EYE_LOOK, EYE_PUPIL, EYE_RENDER = 0, 1, 2
+# SKIN_DETAIL: per-identity looks beyond the skin maps, by (identity index, MOUTH_LOOK): teeth
+# shade, gums, tongue (datagen.mouth).
+STAGE_SKIN_DETAIL = 19
+MOUTH_LOOK = 0
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}

@@ -148,7 +148,7 @@ def test_in_place_update_matches_a_freshly_built_scene(scene, face_model):
     ident = w.geometry.identity(spec1)
     fresh.set_identity(ident)
     fresh.set_geometry(pose_points(face_model.evaluate(spec1.identity, spec1.expression, identity_mesh=ident.mesh),
-                                   spec1.head_rotation, spec1.head_translation))
+                                   spec1.head_rotation, spec1.head_translation), spec1)
     fresh.set_camera(spec1.camera)
     fresh.set_lights(spec1.lights)
     assert np.array_equal(warm, fresh.render_beauty(4, 5))

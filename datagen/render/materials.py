@@ -14,9 +14,12 @@ import numpy as np
 
 # Principled parameters per (part, ICT material). Plausible, not measured.
 PART_MATERIALS: dict[str, dict] = {
-    "mouth_socket": {"base_color": [0.42, 0.12, 0.12], "roughness": 0.45, "specular": 0.4},
-    "gums_tongue": {"base_color": [0.55, 0.17, 0.17], "roughness": 0.35, "specular": 0.5},
-    "teeth": {"base_color": [0.80, 0.76, 0.66], "roughness": 0.25, "specular": 0.5},
+    # The oral cavity: darker than the lips (little light reaches it, and what does is absorbed).
+    "mouth_socket": {"base_color": [0.20, 0.055, 0.05], "roughness": 0.4, "specular": 0.4},
+    # Gums, tongue and teeth are coloured per vertex per identity (datagen/mouth.py); wet.
+    "gums_tongue": {"base_color": "vertex_color", "roughness": 0.3, "specular": 0.5},
+    "teeth": {"base_color": "vertex_color", "roughness": 0.18, "specular": 0.6,
+              "clearcoat": 0.5, "clearcoat_gloss": 0.9},
     # ICT's "sclera" object is the clear outer shell of the eye (cornea and wet layer) around the
     # "iris" object, which is the whole eyeball: a dielectric shell over a coloured ball.
     "M_ScleraLeft": {"type": "dielectric", "int_ior": 1.376, "ext_ior": 1.0},

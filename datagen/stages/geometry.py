@@ -23,6 +23,7 @@ class GeometryStage:
         self._atlas = None
         self._scalp = None
         self._eye_atlas = None
+        self._mouth_geo = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -37,7 +38,7 @@ class GeometryStage:
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh),
-                                        eyes=self.eyes(spec))
+                                        eyes=self.eyes(spec), mouth=self.mouth(spec))
         self.identity_builds += 1
         return self._identity
 
@@ -55,6 +56,19 @@ class GeometryStage:
         rng = np.random.default_rng(np.random.SeedSequence(self.m.job.seed,
                                                            spawn_key=(STAGE_EYE_DETAIL, spec.identity_index, EYE_LOOK)))
         return make_eye_look(rng, spec.iris, IRIS_PALETTE[spec.iris], self._eye_atlas)
+
+    def mouth(self, spec):
+        """The identity's teeth shade, gums and tongue (datagen.mouth)."""
+        import numpy as np
+
+        from ..mouth import make_mouth_look, mouth_geometry
+        from ..sampling import MOUTH_LOOK, STAGE_SKIN_DETAIL
+
+        if self._mouth_geo is None:
+            self._mouth_geo = mouth_geometry(self.model.topology, self.model.neutral)
+        rng = np.random.default_rng(np.random.SeedSequence(self.m.job.seed,
+                                                           spawn_key=(STAGE_SKIN_DETAIL, spec.identity_index, MOUTH_LOOK)))
+        return make_mouth_look(rng, spec.appearance.get("melanin", 0.1), self._mouth_geo)
 
     def groom(self, spec, mesh):
         """The identity's hair (datagen.groom), or None when the manifest has no hair."""

@@ -12,7 +12,7 @@ import numpy as np
 from ..materials import material_key
 from .base import FaceMeshContributor, SceneContext
 
-HEAD_PARTS = ("face", "head_neck", "eye_socket", "mouth_socket", "gums_tongue", "eyelashes")
+HEAD_PARTS = ("face", "head_neck", "eye_socket", "mouth_socket", "eyelashes")  # gums_tongue: teeth.py
 
 
 class HeadContributor(FaceMeshContributor):
