@@ -18,6 +18,7 @@ from pathlib import Path
 from .core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
+from . import makeup  # shade names (numpy only)
 from .groom import families as hair_families  # names only (pure data)
 from .samplers import SAMPLERS, sampler_sample_count  # pure rules: parsing never starts Mitsuba
 
@@ -301,6 +302,23 @@ class EyesSection:
 
 
 @dataclass(frozen=True)
+class MakeupSection:
+    """Makeup layers over the skin (datagen/makeup.py), each worn by an identity with its
+    probability (0 = never: the default), in one of the listed shades."""
+
+    lipstick: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    blush: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    eyeliner: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    lipstick_shades: list = field(default_factory=lambda: list(makeup.LIPSTICK_SHADES), metadata=_meta(kind="lipstick_shades"))
+    blush_shades: list = field(default_factory=lambda: list(makeup.BLUSH_SHADES), metadata=_meta(kind="blush_shades"))
+    eyeliner_shades: list = field(default_factory=lambda: list(makeup.EYELINER_SHADES), metadata=_meta(kind="eyeliner_shades"))
+
+    @property
+    def enabled(self) -> bool:
+        return max(self.lipstick, self.blush, self.eyeliner) > 0
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -315,6 +333,7 @@ class Manifest:
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
     eyes: EyesSection = field(default_factory=EyesSection)
+    makeup: MakeupSection = field(default_factory=MakeupSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -373,7 +392,7 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures",
-                   "iris_families")
+                   "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 # Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
@@ -388,7 +407,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
             "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
-            "iris_families": IRIS_FAMILIES}[kind]
+            "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
+            "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES)}[kind]
 
 
 def _check_kind(path, value, meta):

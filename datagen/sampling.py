@@ -42,9 +42,9 @@ STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, ST
 STAGE_EYE_DETAIL = 18
 EYE_LOOK, EYE_PUPIL, EYE_RENDER = 0, 1, 2
 # SKIN_DETAIL: per-identity looks beyond the skin maps, by (identity index, MOUTH_LOOK): teeth
-# shade, gums, tongue (datagen.mouth).
+# shade, gums, tongue (datagen.mouth); by (identity index, MAKEUP): the makeup layers worn.
 STAGE_SKIN_DETAIL = 19
-MOUTH_LOOK = 0
+MOUTH_LOOK, MAKEUP = 0, 1
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -88,6 +88,7 @@ class SampleSpec:
     seeds: dict = field(default_factory=dict)
     iris: str = "brown"  # IRIS_PALETTE key (per identity)
     pupil_mm: float | None = None  # pupil diameter (eyes.textured), from the light level
+    makeup: dict | None = None  # makeup layers worn (per identity), when [makeup] allows any
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
 
@@ -109,6 +110,7 @@ class SampleSpec:
             "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris]),
                      **({"pupil_diameter_mm": self.pupil_mm} if self.pupil_mm is not None else {})},
             "seeds": self.seeds,
+            **({"makeup": self.makeup} if self.makeup is not None else {}),
             **({"sequence": self.sequence} if self.sequence is not None else {}),
         }
 
@@ -348,7 +350,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         head_translation=np.asarray(trans), camera=camera, lights=lights,
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence,
-        pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence),
+        pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
     )
 
 
@@ -473,6 +475,15 @@ def sample_pupil(m: Manifest, index: int, lights: list, euler, trans, sequence=N
     eyes_world = euler_yxz_deg(*euler) @ EYES_MIDPOINT_CM + np.asarray(trans, np.float64)
     e = m.eyes
     return pupil_diameter_mm(lights, eyes_world, rng, e.luminance_scale, e.pupil_jitter, *e.pupil_diameter_mm)
+
+
+def sample_makeup(m: Manifest, identity_index: int) -> dict | None:
+    if not m.makeup.enabled:
+        return None
+    from .makeup import draw_makeup
+
+    rng = np.random.default_rng(np.random.SeedSequence(m.job.seed, spawn_key=(STAGE_SKIN_DETAIL, identity_index, MAKEUP)))
+    return draw_makeup(rng, m.makeup)
 
 
 def sample_iris(m: Manifest, identity_index: int) -> str:

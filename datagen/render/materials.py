@@ -16,9 +16,10 @@ import numpy as np
 PART_MATERIALS: dict[str, dict] = {
     # The oral cavity: darker than the lips (little light reaches it, and what does is absorbed).
     "mouth_socket": {"base_color": [0.20, 0.055, 0.05], "roughness": 0.4, "specular": 0.4},
-    # Gums, tongue and teeth are coloured per vertex per identity (datagen/mouth.py); wet.
-    "gums_tongue": {"base_color": "vertex_color", "roughness": 0.3, "specular": 0.5},
-    "teeth": {"base_color": "vertex_color", "roughness": 0.18, "specular": 0.6,
+    # Gums, tongue and teeth are rendered with per-vertex colours per identity (datagen/mouth.py,
+    # `per_vertex`); base_color is their typical colour (the USD look's constant). Wet.
+    "gums_tongue": {"base_color": [0.55, 0.19, 0.18], "per_vertex": True, "roughness": 0.3, "specular": 0.5},
+    "teeth": {"base_color": [0.72, 0.68, 0.58], "per_vertex": True, "roughness": 0.18, "specular": 0.6,
               "clearcoat": 0.5, "clearcoat_gloss": 0.9},
     # ICT's "sclera" object is the clear outer shell of the eye (cornea and wet layer) around the
     # "iris" object, which is the whole eyeball: a dielectric shell over a coloured ball.
@@ -52,9 +53,13 @@ def principled_dict(params: dict) -> dict:
     if params.get("type", "principled") != "principled":
         return dict(params)
     d = {"type": "principled"}
+    per_vertex = params.get("per_vertex", False)
     for k, v in params.items():
+        if k == "per_vertex":
+            continue
         if k == "base_color":
-            d[k] = {"type": "mesh_attribute", "name": "vertex_color"} if v == "vertex_color" else {"type": "rgb", "value": v}
+            d[k] = ({"type": "mesh_attribute", "name": "vertex_color"} if v == "vertex_color" or per_vertex
+                    else {"type": "rgb", "value": v})
         else:
             d[k] = v
     return d

@@ -34,8 +34,13 @@ class GeometryStage:
         mesh = self.model.identity_mesh(spec.identity)
         if self._atlas is None:
             self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
-        maps = make_appearance_maps(AppearanceParams(**spec.appearance), self._atlas.with_vertices(mesh),
+        atlas = self._atlas.with_vertices(mesh)
+        maps = make_appearance_maps(AppearanceParams(**spec.appearance), atlas,
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
+        if spec.makeup:
+            from ..makeup import apply_makeup
+
+            maps = apply_makeup(maps, atlas, spec.makeup)
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh),
                                         eyes=self.eyes(spec), mouth=self.mouth(spec))
