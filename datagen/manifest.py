@@ -296,8 +296,9 @@ class EyesSection:
     families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
     texture_resolution: int = field(default=256, metadata=_meta(choices=(128, 256, 512, 1024)))
     pupil_diameter_mm: list = field(default_factory=lambda: [3.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))
-    pupil_jitter: float = field(default=0.12, metadata=_meta(min=0.0, max=1.0))
-    luminance_scale: float = field(default=100.0, metadata=_meta(min=1e-6, max=1e9))
+    pupil_jitter: float = field(default=0.15, metadata=_meta(min=0.0, max=1.0))
+    # ~30 cd/m^2 per unit radiance: the quickstart's lights then read as a dim room (pupils 3-5 mm).
+    luminance_scale: float = field(default=30.0, metadata=_meta(min=1e-6, max=1e9))
     extra_spp: int = field(default=48, metadata=_meta(min=0, max=65536))
 
 

@@ -83,6 +83,7 @@ class SceneRenderer:
         self.deterministic = bool(deterministic)
         self.stats = RenderStats()
         self._sampler = None  # replaces the sensor's sampler in deterministic renders
+        self._pixel_samplers = {}  # spp -> sampler of render_pixels
         self._identity_key = None
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
@@ -277,8 +278,17 @@ class SceneRenderer:
         out = np.zeros((len(pixels), 3), np.float64)
         for k, start in enumerate(range(0, len(pixels), per)):
             px = pixels[start:start + per]
+            m = len(px)
+            # The wavefront size is part of the compiled kernel: pad to a power of four (repeating
+            # the last pixel), so a few kernels serve every sample instead of one compile each.
+            bucket = 256
+            while bucket < m:
+                bucket *= 4
+            px = np.concatenate([px, np.full(bucket - m, px[-1])])
             n = len(px) * spp
-            sampler = mi.load_dict({"type": "independent", "sample_count": spp})
+            if spp not in self._pixel_samplers:
+                self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
+            sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
             seed_var = mi.UInt32(render_chunk_seed(seed, k) & 0xFFFFFFFF)
             dr.make_opaque(seed_var)
             sampler.seed(seed_var, n)
@@ -291,7 +301,7 @@ class SceneRenderer:
             radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
             dr.eval(radiance)
             rgb = np.stack([np.array(radiance[c]) for c in range(3)], axis=-1).astype(np.float64)
-            out[start:start + per] = rgb.reshape(len(px), spp, 3).mean(axis=1)
+            out[start:start + m] = rgb.reshape(len(px), spp, 3)[:m].mean(axis=1)
         return out.astype(np.float32)
 
     def set_sampler(self, sampler: str) -> None:
