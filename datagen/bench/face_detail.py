@@ -31,6 +31,7 @@ def add_parser(sub) -> None:
     p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
     p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
     p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
+    p.add_argument("--configs", default="base,textured,full", help="comma-separated: base, textured, full")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
@@ -129,6 +130,8 @@ def run(args) -> int:
     for res in [int(r) for r in args.resolutions.split(",")]:
         for name, eyes in (("base", {"textured": False, "extra_spp": 0}), ("textured", {"textured": True, "extra_spp": 0}),
                            ("full", {"textured": True})):
+            if name not in args.configs.split(","):
+                continue
             m = _manifest(base, res, args.samples, **eyes)
             f = bench_config(m, args.samples)
             f.update(resolution=res, config=name, spp=m.render.spp, extra_spp=m.eyes.extra_spp)
