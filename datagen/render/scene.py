@@ -274,17 +274,15 @@ class SceneRenderer:
         pixels = np.asarray(pixels, np.int64)
         w, h = self.width, self.height
         sensor = self.scene.sensors()[0]
-        per = max(1, MAX_LANES // max(1, spp))  # pixels per launch
+        # The wavefront size is part of the compiled kernel: every launch traces a fixed number
+        # of pixels (1/64 of the frame, at least 256; the last pixel repeated as padding), so one
+        # kernel per scene serves every sample instead of a compile per pixel count.
+        per = max(1, min(max(256, (w * h) // 64), MAX_LANES // max(1, spp)))
         out = np.zeros((len(pixels), 3), np.float64)
         for k, start in enumerate(range(0, len(pixels), per)):
             px = pixels[start:start + per]
             m = len(px)
-            # The wavefront size is part of the compiled kernel: pad to a power of four (repeating
-            # the last pixel), so a few kernels serve every sample instead of one compile each.
-            bucket = 256
-            while bucket < m:
-                bucket *= 4
-            px = np.concatenate([px, np.full(bucket - m, px[-1])])
+            px = np.concatenate([px, np.full(per - m, px[-1])])
             n = len(px) * spp
             if spp not in self._pixel_samplers:
                 self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
