@@ -21,6 +21,7 @@ from . import lens as lens_model  # pure numpy: the distortion models and their 
 from .errors import ManifestError
 from .facemodel import NARROW_FACE_VERTICES, PART_NAMES, REALTIME_SHELLS
 from .groom import facial_names as hair_facial  # names only (pure data)
+from . import makeup  # shade names (numpy only)
 from .groom import families as hair_families  # names only (pure data)
 from .accessories import names as accessory_names  # names only (pure data)
 from .body import names as body_names  # names only (pure data)
@@ -471,6 +472,46 @@ class AccessoriesSection:
 
 
 @dataclass(frozen=True)
+class EyesSection:
+    """Procedural eyes (datagen/eyes.py, render/contributors/eyes.py): a textured iris per
+    identity from one of `families`, a pupil per sample from the light level, sclera veins.
+
+    `textured = false` keeps the old per-vertex colouring (no pupil draw, no texture). ICT's
+    eyeball has a real pupil aperture of 2.7 mm (dark inside): a painted pupil is never smaller.
+    `luminance_scale` says how many cd/m^2 one unit of scene radiance stands for (it sets the
+    pupil: Moon & Spencer's fit); `pupil_jitter` is the log-normal spread between people.
+    `extra_spp`: Monte Carlo samples added to every pixel that sees an eye (the iris is lit
+    only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
+    of a face); 0 switches it off, and a sample with its eyes closed costs nothing."""
+
+    textured: bool = True
+    families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
+    texture_resolution: int = field(default=256, metadata=_meta(choices=(128, 256, 512, 1024)))
+    pupil_diameter_mm: list = field(default_factory=lambda: [3.0, 8.0], metadata=_meta(kind="range", min=1.0, max=9.0))
+    pupil_jitter: float = field(default=0.15, metadata=_meta(min=0.0, max=1.0))
+    # ~30 cd/m^2 per unit radiance: the quickstart's lights then read as a dim room (pupils 3-5 mm).
+    luminance_scale: float = field(default=30.0, metadata=_meta(min=1e-6, max=1e9))
+    extra_spp: int = field(default=48, metadata=_meta(min=0, max=65536))
+
+
+@dataclass(frozen=True)
+class MakeupSection:
+    """Makeup layers over the skin (datagen/makeup.py), each worn by an identity with its
+    probability (0 = never: the default), in one of the listed shades."""
+
+    lipstick: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    blush: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    eyeliner: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    lipstick_shades: list = field(default_factory=lambda: list(makeup.LIPSTICK_SHADES), metadata=_meta(kind="lipstick_shades"))
+    blush_shades: list = field(default_factory=lambda: list(makeup.BLUSH_SHADES), metadata=_meta(kind="blush_shades"))
+    eyeliner_shades: list = field(default_factory=lambda: list(makeup.EYELINER_SHADES), metadata=_meta(kind="eyeliner_shades"))
+
+    @property
+    def enabled(self) -> bool:
+        return max(self.lipstick, self.blush, self.eyeliner) > 0
+
+
+@dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
     face_model: FaceModelSection = field(default_factory=FaceModelSection)
@@ -489,6 +530,8 @@ class Manifest:
     body: BodySection = field(default_factory=BodySection)
     clothing: ClothingSection = field(default_factory=ClothingSection)
     accessories: AccessoriesSection = field(default_factory=AccessoriesSection)
+    eyes: EyesSection = field(default_factory=EyesSection)
+    makeup: MakeupSection = field(default_factory=MakeupSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -553,11 +596,14 @@ APPEARANCE_BOUNDS = {
 # about the framing target is under this (ICT head and neck, cm).
 HEAD_CLEARANCE_CM = 20.0
 
-NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures",
+                   "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades")
 NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
-NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
+NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
+# Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
+IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours", "facial_styles", "necklines")
 
@@ -570,7 +616,9 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
             "facial_styles": hair_facial.FACIAL_STYLES,
             "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
-            "rim_shapes": accessory_names.RIM_SHAPES}[kind]
+            "rim_shapes": accessory_names.RIM_SHAPES,
+            "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
+            "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES)}[kind]
 
 
 def _check_kind(path, value, meta):

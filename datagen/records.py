@@ -34,6 +34,8 @@ class IdentityAssets:
     groom: object = None  # groom.Groom when hair is enabled (model space, rigid with the head)
     body: object = None  # body.assets.BodyAssets when [body] is on (model space torso, garment)
     accessories: object = None  # accessories.assets.Accessories when [accessories] is on (model space)
+    eyes: object = None  # eyes.EyeLook when eyes.textured (iris patterns, sclera textures)
+    mouth: object = None  # mouth.MouthLook: teeth shade, gums, tongue
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

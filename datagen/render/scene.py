@@ -83,6 +83,7 @@ class SceneRenderer:
         self.deterministic = bool(deterministic)
         self.stats = RenderStats()
         self._sampler = None  # replaces the sensor's sampler in deterministic renders
+        self._pixel_samplers = {}  # spp -> sampler of render_pixels
         self._identity_key = None
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
@@ -255,21 +256,29 @@ class SceneRenderer:
         idx = dr.arange(mi.UInt32, n) // spp
         pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
+        ray, weight = self._primary_rays(sampler, pos, wavelength_sample, w * h, spp, first, total or spp)
+        radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+        dr.eval(radiance)
+        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
+        return rgb.astype(np.float64)
+
+    def _primary_rays(self, sampler, pos, wavelength_sample, pixels: int, spp: int, first: int, total: int):
+        """(ray, weight) for film positions `pos`: datagen's own rays when the camera has a lens,
+        a thin lens or chromatic aberration, else the sensor's. One definition for the beauty and
+        for extra samples on a few pixels (render_pixels), so both see the same camera."""
+        mi = self.mi
         cam = self.camera
         if cam.lens is not None or cam.aperture is not None or cam.chromatic is not None:
             aperture_sample = sampler.next_2d() if cam.aperture is not None else None
             mag, weight = 1.0, 1.0
             if cam.chromatic is not None:
-                mag, weight = self._channel_lanes(w * h, spp, first, total or spp)
-            ray = self._camera_rays(pos, aperture_sample, mag)
-        else:
-            ray, weight = sensor.sample_ray_differential(0.0, wavelength_sample, pos / mi.ScalarVector2f(w, h),
-                                                         mi.Point2f(0.5))
-            ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
-        radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
-        dr.eval(radiance)
-        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
-        return rgb.astype(np.float64)
+                mag, weight = self._channel_lanes(pixels, spp, first, total)
+            return self._camera_rays(pos, aperture_sample, mag), weight
+        w, h = self.width, self.height
+        ray, weight = self.scene.sensors()[0].sample_ray_differential(0.0, wavelength_sample,
+                                                                       pos / mi.ScalarVector2f(w, h), mi.Point2f(0.5))
+        ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
+        return ray, weight
 
     def _channel_lanes(self, pixels: int, spp: int, first: int, total: int):
         """Lateral chromatic aberration: sample g of pixel p traces colour channel (p + g) mod 3
@@ -336,6 +345,41 @@ class SceneRenderer:
             d = focus - o
         to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
         return mi.RayDifferential3f(mi.Ray3f(to_world @ mi.Point3f(o), dr.normalize(to_world @ d)))
+    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int) -> np.ndarray:
+        """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
+        (row-major), traced alone: extra samples where a few pixels are much noisier than the
+        rest (the eyes). An independent sampler (any count), its own seed, a fixed lane order
+        and per-pixel sums in numpy: bit-identical at any thread count, like the beauty."""
+        mi = self.mi
+        import drjit as dr
+
+        pixels = np.asarray(pixels, np.int64)
+        w, h = self.width, self.height
+        # The wavefront size is part of the compiled kernel: every launch traces a fixed number
+        # of pixels (1/64 of the frame, at least 256; the last pixel repeated as padding), so one
+        # kernel per scene serves every sample instead of a compile per pixel count.
+        per = max(1, min(max(256, (w * h) // 64), MAX_LANES // max(1, spp)))
+        out = np.zeros((len(pixels), 3), np.float64)
+        for k, start in enumerate(range(0, len(pixels), per)):
+            px = pixels[start:start + per]
+            m = len(px)
+            px = np.concatenate([px, np.full(per - m, px[-1])])
+            n = len(px) * spp
+            if spp not in self._pixel_samplers:
+                self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
+            sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
+            seed_var = mi.UInt32(render_chunk_seed(seed, k) & 0xFFFFFFFF)
+            dr.make_opaque(seed_var)
+            sampler.seed(seed_var, n)
+            lane_px = mi.UInt32(np.repeat(px, spp).astype(np.uint32))
+            pos = mi.Vector2f(mi.Float(lane_px % w), mi.Float(lane_px // w)) + sampler.next_2d()
+            wavelength_sample = sampler.next_1d()
+            ray, weight = self._primary_rays(sampler, pos, wavelength_sample, len(px), spp, 0, spp)
+            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+            dr.eval(radiance)
+            rgb = np.stack([np.array(radiance[c]) for c in range(3)], axis=-1).astype(np.float64)
+            out[start:start + m] = rgb.reshape(len(px), spp, 3)[:m].mean(axis=1)
+        return out.astype(np.float32)
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""

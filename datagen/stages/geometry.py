@@ -26,6 +26,8 @@ class GeometryStage:
         self._scalp = None
         self._face_rig = None
         self._neck = None
+        self._eye_atlas = None
+        self._mouth_geo = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -37,11 +39,17 @@ class GeometryStage:
         if self._atlas is None:
             self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
         facial = self.facial_params(spec)
-        maps = make_appearance_maps(self.appearance(spec, facial), self._atlas.with_vertices(mesh),
+        atlas = self._atlas.with_vertices(mesh)
+        maps = make_appearance_maps(self.appearance(spec, facial), atlas,
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
+        if spec.makeup:
+            from ..makeup import apply_makeup
+
+            maps = apply_makeup(maps, atlas, spec.makeup)
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial),
-                                        body=self.body(spec, mesh), accessories=self.accessories(spec, mesh))
+                                        body=self.body(spec, mesh), accessories=self.accessories(spec, mesh),
+                                        eyes=self.eyes(spec), mouth=self.mouth(spec))
         self.identity_builds += 1
         return self._identity
 
@@ -63,6 +71,34 @@ class GeometryStage:
 
         return dataclasses.replace(params, brow_darkness=params.brow_darkness * brow_tint(self.m.hair),
                                    **appearance_overrides(self.m.hair, facial))
+
+    def eyes(self, spec):
+        """The identity's iris patterns and sclera (datagen.eyes), or None when eyes.textured is off."""
+        if not self.m.eyes.textured:
+            return None
+        import numpy as np
+
+        from ..eyes import eye_atlas, make_eye_look
+        from ..sampling import EYE_LOOK, STAGE_EYE_DETAIL
+
+        if self._eye_atlas is None:
+            self._eye_atlas = eye_atlas(self.model.topology, self.model.neutral, self.m.eyes.texture_resolution)
+        rng = np.random.default_rng(np.random.SeedSequence(self.m.job.seed,
+                                                           spawn_key=(STAGE_EYE_DETAIL, spec.identity_index, EYE_LOOK)))
+        return make_eye_look(rng, spec.iris, IRIS_PALETTE[spec.iris], self._eye_atlas)
+
+    def mouth(self, spec):
+        """The identity's teeth shade, gums and tongue (datagen.mouth)."""
+        import numpy as np
+
+        from ..mouth import make_mouth_look, mouth_geometry
+        from ..sampling import MOUTH_LOOK, STAGE_SKIN_DETAIL
+
+        if self._mouth_geo is None:
+            self._mouth_geo = mouth_geometry(self.model.topology, self.model.neutral)
+        rng = np.random.default_rng(np.random.SeedSequence(self.m.job.seed,
+                                                           spawn_key=(STAGE_SKIN_DETAIL, spec.identity_index, MOUTH_LOOK)))
+        return make_mouth_look(rng, spec.appearance.get("melanin", 0.1), self._mouth_geo)
 
     def groom(self, spec, mesh, facial=None):
         """The identity's hair (datagen.groom), or None when the manifest has no hair."""

@@ -165,6 +165,25 @@ class RenderStage:
         r.set_geometry(head.points_world, spec)
         return (acc / len(mo["subframe_times_s"])).astype(np.float32)
 
+    def _eye_samples(self, spec, gt, beauty, t) -> np.ndarray:
+        """Add eyes.extra_spp samples to the pixels that see an eye (their iris is lit only
+        through the dielectric cornea); nothing to do when no eye is visible (eyes closed)."""
+        eye = np.isin(gt["segmentation"], (PART_ID["eye_left"], PART_ID["eye_right"])).reshape(-1)
+        t["eye_pixels"] = int(eye.sum())
+        if not eye.any():
+            return beauty
+        if spec.camera.motion is not None:  # the extra samples would see the head still: a sharp eye in a blur
+            t["eyes_skipped_motion_blur"] = 1
+            return beauty
+        t0 = time.perf_counter()
+        n0, n1 = self.m.render.spp, self.m.eyes.extra_spp
+        idx = np.flatnonzero(eye)
+        extra = self.renderer.render_pixels(idx, n1, spec.seeds["eyes"])
+        out = beauty.reshape(-1, 3).copy()
+        out[idx] = (out[idx].astype(np.float64) * n0 + extra.astype(np.float64) * n1) / (n0 + n1)
+        t["eyes"] = time.perf_counter() - t0
+        return out.reshape(beauty.shape).astype(np.float32)
+
     def _beauty(self, spec, head, gt, t, apply_subsurface) -> np.ndarray:
         m, r = self.m, self.renderer
         t0 = time.perf_counter()
@@ -174,6 +193,8 @@ class RenderStage:
         else:
             beauty = self.motion_blurred_beauty(spec, head)
         t["render"] = time.perf_counter() - t0
+        if m.eyes.extra_spp > 0:
+            beauty = self._eye_samples(spec, gt, beauty, t)
         if m.render.subsurface and m.render.subsurface_scale > 0:
             t0 = time.perf_counter()
             skin_ids = [PART_ID["face"], PART_ID["head_neck"],
