@@ -40,3 +40,8 @@ class ManifestError(DatagenError):
 
 class AssetError(DatagenError):
     """A required asset (face model, environment map) is missing or malformed."""
+
+
+class SampleAssetError(AssetError):
+    """An asset one sample needs (a backplate photo) cannot be read at run time: the render
+    stage quarantines that sample with this message; the shard goes on."""

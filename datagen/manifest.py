@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -278,6 +279,30 @@ class HairSection:
                                        metadata=_meta(kind="hair_colours"))
 
 
+BACKGROUND_KINDS = ("environment", "backplate", "set")
+PLATE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+@dataclass(frozen=True)
+class BackgroundSection:
+    """What the camera sees behind the subject (render/contributors/background.py), drawn per
+    sample (per sequence in sequence jobs) from `kinds`:
+    "environment": the lighting environment map, as camera rays that miss see it (the default);
+    "backplate": a photo (JPEG/PNG) from `backplate_dir`, cropped to the frame and seen by the
+    camera rays that miss the subject, lit by its paired HDR map (same name, .exr/.hdr, in the
+    folder) or else by a low-order spherical-harmonic fill estimated from the photo;
+    "set": a procedural indoor room (walls, floor, boxes, a window) with real depth."""
+
+    kinds: dict = field(default_factory=lambda: {"environment": 1.0}, metadata=_meta(kind="background_kinds"))
+    backplate_dir: str = ""
+    # Crop of the plate: 1 = the largest crop of the frame's aspect, z = 1/z of that (zoomed in).
+    plate_zoom: list = _range(1.0, 1.3, 1.0, 8.0)
+    # Furniture-like boxes in the set; the upper bound sizes the scene's fixed slots.
+    set_boxes: list = field(default_factory=lambda: [3, 6], metadata=_meta(kind="int_range", min=0, max=16))
+    # Radiance of the set's window (a rectangle emitter), times a daylight colour.
+    window_radiance: list = field(default_factory=lambda: [2.0, 6.0], metadata=_meta(kind="range", min=0.0, max=1e6))
+
+
 @dataclass(frozen=True)
 class Manifest:
     job: JobSection = field(default_factory=JobSection)
@@ -292,6 +317,7 @@ class Manifest:
     projection: ProjectionSection = field(default_factory=ProjectionSection)
     sequence: SequenceSection = field(default_factory=SequenceSection)
     hair: HairSection = field(default_factory=HairSection)
+    background: BackgroundSection = field(default_factory=BackgroundSection)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -354,6 +380,7 @@ NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary",
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours")
+PROBABILITY_KINDS += ("background_kinds",)  # background.kinds (own line: merges)
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
@@ -361,7 +388,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
-            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
+            "background_kinds": BACKGROUND_KINDS}[kind]
 
 
 def _check_kind(path, value, meta):
@@ -548,6 +576,7 @@ def _cross_checks(m: Manifest) -> None:
         if not sq.vary:
             raise ManifestError("sequence.vary", sq.vary, f"at least one of {list(SEQUENCE_VARY)} when frames > 1")
     _hair_cross_checks(m)
+    _background_cross_checks(m)
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 
@@ -597,6 +626,41 @@ def _hair_cross_checks(m: Manifest) -> None:
                                 f"{list(hair_families.STYLES[name]['length_cm'])} cm meet hair.length_cm {[lo, hi]}: {fits}")
 
 
+def list_backplates(plate_dir: str) -> list[Path]:
+    """The user's backplate photos (JPEG/PNG) in a folder, sorted (a sample picks by index)."""
+    d = Path(plate_dir).expanduser()
+    return sorted(p for p in d.iterdir() if p.suffix.lower() in PLATE_SUFFIXES and p.is_file())
+
+
+def _background_cross_checks(m: Manifest) -> None:
+    """Backplates need a readable folder with photos (before anything renders), the
+    deterministic renderer (the plate replaces what each camera ray that misses sees), and no
+    camera motion in a sequence (a 2D plate has no parallax)."""
+    bg = m.background
+    if bg.kinds.get("backplate", 0.0) <= 0.0:
+        return
+    field_ = "background.backplate_dir"
+    d = Path(bg.backplate_dir).expanduser()
+    if not bg.backplate_dir or not d.is_dir():
+        raise ManifestError(field_, bg.backplate_dir, "an existing folder of .jpg/.jpeg/.png backplates when "
+                            "background.kinds gives 'backplate' a probability above 0")
+    try:
+        plates = list_backplates(bg.backplate_dir)
+    except OSError as exc:
+        raise ManifestError(field_, bg.backplate_dir, f"a readable folder ({exc.strerror})") from None
+    if not plates:
+        raise ManifestError(field_, bg.backplate_dir, "a folder holding at least one .jpg, .jpeg or .png file")
+    unreadable = [p.name for p in plates if not os.access(p, os.R_OK)]
+    if unreadable:
+        raise ManifestError(field_, bg.backplate_dir, f"a folder whose backplates are readable (not: {unreadable[:5]})")
+    if m.sequence.frames > 1 and "camera" in m.sequence.vary:
+        raise ManifestError("background.kinds", bg.kinds, "no 'backplate' in a sequence whose camera moves "
+                            "(sequence.vary has 'camera'; a 2D plate has no parallax): use 'environment' or 'set'")
+    if not m.render.deterministic:
+        raise ManifestError("render.deterministic", False, "true when background.kinds gives 'backplate' a "
+                            "probability (the plate replaces what each camera sample that misses sees)")
+
+
 def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:
     """Validate a manifest dict. Relative paths (face model, HDR folder) resolve from base_dir."""
     check_document(data)
@@ -610,7 +674,7 @@ def parse_manifest(data: dict, base_dir: Path | None = None) -> Manifest:
 # Every manifest field that names a file or folder to read (relative values resolve from the
 # manifest's folder; the HTTP service confines them to its allowed directories).
 PATH_FIELDS = ("face_model.path", "lights.environment.hdr_dir", "projection.generator", "projection.vgg16",
-               "projection.face_parser")
+               "projection.face_parser", "background.backplate_dir")
 
 
 def map_path_fields(data: dict, fn) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 from .colour import blackbody_rgb
 from .core import (CORE_EXPRESSIONS, EXPRESSION_NAMES, EXPRESSION_PRESETS, CameraSpec,  # noqa: F401
                    euler_yxz_deg)
+from .backgrounds import draw_background
 from .manifest import Manifest, list_hdr_maps
 
 # Stage ids in the seed spawn keys: every random draw of datagen is keyed by one of these, in
@@ -36,6 +37,9 @@ from .manifest import Manifest, list_hdr_maps
 #   HAIR                                 the identity's groom (datagen.groom), by identity index
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
     STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK, STAGE_HAIR = range(14)
+# BACKGROUND: backplate, crop and set layout (datagen.backgrounds), by sample index (sequences: by
+# sequence, keyframe 0, so every frame shares one background)
+STAGE_BACKGROUND = 23
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -77,6 +81,7 @@ class SampleSpec:
     iris: str = "brown"  # IRIS_PALETTE key (per identity)
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
+    background: dict | None = None  # datagen.backgrounds record; None: the default environment
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -96,6 +101,7 @@ class SampleSpec:
             "iris": {"name": self.iris, "rgb": list(IRIS_PALETTE[self.iris])},
             "seeds": self.seeds,
             **({"sequence": self.sequence} if self.sequence is not None else {}),
+            **({"background": self.background} if self.background is not None else {}),
         }
 
 
@@ -316,10 +322,12 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
     target = rot @ FACE_CENTRE_CM + trans
     camera = sample_camera(m, index, target)
     lights = sample_lights(m, index, target, eye=camera.world_from_camera[:3, 3])
-    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights)
+    background, lights = draw_background(m, stage_rng(m.job.seed, STAGE_BACKGROUND, index), camera, lights)
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, background=background)
 
 
-def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None) -> SampleSpec:
+def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None,
+          background=None) -> SampleSpec:
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
              "irradiance": stage_seed(m.job.seed, STAGE_IRRADIANCE, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
@@ -331,7 +339,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         expression_preset=preset, head_euler_deg=tuple(euler), head_rotation=euler_yxz_deg(*euler),
         head_translation=np.asarray(trans), camera=camera, lights=lights,
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
-        split=split_assignment(m)[ident], sequence=sequence,
+        split=split_assignment(m)[ident], sequence=sequence, background=background,
     )
 
 
@@ -441,7 +449,8 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
             return draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, k), target,
                                eye=keyframe_camera(k).world_from_camera[:3, 3], like=first)
         lights = _lerp_lights(rig(keys[0]), rig(keys[1]), w, target)
-    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
+    background, lights = draw_background(m, _keyframe_rng(m, STAGE_BACKGROUND, s, 0), camera, lights)
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos, background=background)
 
 
 def sample_iris(m: Manifest, identity_index: int) -> str:

@@ -16,6 +16,7 @@ from datagen.manifest import APPEARANCE_BOUNDS, Manifest, loads_manifest_text, p
 # Kinds bounded by what they are: name lists from a vocabulary, probability tables in [0, 1].
 INTRINSIC = {"resolution", "vertex_ranges", "shape_ranges", "float_ranges", "splits", "passes", "parts",
              "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures", "hair_patterns", "hair_colours"}
+INTRINSIC |= {"background_kinds"}  # a probability table (own line: merges)
 BASE = {"job": {"samples": 2, "shard_size": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
         "render": {"spp": 2, "sampler": "independent"}, "appearance": {"texture_resolution": 128}}
 

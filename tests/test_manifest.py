@@ -194,7 +194,8 @@ def test_to_dict_round_trip_is_a_fixed_point(data):
 def test_defaults_resolve():
     d = parse_manifest({}).to_dict()
     assert set(d) == {"job", "face_model", "identity", "expression", "head_pose", "camera", "lights",
-                      "appearance", "render", "projection", "sequence", "hair"}
+                      "appearance", "render", "projection", "sequence", "hair",
+                      "background"}
     assert d["projection"]["enabled"] is False
     assert d["render"]["deterministic"] is True
     assert d["job"]["samples"] == 8 and d["lights"]["environment"]["sources"] == ["sky", "studio"]

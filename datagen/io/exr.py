@@ -23,8 +23,10 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "beauty": (("R", "G", "B"), "float32", "linear Rec.709 radiance of the skin render (scene-referred, HDR)"),
     "alpha": (("A",), "float32", "coverage of any rendered part over a fixed 4x4 sub-pixel grid"),
     "skin_mask": (("Y",), "float32", "1 where the composite keeps the render (kept skin region visible at the pixel centre)"),
-    "segmentation": (("id",), "uint32", "part id at the pixel centre (legend in dataset.json), 0 background"),
-    "depth": (("Z",), "float32", "camera-space Z (along the optical axis) in cm at the pixel centre, 0 background"),
+    "segmentation": (("id",), "uint32", "part id at the pixel centre (legend in dataset.json), 0 background "
+                     "(87 where a backplate is seen)"),
+    "depth": (("Z",), "float32", "camera-space Z (along the optical axis) in cm at the pixel centre, 0 background "
+              "(backplate pixels too: a photo has no depth)"),
     "normal": (("X", "Y", "Z"), "float32", "world-space interpolated shading normal (no normal map), unit, 0 background"),
     "uv": (("U", "V"), "float32", "UDIM texture coordinates of the ICT model (face tile u in [0,1), head [1,2))"),
     "albedo": (("R", "G", "B"), "float32", "diffuse albedo, linear Rec.709, as the renderer sampled it"),

@@ -87,6 +87,10 @@ def environment_image(light: dict, width: int, height: int) -> np.ndarray:
         img = studio_image(width, height)
     elif src == "hdr":
         img = _load_hdr(light["hdr_path"], width, height)
+    elif src == "backplate_sh":  # a backplate's own low-order fill (render/backplate.py)
+        from .backplate import sh_environment
+
+        img = sh_environment(light, width, height)
     else:
         raise ValueError(f"unknown environment source {src!r}")
     return (img * np.asarray(light["tint_rgb"], np.float32) * np.float32(light["radiance_scale"])).astype(np.float32)

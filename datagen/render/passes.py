@@ -49,20 +49,27 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     # Only head meshes count: an area-light panel in front of the head is an occluder, not a
     # part (it has no triangle ids; reading the attribute there would give triangle 0).
     valid = si.is_valid() & ~si.shape.is_emitter()
+    surface = si.is_valid()
     tri = si.shape.eval_attribute_1("face_tri_id", si)
     albedo = si.bsdf().eval_diffuse_reflectance(si)
     labels = _labelled(renderer)
     on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
-    dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
+    dr.eval(valid, surface, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
     renderer.stats.gt_casts += 1
 
     hit = np.array(valid, dtype=bool)  # any labelled surface: face-model parts and labelled shapes
+    surface = np.array(surface, dtype=bool)
     label = np.zeros(len(hit), np.int64)  # part id of a labelled shape, 0 elsewhere
     label_albedo = np.zeros((len(hit), 3), np.float32)
+    own_albedo = np.zeros(len(hit), bool)  # labelled shapes whose BSDF gives the albedo (rgb None)
     for (_, pid, rgb), on in zip(labels, on_label):
-        on = np.array(on, dtype=bool) & hit
+        on = np.array(on, dtype=bool) & surface  # a labelled emitter (the set's window) is a part
+        hit |= on
         label[on] = pid
-        label_albedo[on] = rgb
+        if rgb is None:
+            own_albedo |= on
+        else:
+            label_albedo[on] = rgb
     labelled = label > 0
     mesh_hit = hit & ~labelled
     tri_id = np.where(mesh_hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
@@ -71,7 +78,7 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
     nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
     alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
-    alb = np.where(labelled[:, None], label_albedo, alb)
+    alb = np.where((labelled & ~own_albedo)[:, None], label_albedo, alb)
 
     safe = np.where(mesh_hit, tri_id, 0)
     # Barycentrics as Mitsuba reports them follow the mesh's corner order, which build_groups
@@ -178,7 +185,7 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
         hit = np.isfinite(t)
         part_hit = hit & ~np.array(light, dtype=bool)  # light panels are passed through
         for (_, pid, _), on in zip(labels, on_label):
-            on = np.array(on, dtype=bool) & part_hit
+            on = np.array(on, dtype=bool) & hit  # labelled emitters (the set's window) are parts
             if on.any():
                 found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
             part_hit &= ~on

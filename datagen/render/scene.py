@@ -84,6 +84,7 @@ class SceneRenderer:
         self.stats = RenderStats()
         self._sampler = None  # replaces the sensor's sampler in deterministic renders
         self._identity_key = None
+        self.backplate = None  # the last beauty render's plate radiance (render_beauty)
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
         # Contributors whose shapes move per sample: the face meshes, then the others in scene
@@ -206,7 +207,7 @@ class SceneRenderer:
             return np.array(self.mi.render(self.scene, spp=int(spp), seed=int(seed)), dtype=np.float32)
         return self._render_without_film(int(spp), int(seed))
 
-    def _render_without_film(self, spp: int, seed: int) -> np.ndarray:
+    def _render_without_film(self, spp: int, seed: int, plate: np.ndarray | None = None) -> np.ndarray:
         """Trace all spp samples of every pixel in one kernel and average them here.
 
         mi.render splats samples into the film from many threads; the order of those float
@@ -220,12 +221,19 @@ class SceneRenderer:
         # Bound the wavefront (memory): chunks of whole samples per pixel, fixed order and seeds.
         per_chunk = self._chunk_size(spp, max(1, MAX_LANES // (w * h)))
         acc = np.zeros((h, w, 3), np.float64)
+        bg = None if plate is None else np.zeros((h, w, 3), np.float64)
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
-            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk)).sum(axis=2)
+            rgb = self._trace_chunk(n, render_chunk_seed(seed, chunk), plate)
+            if plate is not None:
+                rgb, plate_rgb = rgb
+                bg += plate_rgb.sum(axis=2)
+            acc += rgb.sum(axis=2)
             done += n
             chunk += 1
+        if plate is not None:
+            self.backplate = (bg / spp).astype(np.float32)
         return (acc / spp).astype(np.float32)
 
     def _chunk_size(self, spp: int, limit: int) -> int:
@@ -235,8 +243,10 @@ class SceneRenderer:
         return max(d for d in range(1, min(spp, limit) + 1)
                    if spp % d == 0 and sampler_sample_count(self.sampler, d) == d)
 
-    def _trace_chunk(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, spp, 3) float64 radiance samples of one kernel launch."""
+    def _trace_chunk(self, spp: int, seed: int, plate: np.ndarray | None = None):
+        """(H, W, spp, 3) float64 radiance samples of one kernel launch. With a backplate: the
+        samples whose camera ray reaches no surface are 0, and a second (H, W, spp, 3) array
+        holds the plate's radiance at their film positions (0 elsewhere)."""
         mi = self.mi
         import drjit as dr
 
@@ -258,9 +268,21 @@ class SceneRenderer:
                                                      mi.Point2f(0.5))
         ray.scale_differential(mi.Float(float(1.0 / np.sqrt(spp))))
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
-        dr.eval(radiance)
-        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
-        return rgb.astype(np.float64)
+        if plate is None:
+            dr.eval(radiance)
+        else:
+            missed = ~self.scene.ray_test(ray)
+            dr.eval(radiance, missed, pos)
+        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).astype(np.float64)
+        if plate is None:
+            return rgb.reshape(h, w, spp, 3)
+        from .backplate import lookup
+
+        miss = np.array(missed, dtype=bool)
+        behind = np.zeros_like(rgb)
+        behind[miss] = lookup(plate, np.array(pos[0], np.float64)[miss], np.array(pos[1], np.float64)[miss])
+        rgb[miss] = 0.0
+        return rgb.reshape(h, w, spp, 3), behind.reshape(h, w, spp, 3)
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
@@ -268,9 +290,17 @@ class SceneRenderer:
         self.sampler = sampler
 
     def render_beauty(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, 3) linear RGB."""
+        """(H, W, 3) linear RGB. When a contributor holds a backplate for the sample
+        (`miss_radiance`), the samples that reach no surface are left out and their plate
+        radiance is kept apart in `self.backplate` (H, W, 3): beauty = result + backplate."""
         self.stats.beauty_renders += 1
-        return self._render(spp, seed)
+        self.backplate = None
+        plate = next((c.miss_radiance for c in self.contributors if getattr(c, "miss_radiance", None) is not None), None)
+        if plate is None:
+            return self._render(spp, seed)
+        if not self.deterministic:
+            raise ValueError("a backplate needs render.deterministic (per-sample miss test)")
+        return self._render_without_film(int(spp), int(seed), plate)
 
     def render_diffuse_irradiance(self, spp: int, seed: int) -> np.ndarray:
         """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs."""

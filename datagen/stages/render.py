@@ -92,9 +92,14 @@ class RenderStage:
         from ..render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts
         from ..render.subsurface import apply_subsurface
 
+        from ..errors import SampleAssetError
+
         m, t = self.m, {}
         t0 = time.perf_counter()
-        env = self.load(spec, identity, head)
+        try:
+            env = self.load(spec, identity, head)
+        except SampleAssetError as exc:  # e.g. a backplate that does not decode: this sample only
+            return self._quarantined(spec, head, str(exc), t)
         r = self.renderer
         t["scene_update"] = time.perf_counter() - t0
 
@@ -106,6 +111,12 @@ class RenderStage:
         vis = landmark_visibility(r, lm3)
         t["ground_truth"] = time.perf_counter() - t0
 
+        plate = (spec.background or {}).get("kind") == "backplate"
+        if plate:  # pixel centres that reach no surface show the plate: its label, depth stays 0
+            from ..render.backplate import missed_pixels
+            from ..render.contributors import BACKGROUND_PART_ID
+
+            gt["segmentation"] = np.where(missed_pixels(r), BACKGROUND_PART_ID, gt["segmentation"]).astype(np.int32)
         passes = {k: gt[k] for k in GT_LAYERS if k in m.render.passes}
         if "canonical_position" in m.render.passes:
             passes["canonical_position"] = self.canonical_position(gt)
@@ -114,6 +125,8 @@ class RenderStage:
             ids = {**{p: PART_ID[p] for p in m.render.parts}, **self.extra_parts}
             passes["visible"] = {p: (gt["segmentation"] == i).astype(np.float32) for p, i in ids.items()}
             passes["amodal"] = {p: amodal.get(i, np.zeros_like(gt["hit"])).astype(np.float32) for p, i in ids.items()}
+            if "background" in ids:  # a plate lies behind every pixel of its sample
+                passes["amodal"]["background"] = np.full(gt["hit"].shape, float(plate), np.float32)
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
         if "beauty" in m.render.passes:
@@ -128,6 +141,16 @@ class RenderStage:
                          "xyz_world": points[ids].astype(np.float32),
                          "visible": landmark_visibility(r, points[ids])}
         quarantine_nonfinite(out)
+        return out
+
+    def _quarantined(self, spec, head: PosedHead, reason: str, t: dict) -> RenderedSample:
+        """A sample that cannot be rendered: an index record with its reason and no files."""
+        lm3 = head.landmarks_3d
+        lm2, _ = spec.camera.project(lm3)
+        out = RenderedSample(spec=spec, passes={}, points_world=head.points_world, landmarks_2d=lm2,
+                             landmarks_3d=lm3, landmarks_visible=np.zeros(len(lm3), bool),
+                             env_image=np.zeros((1, 1, 3), np.float32), timings=t)
+        out.status, out.reason = "quarantined", reason
         return out
 
     def _beauty(self, spec, gt, t, apply_subsurface) -> np.ndarray:
@@ -152,4 +175,6 @@ class RenderStage:
             beauty = denoise(beauty, gt["albedo"], gt["normal"], gt["hit"])
             r.stats.denoise_calls += 1
             t["denoise"] = time.perf_counter() - t0
+        if r.backplate is not None:  # the plate the missed samples saw, added after denoising the rest
+            beauty = beauty + r.backplate
         return beauty

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import SCHEMA_VERSION, __version__
+from ..backgrounds import LEGEND as BACKGROUND_LEGEND
 from ..facemodel import PART_ID, FaceModel
 from ..io import exr as exr_io
 from ..io import usd as usd_io
@@ -66,6 +67,7 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "fibre's surface; albedo is the fibre colour of the identity's melanin",
                          "usd": "not exported yet: the validator cannot re-derive hair pixels"}}
                if m.hair.enabled else {}),
+            **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
