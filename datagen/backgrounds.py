@@ -93,9 +93,12 @@ def room_clearance(m: Manifest) -> np.ndarray:
     return np.stack([lo, hi])
 
 
-def _colour(rng, palette) -> list:
+def _colour(rng, palette, muted: float = 0.0) -> list:
+    """A palette colour with seeded jitter; `muted` mixes it towards its own grey."""
     base = np.asarray(palette[int(rng.integers(len(palette)))])
-    return np.clip(base * rng.uniform(0.85, 1.15, 3) * rng.uniform(0.8, 1.2), 0.02, 0.9).tolist()
+    c = base * rng.uniform(0.85, 1.15, 3) * rng.uniform(0.8, 1.2)
+    c = (1 - muted) * c + muted * float(c.mean())
+    return np.clip(c, 0.02, 0.9).tolist()
 
 
 def draw_set(m: Manifest, rng: np.random.Generator) -> dict:
@@ -124,7 +127,7 @@ def draw_set(m: Manifest, rng: np.random.Generator) -> dict:
             ybot = y0
         boxes.append({"min": [float(cx - width / 2), float(ybot), float(z0)],
                       "max": [float(cx + width / 2), float(ybot + h), float(z0 + d)],
-                      "rgb": _colour(rng, FURNITURE)})
+                      "rgb": _colour(rng, FURNITURE, muted=0.35)})
     ww, wh = rng.uniform(60, 140), rng.uniform(70, 140)
     window = {"centre": [float(rng.uniform(x0 + ww / 2 + 10, x1 - ww / 2 - 10)),
                          float(rng.uniform(y0 + 90 + wh / 2, max(y0 + 91 + wh / 2, y1 - wh / 2 - 15))),

@@ -80,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_bench_parsers(bsub)
 
+    from .render.plates import add_backgrounds_parser  # `datagen backgrounds plates`
+
+    add_backgrounds_parser(sub)
+
     from .neural.prior import add_prior_parser  # `datagen prior train`
 
     add_prior_parser(sub)

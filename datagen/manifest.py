@@ -300,7 +300,7 @@ class BackgroundSection:
     # Furniture-like boxes in the set; the upper bound sizes the scene's fixed slots.
     set_boxes: list = field(default_factory=lambda: [3, 6], metadata=_meta(kind="int_range", min=0, max=16))
     # Radiance of the set's window (a rectangle emitter), times a daylight colour.
-    window_radiance: list = field(default_factory=lambda: [2.0, 6.0], metadata=_meta(kind="range", min=0.0, max=1e6))
+    window_radiance: list = field(default_factory=lambda: [1.5, 4.0], metadata=_meta(kind="range", min=0.0, max=1e6))
 
 
 @dataclass(frozen=True)

@@ -337,3 +337,59 @@ def test_a_plate_that_fails_to_decode_quarantines_its_sample_and_the_job_validat
         assert np.any(layers["segmentation"] == want), kind
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
+
+
+def test_backgrounds_manifest_runs_at_ci_size_with_generated_plates(make_manifest, tmp_path):
+    """manifests/backgrounds.toml at CI size (48², 3 samples, no hair), its backplate option
+    switched on with plates `datagen backgrounds plates` renders (procedural rooms)."""
+    import tomllib
+
+    from datagen.executors.local import run_job
+    from datagen.render.plates import render_plates
+    from datagen.validate import validate_dataset
+
+    plates = render_plates(tmp_path / "plates", count=2, width=64, height=48, spp=4)
+    assert [p.name for p in plates] == ["plate_000.png", "plate_001.png"]
+    d = tomllib.loads((REPO / "manifests" / "backgrounds.toml").read_text())
+    assert d["background"]["kinds"] == {"environment": 0.25, "set": 0.75}
+    d["job"].update({"samples": 3, "shard_size": 3})
+    d["camera"]["resolution"] = [48, 48]
+    d["appearance"]["texture_resolution"] = 128
+    d["render"]["spp"] = 2
+    d["hair"]["enabled"] = False
+    d["background"].update(kinds={"environment": 0.2, "backplate": 0.4, "set": 0.4}, backplate_dir=str(tmp_path / "plates"))
+    m = make_manifest(d)
+    summary = run_job(m, tmp_path / "ds")
+    assert summary.samples_quarantined == 0
+    assert validate_dataset(tmp_path / "ds").ok
+
+
+def test_environment_background_is_exposed_like_the_subject(make_manifest, tmp_path):
+    """Today's default: the pixels behind the subject are the lighting environment's own
+    radiance along the camera ray (same units as the light on the skin, so one exposure shows
+    both), labelled 0 with no depth."""
+    from datagen.pipeline import Worker
+    from datagen.render.passes import pixel_rays
+    from datagen.render.backplate import SUPERSAMPLE, lookup
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"camera": {"resolution": [48, 48]}, "render": {"spp": 4, "parts": PARTS, "passes": PASSES},
+                       "lights": {"environment": {"sources": ["studio"]}}})
+    w = Worker(m, tmp_path)
+    spec = plan_sample(m, 0)
+    rs = w.render(spec, complete=False)
+    p = rs.passes
+    clear = p["alpha"] == 0
+    clear[1:-1, 1:-1] &= clear[:-2, 1:-1] & clear[2:, 1:-1] & clear[1:-1, :-2] & clear[1:-1, 2:]
+    assert clear.sum() > 100 and np.all(p["segmentation"][clear] == 0) and np.all(p["depth"][clear] == 0)
+    env, rot = rs.env_image, np.radians(spec.lights[0]["rotation_deg"])
+    _, d = pixel_rays(spec.camera, 48, 48)
+    R = np.array([[np.cos(rot), 0, np.sin(rot)], [0, 1, 0], [-np.sin(rot), 0, np.cos(rot)]])
+    loc = d @ R  # world -> the map's frame
+    u = (np.arctan2(loc[:, 0], -loc[:, 2]) % (2 * np.pi)) / (2 * np.pi)
+    v = np.arccos(np.clip(loc[:, 1], -1, 1)) / np.pi
+    h, wd = env.shape[:2]
+    want = lookup(np.pad(env, ((0, 0), (0, 1), (0, 0)), mode="wrap"), u * wd / SUPERSAMPLE, v * h / SUPERSAMPLE)
+    got = p["beauty"].reshape(-1, 3)
+    rel = np.abs(got - want).sum(1) / want.sum(1)
+    assert np.median(rel[clear.ravel()]) < 0.05, np.median(rel[clear.ravel()])

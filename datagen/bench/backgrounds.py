@@ -1,0 +1,99 @@
+"""`datagen bench backgrounds`: what a backplate or the procedural set adds to a sample.
+
+For each resolution, a Worker per background kind ("off" = the default environment, no
+contributor; "backplate"; "set") renders `--samples` samples of the manifest (default the
+quickstart, neural completion off, nothing written) with [background] switched to that kind.
+Backplates come from `datagen backgrounds plates` rendered into a temporary folder first (not
+timed). The first sample is cold (scene build, kernels, identity) and left out; the warm ones
+give the mean seconds per render-stage step; "background" is the contributor's own per-sample
+time (plate decode, crop, exposure; or the set's geometry).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from .spine import DEFAULT_MANIFEST
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("backgrounds", help="added per-sample cost of backplates and the procedural set")
+    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
+    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
+    p.add_argument("--kinds", default="off,backplate,set")
+    p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
+    p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
+    p.add_argument("--no-hair", action="store_true", help="switch hair off (isolates the background's cost)")
+    p.add_argument("--json", help="write the figures here as JSON")
+    p.set_defaults(func=run)
+
+
+def bench_one(manifest, res: int, kind: str, n: int, spp: int, plate_dir: str, hair: bool) -> dict:
+    from ..pipeline import Worker
+    from ..sampling import plan_sample
+
+    bg = manifest.background
+    if kind != "off":
+        bg = dataclasses.replace(bg, kinds={kind: 1.0}, backplate_dir=plate_dir)
+    m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
+                            job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
+                            projection=dataclasses.replace(manifest.projection, enabled=False),
+                            render=dataclasses.replace(manifest.render, spp=spp or manifest.render.spp),
+                            hair=dataclasses.replace(manifest.hair, enabled=manifest.hair.enabled and hair),
+                            background=bg)
+    per, stages, contrib = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        w = Worker(m, tmp)
+        for i in range(n):
+            spec = plan_sample(m, i)
+            w.geometry.identity(spec)  # identity maps and groom are not the background's cost
+            before = dict(w.renderer.stats.contributor_s.get("background", {}))
+            t0 = time.perf_counter()
+            rs = w.render(spec, complete=False)
+            per.append(time.perf_counter() - t0)
+            stages.append(rs.timings)
+            after = w.renderer.stats.contributor_s.get("background", {})
+            contrib.append(after.get("sample", 0.0) - before.get("sample", 0.0))
+    warm = stages[1:] or stages
+    keys = sorted({k for s in warm for k in s})
+    return {"resolution": res, "kind": kind, "spp": m.render.spp, "samples": n, "hair": m.hair.enabled,
+            "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
+            "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
+            "background_contributor_s": statistics.mean(contrib[1:] or contrib)}
+
+
+def run(args) -> int:
+    from ..manifest import load_manifest
+    from ..render.plates import render_plates
+
+    m = load_manifest(args.manifest)
+    rows = []
+    print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}")
+    with tempfile.TemporaryDirectory() as plates:
+        kinds = args.kinds.split(",")
+        if "backplate" in kinds:
+            render_plates(plates, count=2, width=640, height=480, spp=16)
+        for res in [int(x) for x in args.resolutions.split(",")]:
+            base = None
+            for kind in kinds:
+                r = bench_one(m, res, kind, args.samples, args.spp, plates, not args.no_hair)
+                if kind == "off":
+                    base = r["warm_render_stage_mean_s"]
+                r["added_vs_off_s"] = None if base is None else r["warm_render_stage_mean_s"] - base
+                rows.append(r)
+                st = r["warm_step_mean_s"]
+                added = "" if r["added_vs_off_s"] is None else f"  added {r['added_vs_off_s']:+.3f} s"
+                print(f"{res:5d}^2 {kind:9s} spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
+                      f"{added} (update {st.get('scene_update', 0):.3f} of which background "
+                      f"{r['background_contributor_s']:.3f}, gt {st.get('ground_truth', 0):.3f}, "
+                      f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}, "
+                      f"denoise {st.get('denoise', 0):.3f})", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
