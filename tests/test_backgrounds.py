@@ -140,6 +140,13 @@ def test_backplate_choice_is_seeded_and_sequences_share_one(make_manifest, plate
                          "sequence": {"frames": 4, "vary": ["expression", "lights"]}, **_bg({"backplate": 1.0}, plate_dir)})
     frames = [plan_sample(seq, i).background for i in range(8)]
     assert frames[0] == frames[1] == frames[2] == frames[3] and frames[4] == frames[7]
+    # A camera that moves through a sequence sees one room: the set is fixed in world space.
+    moving = make_manifest({"job": {"samples": 8, "shard_size": 4}, "identity": {"count": 2},
+                            "sequence": {"frames": 4, "vary": ["camera"]}, **_bg({"set": 1.0})})
+    specs = [plan_sample(moving, i) for i in range(4)]
+    assert all(s.background == specs[0].background for s in specs)
+    eyes = [s.camera.world_from_camera[:3, 3] for s in specs]
+    assert np.linalg.norm(eyes[0] - eyes[3]) > 1.0  # the camera did move
 
 
 def test_set_encloses_every_camera_and_light_the_manifest_allows(make_manifest):
@@ -240,8 +247,13 @@ def test_spherical_harmonic_fill_follows_the_plate(bg_worker, plate_dir):
         else:  # blue above, warm grey below
             assert up[2] > up[0] and ratio[2] > 1 > ratio[0], (up, down)
         assert np.all(env >= 0) and np.isfinite(env).all()
-        # Degree 0 carries the plate's mean colour (its linear mean, over the sphere).
-        assert 0.05 < env.mean() < 0.8
+        # Degree 0 carries the plate's mean (linear), at the grey-world level: mean / 0.18.
+        from datagen.render.backplate import GREY_WORLD, _env_directions, load_plate
+
+        _, dw = _env_directions(64, 32)
+        sphere_mean = (env.reshape(-1, 3) * dw[:, None]).sum(0) / dw.sum()
+        plate_mean = load_plate(spec.background["plate"]).reshape(-1, 3).mean(0)
+        np.testing.assert_allclose(sphere_mean, plate_mean / GREY_WORLD, rtol=0.25)
 
 
 def test_paired_hdr_lights_the_plate_and_sets_its_exposure(make_manifest, tmp_path):

@@ -23,8 +23,11 @@ camera's frame: the hemisphere in front of the camera (behind the subject) maps 
 camera sees the photo mirrored (the room behind the photographer, unknown, is assumed to look
 like the room in front). That spherical image is projected onto real spherical harmonics up to
 degree 2 (9 coefficients per channel, solid-angle weighted over the environment texels) and
-the environment map is their reconstruction, clamped at 0: a smooth fill with the photo's
-overall colour and its up/down and left/right gradients, no sharp sources.
+the environment map is their reconstruction, clamped at 0, divided by GREY_WORLD = 0.18: a
+smooth fill with the photo's overall colour and its up/down and left/right gradients, no sharp
+sources. Its level follows the grey-world assumption light meters make (a scene reflects 18 %
+of the light that reaches it on average): the photo shows light reflected by the room, and its
+sources (windows, lamps) are clipped in 8 bits, so the light is brighter than the plate's mean.
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ from ..errors import SampleAssetError
 SUPERSAMPLE = 2  # plate pixels per film pixel along each axis
 MAX_DECODED_SIDE = 2048  # larger photos are area-averaged down once when decoded
 SH_FIT_RES = (64, 32)  # environment texels the SH projection integrates over
+# Grey world: the scene in a photo reflects on average this fraction of the light reaching it,
+# so the fill is the plate's SH estimate divided by it (see the module docstring).
+GREY_WORLD = 0.18
 
 
 @lru_cache(maxsize=2)
@@ -149,7 +155,7 @@ def sh_environment(light: dict, width: int, height: int) -> np.ndarray:
     """(height, width, 3) the SH fill of a "backplate_sh" light record, before tint and scale."""
     c = _sh_coefficients(light["plate_path"], tuple(np.asarray(light["view_rotation"], np.float64).ravel()))
     d, _ = _env_directions(width, height)
-    return np.clip(sh_basis(d) @ c, 0.0, None).reshape(height, width, 3).astype(np.float32)
+    return (np.clip(sh_basis(d) @ c, 0.0, None) / GREY_WORLD).reshape(height, width, 3).astype(np.float32)
 
 
 def view_mean_luminance(env_img: np.ndarray, rotation_deg: float, camera) -> float:
