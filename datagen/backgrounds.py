@@ -129,10 +129,21 @@ def draw_set(m: Manifest, rng: np.random.Generator) -> dict:
                       "max": [float(cx + width / 2), float(ybot + h), float(z0 + d)],
                       "rgb": _colour(rng, FURNITURE, muted=0.35)})
     ww, wh = rng.uniform(60, 140), rng.uniform(70, 140)
-    window = {"centre": [float(rng.uniform(x0 + ww / 2 + 10, x1 - ww / 2 - 10)),
-                         float(rng.uniform(y0 + 90 + wh / 2, max(y0 + 91 + wh / 2, y1 - wh / 2 - 15))),
-                         float(z0 + 0.5)],
-              "width": float(ww), "height": float(wh),
+    # Mostly in a side wall (light from the side, as a room's window usually is); a fifth of the
+    # time in the back wall, behind the subject (backlight).
+    wall = ("left", "right", "back")[int(rng.choice(3, p=[0.4, 0.4, 0.2]))]
+    y = float(rng.uniform(y0 + 90 + wh / 2, max(y0 + 91 + wh / 2, y1 - wh / 2 - 15)))
+    z1 = room["z"][1]
+    if wall == "back":
+        c, u, n = [float(rng.uniform(x0 + ww / 2 + 10, x1 - ww / 2 - 10)), y, z0 + 0.5], [1.0, 0, 0], [0, 0, 1.0]
+    else:
+        zc = float(rng.uniform(z0 + 70 + ww / 2, max(z0 + 71 + ww / 2, z1 - ww / 2 - 20)))
+        x = x0 + 0.5 if wall == "left" else x1 - 0.5
+        c, n = [x, y, zc], [1.0 if wall == "left" else -1.0, 0, 0]
+        u = [0, 0, -n[0]]  # u x (0, 1, 0) = n: a right-handed frame facing into the room
+    to_world = np.eye(4)
+    to_world[:3, 0], to_world[:3, 1], to_world[:3, 2], to_world[:3, 3] = u, [0, 1.0, 0], n, c
+    window = {"wall": wall, "to_world": to_world.tolist(), "width": float(ww), "height": float(wh),
               "radiance_rgb": (np.asarray(DAYLIGHT_RGB) * rng.uniform(*bg.window_radiance)).tolist()}
     return {"kind": "set", "room": room, "boxes": boxes, "window": window}
 

@@ -165,6 +165,14 @@ def test_set_encloses_every_camera_and_light_the_manifest_allows(make_manifest):
         for p in pts:
             assert np.all(p > lo + 20) and np.all(p < hi), (i, p, lo, hi)
         assert room["z"][0] < -100  # the back wall is well behind the head
+        # The window lies on its wall, inside it, and emits into the room.
+        win = spec.background["window"]
+        T = np.asarray(win["to_world"])
+        c, n = T[:3, 3], T[:3, 2]
+        assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0) and (c + 100 * n - c) @ ((lo + hi) / 2 - c) > 0
+        corners = [c + a * T[:3, 0] * win["width"] / 2 + b * T[:3, 1] * win["height"] / 2 for a in (-1, 1) for b in (-1, 1)]
+        assert all(np.all(q >= lo - 1e-6) and np.all(q <= hi + 1e-6) for q in corners)
+        assert min(np.min(np.abs(c - lo)), np.min(np.abs(c - hi))) == pytest.approx(0.5)
 
 
 # ------------------------------------------------------------------------------------ renders
@@ -299,9 +307,9 @@ def test_set_has_real_depth_and_exact_ground_truth(bg_worker):
         flat = np.argmin(hi - lo)
         good = inside & (np.abs(np.abs(n[:, flat]) - 1) < 1e-4)
         on_face |= good & np.all(np.abs(a - c) < 1e-3, axis=1)
-    wc = np.asarray(win["centre"])
-    in_window = (np.abs(x[:, 0] - wc[0]) <= win["width"] / 2 + 1e-2) & (np.abs(x[:, 1] - wc[1]) <= win["height"] / 2 + 1e-2) \
-        & (np.abs(x[:, 2] - wc[2]) < 1e-2)
+    loc = (x - np.asarray(win["to_world"])[:3, 3]) @ np.asarray(win["to_world"])[:3, :3]  # rigid frame
+    in_window = (np.abs(loc[:, 0]) <= win["width"] / 2 + 1e-2) & (np.abs(loc[:, 1]) <= win["height"] / 2 + 1e-2) \
+        & (np.abs(loc[:, 2]) < 1e-2)
     assert np.all(on_face | in_window), np.sum(~(on_face | in_window))
     # Depth is the camera-space Z of the position.
     cfw = spec.camera.camera_from_world
@@ -405,3 +413,31 @@ def test_environment_background_is_exposed_like_the_subject(make_manifest, tmp_p
     got = p["beauty"].reshape(-1, 3)
     rel = np.abs(got - want).sum(1) / want.sum(1)
     assert np.median(rel[clear.ravel()]) < 0.05, np.median(rel[clear.ravel()])
+
+
+def test_hair_strands_blend_with_the_plate_per_camera_sample(make_manifest, plate_dir, tmp_path):
+    """Thin strands cover parts of pixels: there the missed samples see the plate and the rest
+    the hair, so the plate's share is between 0 and 1, not a hard matte."""
+    from datagen.colour import REC709_LUMA
+    from datagen.pipeline import Worker
+    from datagen.render.backplate import SUPERSAMPLE, frame_plate
+    from datagen.sampling import plan_sample
+
+    hair = {"enabled": True, "strands": [1500, 2500], "guides": 64, "points_per_strand": 10, "radius_cm": [0.02, 0.03],
+            "styles": ["long"], "pattern_probabilities": {"none": 1.0}}
+    m = make_manifest({"camera": {"resolution": [64, 64]}, "render": {"spp": 16, "parts": PARTS, "passes": PASSES},
+                       "hair": hair, **_bg({"backplate": 1.0}, plate_dir)})
+    w = Worker(m, tmp_path)
+    spec = plan_sample(m, 0)
+    rs = w.render(spec, complete=False)
+    p, r = rs.passes, w.renderer
+    bgc = next(c for c in w.render_stage.contributors if c.name == "background")
+    ref = frame_plate(spec.background["plate"], (64, 64), spec.background["crop"]) * bgc.plate_exposure
+    ref = ref.reshape(64, SUPERSAMPLE, 64, SUPERSAMPLE, 3).mean(axis=(1, 3)) @ REC709_LUMA
+    share = (r.backplate @ REC709_LUMA) / np.maximum(ref, 1e-6)
+    strands = (p["segmentation"] == 64) & (p["alpha"] < 1)
+    assert strands.sum() > 10
+    partial = strands & (share > 0.02) & (share < 0.98)
+    assert partial.sum() > 0.3 * strands.sum(), (partial.sum(), strands.sum())
+    # and the pixel's beauty is the hair's samples plus that share of the plate
+    assert np.all(p["beauty"][partial] >= r.backplate[partial] - 1e-6)

@@ -18,7 +18,7 @@ PLATE_STAGE_TAG = 0x91A7E  # spawn key (STAGE_BACKGROUND, tag, index): apart fro
 
 
 def _room_scene(mi, rec: dict, n_boxes: int, width: int, height: int, rng) -> dict:
-    from .contributors.background import set_faces, set_geometry
+    from .contributors.background import set_faces, set_geometry, window_matrix
     from .environment import sky_image
 
     pos, col = set_geometry(rec, n_boxes)
@@ -37,9 +37,7 @@ def _room_scene(mi, rec: dict, n_boxes: int, width: int, height: int, rng) -> di
     eye = np.array([rng.uniform(-40, 40), rng.uniform(-15, 20), rng.uniform(50, 110)])
     target = np.array([rng.uniform(-50, 50), rng.uniform(-25, 25), z0])
     focus = float(rng.uniform(60, 90))
-    wm = np.eye(4)
-    wm[:3, 3] = win["centre"]
-    wm = wm @ np.diag([win["width"] / 2, win["height"] / 2, 1.0, 1.0])
+    wm = window_matrix(win)
     panel = np.eye(4)
     panel[:3, 3] = [0.5 * (x0 + x1), y1 - 1.0, 0.5 * z0]
     panel = panel @ np.array([[60.0, 0, 0, 0], [0, 0, 1, 0], [0, -60.0, 0, 0], [0, 0, 0, 1]])  # faces down

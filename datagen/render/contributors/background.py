@@ -10,7 +10,7 @@ carry the `background` part id and no depth (0, as every background pixel).
 The set: one mesh of fixed size (a room of five walls with its side beyond the camera open, and
 `background.set_boxes[1]` box slots, 4 vertices per face so every face is flat and has its own
 colour) with a two-sided diffuse BSDF coloured per vertex, and one rectangle emitter (the
-window, 0.5 cm in front of the back wall). Samples without the set, and unused box slots, are
+window, 0.5 cm in front of a side or the back wall). Samples without the set, and unused box slots, are
 parked 1 km below the head at 1 mm size; the parked window emits nothing. Both shapes are
 labelled `set`: depth, normals, position and albedo there come from the exact casts
 (render/passes.py); triangle_id is the background value (they are not face-model triangles).
@@ -66,6 +66,11 @@ def set_geometry(rec: dict, n_boxes: int) -> tuple[np.ndarray, np.ndarray]:
     pos = np.concatenate([q for q, _ in quads]).astype(np.float32)
     col = np.repeat(np.asarray([c for _, c in quads], np.float32), 4, axis=0)
     return pos, col
+
+
+def window_matrix(w: dict) -> np.ndarray:
+    """Mitsuba rectangle to_world of a window record (its rigid frame, scaled to its size)."""
+    return np.asarray(w["to_world"], np.float64) @ np.diag([w["width"] / 2, w["height"] / 2, 1.0, 1.0])
 
 
 def set_faces(n_quads: int) -> np.ndarray:
@@ -136,10 +141,7 @@ class BackgroundContributor(SceneContributor):
         p[f"{SET_KEY}.vertex_positions"] = mi.Float(pos.ravel())
         p[f"{SET_KEY}.vertex_color"] = mi.Float(col.ravel())
         if rec is not None:
-            w = rec["window"]
-            m = np.eye(4)
-            m[:3, 3] = w["centre"]
-            m = m @ np.diag([w["width"] / 2, w["height"] / 2, 1.0, 1.0])
+            m = window_matrix(rec["window"])
         else:
             m = PARKED_RECTANGLE
         # The window is a shape and an emitter: move it in a shape update of its own before its
