@@ -6,9 +6,9 @@ raises `SampleAssetError`: the render stage quarantines that one sample with the
 
 Frame: the largest crop of the frame's aspect ratio, divided by the record's zoom and placed at
 its (x, y) fraction of the free room, resampled to `SUPERSAMPLE` x the film (Mitsuba's
-Lanczos-windowed resampler): each camera ray that misses the subject looks the plate up at its
-own film position (render/scene.py), so antialiased edges and single hair strands blend
-with the plate exactly as they would with a visible environment.
+Lanczos-windowed resampler): each camera ray that misses the subject takes the plate texel
+under its own film position (render/scene.py), so antialiased edges and single hair strands
+blend with the plate exactly as they would with a visible environment.
 
 Exposure: the plate is radiance = its linear pixels x the sample's environment radiance_scale
 (lights.environment.intensity), the same scale as the light it implies, so one display exposure
@@ -93,6 +93,23 @@ def frame_plate(path: str, frame_wh: tuple, crop: dict) -> np.ndarray:
     sub = np.ascontiguousarray(img[r0:r1, c0:c1])
     out = np.array(mi.Bitmap(sub).resample([frame_wh[0] * SUPERSAMPLE, frame_wh[1] * SUPERSAMPLE]), np.float32)
     return np.clip(out, 0.0, None)
+
+
+def texel_counts(plate_shape: tuple, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(Hp*Wp,) how many film positions (x, y) (pixels) fall in each plate texel."""
+    hp, wp = plate_shape[:2]
+    c = np.clip((np.asarray(x) * SUPERSAMPLE).astype(np.int64), 0, wp - 1)
+    r = np.clip((np.asarray(y) * SUPERSAMPLE).astype(np.int64), 0, hp - 1)
+    return np.bincount(r * wp + c, minlength=hp * wp)
+
+
+def plate_behind(plate: np.ndarray, counts: np.ndarray, spp: int) -> np.ndarray:
+    """(H, W, 3) per film pixel: the plate radiance its missed samples saw, over all spp samples
+    (a box filter over the pixel, as the render's own)."""
+    hp, wp = plate.shape[:2]
+    s = SUPERSAMPLE
+    v = plate.astype(np.float64) * counts.reshape(hp, wp, 1)
+    return (v.reshape(hp // s, s, wp // s, s, 3).sum(axis=(1, 3)) / spp).astype(np.float32)
 
 
 def lookup(plate: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

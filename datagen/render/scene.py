@@ -221,19 +221,21 @@ class SceneRenderer:
         # Bound the wavefront (memory): chunks of whole samples per pixel, fixed order and seeds.
         per_chunk = self._chunk_size(spp, max(1, MAX_LANES // (w * h)))
         acc = np.zeros((h, w, 3), np.float64)
-        bg = None if plate is None else np.zeros((h, w, 3), np.float64)
+        misses = None if plate is None else np.zeros(plate.shape[0] * plate.shape[1], np.int64)
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
             rgb = self._trace_chunk(n, render_chunk_seed(seed, chunk), plate)
             if plate is not None:
-                rgb, plate_rgb = rgb
-                bg += plate_rgb.sum(axis=2)
+                rgb, m = rgb
+                misses += m
             acc += rgb.sum(axis=2)
             done += n
             chunk += 1
-        if plate is not None:
-            self.backplate = (bg / spp).astype(np.float32)
+        if plate is not None:  # each missed sample sees the plate texel it falls in
+            from .backplate import plate_behind
+
+            self.backplate = plate_behind(plate, misses, spp)
         return (acc / spp).astype(np.float32)
 
     def _chunk_size(self, spp: int, limit: int) -> int:
@@ -245,8 +247,8 @@ class SceneRenderer:
 
     def _trace_chunk(self, spp: int, seed: int, plate: np.ndarray | None = None):
         """(H, W, spp, 3) float64 radiance samples of one kernel launch. With a backplate: the
-        samples whose camera ray reaches no surface are 0, and a second (H, W, spp, 3) array
-        holds the plate's radiance at their film positions (0 elsewhere)."""
+        samples whose camera ray reaches no surface are 0, and the second result counts them
+        per plate texel (the texel under each one's film position)."""
         mi = self.mi
         import drjit as dr
 
@@ -276,13 +278,11 @@ class SceneRenderer:
         rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).astype(np.float64)
         if plate is None:
             return rgb.reshape(h, w, spp, 3)
-        from .backplate import lookup
+        from .backplate import texel_counts
 
         miss = np.array(missed, dtype=bool)
-        behind = np.zeros_like(rgb)
-        behind[miss] = lookup(plate, np.array(pos[0], np.float64)[miss], np.array(pos[1], np.float64)[miss])
         rgb[miss] = 0.0
-        return rgb.reshape(h, w, spp, 3), behind.reshape(h, w, spp, 3)
+        return rgb.reshape(h, w, spp, 3), texel_counts(plate.shape, np.array(pos[0])[miss], np.array(pos[1])[miss])
 
     def set_sampler(self, sampler: str) -> None:
         """Switch the Monte Carlo sampler (e.g. 'independent', 'multijitter') without a rebuild."""
