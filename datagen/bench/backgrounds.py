@@ -6,7 +6,11 @@ quickstart, neural completion off, nothing written) with [background] switched t
 Backplates come from `datagen backgrounds plates` rendered into a temporary folder first (not
 timed). The first sample is cold (scene build, kernels, identity) and left out; the warm ones
 give the mean seconds per render-stage step; "background" is the contributor's own per-sample
-time (plate decode, crop, exposure; or the set's geometry).
+time (plate decode, crop, exposure; or the set's geometry). For backplates the last sample's
+beauty is also timed with and without its plate in the same process (fastest of 4): the
+composite's own cost, which a loaded machine's noise between configurations can hide. A fresh
+machine compiles a kernel variant at the second sample too (Dr.Jit caches kernels on disk):
+run twice for warm figures.
 """
 
 from __future__ import annotations
@@ -60,12 +64,32 @@ def bench_one(manifest, res: int, kind: str, n: int, spp: int, plate_dir: str, h
             stages.append(rs.timings)
             after = w.renderer.stats.contributor_s.get("background", {})
             contrib.append(after.get("sample", 0.0) - before.get("sample", 0.0))
+        ab = _composite_ab(w, m) if kind == "backplate" else None
     warm = stages[1:] or stages
     keys = sorted({k for s in warm for k in s})
     return {"resolution": res, "kind": kind, "spp": m.render.spp, "samples": n, "hair": m.hair.enabled,
             "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
             "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
-            "background_contributor_s": statistics.mean(contrib[1:] or contrib)}
+            "background_contributor_s": statistics.mean(contrib[1:] or contrib),
+            "composite_ab_min_of_4_s": ab}
+
+
+def _composite_ab(w, m) -> dict:
+    """The last sample's beauty again, fastest of 4, with the contributor's plate and without it
+    (same scene, same seed, one process: the composite's own cost, whatever the machine's load)."""
+    r = w.renderer
+    bgc = next(c for c in w.render_stage.contributors if c.name == "background")
+    plate, best = bgc.miss_radiance, {"with_plate": [], "without": []}
+    try:
+        for _ in range(4):
+            for key in best:
+                bgc.miss_radiance = plate if key == "with_plate" else None
+                t0 = time.perf_counter()
+                r.render_beauty(m.render.spp, 1)
+                best[key].append(time.perf_counter() - t0)
+    finally:
+        bgc.miss_radiance = plate
+    return {k: min(v) for k, v in best.items()}
 
 
 def run(args) -> int:
@@ -94,6 +118,10 @@ def run(args) -> int:
                       f"{r['background_contributor_s']:.3f}, gt {st.get('ground_truth', 0):.3f}, "
                       f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}, "
                       f"denoise {st.get('denoise', 0):.3f})", flush=True)
+                if r["composite_ab_min_of_4_s"]:
+                    ab = r["composite_ab_min_of_4_s"]
+                    print(f"        beauty, same sample, fastest of 4: {ab['with_plate']:.3f} s with the plate, "
+                          f"{ab['without']:.3f} s without", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return 0
