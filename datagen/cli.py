@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .export.nerf import add_parser as add_export_nerf
 
     add_export_nerf(xsub)  # datagen export nerf
+    from .render.plates import add_backgrounds_parser  # `datagen backgrounds plates`
+
+    add_backgrounds_parser(sub)
 
     from .neural.prior import add_prior_parser  # `datagen prior train`
 

@@ -23,6 +23,7 @@ from . import performance as _performance
 from .colour import blackbody_rgb
 from .core import (CORE_EXPRESSIONS, EXPRESSION_NAMES, EXPRESSION_PRESETS, CameraSpec,  # noqa: F401
                    euler_yxz_deg)
+from .backgrounds import draw_background
 from .manifest import IRIS_FAMILIES, Manifest, list_hdr_maps
 
 # Stage ids in the seed spawn keys: every random draw of datagen is keyed by one of these, in
@@ -66,6 +67,9 @@ EYE_LOOK, EYE_PUPIL, EYE_RENDER = 0, 1, 2
 # shade, gums, tongue (datagen.mouth); by (identity index, MAKEUP): the makeup layers worn.
 STAGE_SKIN_DETAIL = 19
 MOUTH_LOOK, MAKEUP = 0, 1
+# BACKGROUND: backplate, crop and set layout (datagen.backgrounds), by sample index (sequences: by
+# sequence, keyframe 0, so every frame shares one background)
+STAGE_BACKGROUND = 23
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -112,6 +116,7 @@ class SampleSpec:
     makeup: dict | None = None  # makeup layers worn (per identity), when [makeup] allows any
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
+    background: dict | None = None  # datagen.backgrounds record; None: the default environment
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -133,6 +138,7 @@ class SampleSpec:
             "seeds": self.seeds,
             **({"makeup": self.makeup} if self.makeup is not None else {}),
             **({"sequence": self.sequence} if self.sequence is not None else {}),
+            **({"background": self.background} if self.background is not None else {}),
         }
 
 
@@ -418,10 +424,12 @@ def plan_sample(m: Manifest, index: int) -> SampleSpec:
     target = rot @ FACE_CENTRE_CM + trans
     camera = sample_camera(m, index, target)
     lights = sample_lights(m, index, target, eye=camera.world_from_camera[:3, 3])
-    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights)
+    background, lights = draw_background(m, stage_rng(m.job.seed, STAGE_BACKGROUND, index), camera, lights)
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, background=background)
 
 
-def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None) -> SampleSpec:
+def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, lights, sequence=None,
+          background=None) -> SampleSpec:
     seeds = {"job": m.job.seed, "render": stage_seed(m.job.seed, STAGE_RENDER, index),
              "irradiance": stage_seed(m.job.seed, STAGE_IRRADIANCE, index),
              "spawn_key_convention": "SeedSequence(job_seed, spawn_key=(stage, identity_or_sample_index))"}
@@ -435,7 +443,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         expression_preset=preset, head_euler_deg=tuple(euler), head_rotation=euler_yxz_deg(*euler),
         head_translation=np.asarray(trans), camera=camera, lights=lights,
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
-        split=split_assignment(m)[ident], sequence=sequence,
+        split=split_assignment(m)[ident], sequence=sequence, background=background,
         pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
     )
 
@@ -574,9 +582,11 @@ def _plan_sequence_frame(m: Manifest, index: int) -> SampleSpec:
             return draw_lights(m, _keyframe_rng(m, STAGE_LIGHTS, s, k), target,
                                eye=keyframe_camera(k).world_from_camera[:3, 3], like=first)
         lights = _lerp_lights(rig(keys[0]), rig(keys[1]), w, target)
+    # The background is drawn from keyframe 0 before a capture mode moves the camera: one per sequence.
+    background, lights = draw_background(m, _keyframe_rng(m, STAGE_BACKGROUND, s, 0), camera, lights)
     if _filmed(m):
         expression, preset, euler, camera = _filmed_frame(m, pos, expression, preset, euler, camera, target, optics)
-    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos)
+    return _spec(m, index, ident, expression, preset, euler, trans, camera, lights, sequence=pos, background=background)
 
 
 def _filmed_frame(m: Manifest, pos: dict, expression, preset, euler, camera, target, optics: dict):

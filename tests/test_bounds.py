@@ -18,6 +18,7 @@ INTRINSIC = {"resolution", "vertex_ranges", "shape_ranges", "float_ranges", "spl
              "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures", "hair_patterns", "hair_colours",
              "facial_styles", "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades"}
 INTRINSIC |= {"fabrics", "necklines", "rim_shapes"}  # name list and name = probability table (checked in test_body)
+INTRINSIC |= {"background_kinds"}  # a probability table (own line: merges)
 BASE = {"job": {"samples": 2, "shard_size": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
         "render": {"spp": 2, "sampler": "independent"}, "appearance": {"texture_resolution": 128}}
 

@@ -18,3 +18,4 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.camera", fromlist=["add_parser"]).add_parser(sub)  # datagen bench camera
     __import__("datagen.bench.body", fromlist=["add_parser"]).add_parser(sub)  # datagen bench body
     __import__("datagen.bench.face_detail", fromlist=["add_parser"]).add_parser(sub)  # datagen bench face-detail
+    __import__("datagen.bench.backgrounds", fromlist=["add_parser"]).add_parser(sub)  # datagen bench backgrounds

@@ -56,19 +56,22 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     # Only head meshes count: an area-light panel in front of the head is an occluder, not a
     # part (it has no triangle ids; reading the attribute there would give triangle 0).
     valid = si.is_valid() & ~si.shape.is_emitter()
+    surface = si.is_valid()
     tri = si.shape.eval_attribute_1("face_tri_id", si)
     albedo = si.bsdf().eval_diffuse_reflectance(si)
     labels = _labelled(renderer)
     on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
-    dr.eval(valid, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
+    dr.eval(valid, surface, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
     renderer.stats.gt_casts += 1
 
     hit = np.array(valid, dtype=bool)  # any labelled surface: face-model parts and labelled shapes
+    surface = np.array(surface, dtype=bool)
     label = np.zeros(len(hit), np.int64)  # part id of a labelled shape, 0 elsewhere
     label_albedo = np.zeros((len(hit), 3), np.float32)
     own_albedo = np.zeros(len(hit), bool)  # labelled meshes whose BSDF gives the albedo (rgb None)
     for (_, pid, rgb), on in zip(labels, on_label):
-        on = np.array(on, dtype=bool) & hit
+        on = np.array(on, dtype=bool) & surface  # a labelled emitter (the set's window) is a part
+        hit |= on
         label[on] = pid
         if rgb is None:
             own_albedo |= on
@@ -192,7 +195,7 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
         hit = np.isfinite(t)
         part_hit = hit & ~np.array(light, dtype=bool)  # light panels are passed through
         for (_, pid, _), on in zip(labels, on_label):
-            on = np.array(on, dtype=bool) & part_hit
+            on = np.array(on, dtype=bool) & hit  # labelled emitters (the set's window) are parts
             if on.any():
                 found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
             part_hit &= ~on

@@ -85,6 +85,7 @@ class SceneRenderer:
         self._sampler = None  # replaces the sensor's sampler in deterministic renders
         self._pixel_samplers = {}  # spp -> sampler of render_pixels
         self._identity_key = None
+        self.backplate = None  # the last beauty render's plate radiance (render_beauty)
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
         # Contributors whose shapes move per sample: the face meshes, then the others in scene
@@ -207,7 +208,7 @@ class SceneRenderer:
             return np.array(self.mi.render(self.scene, spp=int(spp), seed=int(seed)), dtype=np.float32)
         return self._render_without_film(int(spp), int(seed))
 
-    def _render_without_film(self, spp: int, seed: int) -> np.ndarray:
+    def _render_without_film(self, spp: int, seed: int, plate: np.ndarray | None = None) -> np.ndarray:
         """Trace all spp samples of every pixel in one kernel and average them here.
 
         mi.render splats samples into the film from many threads; the order of those float
@@ -221,12 +222,21 @@ class SceneRenderer:
         # Bound the wavefront (memory): chunks of whole samples per pixel, fixed order and seeds.
         per_chunk = self._chunk_size(spp, max(1, MAX_LANES // (w * h)))
         acc = np.zeros((h, w, 3), np.float64)
+        misses = None if plate is None else np.zeros(plate.shape[0] * plate.shape[1], np.int64)
         done, chunk = 0, 0
         while done < spp:
             n = min(per_chunk, spp - done)
-            acc += self._trace_chunk(n, render_chunk_seed(seed, chunk), first=done, total=spp).sum(axis=2)
+            rgb = self._trace_chunk(n, render_chunk_seed(seed, chunk), plate, first=done, total=spp)
+            if plate is not None:
+                rgb, m = rgb
+                misses += m
+            acc += rgb.sum(axis=2)
             done += n
             chunk += 1
+        if plate is not None:  # each missed sample sees the plate texel it falls in
+            from .backplate import plate_behind
+
+            self.backplate = plate_behind(plate, misses, spp)
         return (acc / spp).astype(np.float32)
 
     def _chunk_size(self, spp: int, limit: int) -> int:
@@ -236,9 +246,12 @@ class SceneRenderer:
         return max(d for d in range(1, min(spp, limit) + 1)
                    if spp % d == 0 and sampler_sample_count(self.sampler, d) == d)
 
-    def _trace_chunk(self, spp: int, seed: int, first: int = 0, total: int | None = None) -> np.ndarray:
+    def _trace_chunk(self, spp: int, seed: int, plate: np.ndarray | None = None, first: int = 0,
+                     total: int | None = None):
         """(H, W, spp, 3) float64 radiance samples of one kernel launch: samples first ..
-        first + spp - 1 of a render of `total` samples per pixel."""
+        first + spp - 1 of a render of `total` samples per pixel. With a backplate: the
+        samples whose camera ray reaches no surface are 0, and the second result counts them
+        per plate texel (the texel under each one's film position)."""
         mi = self.mi
         import drjit as dr
 
@@ -258,9 +271,19 @@ class SceneRenderer:
         wavelength_sample = sampler.next_1d()
         ray, weight = self._primary_rays(sampler, pos, wavelength_sample, w * h, spp, first, total or spp)
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
-        dr.eval(radiance)
-        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).reshape(h, w, spp, 3)
-        return rgb.astype(np.float64)
+        if plate is None:
+            dr.eval(radiance)
+        else:
+            missed = ~self.scene.ray_test(ray)
+            dr.eval(radiance, missed, pos)
+        rgb = np.stack([np.array(radiance[k]) for k in range(3)], axis=-1).astype(np.float64)
+        if plate is None:
+            return rgb.reshape(h, w, spp, 3)
+        from .backplate import texel_counts
+
+        miss = np.array(missed, dtype=bool)
+        rgb[miss] = 0.0
+        return rgb.reshape(h, w, spp, 3), texel_counts(plate.shape, np.array(pos[0])[miss], np.array(pos[1])[miss])
 
     def _primary_rays(self, sampler, pos, wavelength_sample, pixels: int, spp: int, first: int, total: int):
         """(ray, weight) for film positions `pos`: datagen's own rays when the camera has a lens,
@@ -387,9 +410,17 @@ class SceneRenderer:
         self.sampler = sampler
 
     def render_beauty(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, 3) linear RGB."""
+        """(H, W, 3) linear RGB. When a contributor holds a backplate for the sample
+        (`miss_radiance`), the samples that reach no surface are left out and their plate
+        radiance is kept apart in `self.backplate` (H, W, 3): beauty = result + backplate."""
         self.stats.beauty_renders += 1
-        return self._render(spp, seed)
+        self.backplate = None
+        plate = next((c.miss_radiance for c in self.contributors if getattr(c, "miss_radiance", None) is not None), None)
+        if plate is None:
+            return self._render(spp, seed)
+        if not self.deterministic:
+            raise ValueError("a backplate needs render.deterministic (per-sample miss test)")
+        return self._render_without_film(int(spp), int(seed), plate)
 
     def render_diffuse_irradiance(self, spp: int, seed: int) -> np.ndarray:
         """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs."""

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import SCHEMA_VERSION, __version__
+from ..backgrounds import LEGEND as BACKGROUND_LEGEND
 from ..facemodel import PART_ID, FaceModel, eye_axis
 from ..io import exr as exr_io
 from ..io import usd as usd_io
@@ -86,6 +87,7 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                 "background value there",
                                 "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
                if m.accessories.enabled else {}),
+            **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",

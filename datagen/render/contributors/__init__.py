@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from .body import GARMENT_PART_ID, TORSO_PART_ID, BodyContributor
 from .glasses import GlassesContributor
+from .background import BACKGROUND_PART_ID, SET_PART_ID, BackgroundContributor
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
 from .face_hair import FACE_HAIR_PART_IDS, FaceHairContributor
@@ -20,7 +21,8 @@ from .teeth import TeethContributor
 __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup", "build_groups",
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
            "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "FaceHairContributor", "FACE_HAIR_PART_IDS",
-           "build_contributors", "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID", "GlassesContributor"]
+           "build_contributors", "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID", "GlassesContributor",
+           "BackgroundContributor", "BACKGROUND_PART_ID", "SET_PART_ID"]
 
 
 def build_contributors(m, topology) -> list[SceneContributor]:
@@ -39,5 +41,7 @@ def build_contributors(m, topology) -> list[SceneContributor]:
         face_hair = FaceHairContributor(m.hair)
         if face_hair.active():
             found.append(face_hair)
+    if any(m.background.kinds.get(k, 0.0) > 0 for k in ("backplate", "set")):  # default: nothing added
+        found.append(BackgroundContributor(m.background, m.lights.environment.resolution))
     found.append(LightsContributor(m.lights.point.count[1], m.lights.area.count[1], m.lights.environment.resolution))
     return found
