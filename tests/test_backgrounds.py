@@ -92,7 +92,8 @@ def test_sequences_whose_camera_moves_refuse_backplates(make_manifest, plate_dir
     # Capture modes move the camera (handheld) or view from several places (rig) without 'camera' in vary.
     for capture in ("handheld", "rig"):
         with pytest.raises(ManifestError, match=rf"background\.kinds.*sequence\.capture = '{capture}'.*no parallax"):
-            make_manifest({**seq, "sequence": {"frames": 2, "capture": capture, "vary": ["expression"]},
+            make_manifest({"job": {"samples": 4, "shard_size": 4}, "identity": {"count": 1},
+                           "sequence": {"frames": 4, "rig_cameras": 2, "capture": capture, "vary": ["expression"]},
                            **_bg({"backplate": 1.0}, plate_dir)})
 
 
