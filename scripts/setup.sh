@@ -39,7 +39,8 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch pinned: 2.13.0 is the CPU build these machines install from local disk in seconds.
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[test]"
+# bench: dlib and its real-face models, which the identity / landmark benchmarks and tests use.
+.venv/bin/python -m pip install -q -e ".[test,bench]"
 
 # Blender as a Python module for the DCC round trip (tests/test_blender.py), in a virtualenv of
 # its own (bpy is a whole Blender, ~1 GB installed, and pins numpy). The wheel exists for one
