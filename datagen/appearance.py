@@ -130,6 +130,25 @@ def sample_appearance_params(rng: np.random.Generator, ranges: dict | None = Non
     return AppearanceParams(**vals)
 
 
+# Epidermal melanin volume fraction by Fitzpatrick skin type I..VI (bands after Jacques' skin
+# optics figures: 1.3-6.3 % light, 11-16 % medium, 18-43 % dark), drawn type first so every type
+# is equally likely: a uniform draw over 0.01-0.45 put half the identities in types V-VI and
+# almost none in I-II. The eumelanin share rises with the type (light skin has more pheomelanin).
+FITZPATRICK_MELANIN = ((0.010, 0.025), (0.025, 0.050), (0.050, 0.090), (0.090, 0.160), (0.160, 0.280),
+                       (0.280, 0.450))
+FITZPATRICK_EUMELANIN = ((0.50, 0.70), (0.55, 0.75), (0.60, 0.80), (0.65, 0.85), (0.75, 0.92), (0.80, 0.95))
+
+
+def fitzpatrick_skin_tone(rng: np.random.Generator) -> dict:
+    """{melanin, eumelanin_ratio}: a Fitzpatrick type uniformly, then a log-uniform melanin and a
+    uniform eumelanin share within that type's band (three draws, in this order)."""
+    k = int(rng.integers(len(FITZPATRICK_MELANIN)))
+    lo, hi = FITZPATRICK_MELANIN[k]
+    melanin = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    elo, ehi = FITZPATRICK_EUMELANIN[k]
+    return {"melanin": melanin, "eumelanin_ratio": float(rng.uniform(elo, ehi))}
+
+
 # --------------------------------------------------------------------------------------------
 # Spectral skin albedo
 # --------------------------------------------------------------------------------------------

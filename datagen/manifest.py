@@ -37,6 +37,8 @@ ALL_PASSES = (
     "part_masks",  # per-part visible and amodal masks ("visible.<part>", "amodal.<part>")
 )
 DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
+# Landmark sets written beside the vertex landmarks68 (datagen.landmarks).
+LANDMARK_SETS = ("landmarks68_300w",)
 RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
 
 
@@ -67,7 +69,16 @@ class FaceModelSection:
 class IdentitySection:
     count: int = field(default=2, metadata=_meta(min=1, max=10**9))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
-    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=10.0))
+    # Shape coefficients ~ N(0, sigma^2) per mode: sigma = leading_spread on the first
+    # `leading_modes` modes (face length, width, jaw, brow ridge: what tells people apart),
+    # spread on the rest; each coefficient clipped to +-max_sigma. The bounds are the
+    # plausibility check: a wide spread on the fine modes opens the nostrils into black holes
+    # and folds the lids at 2 sigma, and past 3 sigma (4 on one mode) the leading ones leave
+    # the space of human faces.
+    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=3.0))
+    leading_modes: int = field(default=10, metadata=_meta(min=0, max=100))
+    leading_spread: float = field(default=2.2, metadata=_meta(min=0.0, max=3.0))
+    max_sigma: float = field(default=3.5, metadata=_meta(min=0.5, max=4.0))
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
 
@@ -178,6 +189,9 @@ class RenderSection:
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))
     # Dense landmarks exported per sample (2D, 3D, visibility): a named vertex set or ranges.
     dense_landmarks: str = field(default="none", metadata=_meta(choices=DENSE_LANDMARK_SETS))
+    # 68-point sets besides the vertex `landmarks68` (always written): "landmarks68_300w" = the
+    # iBUG 300-W semantics (jaw on the occluding contour, brows on their centre line).
+    landmark_sets: list = field(default_factory=lambda: ["landmarks68_300w"], metadata=_meta(kind="landmark_sets"))
 
 
 @dataclass(frozen=True)
@@ -349,7 +363,8 @@ APPEARANCE_BOUNDS = {
 # about the framing target is under this (ICT head and neck, cm).
 HEAD_CLEARANCE_CM = 20.0
 
-NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures")
+NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures",
+                   "landmark_sets")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
@@ -361,7 +376,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
     return {"passes": ALL_PASSES, "parts": RENDERABLE_PARTS, "sequence_vary": SEQUENCE_VARY,
             "env_sources": ("sky", "studio", "hdr"), "presets": tuple(EXPRESSION_PRESETS),
             "hair_styles": tuple(hair_families.STYLES), "hair_textures": tuple(hair_families.TEXTURES),
-            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS)}[kind]
+            "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
+            "landmark_sets": LANDMARK_SETS}[kind]
 
 
 def _check_kind(path, value, meta):

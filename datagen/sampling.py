@@ -36,6 +36,9 @@ from .manifest import Manifest, list_hdr_maps
 #   HAIR                                 the identity's groom (datagen.groom), by identity index
 STAGE_IDENTITY, STAGE_APPEARANCE, STAGE_EXPRESSION, STAGE_POSE, STAGE_CAMERA, STAGE_LIGHTS, STAGE_RENDER, STAGE_EYES, \
     STAGE_SPLITS, STAGE_PROJECTION, STAGE_PROJECTION_NOISE, STAGE_IRRADIANCE, STAGE_RENDER_CHUNK, STAGE_HAIR = range(14)
+# Per-identity draws added later, keyed by identity index (new numbers, never in the tuple above):
+#   IDENTITY_EXTRA    skin tone across the Fitzpatrick range (appearance.fitzpatrick_skin_tone)
+STAGE_IDENTITY_EXTRA = 16
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -64,7 +67,7 @@ class SampleSpec:
 
     index: int
     identity_index: int
-    identity: np.ndarray  # (n_identity_modes,) float32, N(0, spread^2) on the first `modes`
+    identity: np.ndarray  # (n_identity_modes,) float32 on the first `modes`, see sample_identity
     expression: np.ndarray  # (57,) float32 in [0, 1]
     expression_preset: str  # preset name, or "random"
     head_euler_deg: tuple  # (yaw, pitch, roll), order Y-X-Z, see euler_yxz_deg
@@ -146,15 +149,25 @@ def _split_assignment(seed: int, n: int, splits: tuple) -> tuple[str, ...]:
 def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) -> np.ndarray:
     rng = stage_rng(m.job.seed, STAGE_IDENTITY, identity_index)
     a = np.zeros(n_modes_total, dtype=np.float32)
-    a[: m.identity.modes] = rng.standard_normal(m.identity.modes) * m.identity.spread
+    sigma = np.full(m.identity.modes, m.identity.spread)
+    sigma[: m.identity.leading_modes] = m.identity.leading_spread
+    a[: m.identity.modes] = np.clip(rng.standard_normal(m.identity.modes) * sigma,
+                                    -m.identity.max_sigma, m.identity.max_sigma)
     return a
 
 
 def sample_appearance(m: Manifest, identity_index: int) -> dict:
     from .appearance import sample_appearance_params
 
+    from .appearance import fitzpatrick_skin_tone
+
     rng = stage_rng(m.job.seed, STAGE_APPEARANCE, identity_index)
-    return sample_appearance_params(rng, m.appearance.ranges or None).to_dict()
+    params = sample_appearance_params(rng, m.appearance.ranges or None).to_dict()
+    ranges = m.appearance.ranges or {}
+    if "melanin" not in ranges:  # an explicit melanin (or eumelanin) range is kept as given
+        tone = fitzpatrick_skin_tone(stage_rng(m.job.seed, STAGE_IDENTITY_EXTRA, identity_index))
+        params.update({k: v for k, v in tone.items() if k not in ranges})
+    return params
 
 
 def sample_expression(m: Manifest, index: int) -> tuple[np.ndarray, str]:

@@ -15,7 +15,8 @@ from datagen.manifest import APPEARANCE_BOUNDS, Manifest, loads_manifest_text, p
 # Field kinds whose bounds are intrinsic to the kind (checked in manifest._check_kind).
 # Kinds bounded by what they are: name lists from a vocabulary, probability tables in [0, 1].
 INTRINSIC = {"resolution", "vertex_ranges", "shape_ranges", "float_ranges", "splits", "passes", "parts",
-             "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures", "hair_patterns", "hair_colours"}
+             "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures", "hair_patterns", "hair_colours",
+             "landmark_sets"}
 BASE = {"job": {"samples": 2, "shard_size": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
         "render": {"spp": 2, "sampler": "independent"}, "appearance": {"texture_resolution": 128}}
 

@@ -159,7 +159,7 @@ def manifests(draw):
     data = {
         "job": {"seed": draw(st.integers(0, 2**63 - 1)), "samples": samples},
         "identity": {"count": draw(st.integers(1, samples)), "modes": draw(st.integers(0, 100)),
-                     "spread": draw(st.floats(0.0, 10.0))},
+                     "spread": draw(st.floats(0.0, 3.0))},
         "expression": {"sparsity": draw(st.floats(0, 1)), "max_weight": draw(st.floats(0, 1)),
                        "preset_probability": draw(st.floats(0, 1)), "preset_strength": draw(_range(0, 1))},
         "head_pose": {"yaw_deg": draw(_range(-90, 90)), "pitch_deg": draw(_range(-60, 60)),

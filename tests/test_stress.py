@@ -19,7 +19,7 @@ EXTREME = settings(max_examples=6, deadline=None, derandomize=True,
 
 
 @EXTREME
-@given(spread=st.sampled_from([0.0, 5.0]),
+@given(spread=st.sampled_from([0.0, 3.0]),  # 3.0: the plausibility bound (identity.spread)
        expr=st.sampled_from(["zeros", "ones"]),
        cam=st.sampled_from([("grazing", 80.0, 60.0), ("near", 0.0, 18.0), ("far", 10.0, 400.0)]),
        light_exp=st.integers(min_value=-5, max_value=5))
@@ -30,7 +30,7 @@ def test_extreme_draws_write_no_nan_or_inf(make_manifest, tmp_path_factory, spre
     scale = 10.0 ** light_exp
     over = {
         "job": {"samples": 1, "shard_size": 1},
-        "identity": {"count": 1, "spread": spread},
+        "identity": {"count": 1, "spread": spread, "leading_spread": spread, "max_sigma": 4.0},
         "expression": {"presets": [], "preset_probability": 0.0,
                        "sparsity": 1.0 if expr == "zeros" else 0.0, "max_weight": 1.0},
         "camera": {"resolution": [32, 32], "pitch_deg": [pitch, pitch], "distance_cm": [dist, dist]},

@@ -15,3 +15,4 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.completion", fromlist=["add_parser"]).add_parser(sub)  # datagen bench completion
     __import__("datagen.bench.hair", fromlist=["add_parser"]).add_parser(sub)  # datagen bench hair
     __import__("datagen.bench.identity", fromlist=["add_parser"]).add_parser(sub)  # datagen bench identity
+    __import__("datagen.bench.landmarks", fromlist=["add_parser"]).add_parser(sub)  # datagen bench landmarks

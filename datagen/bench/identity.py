@@ -37,6 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--resolution", type=int, default=256)
     p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
     p.add_argument("--seed", type=int, default=-1, help="job seed (-1: the manifest's)")
+    p.add_argument("--exposure", choices=("skin", "frame"), default="skin",
+                   help="display exposure metered on the skin (datagen.display, the default: every skin tone "
+                        "lands at the same mid-grey) or on the whole frame (a camera's auto-exposure)")
     p.add_argument("--out", default="bench_identity", help="folder for identity.json and the contact sheet")
     p.set_defaults(func=run)
 
@@ -52,7 +55,7 @@ def bench_manifest(m, identities: int, views: int, yaw: float, resolution: int, 
              projection=r(m.projection, enabled=False))
 
 
-def render_views(m, progress: bool = False) -> list[dict]:
+def render_views(m, progress: bool = False, exposure: str = "skin") -> list[dict]:
     """Render every sample of `m`: [{identity, yaw, image (uint8), landmarks_xy, rendered}]."""
     import sys
     import tempfile
@@ -68,7 +71,8 @@ def render_views(m, progress: bool = False) -> list[dict]:
             spec = plan_sample(m, i)
             rs = w.render(spec, complete=False)
             beauty = rs.passes["beauty"]
-            img = to_uint8(to_display(beauty, meter_exposure(beauty, rs.passes.get("skin_mask"))))
+            mask = rs.passes.get("skin_mask") if exposure == "skin" else None
+            img = to_uint8(to_display(beauty, meter_exposure(beauty, mask)))
             out.append({"identity": spec.identity_index, "yaw": float(spec.head_euler_deg[0]),
                         "preset": spec.expression_preset, "image": img, "landmarks_xy": rs.landmarks_2d,
                         "rendered": rs})
@@ -112,7 +116,7 @@ def run(args) -> int:
     m = bench_manifest(load_manifest(args.manifest), args.identities, args.views, args.yaw, args.resolution,
                        args.spp, args.seed)
     t0 = time.perf_counter()
-    views = render_views(m, progress=True)
+    views = render_views(m, progress=True, exposure=args.exposure)
     t_render = time.perf_counter() - t0
     embs, detected = [], []
     for v in views:
@@ -123,7 +127,7 @@ def run(args) -> int:
     res = separability(np.stack(embs), labels)
     res.update({"machine": _machine(), "manifest": args.manifest, "seed": m.job.seed, "identities": args.identities,
                 "views": args.views, "yaw_deg": args.yaw, "resolution": args.resolution, "spp": m.render.spp,
-                "detected": float(np.mean(detected)), "render_s": t_render,
+                "detected": float(np.mean(detected)), "render_s": t_render, "exposure": args.exposure,
                 "views_meta": [{"identity": v["identity"], "yaw": v["yaw"], "preset": v["preset"]} for v in views]})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,7 +135,7 @@ def run(args) -> int:
     write_png(out / "identity_sheet.png", contact_sheet([v["image"] for v in views], columns=args.views))
     s, d = res["same"], res["diff"]
     print(f"# {res['machine']}; {args.identities} identities x {args.views} views, yaw +-{args.yaw:g}, "
-          f"{args.resolution}^2 spp {m.render.spp}, seed {m.job.seed}; detector found {res['detected']:.0%}; "
+          f"{args.resolution}^2 spp {m.render.spp}, seed {m.job.seed}, exposure on the {args.exposure}; detector found {res['detected']:.0%}; "
           f"render {t_render:.0f} s")
     print(f"same-identity distance  mean {s['mean']:.3f}  median {s['median']:.3f}  p95 {s['p95']:.3f}  max {s['max']:.3f}")
     print(f"diff-identity distance  mean {d['mean']:.3f}  min {d['min']:.3f}  p5 {d['p5']:.3f}  median {d['median']:.3f}")

@@ -129,6 +129,11 @@ class ServiceApp:
         dirs = [Path(os.path.realpath(d)) for d in self.config.allowed_dirs]
         allowed = (f"a path inside an allowed directory ({', '.join(str(d) for d in dirs)})" if dirs
                    else "no paths: this server has no allowed directory (--checkpoint-dir)")
+        try:  # a lone surrogate cannot name a file (realpath would raise UnicodeEncodeError)
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            raise ApiError(400, "invalid_path", f"{fpath}: not valid Unicode text", fpath, value=value,
+                           allowed="valid Unicode text (no lone surrogates such as \\ud800)") from None
         if "\x00" in value or value.startswith("~") or not dirs:  # no home-directory expansion
             raise ApiError(400, "path_not_allowed", f"{fpath}: {allowed}", fpath, value=value, allowed=allowed)
         p = Path(value)

@@ -88,6 +88,21 @@ class RenderStage:
         p = (1 - b[..., :1] - b[..., 1:]) * v[..., 0, :] + b[..., :1] * v[..., 1, :] + b[..., 1:] * v[..., 2, :]
         return np.where(hit[..., None], p, 0.0).astype(np.float32)
 
+    def landmarks_300w(self, spec, points: np.ndarray, vertex_landmarks: np.ndarray) -> dict:
+        """The 68 points in 300-W semantics (datagen.landmarks) with their visibility."""
+        from ..landmarks import CONTOUR_VISIBILITY_OFFSET_CM, landmarks_300w
+        from ..render.passes import landmark_visibility
+
+        eye = np.asarray(spec.camera.world_from_camera, np.float64)[:3, 3]
+        lw = landmarks_300w(points, vertex_landmarks, self.model.neutral, self.model.topology, eye)
+        # The camera ray grazes a contour point: test a hair in front of it, towards the camera.
+        towards = eye - lw.xyz_world
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        probe = lw.xyz_world + np.where(lw.on_contour[:, None], CONTOUR_VISIBILITY_OFFSET_CM * towards, 0.0)
+        xy, _ = spec.camera.project(lw.xyz_world)
+        return {"xy": np.asarray(xy, np.float64), "xyz_world": lw.xyz_world,
+                "visible": landmark_visibility(self.renderer, probe), "on_contour": lw.on_contour}
+
     def render(self, spec, identity: IdentityAssets, head: PosedHead) -> RenderedSample:
         from ..render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts
         from ..render.subsurface import apply_subsurface
@@ -121,6 +136,10 @@ class RenderStage:
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
+        if "landmarks68_300w" in m.render.landmark_sets:
+            t0 = time.perf_counter()
+            out.landmark_sets["landmarks68_300w"] = self.landmarks_300w(spec, points, lm3)
+            t["landmarks_300w"] = time.perf_counter() - t0
         if m.render.dense_landmarks != "none":
             ids = self.dense_vertex_ids
             dxy, _ = spec.camera.project(points[ids])

@@ -81,6 +81,9 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                       "after the exposure metered on the skin (datagen.display)",
             "landmarks": "Multi-PIE 68 points; 2D in the pixel convention above; visible = unoccluded ray from the "
                          "camera centre",
+            "landmarks68_300w": "the same 68 points in iBUG 300-W semantics (datagen.landmarks): jaw 0-16 on the "
+                                "occluding contour where their path crosses it (on_contour), else the vertex; "
+                                "brows 17-26 on the brow centre line; the rest = landmarks68",
         },
     }
 
@@ -162,6 +165,10 @@ class WriterStage:
                "identity_assets": f"identities/{identity_name(identity.index)}",
                "head_in_camera": head_in_camera(spec),
                "files": {}}
+        for set_name, lm in rs.landmark_sets.items():
+            rec[set_name] = {"xy": np.asarray(lm["xy"]).tolist(), "visible": np.asarray(lm["visible"]).tolist(),
+                             "xyz_world": np.asarray(lm["xyz_world"]).tolist(),
+                             "on_contour": np.asarray(lm["on_contour"]).tolist()}
         if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
             rec["gaze"] = self.gaze(rs.points_world, spec)
         if rs.neural is not None:

@@ -1,0 +1,120 @@
+"""landmarks68_300w (datagen.landmarks): jaw points on the rendered silhouette, brows on the brow
+region's centre line, written beside the vertex landmarks; unknown set names refused."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def yawed(make_manifest):
+    """A real render at 128x128 of a head turned 30 degrees (camera straight on)."""
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 1, "seed": 3}, "identity": {"count": 1},
+                       "head_pose": {"yaw_deg": [30.0, 30.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+                       "camera": {"resolution": [128, 128], "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0],
+                                  "distance_cm": [60.0, 60.0], "fov_deg": [24.0, 24.0]},
+                       "render": {"passes": ["depth", "segmentation"], "spp": 1}})
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        w = Worker(m, tmp)
+        spec = plan_sample(m, 0)
+        rs = w.render(spec, complete=False)
+        yield w, spec, rs
+
+
+def _depth_ring(renderer, cam, xy: np.ndarray, radius_px: float, n: int = 24) -> np.ndarray:
+    """Camera depth (inf = miss) of rays through n points on a circle around each 2D point."""
+    import drjit as dr
+
+    mi = renderer.mi
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    px = (xy[:, None, :] + radius_px * np.stack([np.cos(ang), np.sin(ang)], -1)[None]).reshape(-1, 2)
+    d_cam = np.stack([(px[:, 0] - cam.cx) / cam.fx, (px[:, 1] - cam.cy) / cam.fy, np.ones(len(px))], -1)
+    wfc = np.asarray(cam.world_from_camera, np.float64)
+    d = d_cam @ wfc[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = wfc[:3, 3]
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.full(len(d), o[k], np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    pi = renderer.scene.ray_intersect_preliminary(ray)
+    dr.eval(pi.t)
+    t = np.array(pi.t, np.float64)
+    z = np.where(np.isfinite(t) & (t < 1e6), t * (d @ wfc[:3, 2]), np.inf)
+    return z.reshape(len(xy), n)
+
+
+def _on_silhouette(renderer, cam, xyz: np.ndarray, radius_px: float) -> np.ndarray:
+    """Whether a depth edge passes within radius_px of each point's projection: around it, some
+    rays hit the point's own surface (depth within 0.3 cm) and some miss or land > 0.5 cm behind
+    (a depth step of 2.5 pixel widths at this scale: an occlusion, not a slope)."""
+    xy, z = cam.project(xyz)
+    ring = _depth_ring(renderer, cam, np.asarray(xy, np.float64), radius_px)
+    near = np.abs(ring - z[:, None]) < 0.3
+    behind = ring > z[:, None] + 0.5
+    return near.any(axis=1) & behind.any(axis=1)
+
+
+def test_far_side_jaw_points_lie_on_the_rendered_silhouette(yawed):
+    w, spec, rs = yawed
+    lm = rs.landmark_sets["landmarks68_300w"]
+    jaw = np.arange(17)
+    on = lm["on_contour"][jaw] & lm["visible"][jaw]
+    far = jaw[9:]  # head turned +30 degrees: the face's left side (points 9-16) turns away
+    assert on[far].sum() >= 6, lm["on_contour"]
+    ok = _on_silhouette(w.renderer, spec.camera, np.asarray(lm["xyz_world"])[jaw[on]], 0.5)
+    assert ok.all(), (jaw[on][~ok], np.asarray(lm["xy"])[jaw[on][~ok]])
+    # The vertex landmarks there are not on it: the check can fail.
+    vertex_far = _on_silhouette(w.renderer, spec.camera, np.asarray(rs.landmarks_3d)[far[2:]], 0.5)
+    assert vertex_far.sum() <= 2, vertex_far
+    # Recorded pixels are the projection of the recorded points.
+    xy, _ = spec.camera.project(np.asarray(lm["xyz_world"]))
+    assert np.abs(xy - lm["xy"]).max() < 1e-6
+    # The eye, nose and mouth points are the vertex ones.
+    assert np.array_equal(np.asarray(lm["xyz_world"])[27:], np.asarray(rs.landmarks_3d, np.float64)[27:])
+
+
+def test_brow_points_lie_on_the_centre_line_of_the_brow_region(face_model):
+    from datagen.appearance import region_weights
+    from datagen.landmarks import BROWS, landmarks_300w
+
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        a = np.zeros(face_model.n_identity, np.float32)
+        a[:40] = rng.standard_normal(40)
+        mesh = face_model.identity_mesh(a).astype(np.float64)
+        L = mesh[face_model.topology.landmarks68]
+        lw = landmarks_300w(mesh, L, face_model.neutral, face_model.topology, np.array([0.0, 0.5, 80.0]))
+        brows = lw.xyz_world[list(BROWS)]
+        w = region_weights(brows, L)["brows"]
+        assert (w > 0.99).all(), w
+        # On the tube's centre line (0.15 cm below the vertex brows), to a mesh-sized tolerance.
+        centre = L[list(BROWS)] - np.array([0.0, 0.15, 0.0])
+        assert np.abs(brows[:, :2] - centre[:, :2]).max() < 0.05
+        assert (brows[:, 1] < L[list(BROWS), 1]).all()
+
+
+def test_unknown_landmark_set_is_refused(make_manifest):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError, match=r"render\.landmark_sets\[0\].*landmarks68_300w"):
+        make_manifest({"render": {"landmark_sets": ["landmarks98"]}})
+    assert make_manifest({"render": {"landmark_sets": []}}).render.landmark_sets == []
+
+
+def test_the_300w_set_is_in_the_index_and_the_dataset_reader(tiny_dataset):
+    from datagen.io.dataset import Dataset
+
+    root, _ = tiny_dataset
+    ds = Dataset(root)
+    s = ds[0]
+    assert s["landmarks68_300w_xy"].shape == (68, 2)
+    assert s["landmarks68_300w_visible"].dtype == bool
+    assert np.array_equal(s["landmarks68_300w_xy"][27:], s["landmarks68_xy"][27:])
+    assert not np.array_equal(s["landmarks68_300w_xy"][17:27], s["landmarks68_xy"][17:27])
