@@ -73,11 +73,12 @@ class IdentitySection:
     # `leading_modes` modes (face length, width, jaw, brow ridge: what tells people apart),
     # spread on the rest; each coefficient clipped to +-max_sigma. The bounds are the
     # plausibility check: a wide spread on the fine modes opens the nostrils into black holes
-    # and folds the lids at 2 sigma, and past 3 sigma (4 on one mode) the leading ones leave
-    # the space of human faces.
+    # at 2 sigma; 2.2 sigma on the leading ones pinched some jaws and moved lip colour onto the
+    # chin (1.5, the default, did not), and past 3 sigma (4 on one mode) they leave the space
+    # of human faces.
     spread: float = field(default=1.0, metadata=_meta(min=0.0, max=3.0))
     leading_modes: int = field(default=10, metadata=_meta(min=0, max=100))
-    leading_spread: float = field(default=2.2, metadata=_meta(min=0.0, max=3.0))
+    leading_spread: float = field(default=1.5, metadata=_meta(min=0.0, max=3.0))
     max_sigma: float = field(default=3.5, metadata=_meta(min=0.5, max=4.0))
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
