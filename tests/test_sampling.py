@@ -89,7 +89,7 @@ def test_identity_and_appearance_shared_within_a_block_only():
 
 
 def test_identity_modes_and_spread():
-    m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 0.0}))
+    m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 0.0, "leading_spread": 0.0}))
     assert not plan_sample(m, 0).identity.any()
     m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 2.0}))
     a = plan_sample(m, 0).identity
