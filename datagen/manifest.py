@@ -44,6 +44,8 @@ ALL_PASSES = (
     "part_masks",  # per-part visible and amodal masks ("visible.<part>", "amodal.<part>")
 )
 DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
+# Landmark sets written beside the vertex landmarks68 (datagen.landmarks).
+LANDMARK_SETS = ("landmarks68_300w",)
 RENDERABLE_PARTS = tuple(p for p in PART_NAMES if p not in REALTIME_SHELLS)
 
 
@@ -74,7 +76,17 @@ class FaceModelSection:
 class IdentitySection:
     count: int = field(default=2, metadata=_meta(min=1, max=10**9))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
-    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=10.0))
+    # Shape coefficients ~ N(0, sigma^2) per mode: sigma = leading_spread on the first
+    # `leading_modes` modes (face length, width, jaw, brow ridge: what tells people apart),
+    # spread on the rest; each coefficient clipped to +-max_sigma. The bounds are the
+    # plausibility check: a wide spread on the fine modes opens the nostrils into black holes
+    # at 2 sigma; 2.2 sigma on the leading ones pinched some jaws and moved lip colour onto the
+    # chin (1.5, the default, did not), and past 3 sigma (4 on one mode) they leave the space
+    # of human faces.
+    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=3.0))
+    leading_modes: int = field(default=10, metadata=_meta(min=0, max=100))
+    leading_spread: float = field(default=1.5, metadata=_meta(min=0.0, max=3.0))
+    max_sigma: float = field(default=3.5, metadata=_meta(min=0.5, max=4.0))
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
 
@@ -229,6 +241,9 @@ class RenderSection:
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))
     # Dense landmarks exported per sample (2D, 3D, visibility): a named vertex set or ranges.
     dense_landmarks: str = field(default="none", metadata=_meta(choices=DENSE_LANDMARK_SETS))
+    # 68-point sets besides the vertex `landmarks68` (always written): "landmarks68_300w" = the
+    # iBUG 300-W semantics (jaw on the occluding contour, brows on their centre line).
+    landmark_sets: list = field(default_factory=lambda: ["landmarks68_300w"], metadata=_meta(kind="landmark_sets"))
 
 
 @dataclass(frozen=True)
@@ -623,7 +638,8 @@ APPEARANCE_BOUNDS = {
 HEAD_CLEARANCE_CM = 20.0
 
 NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary", "hair_styles", "hair_textures",
-                   "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades")
+                   "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades",
+                   "landmark_sets")
 NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
@@ -646,7 +662,8 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "rim_shapes": accessory_names.RIM_SHAPES,
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
-            "background_kinds": BACKGROUND_KINDS}[kind]
+            "background_kinds": BACKGROUND_KINDS,
+            "landmark_sets": LANDMARK_SETS}[kind]
 
 
 def _check_kind(path, value, meta):

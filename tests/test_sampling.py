@@ -89,7 +89,7 @@ def test_identity_and_appearance_shared_within_a_block_only():
 
 
 def test_identity_modes_and_spread():
-    m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 0.0}))
+    m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 0.0, "leading_spread": 0.0}))
     assert not plan_sample(m, 0).identity.any()
     m = parse_manifest(_m(identity={"count": 3, "modes": 10, "spread": 2.0}))
     a = plan_sample(m, 0).identity
@@ -159,7 +159,7 @@ def manifests(draw):
     data = {
         "job": {"seed": draw(st.integers(0, 2**63 - 1)), "samples": samples},
         "identity": {"count": draw(st.integers(1, samples)), "modes": draw(st.integers(0, 100)),
-                     "spread": draw(st.floats(0.0, 10.0))},
+                     "spread": draw(st.floats(0.0, 3.0))},
         "expression": {"sparsity": draw(st.floats(0, 1)), "max_weight": draw(st.floats(0, 1)),
                        "preset_probability": draw(st.floats(0, 1)), "preset_strength": draw(_range(0, 1))},
         "head_pose": {"yaw_deg": draw(_range(-90, 90)), "pitch_deg": draw(_range(-60, 60)),

@@ -19,3 +19,5 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.body", fromlist=["add_parser"]).add_parser(sub)  # datagen bench body
     __import__("datagen.bench.face_detail", fromlist=["add_parser"]).add_parser(sub)  # datagen bench face-detail
     __import__("datagen.bench.backgrounds", fromlist=["add_parser"]).add_parser(sub)  # datagen bench backgrounds
+    __import__("datagen.bench.identity", fromlist=["add_parser"]).add_parser(sub)  # datagen bench identity
+    __import__("datagen.bench.landmarks", fromlist=["add_parser"]).add_parser(sub)  # datagen bench landmarks
