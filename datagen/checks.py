@@ -99,6 +99,10 @@ def check_weights(m) -> None:
             load_vgg16(pr.vgg16)
         except Exception as exc:  # noqa: BLE001
             raise _weights_error("projection.vgg16", pr.vgg16, what, exc) from None
+    if pr.enabled and pr.initialiser == "encoder":
+        from .neural.encoder import load_encoder_for
+
+        load_encoder_for(pr)  # ManifestError naming projection.initialiser / projection.encoder
     if pr.face_parser:
         what = "empty (λ_seg off) or a TorchScript face-parsing network (torch.jit.save)"
         try:

@@ -213,6 +213,16 @@ class ProjectionSection:
     grouping: str = field(default="style_vector", metadata=_meta(choices=("style_vector", "w_index")))
     iterations: int = field(default=200, metadata=_meta(min=0, max=100_000))
     lr: float = field(default=0.1, metadata=_meta(min=1e-6, max=100.0))
+    # Where the solve starts: "basis_mean" (zero logits, the basis centroid) or "encoder" (the
+    # prediction of the generator's encoder, `datagen prior encoder train`; `encoder` names the
+    # file, empty = the one cached for the generator's fingerprint; missing -> error).
+    initialiser: str = field(default="basis_mean", metadata=_meta(choices=("basis_mean", "encoder")))
+    encoder: str = ""
+    # Early stop per window: relative improvement of the best energy below early_stop_tol over
+    # early_stop_patience steps (0 = off). bf16: autocast of the generator's passes.
+    early_stop_tol: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    early_stop_patience: int = field(default=20, metadata=_meta(min=1, max=100_000))
+    bf16: bool = False
     # All samples of one identity share a basis seed (consistent eyes and hair across its images).
     identity_consistent: bool = True
     max_skin_fit: float = field(default=0.08, metadata=_meta(min=0.0, max=1.0))

@@ -16,6 +16,14 @@ kept-region mean absolute error (the fit, where the render is kept), inpainted-r
 averaged over the hole pixels). Per-frame wall time against iterations, and ablations of the
 basis size N and segments per layer at a fixed iteration count. It prints tables and writes
 JSON; it asserts nothing.
+
+``--levers`` (issue 20): energy against iterations with and without each lever that cuts the
+iterations, on the same held-out crops: the basis-mean start (today's), the encoder start
+(``datagen prior encoder train``), early stopping on a plateau, bf16 autocast. Energy is the
+full projection energy of one frame with the anchor off (λ_rend·d(I, P; M) + λ_mean·0), so one
+run of ``--lever-iters`` steps gives the whole curve (no learning-rate schedule: the first k
+steps of a long run are a k-step run); figures are E(k) / E_base(lever-iters) per sample,
+averaged, so 1.05 is "within 5 % of the reference energy".
 """
 
 from __future__ import annotations
@@ -47,6 +55,13 @@ def add_parser(sub) -> None:
                    help="segment grouping for the other tables (projection.grouping; the ablation runs both)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", default="bench_project.json")
+    p.add_argument("--levers", action="store_true",
+                   help="also: energy vs iterations with and without each speed lever (issue 20)")
+    p.add_argument("--only-levers", action="store_true", help="run the levers table only")
+    p.add_argument("--lever-iters", type=int, default=200, help="reference iteration count of the levers table")
+    p.add_argument("--lever-checkpoints", default="0,5,10,20,50,100", help="iterations the levers table reports")
+    p.add_argument("--encoder", default=None,
+                   help="logit encoder for the encoder lever (default: the one cached for the generator)")
     p.set_defaults(func=run)
 
 
@@ -185,6 +200,16 @@ def run(args) -> int:
     hole_frac = float(np.mean([((~s["keep"]) & s["valid"]).mean() for s in samples]))
     solve(4, 1, 2)  # warm-up
 
+    if args.only_levers:
+        results = {"generator": str(gpath), "fingerprint": generator_fingerprint(G), "resolution": R,
+                   "samples": len(samples), "identities": idents,
+                   "machine": f"{platform.machine()} {os.cpu_count()} cores, torch threads {torch.get_num_threads()}",
+                   "levers": levers_table(args, G, samples, tens, gpath)}
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=1))
+            print(f"\nwrote {args.json}")
+        return 0
+
     results = {"generator": str(gpath), "fingerprint": generator_fingerprint(G), "resolution": R,
                "samples": len(samples), "identities": idents, "hole_fraction": hole_frac,
                "machine": f"{platform.machine()} {os.cpu_count()} cores, torch threads {torch.get_num_threads()}",
@@ -232,6 +257,83 @@ def run(args) -> int:
         print(line(f"{grouping} (C={r['C']})", r), flush=True)
 
     if args.json:
+        if args.levers:
+            results["levers"] = levers_table(args, G, samples, tens, gpath)
         Path(args.json).write_text(json.dumps(results, indent=1))
         print(f"\nwrote {args.json}")
     return 0
+
+
+def levers_table(args, G, samples, tens, gpath) -> dict:
+    """Energy vs iterations per lever (see the module docstring); prints a table, returns rows."""
+    from dataclasses import replace
+
+    import torch
+
+    from ..neural.basis import SeededBasis
+    from ..neural.checkpoints import generator_fingerprint
+    from ..neural.encoder import encoder_path_for, load_encoder
+    from ..neural.project import ProjectionOptions, project
+
+    n_it = int(args.lever_iters)
+    marks = sorted({int(x) for x in args.lever_checkpoints.split(",") if int(x) < n_it} | {n_it})
+    fp = generator_fingerprint(G)
+    epath = Path(args.encoder) if args.encoder else encoder_path_for(gpath, fp)
+    enc = load_encoder(epath, fp) if epath.is_file() else None
+    base = ProjectionOptions(iterations=n_it, energy="fallback", anchor=False)
+    levers = {"basis_mean (today)": base}
+    if enc is not None:
+        levers["encoder"] = replace(base, initialiser="encoder", encoder=enc)
+    levers["early stop 1e-3/10"] = replace(base, early_stop_tol=1e-3, early_stop_patience=10)
+    if enc is not None:
+        levers["encoder + early stop"] = replace(levers["encoder"], early_stop_tol=1e-3, early_stop_patience=10)
+    levers["bf16 autocast"] = replace(base, bf16=True)
+    print(f"\n## levers: E(k) / E_basis_mean({n_it}) (fallback energy, anchor off, one frame, N={args.basis}, "
+          f"{args.spl}/layer, {args.grouping}); encoder: {epath if enc is not None else 'none (skipped: ' + str(epath) + ')'}")
+    curves: dict = {k: [] for k in levers}
+    meta: dict = {k: {"steps": [], "per_step_s": [], "init_s": []} for k in levers}
+    slot = {"style_vector": "slot", "w_index": "w_index"}
+    for s in samples:
+        t, k, v = tens(s)
+        target = (t * k) * 2 - 1
+        b = SeededBasis(G, args.basis, seed=1000 + int(s["identity"] or 0), psi=args.psi,
+                        segments_per_layer=args.spl, grouping=slot[args.grouping])
+        for name, o in levers.items():
+            r = project(G, target, k.float(), b, o, valid=v.float(), noise_seed=int(s["index"]))
+            e = [x["total"] for x in r.losses]
+            if o.bf16:  # the curve is bf16-evaluated; the final fit is re-measured in fp32
+                r32 = project(G, target, k.float(), b, replace(o, bf16=False, iterations=0, initialiser="basis_mean"),
+                              valid=v.float(), noise_seed=int(s["index"]), init_logits=r.logits)
+                meta[name].setdefault("final_fp32_over_bf16", []).append(
+                    _final_energy(r32, target, k, v) / max(_final_energy(r, target, k, v), 1e-12))
+            curves[name].append(e + [e[-1]] * (n_it + 1 - len(e)))  # stopped early: the energy stays
+            meta[name]["steps"].append(r.iterations_run.get("total", 0))
+            meta[name]["per_step_s"].append(r.timings.get("per_step_s", float("nan")))
+            meta[name]["init_s"].append(r.timings.get("init_s", 0.0))
+    ref = np.array([c[n_it - 1] for c in curves["basis_mean (today)"]])
+    print(f"{'':>22}  " + "  ".join(f"{m:>6d}" for m in marks) + "   steps  s/step  init s")
+    rows = {}
+    for name in levers:
+        arr = np.array(curves[name])  # (samples, n_it + 1)
+        rel = [float(np.mean(arr[:, min(m, n_it - 1)] / ref)) for m in marks]
+        first20 = next((m for m in range(n_it) if np.mean(arr[:, m] / ref) <= 1.05), None)
+        row = {"relative_energy": dict(zip(map(str, marks), rel)), "iterations_to_5pct": first20,
+               "steps_mean": float(np.mean(meta[name]["steps"])),
+               "per_step_s": float(np.nanmean(meta[name]["per_step_s"])),
+               "init_s": float(np.mean(meta[name]["init_s"]))}
+        if "final_fp32_over_bf16" in meta[name]:
+            row["final_fp32_over_bf16"] = float(np.mean(meta[name]["final_fp32_over_bf16"]))
+        rows[name] = row
+        print(f"{name:>22}  " + "  ".join(f"{x:6.3f}" for x in rel)
+              + f"  {row['steps_mean']:6.0f}  {row['per_step_s']:6.3f}  {row['init_s']:6.3f}"
+              + (f"   (≤1.05 from it {first20})" if first20 is not None else "   (never ≤1.05)")
+              + (f"  fp32/bf16 final {row['final_fp32_over_bf16']:.3f}" if "final_fp32_over_bf16" in row else ""),
+              flush=True)
+    return {"iterations": n_it, "marks": marks, "encoder": str(epath) if enc is not None else None, "rows": rows}
+
+
+def _final_energy(r, target, k, v) -> float:
+    """The fp32 energy of a result's final image (fallback distance, kept pixels)."""
+    from ..neural.energies import FallbackDistance
+
+    return float(FallbackDistance()(target, r.images, (k & v.bool()).float()).sum())

@@ -210,10 +210,13 @@ def make_distance(energy: str = "auto", vgg=None):
 
 
 def rendering_energy(dist, P: torch.Tensor, I: torch.Tensor, M: torch.Tensor, lam: Lambdas,
-                     seg_net=None, seg_target=None, soft: torch.Tensor | None = None) -> dict:
+                     seg_net=None, seg_target=None, soft: torch.Tensor | None = None,
+                     target_features=None) -> dict:
     """E_rend terms summed over the batch: {'rend', 'seg', 'bg'} (seg is 0 without Ψ, bg is 0
-    without soft targets ``soft`` (B, 1, H, W)). ``seg_target``: precomputed Ψ(I), detached."""
-    out = {"rend": lam.rend * dist(I, P, M).sum() if lam.rend else P.new_zeros(())}
+    without soft targets ``soft`` (B, 1, H, W)). ``seg_target``: precomputed Ψ(I), detached;
+    ``target_features``: precomputed ``dist.features(I, M)`` (perceptual distance only)."""
+    fa = {"fa": target_features} if target_features is not None else {}  # Φ(M·I), precomputed
+    out = {"rend": lam.rend * dist(I, P, M, **fa).sum() if lam.rend else P.new_zeros(())}
     if soft is not None and lam.bg:
         # an empty mask is not "distance 0" for every d (1 − SSIM of nothing is 1): drop those frames
         has = (soft.sum(dim=(1, 2, 3)) > 0).to(P.dtype)

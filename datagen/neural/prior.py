@@ -508,6 +508,9 @@ def add_prior_parser(sub) -> None:
     t.add_argument("--provenance", default=None, help="also write the export's provenance JSON here")
     t.add_argument("--manifest", default=None, help="the manifest that made --data (recorded in the provenance)")
     t.set_defaults(func=_cmd_train)
+    from .encoder import add_encoder_parser
+
+    add_encoder_parser(psub)  # datagen prior encoder train
 
 
 def state_path_for(out) -> Path:

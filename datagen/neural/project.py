@@ -85,6 +85,12 @@ class ProjectionOptions:
     early_stop_patience: int = 20
     min_inpaint_fraction: float = 1e-3  # below this in every frame: skip (nothing to inpaint)
     fused_modconv: bool = False
+    # Where the full solve starts (issue 20): "basis_mean" = zero logits (the centroid, or the
+    # anchor's solutions), "encoder" = the prediction of ``encoder`` (a LogitEncoder for this
+    # generator, datagen.neural.encoder) fitted to this basis.
+    initialiser: str = _SECTION.initialiser
+    encoder: object = None
+    bf16: bool = _SECTION.bf16  # bf16 autocast of the generator's forward/backward (CPU or GPU)
 
     def __post_init__(self):
         object.__setattr__(self, "lambdas", Lambdas.from_any(self.lambdas))
@@ -92,7 +98,9 @@ class ProjectionOptions:
     @classmethod
     def from_section(cls, pr, **overrides) -> "ProjectionOptions":
         base = dict(iterations=pr.iterations, lr=pr.lr, lambdas=Lambdas.from_section(pr),
-                    energy="vgg" if pr.vgg16 else "fallback", vgg=pr.vgg16 or None)
+                    energy="vgg" if pr.vgg16 else "fallback", vgg=pr.vgg16 or None,
+                    initialiser=pr.initialiser, bf16=pr.bf16,
+                    early_stop_tol=pr.early_stop_tol or None, early_stop_patience=pr.early_stop_patience)
         return cls(**{**base, **overrides})
 
 
@@ -197,10 +205,13 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
         noise = {k: v.to(dev) for k, v in G.synthesis.make_noise(1, generator=gen, device="cpu").items()}
         noise_mode = "const"
 
+    autocast_dev = "cuda" if dev.type == "cuda" else "cpu"
+
     def render(b: SeededBasis, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = b.mix(logits)
-        img = G.synthesis(styles=b.split(x), noise_mode=noise_mode, noise=noise, fused_modconv=fused_modconv)
-        return img, x
+        with torch.autocast(autocast_dev, dtype=torch.bfloat16, enabled=bool(o.bf16)):
+            img = G.synthesis(styles=b.split(x), noise_mode=noise_mode, noise=noise, fused_modconv=fused_modconv)
+        return img.float(), x
 
     windows = [list(range(i, min(i + window, K))) for i in range(0, K, window)]
     losses: list[dict] = []
@@ -216,6 +227,10 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
             opt = torch.optim.Adam([p], lr=lr)
             I, M, Mt = targets[idx], keep[idx], inpaint[idx]
             S = soft[idx] if soft is not None else None
+            fa = None
+            if hasattr(dist, "features") and lam_p.rend:
+                with torch.no_grad():  # Φ(M·I) is fixed: once per window, not per step
+                    fa = [f.detach() for f in dist.features(I, M)]
             seg_t = None
             if seg_net is not None and lam_p.seg:
                 with torch.no_grad():  # Ψ(I) is fixed: once per window, not per step
@@ -238,7 +253,8 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
                     xb = allx.mean(0)
                 else:
                     xb = x.mean(0)
-                parts = rendering_energy(dist, P, I, M, lam_p, seg_net=seg_net, seg_target=seg_t, soft=S)
+                parts = rendering_energy(dist, P, I, M, lam_p, seg_net=seg_net, seg_target=seg_t, soft=S,
+                                         target_features=fa)
                 parts.update(consistency_energy(x, lam_p, x_bar=xb, x_prev=x_prev, ordered=ordered, dist=dist,
                                                 P=P, P_bar=P_bar, M_tilde=Mt))
                 total = sum(parts.values())
@@ -271,6 +287,18 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
     elif soft is not None:
         anchor_reason = "skipped: frames carry background targets"
     use_anchor = not anchor_reason
+    if o.initialiser not in ("basis_mean", "encoder"):
+        raise ValueError(f"initialiser must be 'basis_mean' or 'encoder', got {o.initialiser!r}")
+    x_enc = None
+    if init_logits is None and o.initialiser == "encoder":
+        if o.encoder is None:
+            raise ValueError("initialiser='encoder' needs options.encoder (datagen.neural.encoder.load_encoder)")
+        from .encoder import fit_logits
+
+        t0 = time.perf_counter()
+        x_enc = o.encoder.predict_x(G, targets, keep)
+        init_logits = fit_logits(basis, x_enc)
+        timings["init_s"] = time.perf_counter() - t0
     if init_logits is not None:
         L = init_logits.to(dev, torch.float32).clone()
         if L.shape != (K, basis.C, basis.n_basis):
@@ -281,7 +309,12 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
     if use_anchor:
         t0 = time.perf_counter()
         coarse = basis.coarse()
-        Lc = coarse.init_logits(K)
+        if x_enc is not None:
+            from .encoder import fit_logits
+
+            Lc = fit_logits(coarse, x_enc)
+        else:
+            Lc = coarse.init_logits(K)
         a_steps = max(1, iterations // 4) if anchor_iterations is None else int(anchor_iterations)
         lam_a = replace(lam, inpt=0.0)
         solve(coarse, Lc, a_steps, "anchor", None, None, lam_a)
@@ -320,6 +353,9 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
                             energy=getattr(dist, "kind", type(dist).__name__), noise_mode=noise_mode,
                             info={"K": K, "windows": windows, "lambdas": lam.as_dict(), "lr": lr,
                                   "iterations": iterations, "basis": basis.describe(),
+                                  "initialiser": "init_logits" if (init_logits is not None and x_enc is None)
+                                  else o.initialiser, "encoder": getattr(o.encoder, "info", None) if x_enc is not None
+                                  else None, "bf16": bool(o.bf16),
                                   "noise_seed": None if camera_motion else int(noise_seed),
                                   "ordered": ordered, "camera_motion": camera_motion,
                                   "inpaint_fraction": [float(f) for f in frac],

@@ -49,6 +49,8 @@ class CompletionStage:
         self.generator_record = None
         self.face_parser_record = None
         self.vgg_record = None
+        self._encoder = None
+        self.encoder_record = None
         self._bases: dict[int, object] = {}
         self.basis_builds = 0
 
@@ -91,6 +93,19 @@ class CompletionStage:
             self._vgg = load_vgg16(self.pr.vgg16)
             self.vgg_record = {"path": str(self.pr.vgg16), "sha256": sha256_file(self.pr.vgg16)}
         return self._vgg
+
+    @property
+    def encoder(self):
+        """The generator's logit encoder (projection.initialiser = "encoder"), loaded once; None otherwise."""
+        if self.pr.initialiser != "encoder":
+            return None
+        if self._encoder is None:
+            from ..neural.encoder import load_encoder_for
+
+            self.generator  # noqa: B018  (loads the provenance: the fingerprint the encoder must match)
+            self._encoder = load_encoder_for(self.pr, self.generator_record["fingerprint"])
+            self.encoder_record = self._encoder.info
+        return self._encoder
 
     def generator_kind(self) -> str:
         """'photoreal' or 'prior' (projection.generator_kind; 'auto' reads the weights' provenance:
@@ -180,7 +195,7 @@ class CompletionStage:
         # identity): noise maps would stick to the image, and P̄ is not one image -> off.
         motion = len(samples) > 1 and (not sequence or bool({"camera", "head_pose"} & set(sq.vary))
                                        or sq.capture != "keyframes" or sq.performance)  # datagen.capture moves
-        options = ProjectionOptions.from_section(pr, vgg=self.vgg)
+        options = ProjectionOptions.from_section(pr, vgg=self.vgg, encoder=self.encoder)
         records = [[] for _ in samples]
         for v in range(pr.variants):
             seed = stage_seed(self.m.job.seed, STAGE_PROJECTION, key, *((v,) if v else ()))
@@ -219,6 +234,7 @@ class CompletionStage:
                  "lambdas": options.lambdas.as_dict(), "energy": res.energy or options.energy,
                  "segments": segments, "grouping": pr.grouping,
                  "camera_motion": motion, "iterations_run": res.iterations_run, "anchor": res.anchor_reason,
+                 "initialiser": pr.initialiser, "encoder": self.encoder_record,
                  "noise": res.noise_mode}
         for s, recs in zip(samples, records):
             s.timings["projection"] = dt
