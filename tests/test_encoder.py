@@ -167,3 +167,20 @@ def test_cli_trains_resumes_and_caches_by_fingerprint(tmp_path, capsys):
     assert load_encoder(out, generator_fingerprint(WEIGHTS)).info["step"] == 4
     assert main(["prior", "encoder", "train", "--generator", str(tmp_path / "none.pt"), "--no-progress"]) == 2
     capsys.readouterr()
+
+
+def test_target_features_once_per_window_give_the_same_solve(G):
+    """The VGG energy's Φ(M·I) computed once per window equals recomputing it every step
+    (random VGG weights: the values, not the perception, are what is checked)."""
+    from datagen.neural.vgg import VGG16Features
+
+    torch.manual_seed(0)
+    phi = VGG16Features().eval()
+    b = SeededBasis(G, 8, seed=3, psi=0.7, segments_per_layer=4, grouping="slot")
+    _, draws = _heldout(G, n=1, seed=11)
+    I, m, _ = draws[0]
+    o = ProjectionOptions(iterations=3, energy="vgg", vgg=phi, anchor=False)
+    a = project(G, I * m, m, b, o, noise_seed=2)
+    c = project(G, I * m, m, b, replace(o, reuse_target_features=False), noise_seed=2)
+    assert [r["total"] for r in a.losses] == [r["total"] for r in c.losses]
+    assert torch.equal(a.images, c.images)

@@ -285,9 +285,9 @@ def levers_table(args, G, samples, tens, gpath) -> dict:
     if enc is not None:
         levers["encoder"] = replace(base, initialiser="encoder", encoder=enc)
     levers["early stop 1e-3/10"] = replace(base, early_stop_tol=1e-3, early_stop_patience=10)
-    if enc is not None:
-        levers["encoder + early stop"] = replace(levers["encoder"], early_stop_tol=1e-3, early_stop_patience=10)
     levers["bf16 autocast"] = replace(base, bf16=True)
+    levers["lr 0.3 (3x)"] = replace(base, lr=0.3)
+    rows: dict = {}
     print(f"\n## levers: E(k) / E_basis_mean({n_it}) (fallback energy, anchor off, one frame, N={args.basis}, "
           f"{args.spl}/layer, {args.grouping}); encoder: {epath if enc is not None else 'none (skipped: ' + str(epath) + ')'}")
     curves: dict = {k: [] for k in levers}
@@ -310,7 +310,18 @@ def levers_table(args, G, samples, tens, gpath) -> dict:
             meta[name]["steps"].append(r.iterations_run.get("total", 0))
             meta[name]["per_step_s"].append(r.timings.get("per_step_s", float("nan")))
             meta[name]["init_s"].append(r.timings.get("init_s", 0.0))
+        ref_s = curves["basis_mean (today)"][-1][n_it - 1]
+        print(f"  sample {s['index']}: E(20)/E_base({n_it}) " + ", ".join(
+            f"{name} {curves[name][-1][min(20, n_it - 1)] / ref_s:.3f}" for name in levers), flush=True)
+        rows = _lever_rows(levers, curves, meta, marks, n_it, f"after {len(curves['basis_mean (today)'])} sample(s):")
+    return {"iterations": n_it, "marks": marks, "samples": len(curves["basis_mean (today)"]),
+            "encoder": str(epath) if enc is not None else None, "rows": rows}
+
+
+def _lever_rows(levers, curves, meta, marks, n_it, title) -> dict:
+    """The table so far (printed after every sample, so a run cut short still reports)."""
     ref = np.array([c[n_it - 1] for c in curves["basis_mean (today)"]])
+    print(title)
     print(f"{'':>22}  " + "  ".join(f"{m:>6d}" for m in marks) + "   steps  s/step  init s")
     rows = {}
     for name in levers:
@@ -329,7 +340,7 @@ def levers_table(args, G, samples, tens, gpath) -> dict:
               + (f"   (≤1.05 from it {first20})" if first20 is not None else "   (never ≤1.05)")
               + (f"  fp32/bf16 final {row['final_fp32_over_bf16']:.3f}" if "final_fp32_over_bf16" in row else ""),
               flush=True)
-    return {"iterations": n_it, "marks": marks, "encoder": str(epath) if enc is not None else None, "rows": rows}
+    return rows
 
 
 def _final_energy(r, target, k, v) -> float:

@@ -91,6 +91,7 @@ class ProjectionOptions:
     initialiser: str = _SECTION.initialiser
     encoder: object = None
     bf16: bool = _SECTION.bf16  # bf16 autocast of the generator's forward/backward (CPU or GPU)
+    reuse_target_features: bool = True  # Φ(M·I) once per window (same values; False: per step, as before)
 
     def __post_init__(self):
         object.__setattr__(self, "lambdas", Lambdas.from_any(self.lambdas))
@@ -228,7 +229,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
             I, M, Mt = targets[idx], keep[idx], inpaint[idx]
             S = soft[idx] if soft is not None else None
             fa = None
-            if hasattr(dist, "features") and lam_p.rend:
+            if o.reuse_target_features and hasattr(dist, "features") and lam_p.rend:
                 with torch.no_grad():  # Φ(M·I) is fixed: once per window, not per step
                     fa = [f.detach() for f in dist.features(I, M)]
             seg_t = None
