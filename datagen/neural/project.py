@@ -41,6 +41,13 @@ Skip: when the keep mask leaves less than ``min_inpaint_fraction`` of the valid 
 in every frame, nothing is optimised: the result carries the targets unchanged and
 ``skipped=True``.
 
+Initialiser (issue 20): ``initialiser='encoder'`` with ``encoder`` (a
+``datagen.neural.encoder.LogitEncoder`` of this generator) predicts a W code from the masked
+targets, maps it through the affines to x and fits the basis' logits to it
+(``encoder.fit_logits``, scaled by ``encoder_soften``); the anchor solve starts from the same
+prediction (C = 1 fit). ``init_logits`` given wins. ``bf16``: autocast of the generator's passes.
+The perceptual distance's target features Φ(M·I) are computed once per window.
+
 Early stopping (option): with ``early_stop_tol`` set, a window stops when the best energy
 improved by less than ``early_stop_tol`` (relative) over the last ``early_stop_patience`` steps.
 """
@@ -91,6 +98,10 @@ class ProjectionOptions:
     initialiser: str = _SECTION.initialiser
     encoder: object = None
     bf16: bool = _SECTION.bf16  # bf16 autocast of the generator's forward/backward (CPU or GPU)
+    # The encoder's fitted logits are scaled by this: the nearest hull point has peaked softmax
+    # weights, whose small gradients slowed Adam (bench project --levers: E(20) 2.52x E_base(200)
+    # unscaled; 0.25 gave the lowest energy at 20 steps of 1, 0.5, 0.25 on held-out renders)
+    encoder_soften: float = 0.25
     reuse_target_features: bool = True  # Φ(M·I) once per window (same values; False: per step, as before)
 
     def __post_init__(self):
@@ -298,7 +309,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
 
         t0 = time.perf_counter()
         x_enc = o.encoder.predict_x(G, targets, keep)
-        init_logits = fit_logits(basis, x_enc)
+        init_logits = fit_logits(basis, x_enc) * o.encoder_soften
         timings["init_s"] = time.perf_counter() - t0
     if init_logits is not None:
         L = init_logits.to(dev, torch.float32).clone()
@@ -313,7 +324,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
         if x_enc is not None:
             from .encoder import fit_logits
 
-            Lc = fit_logits(coarse, x_enc)
+            Lc = fit_logits(coarse, x_enc) * o.encoder_soften
         else:
             Lc = coarse.init_logits(K)
         a_steps = max(1, iterations // 4) if anchor_iterations is None else int(anchor_iterations)
