@@ -99,8 +99,8 @@ class ProjectionOptions:
     encoder: object = None
     bf16: bool = _SECTION.bf16  # bf16 autocast of the generator's forward/backward (CPU or GPU)
     # The encoder's fitted logits are scaled by this: the nearest hull point has peaked softmax
-    # weights, whose small gradients slowed Adam (bench project --levers: E(20) 2.52x E_base(200)
-    # unscaled; 0.25 gave the lowest energy at 20 steps of 1, 0.5, 0.25 on held-out renders)
+    # weights, whose small gradients slowed Adam (bench project --levers, 2 held-out renders:
+    # E(20) = 2.52x E_base(200) unscaled, 2.05x at 0.25, 2.07x from the basis mean)
     encoder_soften: float = 0.25
     reuse_target_features: bool = True  # Φ(M·I) once per window (same values; False: per step, as before)
 
