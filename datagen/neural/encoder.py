@@ -195,8 +195,9 @@ class EncoderTrainer:
     def __init__(self, G, cfg: EncoderConfig | None = None, fingerprint: str = ""):
         self.G, self.cfg = G, cfg or EncoderConfig()
         self.fingerprint = fingerprint
-        torch.manual_seed(self.cfg.seed)
-        self.net = LogitEncoder(G.img_resolution, G.w_dim, self.cfg.width, self.cfg.hidden)
+        with torch.random.fork_rng():  # seeded initial weights without touching the caller's RNG
+            torch.manual_seed(self.cfg.seed)
+            self.net = LogitEncoder(G.img_resolution, G.w_dim, self.cfg.width, self.cfg.hidden)
         mean, std = w_space_stats(G, self.cfg.psi)
         self.net.w_mean.copy_(mean)
         self.net.w_std.copy_(std)

@@ -308,7 +308,7 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
         from .encoder import fit_logits
 
         t0 = time.perf_counter()
-        x_enc = o.encoder.predict_x(G, targets, keep)
+        x_enc = o.encoder.to(dev).predict_x(G, targets, keep)
         init_logits = fit_logits(basis, x_enc) * o.encoder_soften
         timings["init_s"] = time.perf_counter() - t0
     if init_logits is not None:
