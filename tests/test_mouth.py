@@ -42,8 +42,8 @@ def test_enamel_edge_is_greyer_and_bluer_than_the_neck_and_shades_differ(geo):
     dark = make_mouth_look(np.random.default_rng(1), 0.45, geo)
     t = np.nonzero(geo.tooth >= 0)[0]
     edge, neck = t[geo.height[t] < 0.05], t[geo.height[t] > 0.95]
-    ratio = a.vertex_rgb[:, 2] / a.vertex_rgb[:, 0]
-    assert ratio[edge].mean() > ratio[neck].mean() + 0.05
+    ratio = lambda v: a.vertex_rgb[v, 2] / a.vertex_rgb[v, 0]  # noqa: E731 (teeth vertices only: others are 0)
+    assert ratio(edge).mean() > ratio(neck).mean() + 0.05
     assert np.abs(np.asarray(a.teeth_rgb) - np.asarray(b.teeth_rgb)).max() > 1e-3
     assert sum(dark.gums_rgb) < sum(a.gums_rgb)  # gingival pigmentation follows the skin
 
