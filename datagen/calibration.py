@@ -17,9 +17,9 @@ Lens records (distortion, thin lens) are copied unchanged.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from .core import rotation_from_axis_angle
 
 ERROR_MODEL_KEYS = ("focal_rel_sigma", "principal_point_px", "rotation_deg", "translation_cm", "expression_sigma")
 
@@ -30,13 +30,6 @@ def calibration_rng(job_seed: int, key: int, *sub: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(job_seed, spawn_key=(STAGE_CALIBRATION, key, *sub)))
 
 
-def _rotation(axis_angle: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(axis_angle))
-    if th == 0.0:
-        return np.eye(3)
-    k = axis_angle / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
 
 
 def estimate(camera: dict, expression: np.ndarray, model: dict, rng: np.random.Generator) -> dict:
@@ -50,7 +43,7 @@ def estimate(camera: dict, expression: np.ndarray, model: dict, rng: np.random.G
     dt = rng.normal(size=3) * m["translation_cm"]
     dex = rng.normal(size=len(expression)) * m["expression_sigma"]
     wfc = np.asarray(camera["world_from_camera"], np.float64).copy()
-    wfc[:3, :3] = wfc[:3, :3] @ _rotation(aa)  # turned about the camera's own axes
+    wfc[:3, :3] = wfc[:3, :3] @ rotation_from_axis_angle(aa)  # turned about the camera's own axes
     wfc[:3, 3] = wfc[:3, 3] + dt
     cam = {**camera, "fx": camera["fx"] * scale, "fy": camera["fy"] * scale, "cx": camera["cx"] + dpp[0],
            "cy": camera["cy"] + dpp[1], "world_from_camera": wfc.tolist()}

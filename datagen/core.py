@@ -45,6 +45,17 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
     "wink_left": {"eyeBlink_L": 1.0, "cheekSquint_L": 0.3, "mouthSmile_L": 0.3},
 }
 
+def rotation_from_axis_angle(axis_angle) -> np.ndarray:
+    """Rodrigues: the (3, 3) rotation by |v| radians about v."""
+    v = np.asarray(axis_angle, np.float64)
+    th = float(np.linalg.norm(v))
+    if th == 0.0:
+        return np.eye(3)
+    k = v / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
 def euler_yxz_deg(yaw: float, pitch: float, roll: float) -> np.ndarray:
     """R = R_y(yaw) @ R_x(pitch) @ R_z(roll), angles in degrees, right-handed, +Y up.
 

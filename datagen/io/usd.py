@@ -458,25 +458,9 @@ def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: fl
     (K - 3 segments per strand). `widths` are diameters (2 × the renderer's radii), per vertex;
     `primvars:strandId` numbers the strands; the fibre's melanin and the groom's draws are in
     customData (datagen:eumelanin, datagen:pheomelanin, datagen:groom)."""
-    pts = np.asarray(points, np.float32)
-    n, k = pts.shape[:2]
     stage = _new_stage(path, "Groom")
     UsdGeom.Xform.Define(stage, "/Groom")
-    curves = UsdGeom.BasisCurves.Define(stage, "/Groom/Strands")
-    curves.CreateTypeAttr(UsdGeom.Tokens.cubic)
-    curves.CreateBasisAttr(UsdGeom.Tokens.bspline)
-    curves.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
-    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n, k, np.int32)))
-    flat = pts.reshape(-1, 3)
-    curves.CreatePointsAttr(_vec3f_array(flat))
-    curves.CreateExtentAttr(_extent(flat))
-    curves.CreateWidthsAttr(Vt.FloatArray.FromNumpy(2.0 * np.asarray(radius, np.float32).reshape(-1)))
-    curves.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
-    UsdGeom.PrimvarsAPI(curves).CreatePrimvar("strandId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
-        Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
-    prim = curves.GetPrim()
-    prim.SetCustomDataByKey("datagen:eumelanin", float(eumelanin))
-    prim.SetCustomDataByKey("datagen:pheomelanin", float(pheomelanin))
+    prim = _define_bspline_curves(stage, "/Groom/Strands", points, radius, eumelanin, pheomelanin).GetPrim()
     if params:
         prim.SetCustomDataByKey("datagen:groom", json.dumps(params, sort_keys=True, default=_jsonable))
     stage.GetRootLayer().Save()

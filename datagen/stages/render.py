@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from ..core import rotation_from_axis_angle
 from ..facemodel import NARROW_FACE_VERTICES, PART_ID, SKIN_PARTS
 from ..records import IdentityAssets, PosedHead, RenderedSample, quarantine_nonfinite
 from ..registry import LayerSpec
@@ -21,14 +22,6 @@ from ..registry import LayerSpec
 GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
 
 
-def _rotation(axis_angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation by |v| radians about v."""
-    th = float(np.linalg.norm(axis_angle))
-    if th == 0.0:
-        return np.eye(3)
-    k = axis_angle / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
 def configure_threads(device: str, threads: int) -> None:
@@ -187,7 +180,7 @@ class RenderStage:
         per = self.m.render.spp // mo["subframes"]
         acc = None
         for k, tk in enumerate(mo["subframe_times_s"]):
-            Rd = _rotation(np.radians(np.asarray(mo["angular_velocity_deg_s"])) * tk)
+            Rd = rotation_from_axis_angle(np.radians(np.asarray(mo["angular_velocity_deg_s"])) * tk)
             shift = np.asarray(mo["linear_velocity_cm_s"]) * tk
             pts = ((head.points_world.astype(np.float64) - centre) @ Rd.T + centre + shift).astype(np.float32)
             moved = dataclasses.replace(spec, head_rotation=Rd @ R0, head_translation=Rd @ (t0 - centre) + centre + shift)
