@@ -89,7 +89,9 @@ def _eye_render(face_model, make_manifest, tmp_path, extra_spp, seeds, expressio
     from datagen.pipeline import Worker
     from datagen.sampling import plan_sample
 
-    m = make_manifest({"camera": {"resolution": [size, size], "fov_deg": [fov, fov], "distance_cm": [70.0, 70.0],
+    # The mean head (no identity shape): the eye's own geometry, not how one drawn face shades it.
+    m = make_manifest({"identity": {"spread": 0.0, "leading_spread": 0.0},
+                       "camera": {"resolution": [size, size], "fov_deg": [fov, fov], "distance_cm": [70.0, 70.0],
                                   "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0]},
                        "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
                        "render": {"spp": 4, "sampler": "independent", "subsurface": False, "denoise": False,

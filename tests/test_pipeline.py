@@ -117,7 +117,13 @@ def test_black_background_beauty_matches_silhouette(make_manifest, tmp_path):
     hit = tri >= 0
     lit = beauty.max(axis=-1) > 0
     assert np.all(beauty >= 0)
-    assert not lit[alpha == 0].any(), "radiance where no geometry covers the pixel"
+    # The alpha layer is a 4x4 grid of sub-pixel rays; the beauty's jittered samples can graze a
+    # sliver of silhouette between them. A 16x16 grid leaves nothing for 16 samples to find.
+    from datagen.render.passes import coverage_alpha
+
+    fine = coverage_alpha(w.renderer, n=16)
+    assert np.all((fine > 0) >= (alpha > 0)), "the fine grid covers what the layer's grid covers"
+    assert not lit[fine == 0].any(), "radiance where no geometry covers the pixel"
     # Most of the head is lit; the rest is in shadow (under the chin, sockets, the far side).
     assert lit[hit].mean() > 0.6, "the head is lit by the area light"
     assert w.renderer.stats.beauty_renders == 1
