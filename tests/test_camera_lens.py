@@ -334,7 +334,7 @@ def test_motion_blur_is_the_mean_of_the_subframes_with_ground_truth_at_the_midpo
     np.testing.assert_array_equal(rs.landmarks_2d, ref.landmarks_2d)
     assert np.abs(rs.passes["beauty"] - ref.passes["beauty"]).mean() > 1e-3  # it moved
     # The blurred beauty is exactly the mean of still renders of the moved head at the subframe times.
-    from datagen.stages.render import _rotation
+    from datagen.core import rotation_from_axis_angle as _rotation
     from datagen.sampling import FACE_CENTRE_CM
 
     stage, r = w.render_stage, w.renderer
