@@ -12,15 +12,17 @@ Per sample, in order (a sample stops at its first failing file check):
             - depth at visible landmarks matches the landmark's depth
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
               through the USD camera at a mesh built from the USD points (a fresh scene).
-              With hair (dataset.json legend "hair"): this cast does not trace the USD's strands
-              (identities/<id>/groom.usdc) yet, so pixels whose first hit is hair are occluders
-              it cannot re-derive; they are left
-              out of the comparison (counted in checks.skin_mask_hair_pixels_not_rederived)
-              and must not be kept by the mask. Hair pixels are those the segmentation labels
-              hair, else those with a surface (depth > 0) and no triangle; without either
-              layer only "the mask keeps nothing the re-cast does not" is checked.
-              Torso, garment and glasses pixels (every part id >= 64 in the legend) are left
-              out the same way (the re-cast traces the head mesh only; same check counts them).
+            - with parts beyond the face model (legend ids >= 64), that fresh scene also holds
+              every labelled shape of the stage: the torso, garment and glasses meshes, the
+              scalp groom (identities/<id>/groom.usdc through /World/Hair's transform) and the
+              brows, lashes and beard curves (B-splines of the USD widths / 2), and the area
+              lights' rectangles as occluders; then the segmentation equals the re-cast's
+              first-hit labels, the skin mask its kept coverage (hair and body occlude it), and
+              the depth of strand, body and accessory pixels the re-cast's (pixels of the
+              procedural set, which the USD does not hold, are skipped and counted).
+              Datasets whose curves carry no datagen:partId (written before it) fall back to
+              the head-only cast: pixels whose first hit is a part >= 64 are left out of the
+              comparison (checks.skin_mask_hair_pixels_not_rederived) and must not be kept.
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
 Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
@@ -83,10 +85,9 @@ class Report:
         hair = [s.checks["skin_mask_hair_pixels_not_rederived"] for s in self.samples
                 if "skin_mask_hair_pixels_not_rederived" in s.checks]
         if hair:
-            lines.append(f"  note: {sum(hair)} hair pixels (torso and garment pixels included) in {len(hair)} samples left out of the "
-                         "skin-mask re-cast (they are in the USD, the strands in identities/<id>/groom.usdc and the "
-                         "body under /World/Body, but this cast traces the head mesh only: their occlusion is not "
-                         "re-derived)")
+            lines.append(f"  note: {sum(hair)} hair, body and accessory pixels in {len(hair)} samples left out of the "
+                         "skin-mask re-cast (a dataset written before its curves carried datagen:partId: the cast "
+                         "traces the head mesh only, so their occlusion is not re-derived)")
         for s in bad:
             lines += [f"  sample {s.index} (shard {s.shard}): {e}" for e in s.errors]
         return "\n".join(lines)
@@ -107,6 +108,17 @@ class _Topology:
         self.subsets = {}
         for sub in UsdGeom.Subset.GetGeomSubsets(mesh):
             self.subsets[sub.GetPrim().GetName()] = np.asarray(sub.GetIndicesAttr().Get(), np.int64)
+        self._tri_part = None
+
+    def tri_part(self, part_ids: dict) -> np.ndarray:
+        """(T,) the legend's part id of every triangle (from the "part" subsets)."""
+        if self._tri_part is None:
+            out = np.zeros(len(self.triangles), np.int64)
+            for name, idx in self.subsets.items():
+                if name in part_ids:
+                    out[idx] = part_ids[name]
+            self._tri_part = out
+        return self._tri_part
 
 
 def validate_dataset(root: Path, deep: bool = True) -> Report:
@@ -402,15 +414,61 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
                 sr.errors.append(f"depth differs from the rebuilt surface by up to {dz.max():.4g} cm")
             if len(landmarks):
                 _check_landmark_depth(sr, layers, rec, pts[landmarks] @ cfw[2, :3] + cfw[2, 3], cam)
-    if "skin_mask" in layers:
-        hit_tri = caster.cast(pts, cam)
+    shapes = usd_io.read_labelled_shapes(usd_path) if (legend and _has_extra_parts(legend)) else None
+    # Every labelled shape is in the stage (curves written before they carried their part are
+    # not): the re-cast holds the whole scene and re-derives every pixel's label.
+    whole = shapes is not None and not shapes["unlabelled_curves"]
+    if "skin_mask" in layers or (whole and "segmentation" in layers):
+        cast = caster.cast(pts, cam, shapes=shapes if whole else None, lights=st["lights"] if whole else ())
+        hit_tri = cast["triangle"]
         mask_usd = (hit_tri >= 0) & keep[np.maximum(hit_tri, 0)]
+        if whole and "segmentation" in layers:
+            _check_labels(sr, layers, legend, topo, cast, cfw)
+    if "skin_mask" in layers:
         kept = layers["skin_mask"] > 0.5
-        hair = _hair_pixels(sr, layers, legend, kept, mask_usd)
+        hair = np.zeros_like(kept) if whole else _hair_pixels(sr, layers, legend, kept, mask_usd)
         mism = float(np.mean((mask_usd != kept) & ~hair))
         sr.checks["skin_mask_mismatch_fraction"] = mism
         if mism > MASK_MISMATCH_TOL:
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _has_extra_parts(legend) -> bool:
+    return any(i >= FIRST_FREE_PART_ID for i in legend.get("parts", {}).values())
+
+
+def _check_labels(sr, layers, legend, topo, cast, cfw) -> None:
+    """The segmentation re-derived from the stage alone: per pixel, the part of the first surface
+    a pixel-centre ray meets among the head's rendered triangles, every labelled mesh and curve
+    of the stage (torso, garment, glasses, scalp hair, brows, lashes, beard) and the area-light
+    panels (unlabelled occluders, as in the render's casts). Pixels the stage cannot explain
+    are left out and counted: the procedural set (not in the USD) and painted backplates
+    (a miss in both, labelled "background" in the render)."""
+    parts = legend.get("parts", {})
+    seg = layers["segmentation"].astype(np.int64)
+    usd = np.where(cast["triangle"] >= 0, topo.tri_part(parts)[np.maximum(cast["triangle"], 0)], cast["label"])
+    if "background" in parts:
+        seg = np.where(seg == parts["background"], 0, seg)
+    skip = seg == parts["set"] if "set" in parts else np.zeros(seg.shape, bool)
+    if "inpainted" in parts:
+        skip |= seg == parts["inpainted"]
+    diff = (usd != seg) & ~skip
+    frac = float(np.mean(diff))
+    sr.checks["segmentation_rederived_mismatch_fraction"] = frac
+    sr.checks["segmentation_rederived_skipped_pixels"] = int(skip.sum())
+    if frac > MASK_MISMATCH_TOL:
+        worst = np.unique(seg[diff], return_counts=True)
+        sr.errors.append(f"segmentation differs from the labels re-cast from the USD on {frac:.2%} of pixels "
+                         f"(recorded labels there: {dict(zip(worst[0].tolist(), worst[1].tolist()))})")
+    # Depth of the labelled shapes (triangle pixels are checked through their barycentrics).
+    if "depth" in layers:
+        on = (cast["label"] > 0) & (usd == seg) & ~skip
+        if np.any(on):
+            dz = np.abs(cast["depth"][on] - layers["depth"][on])
+            sr.checks["labelled_shape_depth_max_err_cm"] = float(dz.max())
+            if dz.max() > DEPTH_TOL_CM:
+                sr.errors.append(f"depth of {int(np.sum(dz > DEPTH_TOL_CM))} strand/body/accessory pixels differs "
+                                 f"from the re-cast USD shapes by up to {dz.max():.4g} cm")
 
 
 def _hair_pixels(sr, layers, legend, kept, mask_usd) -> np.ndarray:
@@ -469,7 +527,12 @@ def _check_landmark_depth(sr, layers, rec, lz, cam) -> None:
 
 
 class _Caster:
-    """Pixel-centre ray caster over the rendered triangles of the USD mesh (a fresh scene)."""
+    """Pixel-centre ray caster over the rendered triangles of the USD mesh (a fresh scene), and,
+    when a sample's stage holds labelled shapes, over those too (meshes, B-spline curves, and
+    the area lights' rectangles as occluders), rebuilt from the stage alone.
+
+    As the renderer does (render/contributors), a scene is built once per structure (how many
+    shapes, of what sizes) and later samples only write new positions through `traverse`."""
 
     def __init__(self, topo: _Topology, rendered: np.ndarray):
         from .render.mitsuba_env import mitsuba
@@ -477,31 +540,96 @@ class _Caster:
         self.mi = mitsuba()
         self.tri_ids = np.nonzero(rendered)[0]
         self.faces = topo.triangles[self.tri_ids]
-        mi = self.mi
-        self.mesh = mi.Mesh("validate", int(topo.triangles.max()) + 1, len(self.faces))
-        p = mi.traverse(self.mesh)
-        p["faces"] = mi.UInt32(self.faces.astype(np.uint32).ravel())
-        p["vertex_positions"] = mi.Float(np.zeros((int(topo.triangles.max()) + 1) * 3, np.float32))
-        p.update()
-        self.scene = mi.load_dict({"type": "scene", "m": self.mesh})
-        self.params = mi.traverse(self.scene)
+        self.n_vertices = int(topo.triangles.max()) + 1
+        self._scenes: dict = {}
 
-    def cast(self, points: np.ndarray, cam: dict) -> np.ndarray:
+    def _head_mesh(self):
+        mi = self.mi
+        mesh = mi.Mesh("validate", self.n_vertices, len(self.faces))
+        p = mi.traverse(mesh)
+        p["faces"] = mi.UInt32(self.faces.astype(np.uint32).ravel())
+        p["vertex_positions"] = mi.Float(np.zeros(self.n_vertices * 3, np.float32))
+        p.update()
+        return mesh
+
+    def _mesh(self, name, points, faces):
+        mi = self.mi
+        mesh = mi.Mesh(name, len(points), len(faces))
+        p = mi.traverse(mesh)
+        p["faces"] = mi.UInt32(np.asarray(faces, np.uint32).ravel())
+        p["vertex_positions"] = mi.Float(np.asarray(points, np.float32).ravel())
+        p.update()
+        return mesh
+
+    def _scene(self, shapes, rects):
+        """(scene, params, [(key, part id)]) for this structure, cached."""
+        key = (tuple((len(p), len(f)) for _, _, _, p, f in shapes["meshes"]) if shapes else (),
+               tuple(c.shape[:2] for _, _, _, c, _ in shapes["curves"]) if shapes else (), len(rects))
+        hit = self._scenes.get(key)
+        if hit is not None:
+            return hit
+        from .render.contributors.hair import curve_shape
+
+        mi = self.mi
+        desc = {"type": "scene", "head": self._head_mesh()}
+        labels = []
+        for i, (_, _, pid, pts, faces) in enumerate(shapes["meshes"] if shapes else ()):
+            desc[f"mesh{i}"] = self._mesh(f"mesh{i}", pts, faces)
+            labels.append((f"mesh{i}", pid))
+        for i, (_, _, pid, ctrl, _) in enumerate(shapes["curves"] if shapes else ()):
+            desc[f"curve{i}"] = curve_shape(mi, ctrl.shape[0], ctrl.shape[1])
+            labels.append((f"curve{i}", pid))
+        for i in range(len(rects)):
+            desc[f"rect{i}"] = {"type": "rectangle"}
+            labels.append((f"rect{i}", 0))
+        scene = mi.load_dict(desc)
+        hit = (scene, mi.traverse(scene), labels)
+        if len(self._scenes) > 4:  # structures change with identities; keep a few
+            self._scenes.clear()
+        self._scenes[key] = hit
+        return hit
+
+    def cast(self, points: np.ndarray, cam: dict, shapes=None, lights=()) -> dict:
+        """{"triangle": (H, W) head triangle id or -1, "label": (H, W) part id of a labelled
+        shape (0: a miss, the head or an occluder), "depth": (H, W) camera z of the first hit}."""
         import drjit as dr
 
         from .render.passes import pixel_rays
         from .sampling import CameraSpec
 
         mi = self.mi
-        self.params["m.vertex_positions"] = mi.Float(points.astype(np.float32).ravel())
-        self.params.update()
+        rects = [l for l in lights if l.get("type") == "area"]
+        scene, params, labels = self._scene(shapes, rects)
+        params["head.vertex_positions"] = mi.Float(points.astype(np.float32).ravel())
+        for i, (_, _, _, pts, _) in enumerate(shapes["meshes"] if shapes else ()):
+            params[f"mesh{i}.vertex_positions"] = mi.Float(np.asarray(pts, np.float32).ravel())
+        for i, (_, _, _, ctrl, radii) in enumerate(shapes["curves"] if shapes else ()):
+            # The renderer writes x, y, z, radius per control point in float32 (hair.py); so does this.
+            cp = np.concatenate([np.asarray(ctrl, np.float32), np.asarray(radii, np.float32)[..., None]], axis=-1)
+            params[f"curve{i}.control_points"] = mi.Float(cp.ravel())
+        for i, light in enumerate(rects):
+            m = np.asarray(light["to_world"], np.float64) @ np.diag([light["width"] / 2, light["height"] / 2, 1.0, 1.0])
+            params[f"rect{i}.to_world"] = mi.Transform4f(m)
+        params.update()
         c = CameraSpec.from_dict(cam)
         o, d = pixel_rays(c, c.width, c.height)
         ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                        mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
-        pi = self.scene.ray_intersect_preliminary(ray)
-        dr.eval(pi.t, pi.prim_index)
-        hit = np.isfinite(np.array(pi.t))
+        pi = scene.ray_intersect_preliminary(ray)
+        shape_ids = {s.id(): s for s in scene.shapes()}
+        on_head = pi.shape == mi.ShapePtr(shape_ids["head"])
+        on = [(pi.shape == mi.ShapePtr(shape_ids[key]), pid) for key, pid in labels]
+        dr.eval(pi.t, pi.prim_index, on_head, *[x for x, _ in on])
+        t = np.array(pi.t, np.float64)
+        hit = np.isfinite(t)
+        head = hit & np.array(on_head, bool)
         prim = np.array(pi.prim_index).astype(np.int64)
-        out = np.where(hit, self.tri_ids[np.clip(prim, 0, len(self.tri_ids) - 1)], -1)
-        return out.reshape(c.height, c.width)
+        tri = np.where(head, self.tri_ids[np.clip(prim, 0, len(self.tri_ids) - 1)], -1)
+        label = np.zeros(len(t), np.int64)
+        for mask, pid in on:
+            label[np.array(mask, bool) & hit] = pid
+        cfw = np.linalg.inv(np.asarray(cam["world_from_camera"], np.float64))
+        pos = o + np.where(hit, t, 0.0)[:, None] * d
+        depth = np.where(hit, pos @ cfw[2, :3] + cfw[2, 3], 0.0)
+        shape = (c.height, c.width)
+        return {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape)}

@@ -239,3 +239,39 @@ def test_body_job_validates_and_the_usd_holds_the_body_where_it_was_rendered(bod
     lens = read_extra_mesh(usd, "/World/Accessories/GlassesLens")
     assert lens is not None and rec["accessories"]["glasses"]["rim"] in m.accessories.rim_shapes
     assert "accessories" in header["legend"] and header["legend"]["parts"]["glasses_lens"] == LENS
+
+
+def test_validator_recasts_body_and_glasses_labels_from_the_usd(body_job, tmp_path):
+    """The validator re-derives torso, garment and glasses pixels from the stage's meshes (every
+    pixel's label, and their depth); a stage whose torso moved 1.5 cm fails it, with the index
+    rewritten so that only the re-cast can object."""
+    import shutil
+
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    from datagen.io.shards import sha256_file
+    from datagen.validate import validate_dataset
+
+    m, root = body_job
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary()
+    assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)
+    assert all(s.checks["labelled_shape_depth_max_err_cm"] < 1e-3 for s in rep.samples)
+    d = tmp_path / "moved"
+    shutil.copytree(root, d)
+    sdir = d / "shards" / "000000000000"
+    index = json.loads((sdir / "index.json").read_text())
+    f = index["samples"][0]["files"]["usd"]
+    usd = sdir / f["path"]
+    stage = Usd.Stage.Open(str(usd))
+    for prim in ("/World/Body/Torso", "/World/Body/Garment"):
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(prim))
+        pts = np.asarray(mesh.GetPointsAttr().Get(), np.float32) + np.float32([1.5, 0.0, 0.0])
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
+        mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+    stage.GetRootLayer().Save()
+    f["sha256"], f["bytes"] = sha256_file(usd), usd.stat().st_size
+    (sdir / "index.json").write_text(json.dumps(index))
+    rep = validate_dataset(d)
+    errs = " ".join(e for s in rep.samples for e in s.errors)
+    assert not rep.ok and "re-cast from the USD" in errs, errs

@@ -142,16 +142,20 @@ def test_hair_job_validates_and_reports_hair_pixels(hair_job):
     assert ident["hair"]["strands"] > 0
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
-    n = [s.checks["skin_mask_hair_pixels_not_rederived"] for s in rep.samples]
-    assert sum(n) > 0 and "hair pixels" in rep.summary()
+    # Hair pixels are re-derived from the USD's curves (no pixel left out of the re-cast).
+    assert all("skin_mask_hair_pixels_not_rederived" not in s.checks for s in rep.samples)
+    assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)
+    assert any("labelled_shape_depth_max_err_cm" in s.checks for s in rep.samples)
     exr = next(root.glob("shards/*/000000000000.exr"))
     layers, _ = read_exr(exr)
     assert np.array_equal(layers["visible"]["hair"] > 0.5, layers["segmentation"] == 64)
+    assert np.any(layers["segmentation"] == 64)
 
 
 def test_validator_catches_a_skin_mask_on_hair_and_off_hair(hair_job, tmp_path):
-    """Tolerating hair does not weaken the check elsewhere: a mask that keeps a hair pixel fails,
-    and so does one that drops kept skin away from the hair."""
+    """The mask is re-derived with the strands as occluders: a mask that keeps a hair pixel fails,
+    and so does one that drops kept skin away from the hair; a segmentation that calls hair
+    pixels background fails against the labels re-cast from the USD's curves."""
     import shutil
 
     from datagen.io.exr import read_exr, write_exr
@@ -159,7 +163,7 @@ def test_validator_catches_a_skin_mask_on_hair_and_off_hair(hair_job, tmp_path):
     from datagen.validate import validate_dataset
 
     m, root = hair_job
-    for case in ("on_hair", "off_hair"):
+    for case in ("on_hair", "off_hair", "seg_off_hair"):
         d = tmp_path / case
         shutil.copytree(root, d)
         sdir = d / "shards" / "000000000000"
@@ -169,6 +173,10 @@ def test_validator_catches_a_skin_mask_on_hair_and_off_hair(hair_job, tmp_path):
         seg, mask = layers["segmentation"], layers["skin_mask"].copy()
         if case == "on_hair":
             mask[seg == 64] = 1.0
+        elif case == "seg_off_hair":
+            layers["segmentation"] = np.where(seg == 64, 0, seg).astype(seg.dtype)
+            if "visible" in layers:  # consistent with the new labels: only the re-cast can object
+                layers["visible"]["hair"] = np.zeros_like(layers["visible"]["hair"])
         else:
             rows, cols = np.nonzero((mask > 0.5) & (seg != 64))
             mask[rows[: len(rows) // 3], cols[: len(rows) // 3]] = 0.0
@@ -181,7 +189,8 @@ def test_validator_catches_a_skin_mask_on_hair_and_off_hair(hair_job, tmp_path):
         rep = validate_dataset(d)
         errs = " ".join(e for s in rep.samples for e in s.errors)
         assert not rep.ok
-        assert ("keeps" in errs) if case == "on_hair" else ("skin mask differs" in errs), errs
+        want = "re-cast from the USD" if case == "seg_off_hair" else "skin mask differs"
+        assert want in errs, errs
 
 
 def test_the_groom_is_in_the_usd_once_per_identity_and_follows_the_head(hair_job):

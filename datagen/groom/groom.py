@@ -43,6 +43,8 @@ from ..sampling import STAGE_HAIR, stage_rng
 from . import families
 
 SCALP_PARTS = ("face", "head_neck")
+# Segmentation id of scalp hair: the first part kind beyond the face model's (registry).
+HAIR_PART_ID = 64
 # Hairline on the generic neutral mesh: (|azimuth| deg around HAIRLINE_CENTRE, 0 = front) -> height (cm).
 HAIRLINE_CENTRE = np.array([0.0, 5.0, 0.5])
 HAIRLINE_ANCHORS = ((0.0, 11.3), (25.0, 11.0), (45.0, 10.0), (60.0, 8.0), (72.0, 5.0), (80.0, 5.6), (95.0, 6.4),

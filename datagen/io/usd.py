@@ -69,6 +69,7 @@ __all__ = [
     "write_sample_stage",
     "write_groom_stage",
     "read_groom_world_points",
+    "read_labelled_shapes",
     "read_sample_stage",
     "evaluate_rig",
     "project_points",
@@ -335,8 +336,8 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     `groom_relpath`: the identity's groom.usdc (write_groom_stage); ``/World/Hair`` references it
     under the head's rigid transform (hair follows head pose, not expressions), so the strands
     are stored once per identity, not copied into every sample.
-    `face_strands`: {prim path: (points (N, K, 3) world, radii (N, K), eumelanin, pheomelanin)}
-    of the strands that deform with the face (lashes, brows, beard), written per sample as
+    `face_strands`: {prim path: (points (N, K, 3) world, radii (N, K), eumelanin, pheomelanin[,
+    part, part id])} of the strands that deform with the face (lashes, brows, beard), written per sample as
     B-spline BasisCurves in world space.
     `extra_meshes`: meshes of other contributors (the torso and garment), see _write_extra_mesh.
     """
@@ -367,18 +368,21 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = np.asarray(head_rotation, np.float64), np.asarray(head_translation, np.float64)
         _set_transform(hair.GetPrim(), pose)
-    for prim_path, (pts, radius, eu, pheo) in sorted((face_strands or {}).items()):
+    for prim_path, (pts, radius, eu, pheo, *label) in sorted((face_strands or {}).items()):
         parent = prim_path.rsplit("/", 1)[0]
         if not stage.GetPrimAtPath(parent).IsValid():
             UsdGeom.Scope.Define(stage, parent)
-        _define_bspline_curves(stage, prim_path, pts, radius, eu, pheo)
+        _define_bspline_curves(stage, prim_path, pts, radius, eu, pheo, *label)
     for mesh in extra_meshes or []:
         _write_extra_mesh(stage, **mesh)
     stage.GetRootLayer().Save()
 
 
-def _define_bspline_curves(stage, prim_path: str, points, radius, eumelanin: float, pheomelanin: float):
-    """Cubic non-periodic B-spline BasisCurves (widths = 2 x radii, per vertex; strandId)."""
+def _define_bspline_curves(stage, prim_path: str, points, radius, eumelanin: float, pheomelanin: float,
+                           part: str | None = None, part_id: int | None = None):
+    """Cubic non-periodic B-spline BasisCurves (widths = 2 x radii, per vertex; strandId), with
+    the segmentation part they are labelled with in customData (as _write_extra_mesh does), so
+    the validator can re-cast the sample's labels from the stage alone."""
     pts = np.asarray(points, np.float32)
     n, k = pts.shape[:2]
     curves = UsdGeom.BasisCurves.Define(stage, prim_path)
@@ -396,6 +400,9 @@ def _define_bspline_curves(stage, prim_path: str, points, radius, eumelanin: flo
     prim = curves.GetPrim()
     prim.SetCustomDataByKey("datagen:eumelanin", float(eumelanin))
     prim.SetCustomDataByKey("datagen:pheomelanin", float(pheomelanin))
+    if part is not None:
+        prim.SetCustomDataByKey("datagen:part", part)
+        prim.SetCustomDataByKey("datagen:partId", int(part_id))
     return curves
 
 
@@ -451,7 +458,8 @@ def read_extra_mesh(sample_path, prim: str) -> tuple[np.ndarray, np.ndarray] | N
     return pts, faces
 
 
-def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: float, params=None) -> None:
+def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: float, params=None,
+                      part: str | None = None, part_id: int | None = None) -> None:
     """One identity's groom in model space (defaultPrim ``/Groom``, a Xform holding
     ``/Groom/Strands``): N strands of K control points as a cubic, non-periodic B-spline
     BasisCurves, the curve the renderer's `bsplinecurve` traces from the same control points
@@ -460,7 +468,8 @@ def write_groom_stage(path, *, points, radius, eumelanin: float, pheomelanin: fl
     customData (datagen:eumelanin, datagen:pheomelanin, datagen:groom)."""
     stage = _new_stage(path, "Groom")
     UsdGeom.Xform.Define(stage, "/Groom")
-    prim = _define_bspline_curves(stage, "/Groom/Strands", points, radius, eumelanin, pheomelanin).GetPrim()
+    prim = _define_bspline_curves(stage, "/Groom/Strands", points, radius, eumelanin, pheomelanin,
+                                  part, part_id).GetPrim()
     if params:
         prim.SetCustomDataByKey("datagen:groom", json.dumps(params, sort_keys=True, default=_jsonable))
     stage.GetRootLayer().Save()
@@ -479,6 +488,39 @@ def read_groom_world_points(sample_path) -> np.ndarray | None:
     m = _np_matrix(UsdGeom.XformCache(DEFAULT).GetLocalToWorldTransform(prim))
     world = pts @ m[:3, :3].T + m[:3, 3]
     return world.reshape(len(counts), int(counts[0]), 3)
+
+
+def read_labelled_shapes(sample_path) -> dict:
+    """Every labelled non-head shape of a sample stage, in world space, as a consumer sees it:
+    {"meshes": [(prim path, part, part id, points (n, 3), faces (f, 3))],
+     "curves": [(prim path, part, part id, control points (N, K, 3), radii (N, K))],
+     "unlabelled_curves": [prim paths]} (curves written before they carried datagen:partId).
+    Meshes and curves carry ``datagen:partId`` in customData; referenced grooms are included."""
+    stage = _open(sample_path)
+    cache = UsdGeom.XformCache(DEFAULT)
+    out = {"meshes": [], "curves": [], "unlabelled_curves": []}
+    for prim in stage.Traverse():
+        pid = prim.GetCustomDataByKey("datagen:partId")
+        if prim.IsA(UsdGeom.BasisCurves):
+            if pid is None:
+                out["unlabelled_curves"].append(str(prim.GetPath()))
+                continue
+            c = UsdGeom.BasisCurves(prim)
+            counts = np.asarray(c.GetCurveVertexCountsAttr().Get(), np.int64)
+            k = int(counts[0]) if len(counts) else 0
+            pts = np.asarray(c.GetPointsAttr().Get(), np.float64)
+            m = _np_matrix(cache.GetLocalToWorldTransform(prim))
+            if not np.allclose(m, np.eye(4)):
+                pts = pts @ m[:3, :3].T + m[:3, 3]
+            radii = 0.5 * np.asarray(c.GetWidthsAttr().Get(), np.float32)
+            out["curves"].append((str(prim.GetPath()), str(prim.GetCustomDataByKey("datagen:part")), int(pid),
+                                  pts.reshape(len(counts), k, 3), radii.reshape(len(counts), k)))
+        elif prim.IsA(UsdGeom.Mesh) and pid is not None:
+            m = UsdGeom.Mesh(prim)
+            out["meshes"].append((str(prim.GetPath()), str(prim.GetCustomDataByKey("datagen:part")), int(pid),
+                                  np.asarray(m.GetPointsAttr().Get(), np.float64),
+                                  np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)))
+    return out
 
 
 def _subsets(mesh: UsdGeom.Mesh, family: str) -> dict[str, UsdGeom.Subset]:

@@ -20,6 +20,7 @@ import numpy as np
 from .. import SCHEMA_VERSION, __version__
 from ..backgrounds import LEGEND as BACKGROUND_LEGEND
 from ..facemodel import PART_ID, FaceModel, eye_axis
+from ..groom.groom import HAIR_PART_ID
 from ..io import exr as exr_io
 from ..io import usd as usd_io
 from ..io.shards import DatasetLayout, commit_dir, identity_name, sample_name, sha256_file, write_json_atomic
@@ -66,7 +67,9 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "holds the hair id; triangle_id is the background value and barycentric, uv, "
                          "canonical_position and skin_mask are 0 there; depth, position and normal are the "
                          "fibre's surface; albedo is the fibre colour of the identity's melanin",
-                         "usd": "not exported yet: the validator cannot re-derive hair pixels",
+                         "usd": "/World/Hair references identities/<id>/groom.usdc (B-spline BasisCurves, "
+                                "widths = 2 x radius) under the head's rigid transform; every strand prim carries "
+                                "datagen:part and datagen:partId, so `datagen validate` re-casts hair pixels",
                          "strand_parts": ["hair", *[p for p in ("brows", "lashes", "beard") if p in extra]],
                          "face_strands": "brows, lashes and beard (datagen.groom.facial) deform with the face: "
                                          "each sample's USD holds them in world space under /World/FaceHair; "
@@ -169,7 +172,8 @@ class WriterStage:
             if identity.groom is not None:
                 g = identity.groom
                 usd_io.write_groom_stage(staging / GROOM_FILE, points=g.points, radius=g.radius,
-                                         eumelanin=g.eumelanin, pheomelanin=g.pheomelanin, params=g.params)
+                                         eumelanin=g.eumelanin, pheomelanin=g.pheomelanin, params=g.params,
+                                         part="hair", part_id=HAIR_PART_ID)
             write_json_atomic(staging / "identity.json", {
                 "identity_index": identity.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
@@ -289,10 +293,11 @@ class WriterStage:
 def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:
     """{USD prim: (points, radii, eumelanin, pheomelanin)} of the identity's face-bound strands
     (lashes, brows, beard) on this sample's posed mesh: they deform, so each sample holds its own."""
-    from ..groom.facial import FACE_HAIR_PRIMS
+    from ..groom.facial import FACE_HAIR_PART_IDS, FACE_HAIR_PRIMS
 
     face = getattr(getattr(identity, "groom", None), "face", None) or {}
-    return {f"{FACE_HAIR_PRIMS[p]}/Strands": (fs.posed(points_world), fs.radius, fs.eumelanin, fs.pheomelanin)
+    return {f"{FACE_HAIR_PRIMS[p]}/Strands": (fs.posed(points_world), fs.radius, fs.eumelanin, fs.pheomelanin,
+                                              p, FACE_HAIR_PART_IDS[p])
             for p, fs in face.items() if fs.n_strands}
 
 

@@ -20,10 +20,10 @@ import tempfile
 import numpy as np
 
 from ...facemodel import pose_points
-from ...registry import FIRST_FREE_PART_ID, PartSpec
+from ...groom.groom import HAIR_PART_ID  # 64 = registry.FIRST_FREE_PART_ID, the first beyond the face model's
+from ...registry import PartSpec
 from .base import SceneContext, SceneContributor
 
-HAIR_PART_ID = FIRST_FREE_PART_ID  # 64: the first part kind beyond the face model's
 HAIR_KEY = "hair"
 # After every mesh, before the lights (LIGHTS_ORDER = (1 << 30,)).
 HAIR_ORDER = (1 << 29,)
