@@ -73,10 +73,22 @@ STAGE_BACKGROUND = 23
 # Per-identity draws added later, keyed by identity index (new numbers, never in the tuple above):
 #   IDENTITY_EXTRA    skin tone across the Fitzpatrick range (appearance.fitzpatrick_skin_tone)
 STAGE_IDENTITY_EXTRA = 16
-# Iris base colours (linear Rec.709), drawn once per identity.
-IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
-                "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
+# Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
+# than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
+# 1.6x brighter and read as glowing amber under a skin-metered exposure.
+IRIS_PALETTE = {"dark_brown": (0.06, 0.03, 0.015), "brown": (0.15, 0.075, 0.035), "hazel": (0.20, 0.14, 0.06),
+                "green": (0.12, 0.18, 0.085), "blue": (0.12, 0.19, 0.31), "grey": (0.21, 0.23, 0.25)}
 assert tuple(sorted(IRIS_PALETTE)) == IRIS_FAMILIES
+# How often each iris family goes with a skin tone (Fitzpatrick I-II, III-IV, V-VI; rounded from
+# population surveys of eye colour): brown irises dominate worldwide, light ones are concentrated
+# in light skin and almost absent in dark skin. A family outside `eyes.families` is never drawn;
+# the others keep their relative weights.
+IRIS_FREQUENCY = {
+    "light": {"blue": 0.30, "grey": 0.08, "green": 0.12, "hazel": 0.17, "brown": 0.25, "dark_brown": 0.08},
+    "intermediate": {"blue": 0.04, "grey": 0.02, "green": 0.07, "hazel": 0.20, "brown": 0.45, "dark_brown": 0.22},
+    "dark": {"blue": 0.0, "grey": 0.0, "green": 0.01, "hazel": 0.04, "brown": 0.30, "dark_brown": 0.65},
+}
+assert all(abs(sum(f.values()) - 1) < 1e-9 and tuple(sorted(f)) == IRIS_FAMILIES for f in IRIS_FREQUENCY.values())
 # Target the camera looks at, in model space: between the eyes and the mouth, inside the head.
 FACE_CENTRE_CM = np.array([0.0, 0.5, 6.0])
 # Between the two eyeballs' centres on the neutral ICT head (model space, cm).
@@ -648,10 +660,25 @@ def sample_makeup(m: Manifest, identity_index: int) -> dict | None:
     return draw_makeup(rng, m.makeup)
 
 
+def skin_tone_group(melanin: float) -> str:
+    """IRIS_FREQUENCY's group of an epidermal melanin fraction: the Fitzpatrick bands of
+    appearance.FITZPATRICK_MELANIN (I-II light, III-IV intermediate, V-VI dark)."""
+    from .appearance import FITZPATRICK_MELANIN
+
+    if melanin < FITZPATRICK_MELANIN[2][0]:
+        return "light"
+    return "intermediate" if melanin < FITZPATRICK_MELANIN[4][0] else "dark"
+
+
 def sample_iris(m: Manifest, identity_index: int) -> str:
-    # The draw over the full palette is kept when every family is allowed (same irises as before).
+    """The identity's iris family: one uniform draw through IRIS_FREQUENCY's weights for its skin
+    tone, over the allowed families (uniform over them if all their weights are 0)."""
     names = [n for n in sorted(IRIS_PALETTE) if n in m.eyes.families]
-    return names[int(stage_rng(m.job.seed, STAGE_EYES, identity_index).integers(len(names)))]
+    freq = IRIS_FREQUENCY[skin_tone_group(sample_appearance(m, identity_index)["melanin"])]
+    w = np.array([freq[n] for n in names], np.float64)
+    w = w / w.sum() if w.sum() > 0 else np.full(len(names), 1.0 / len(names))
+    u = stage_rng(m.job.seed, STAGE_EYES, identity_index).random()
+    return names[min(int(np.searchsorted(np.cumsum(w), u, side="right")), len(names) - 1)]
 
 
 def shard_ranges(m: Manifest) -> list[range]:

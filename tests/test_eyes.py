@@ -74,6 +74,26 @@ def test_plan_sample_draws_the_pupil_only_with_textured_eyes(make_manifest):
     assert plan_sample(on, 0).pupil_mm == s.pupil_mm
 
 
+def test_iris_colour_follows_the_skin_tone_and_the_allowed_families(make_manifest):
+    """Brown irises for almost every dark-skinned identity, light ones mostly in light skin; an
+    identity's iris is seeded; a restricted `eyes.families` is honoured even where its weights
+    are 0 for that tone."""
+    from datagen.sampling import sample_appearance, sample_iris, skin_tone_group
+
+    m = make_manifest({})
+    counts = {"light": [], "intermediate": [], "dark": []}
+    for i in range(300):
+        counts[skin_tone_group(sample_appearance(m, i)["melanin"])].append(sample_iris(m, i))
+    assert all(len(v) > 50 for v in counts.values()), {k: len(v) for k, v in counts.items()}
+    brown = {g: np.mean([f in ("brown", "dark_brown") for f in v]) for g, v in counts.items()}
+    light = {g: np.mean([f in ("blue", "grey", "green") for f in v]) for g, v in counts.items()}
+    assert brown["dark"] > 0.85 and light["dark"] < 0.05, (brown, light)
+    assert light["light"] > 0.3 and light["light"] > 3 * light["intermediate"], light
+    assert sample_iris(m, 7) == sample_iris(m, 7)
+    only_blue = make_manifest({"eyes": {"families": ["blue"]}})
+    assert {sample_iris(only_blue, i) for i in range(40)} == {"blue"}
+
+
 @pytest.mark.parametrize("field,value", [("families", ["violet"]), ("families", []), ("pupil_jitter", 1.5),
                                          ("pupil_diameter_mm", [0.5, 8.0]), ("extra_spp", -1)])
 def test_bad_eye_settings_name_their_field(make_manifest, field, value):
