@@ -24,7 +24,8 @@ Model
 -----
 `skin_albedo_rgb` is a two-layer spectral model evaluated at 31 wavelengths (400-700 nm):
 an epidermis (Kubelka-Munk layer of 0.04 mm effective melanin-bearing thickness) absorbing with
-eumelanin / pheomelanin power laws, a baseline tissue term and a little carotene, over a
+eumelanin / pheomelanin power laws, a baseline tissue term and a little carotene (its scattering
+is the tissue's, scaled by the volume the melanosomes leave to it), over a
 semi-infinite dermis whose diffuse reflectance comes from the dipole diffusion approximation
 with oxy/deoxy haemoglobin absorption (coarse molar extinction tables, 150 g/L haemoglobin in
 whole blood). Reflectance spectra are integrated with the multi-lobe Gaussian fit of the CIE
@@ -133,10 +134,16 @@ def sample_appearance_params(rng: np.random.Generator, ranges: dict | None = Non
 # Epidermal melanin volume fraction by Fitzpatrick skin type I..VI (bands after Jacques' skin
 # optics figures: 1.3-6.3 % light, 11-16 % medium, 18-43 % dark), drawn type first so every type
 # is equally likely: a uniform draw over 0.01-0.45 put half the identities in types V-VI and
-# almost none in I-II. The eumelanin share rises with the type (light skin has more pheomelanin).
-FITZPATRICK_MELANIN = ((0.010, 0.025), (0.025, 0.050), (0.050, 0.090), (0.090, 0.160), (0.160, 0.280),
+# almost none in I-II. Each band's geometric middle lands in its type's ITA° class (Del Bino's
+# > 55, 41-55, 28-41, 10-28, -30-10, < -30; tests/test_skin_tone.py); III reaches 10 % because at
+# 9 % its middle was still "light" (ITA 42°).
+# Eumelanin share: the fair types I-II carry relatively more pheomelanin (the red/freckling
+# phenotype); from III on the ratio stays at about 70 % as Del Bino et al. (2015) measured on
+# epidermis of every ITA class. A share rising to 0.9 in V-VI flattened the melanin spectrum
+# (eumelanin falls as lambda^-3.3, pheomelanin as lambda^-4.8) and greyed the darkest skin.
+FITZPATRICK_MELANIN = ((0.010, 0.025), (0.025, 0.050), (0.050, 0.100), (0.100, 0.170), (0.170, 0.280),
                        (0.280, 0.450))
-FITZPATRICK_EUMELANIN = ((0.50, 0.70), (0.55, 0.75), (0.60, 0.80), (0.65, 0.85), (0.75, 0.92), (0.80, 0.95))
+FITZPATRICK_EUMELANIN = ((0.50, 0.70), (0.55, 0.75), (0.60, 0.80), (0.60, 0.80), (0.60, 0.80), (0.60, 0.80))
 
 
 def fitzpatrick_skin_tone(rng: np.random.Generator) -> dict:
@@ -199,7 +206,11 @@ def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygena
     # Epidermis: Kubelka-Munk finite layer (K = 2 mu_a for diffuse light).
     mua_e = cm * (beta * _MU_EU + (1 - beta) * _MU_PHEO) + (1 - cm) * (_MU_BASE + _MU_CAROTENE)
     k = 2.0 * mua_e
-    s = _EPI_SCATTER
+    # Melanosomes displace the keratinocyte tissue that does the backscattering, as they displace
+    # its baseline absorption above; they scatter mostly forward themselves. Without the (1 - cm)
+    # a dark epidermis kept the backscatter of a light one: its reflectance sat on a flat floor
+    # S / 2K (S ~ lambda^-4 Rayleigh, K ~ lambda^-3.3) and type VI came out grey (B/R 0.42).
+    s = _EPI_SCATTER * (1.0 - cm)
     a = 1.0 + k / s
     b = np.sqrt(a * a - 1.0)
     x = np.minimum(b * s * _EPI_THICKNESS_MM, 50.0)
@@ -217,7 +228,8 @@ def skin_albedo_rgb(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75)
     """Linear Rec.709 diffuse albedo (..., 3) of skin; broadcasts over array arguments.
 
     melanin: epidermal melanin volume fraction; haemoglobin: dermal blood volume fraction.
-    Light skin (0.01, 0.01) gives about (0.61, 0.45, 0.38); very dark (0.45) about (0.14, 0.08, 0.06).
+    Light skin (0.01, 0.01) gives about (0.62, 0.45, 0.36); very dark (0.45) about (0.11, 0.05, 0.03),
+    a deep brown (ITA about -48 deg, hue angle about 49 deg).
     """
     spec = skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio, oxygenation)
     rgb = spec @ _RGB_WEIGHTS

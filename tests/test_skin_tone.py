@@ -1,0 +1,70 @@
+"""Skin colour of the spectral model across the Fitzpatrick types, against published colorimetry.
+
+ITA° = atan((L* - 50) / b*) classes (Chardon 1991, Del Bino 2006): > 55 very light, 41-55 light,
+28-41 intermediate, 10-28 tan, -30-10 brown, < -30 dark; human skin of every class keeps a hue
+angle h_ab of about 40-70° (red-yellow, never purple), and its blue/red ratio falls as melanin
+rises (measured dark-skin spectra climb steeply from 400 to 700 nm).
+"""
+
+import numpy as np
+import pytest
+
+from datagen import appearance as A
+
+ITA_CLASSES = ((55.0, 90.0), (41.0, 55.0), (28.0, 41.0), (10.0, 28.0), (-30.0, 10.0), (-90.0, -30.0))
+HUE_RANGE = (40.0, 70.0)
+_RGB_TO_XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
+                        [0.2126729, 0.7151522, 0.0721750],
+                        [0.0193339, 0.1191920, 0.9503041]])
+
+
+def lab(rgb):
+    """CIE L*a*b* (D65) of linear Rec.709 colours (..., 3)."""
+    xyz = np.asarray(rgb, np.float64) @ _RGB_TO_XYZ.T / _RGB_TO_XYZ.sum(1)
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
+
+
+def ita_hue(rgb):
+    L, a, b = np.moveaxis(lab(rgb), -1, 0)
+    return np.degrees(np.arctan((L - 50) / b)), np.degrees(np.arctan2(b, a))
+
+
+def type_middle(k):
+    lo, hi = A.FITZPATRICK_MELANIN[k]
+    return float(np.sqrt(lo * hi)), float(np.mean(A.FITZPATRICK_EUMELANIN[k]))
+
+
+def middle_albedo(k):
+    mel, eu = type_middle(k)
+    return A.skin_albedo_rgb(mel, float(np.mean(A.DEFAULT_RANGES["haemoglobin"])), eu,
+                             float(np.mean(A.DEFAULT_RANGES["oxygenation"])))
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_each_type_middle_lies_in_its_ita_class(k):
+    ita, hue = ita_hue(middle_albedo(k))
+    lo, hi = ITA_CLASSES[k]
+    assert lo <= ita < hi, f"type {k + 1}: ITA {ita:.1f} outside [{lo}, {hi})"
+    assert HUE_RANGE[0] <= hue <= HUE_RANGE[1], f"type {k + 1}: hue {hue:.1f}"
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_every_corner_of_a_type_keeps_a_skin_hue(k):
+    # the type's melanin x eumelanin band corners at middle blood: 40-70 deg; with the whole blood
+    # and oxygenation ranges an identity can draw (pale to flushed) still red-yellow, never purple
+    hb, ox = A.DEFAULT_RANGES["haemoglobin"], A.DEFAULT_RANGES["oxygenation"]
+    for blood, oxy, (hlo, hhi) in (((float(np.mean(hb)),), (float(np.mean(ox)),), HUE_RANGE), (hb, ox, (30.0, 80.0))):
+        grids = np.meshgrid(A.FITZPATRICK_MELANIN[k], blood, A.FITZPATRICK_EUMELANIN[k], oxy, indexing="ij")
+        rgb = A.skin_albedo_rgb(*(g.ravel() for g in grids))
+        _, hue = ita_hue(rgb)
+        assert np.all((hue >= hlo) & (hue <= hhi)), f"type {k + 1}: hues {np.round(hue, 1).tolist()}"
+
+
+def test_blue_and_green_over_red_fall_with_the_type():
+    rgb = np.array([middle_albedo(k) for k in range(6)])
+    br, gr = rgb[:, 2] / rgb[:, 0], rgb[:, 1] / rgb[:, 0]
+    assert np.all(np.diff(br) < 0), f"B/R by type {np.round(br, 3)}"
+    assert np.all(np.diff(gr) < 0), f"G/R by type {np.round(gr, 3)}"
+    # deep skin is a warm brown: B/R about 0.25-0.35 in linear sRGB, not light skin's ~0.55
+    assert 0.2 < br[5] < 0.35 and 0.5 < br[0] < 0.62
