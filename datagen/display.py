@@ -1,7 +1,9 @@
 """The one display transform: linear HDR render -> display-referred sRGB.
 
   1. exposure: scale so that the median luminance of the metering mask (the kept skin) lands at
-     SKIN_MIDTONE in linear terms (about 0.6 after sRGB encoding);
+     SKIN_MIDTONE in linear terms (about 0.6 after sRGB encoding) -- or, for the contact sheet,
+     meter the light on the skin (`meter_light_exposure`: a reference skin albedo lands there, so
+     each skin keeps its own lightness);
   2. clip to [0, 1];
   3. sRGB transfer function (IEC 61966-2-1).
 
@@ -25,6 +27,31 @@ def meter_exposure(linear_rgb: np.ndarray, mask: np.ndarray | None) -> float:
     if sel.size == 0:
         return 1.0
     return float(SKIN_MIDTONE / np.median(sel))
+
+
+# Albedo luminance of the skin that the contact sheet's light metering puts at SKIN_MIDTONE:
+# a type II-III skin (skin_albedo_rgb of melanin 0.035-0.07 has luminance 0.33-0.40).
+SKIN_REFERENCE_ALBEDO = 0.35
+
+
+def meter_light_exposure(linear_rgb: np.ndarray, mask: np.ndarray | None, albedo: np.ndarray | None) -> float:
+    """Exposure from the light falling on the skin, not from the skin: the median skin luminance
+    over the median skin albedo luminance estimates the irradiance, and a skin of albedo
+    SKIN_REFERENCE_ALBEDO under it lands at SKIN_MIDTONE. So a type VI face shows darker than a
+    type II one does in a photograph under the same light. `meter_exposure` gives every face the
+    same median luminance: it exposed the quickstart's type VI identity (albedo luminance 0.07)
+    5x more than a reference skin under that light, showing it at a light skin's lightness. Without
+    an albedo (or skin) this is `meter_exposure`."""
+    if albedo is None or mask is None or not np.any(mask > 0.5):
+        return meter_exposure(linear_rgb, mask)
+    sel = mask > 0.5
+    lum = np.asarray(linear_rgb, np.float64)[sel] @ REC709_LUMA
+    alb = np.asarray(albedo, np.float64)[sel] @ REC709_LUMA
+    ok = np.isfinite(lum) & np.isfinite(alb) & (lum > 0) & (alb > 1e-3)
+    if not np.any(ok):
+        return meter_exposure(linear_rgb, mask)
+    irradiance = float(np.median(lum[ok]) / np.median(alb[ok]))
+    return float(SKIN_MIDTONE / (irradiance * SKIN_REFERENCE_ALBEDO))
 
 
 def to_display(linear_rgb: np.ndarray, exposure: float) -> np.ndarray:

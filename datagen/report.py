@@ -7,7 +7,7 @@ from collections import Counter
 
 import numpy as np
 
-from .display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
+from .display import contact_sheet, meter_light_exposure, to_display, to_uint8, write_png
 from .io.exr import read_exr
 from .io.shards import DatasetLayout, write_json_atomic
 
@@ -65,7 +65,8 @@ def write_job_reports(layout: DatasetLayout, max_sheet: int = 16) -> None:
         if "beauty" not in layers:
             continue
         mask = layers.get("skin_mask")
-        exposure = meter_exposure(layers["beauty"], mask)
+        # metered on the light, so the sheet shows each identity's skin tone (not every face at one lightness)
+        exposure = meter_light_exposure(layers["beauty"], mask, layers.get("albedo"))
         tile = to_uint8(to_display(layers["beauty"], exposure))
         if "composite" in layers:  # render | composite side by side
             tile = np.concatenate([tile, to_uint8(to_display(layers["composite"], exposure))], axis=1)

@@ -68,3 +68,28 @@ def test_blue_and_green_over_red_fall_with_the_type():
     assert np.all(np.diff(gr) < 0), f"G/R by type {np.round(gr, 3)}"
     # deep skin is a warm brown: B/R about 0.25-0.35 in linear sRGB, not light skin's ~0.55
     assert 0.2 < br[5] < 0.35 and 0.5 < br[0] < 0.62
+
+
+def test_contact_sheet_metering_keeps_each_skin_its_own_lightness():
+    # the same light on a type II and a type VI skin: one exposure for both (the light is metered),
+    # the reference skin lands at the midtone, and the dark face stays darker on the sheet
+    from datagen.display import SKIN_MIDTONE, SKIN_REFERENCE_ALBEDO, meter_exposure, meter_light_exposure
+    from datagen.colour import REC709_LUMA
+
+    rng = np.random.default_rng(0)
+    irradiance = 0.8 * (1 + 0.3 * rng.random((32, 32, 1)))  # shading varies over the face
+    mask = np.ones((32, 32))
+    exposures, shown = [], []
+    for k in (1, 5):
+        albedo = np.broadcast_to(middle_albedo(k), (32, 32, 3))
+        beauty = albedo * irradiance
+        e = meter_light_exposure(beauty, mask, albedo)
+        exposures.append(e)
+        shown.append(float(np.median(beauty @ REC709_LUMA)) * e)
+        assert abs(e * SKIN_REFERENCE_ALBEDO * np.median(irradiance) - SKIN_MIDTONE) < 1e-6
+        # skin metering puts both at the midtone
+        assert abs(np.median(beauty @ REC709_LUMA) * meter_exposure(beauty, mask) - SKIN_MIDTONE) < 1e-6
+    assert exposures[0] == pytest.approx(exposures[1])
+    assert shown[1] < 0.35 * shown[0]
+    # no albedo: the skin metering
+    assert meter_light_exposure(beauty, mask, None) == meter_exposure(beauty, mask)
