@@ -210,7 +210,7 @@ def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygena
     # its baseline absorption above; they scatter mostly forward themselves. Without the (1 - cm)
     # a dark epidermis kept the backscatter of a light one: its reflectance sat on a flat floor
     # S / 2K (S ~ lambda^-4 Rayleigh, K ~ lambda^-3.3) and type VI came out grey (B/R 0.42).
-    s = _EPI_SCATTER * (1.0 - cm)
+    s = _EPI_SCATTER * np.maximum(1.0 - cm, 1e-3)  # (finite at melanin 1)
     a = 1.0 + k / s
     b = np.sqrt(a * a - 1.0)
     x = np.minimum(b * s * _EPI_THICKNESS_MM, 50.0)
