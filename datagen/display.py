@@ -30,7 +30,7 @@ def meter_exposure(linear_rgb: np.ndarray, mask: np.ndarray | None) -> float:
 
 
 # Albedo luminance of the skin that the contact sheet's light metering puts at SKIN_MIDTONE:
-# a type II-III skin (skin_albedo_rgb of melanin 0.035-0.07 has luminance 0.33-0.40).
+# a type II-III skin (the middles of those bands have albedo luminance 0.39 and 0.32).
 SKIN_REFERENCE_ALBEDO = 0.35
 
 
@@ -44,7 +44,7 @@ def meter_light_exposure(linear_rgb: np.ndarray, mask: np.ndarray | None, albedo
     an albedo (or skin) this is `meter_exposure`."""
     if albedo is None or mask is None or not np.any(mask > 0.5):
         return meter_exposure(linear_rgb, mask)
-    sel = mask > 0.5
+    sel = (mask[..., 0] if mask.ndim == 3 else mask) > 0.5
     lum = np.asarray(linear_rgb, np.float64)[sel] @ REC709_LUMA
     alb = np.asarray(albedo, np.float64)[sel] @ REC709_LUMA
     ok = np.isfinite(lum) & np.isfinite(alb) & (lum > 0) & (alb > 1e-3)
