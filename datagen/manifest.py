@@ -102,6 +102,9 @@ class ExpressionSection:
                           metadata=_meta(kind="presets"))
     preset_probability: float = field(default=0.4, metadata=_meta(min=0.0, max=1.0))
     preset_strength: list = _range(0.5, 1.0, 0.0, 1.0)
+    # Random expressions obey datagen.expression_rules (conjugate gaze, antagonists cancel,
+    # mouthClose <= jawOpen, a mouth budget); false: independent weights, as drawn.
+    coherent: bool = True
 
 
 @dataclass(frozen=True)

@@ -245,6 +245,10 @@ def _draw_expression(m: Manifest, rng: np.random.Generator) -> tuple[np.ndarray,
     for (name, _), on, val in zip(ranges.items(), active, values):
         if on:
             w[EXPRESSION_NAMES.index(name)] = val
+    if ex.coherent:  # a face that can be made (datagen.expression_rules); bounded shapes stay
+        from .expression_rules import make_coherent
+
+        w = make_coherent(w, fixed=tuple(ex.ranges or ()))
     return w, "random"
 
 

@@ -124,6 +124,36 @@ def test_expression_presets_and_sparsity():
     assert all(not plan_sample(m, i).expression.any() for i in range(40))
 
 
+def test_random_expressions_are_faces_that_can_be_made():
+    """datagen.expression_rules on every random draw: conjugate gaze, no antagonist pair both on,
+    mouthClose <= jawOpen, sideways shapes capped, the mouth budget; coherent = false keeps the
+    independent draws, and shapes bounded in expression.ranges keep their drawn weight."""
+    from datagen.expression_rules import ANTAGONISTS, CAPS, MOUTH, MOUTH_BUDGET
+
+    ix = {n: i for i, n in enumerate(EXPRESSION_NAMES)}
+    free = parse_manifest(_m(job={"samples": 200}, expression={"preset_probability": 0.0, "sparsity": 0.3}))
+    raw = parse_manifest(_m(job={"samples": 200}, expression={"preset_probability": 0.0, "sparsity": 0.3,
+                                                            "coherent": False}))
+    broken = 0
+    for i in range(200):
+        w = plan_sample(free, i).expression
+        v = plan_sample(raw, i).expression
+        broken += bool(v[ix["mouthClose"]] > v[ix["jawOpen"]] or (v[ix["eyeLookIn_L"]] > 0 and v[ix["eyeLookIn_R"]] > 0))
+        assert w[ix["eyeLookOut_L"]] == w[ix["eyeLookIn_R"]] and w[ix["eyeLookIn_L"]] == w[ix["eyeLookOut_R"]]
+        assert w[ix["eyeLookUp_L"]] == w[ix["eyeLookUp_R"]] and w[ix["eyeLookDown_L"]] == w[ix["eyeLookDown_R"]]
+        assert min(w[ix["eyeLookIn_L"]], w[ix["eyeLookOut_L"]]) == 0 and min(w[ix["eyeLookUp_L"]], w[ix["eyeLookDown_L"]]) == 0
+        assert all(min(w[ix[a]], w[ix[b]]) == 0 for a, b in ANTAGONISTS)
+        assert w[ix["mouthClose"]] <= w[ix["jawOpen"]]
+        assert all(w[ix[n]] <= c for n, c in CAPS.items())
+        assert sum(w[ix[n]] for n in MOUTH) <= MOUTH_BUDGET + 1e-5
+        assert w.min() >= 0 and w.max() <= free.expression.max_weight + 1e-6
+    assert broken > 50  # the independent draws do make such faces: the rules have work to do
+    bounded = parse_manifest(_m(expression={"preset_probability": 0.0, "sparsity": 0.0,
+                                            "ranges": {"mouthClose": [0.6, 0.7], "jawOpen": [0.0, 0.1]}}))
+    for i in range(bounded.job.samples):
+        assert 0.6 <= plan_sample(bounded, i).expression[ix["mouthClose"]] <= 0.7
+
+
 def test_camera_looks_at_the_face():
     m = parse_manifest(_m(camera={"resolution": [96, 64], "principal_point_jitter_px": 3.0,
                                   "distance_cm": [50.0, 60.0]}))
