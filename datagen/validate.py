@@ -18,8 +18,8 @@ Per sample, in order (a sample stops at its first failing file check):
               brows, lashes and beard curves (B-splines of the USD widths / 2), and the area
               lights' rectangles as occluders; then the segmentation equals the re-cast's
               first-hit labels, the skin mask its kept coverage (hair and body occlude it), and
-              the depth of strand, body and accessory pixels the re-cast's (pixels of the
-              procedural set, which the USD does not hold, are skipped and counted).
+              the depth of strand, body, accessory and set pixels the re-cast's (the procedural
+              set is /World/Set/Room and /World/Set/Window; painted backplates are misses in both).
               Datasets whose curves carry no datagen:partId (written before it) fall back to
               the head-only cast: pixels whose first hit is a part >= 64 are left out of the
               comparison (checks.skin_mask_hair_pixels_not_rederived) and must not be kept.
@@ -449,7 +449,9 @@ def _check_labels(sr, layers, legend, topo, cast, cfw) -> None:
     usd = np.where(cast["triangle"] >= 0, topo.tri_part(parts)[np.maximum(cast["triangle"], 0)], cast["label"])
     if "background" in parts:
         seg = np.where(seg == parts["background"], 0, seg)
-    skip = seg == parts["set"] if "set" in parts else np.zeros(seg.shape, bool)
+    # The set is in the stage since it carries /World/Set; datasets from before skip its pixels.
+    in_stage = cast.get("set_in_stage", False)
+    skip = (seg == parts["set"]) if ("set" in parts and not in_stage) else np.zeros(seg.shape, bool)
     if "inpainted" in parts:
         skip |= seg == parts["inpainted"]
     diff = (usd != seg) & ~skip
@@ -632,4 +634,6 @@ class _Caster:
         pos = o + np.where(hit, t, 0.0)[:, None] * d
         depth = np.where(hit, pos @ cfw[2, :3] + cfw[2, 3], 0.0)
         shape = (c.height, c.width)
-        return {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape)}
+        in_set = any(prim.startswith("/World/Set/") for prim, *_ in (shapes["meshes"] if shapes else ()))
+        return {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape),
+                "set_in_stage": in_set}

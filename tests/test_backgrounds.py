@@ -363,6 +363,14 @@ def test_a_plate_that_fails_to_decode_quarantines_its_sample_and_the_job_validat
         assert np.any(layers["segmentation"] == want), kind
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
+    # The set is in the USD (/World/Set): its pixels are re-cast from the stage, none skipped.
+    by_index = {s.index: s for s in rep.samples}
+    assert any(r["status"] == "ok" and kind == "set" for r, (kind, _) in zip(recs, kinds)), kinds
+    for r, (kind, _) in zip(recs, kinds):
+        if r["status"] == "ok" and kind == "set":
+            c = by_index[r["index"]].checks
+            assert c["segmentation_rederived_skipped_pixels"] == 0, c
+            assert c["segmentation_rederived_mismatch_fraction"] <= 0.002, c
 
 
 def test_backgrounds_manifest_runs_at_ci_size_with_generated_plates(make_manifest, tmp_path):

@@ -231,7 +231,7 @@ class WriterStage:
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
                            if identity.groom is not None else None),
             face_strands=face_strands_for_usd(identity, rs.points_world),
-            extra_meshes=self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity))
+            extra_meshes=self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity) + set_meshes(rs.spec))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -288,6 +288,26 @@ class WriterStage:
             out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
                          "direction_camera": (cfw[:3, :3] @ g).tolist()}
         return out
+
+
+def set_meshes(spec) -> list[dict]:
+    """The procedural set (datagen.backgrounds) as USD meshes, as the renderer placed it: the room
+    with its boxes (per-vertex colours), and the window, the emitting rectangle, as a two-triangle
+    mesh whose radiance is in its look (both labelled `set`). Nothing for other backgrounds."""
+    rec = getattr(spec, "background", None)
+    if not rec or rec.get("kind") != "set":
+        return []
+    from ..render.contributors.background import N_WALLS, SET_PART_ID, set_faces, set_geometry, window_matrix
+
+    n_boxes = len(rec["boxes"])
+    pos, col = set_geometry(rec, n_boxes)
+    corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], np.float64)
+    window = (corners @ window_matrix(rec["window"]).T)[:, :3].astype(np.float32)
+    return [{"prim": "/World/Set/Room", "points": pos, "faces": set_faces(N_WALLS + 6 * n_boxes), "part": "set",
+             "part_id": SET_PART_ID, "colors": col, "look": {"bsdf": "two-sided diffuse, per-vertex colour"}},
+            {"prim": "/World/Set/Window", "points": window, "faces": np.array([[0, 1, 2], [0, 2, 3]]), "part": "set",
+             "part_id": SET_PART_ID, "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
+                                              "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
 
 
 def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:
