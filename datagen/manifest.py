@@ -73,6 +73,23 @@ class FaceModelSection:
 
 
 @dataclass(frozen=True)
+class ProportionsSection:
+    """Per-identity proportions beyond the ICT modes (datagen.proportions): face width and
+    length, eye spacing and height, nose, mouth, lips, chin, jaw, cheekbones, brow ridge and
+    forehead, each a smooth landmark-anchored deformation of the neutral shape. Each lever is
+    N(0, 1) clipped to +-max_sigma, times `spread`; `structure` scales its loading on a shared
+    sex-correlated axis (0: independent levers); `age_sag` scales the soft-tissue sag of an age
+    drawn uniformly. The bounds are the plausibility check: past 2 sigma of spread the jaw and
+    chin handles start to fold the skin (the field's Jacobian nears 1) and draws get halved."""
+
+    enabled: bool = False
+    spread: float = field(default=1.0, metadata=_meta(min=0.0, max=2.0))
+    max_sigma: float = field(default=2.5, metadata=_meta(min=0.5, max=3.0))
+    structure: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
+    age_sag: float = field(default=1.0, metadata=_meta(min=0.0, max=1.5))
+
+
+@dataclass(frozen=True)
 class IdentitySection:
     count: int = field(default=2, metadata=_meta(min=1, max=10**9))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
@@ -89,6 +106,7 @@ class IdentitySection:
     max_sigma: float = field(default=3.5, metadata=_meta(min=0.5, max=4.0))
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
+    proportions: ProportionsSection = field(default_factory=ProportionsSection)
 
 
 @dataclass(frozen=True)

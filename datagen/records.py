@@ -36,6 +36,7 @@ class IdentityAssets:
     accessories: object = None  # accessories.assets.Accessories when [accessories] is on (model space)
     eyes: object = None  # eyes.EyeLook when eyes.textured (iris patterns, sclera textures)
     mouth: object = None  # mouth.MouthLook: teeth shade, gums, tongue
+    proportions: dict | None = None  # datagen.proportions draw + its plausibility check, when on
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

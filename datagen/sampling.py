@@ -73,6 +73,8 @@ STAGE_BACKGROUND = 23
 # Per-identity draws added later, keyed by identity index (new numbers, never in the tuple above):
 #   IDENTITY_EXTRA    skin tone across the Fitzpatrick range (appearance.fitzpatrick_skin_tone)
 STAGE_IDENTITY_EXTRA = 16
+#   PROPORTIONS       the identity's proportions, structure axis and age (datagen.proportions)
+STAGE_PROPORTIONS = 15
 # Iris base colours (linear Rec.709), drawn once per identity.
 IRIS_PALETTE = {"dark_brown": (0.10, 0.05, 0.025), "brown": (0.25, 0.13, 0.06), "hazel": (0.33, 0.24, 0.10),
                 "green": (0.18, 0.28, 0.13), "blue": (0.18, 0.28, 0.45), "grey": (0.33, 0.35, 0.38)}
@@ -120,6 +122,7 @@ class SampleSpec:
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
     background: dict | None = None  # datagen.backgrounds record; None: the default environment
+    proportions: dict | None = None  # datagen.proportions draw (per identity), with identity.proportions
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -142,6 +145,7 @@ class SampleSpec:
             **({"makeup": self.makeup} if self.makeup is not None else {}),
             **({"sequence": self.sequence} if self.sequence is not None else {}),
             **({"background": self.background} if self.background is not None else {}),
+            **({"proportions": self.proportions} if self.proportions is not None else {}),
         }
 
 
@@ -197,6 +201,15 @@ def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) 
     a[: m.identity.modes] = np.clip(rng.standard_normal(m.identity.modes) * sigma,
                                     -m.identity.max_sigma, m.identity.max_sigma)
     return a
+
+
+def sample_proportions(m: Manifest, identity_index: int) -> dict | None:
+    """The identity's proportions draw (datagen.proportions), None when they are off."""
+    if not m.identity.proportions.enabled:
+        return None
+    from .proportions import draw
+
+    return draw(stage_rng(m.job.seed, STAGE_PROPORTIONS, identity_index), m.identity.proportions)
 
 
 def sample_appearance(m: Manifest, identity_index: int) -> dict:
@@ -458,6 +471,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence, background=background,
         pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
+        proportions=sample_proportions(m, ident),
     )
 
 

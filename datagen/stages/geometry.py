@@ -28,6 +28,7 @@ class GeometryStage:
         self._neck = None
         self._eye_atlas = None
         self._mouth_geo = None
+        self._proportions_rig = None
         self._identity: IdentityAssets | None = None
         self.identity_builds = 0
 
@@ -35,7 +36,7 @@ class GeometryStage:
         """The sample's identity; the last one is kept (identities own contiguous samples)."""
         if self._identity is not None and self._identity.index == spec.identity_index:
             return self._identity
-        mesh = self.model.identity_mesh(spec.identity)
+        mesh, proportions = self.proportioned(spec, self.model.identity_mesh(spec.identity))
         if self._atlas is None:
             self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
         facial = self.facial_params(spec)
@@ -49,9 +50,21 @@ class GeometryStage:
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial),
                                         body=self.body(spec, mesh), accessories=self.accessories(spec, mesh),
-                                        eyes=self.eyes(spec), mouth=self.mouth(spec))
+                                        eyes=self.eyes(spec), mouth=self.mouth(spec), proportions=proportions)
         self.identity_builds += 1
         return self._identity
+
+    def proportioned(self, spec, mesh):
+        """The identity's neutral mesh with its proportions (datagen.proportions) applied, before
+        every expression and every asset built on the mesh (groom, body, glasses). (mesh, record)."""
+        if spec.proportions is None:
+            return mesh, None
+        from ..proportions import deform, make_rig
+
+        if self._proportions_rig is None:
+            self._proportions_rig = make_rig(self.model.topology, self.model.neutral)
+        mesh, check = deform(mesh, self._proportions_rig, spec.proportions)
+        return mesh, {**spec.proportions, "check": check}
 
     def facial_params(self, spec) -> dict | None:
         """The identity's lash/brow/facial-hair draws (datagen.groom.facial), None without hair."""

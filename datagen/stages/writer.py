@@ -173,6 +173,7 @@ class WriterStage:
             write_json_atomic(staging / "identity.json", {
                 "identity_index": identity.index, "appearance": mp.params.to_dict(), "neutral_mesh": "neutral.usdc",
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
+                **({"proportions": identity.proportions} if getattr(identity, "proportions", None) else {}),
                 "textures": {k: Path(v).name for k, v in rel.items()},
                 "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
                 "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
