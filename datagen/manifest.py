@@ -79,10 +79,11 @@ class ProportionsSection:
     forehead, each a smooth landmark-anchored deformation of the neutral shape. Each lever is
     N(0, 1) clipped to +-max_sigma, times `spread`; `structure` scales its loading on a shared
     sex-correlated axis (0: independent levers); `age_sag` scales the soft-tissue sag of an age
-    drawn uniformly. The bounds are the plausibility check: past 2 sigma of spread the jaw and
-    chin handles start to fold the skin (the field's Jacobian nears 1) and draws get halved."""
+    drawn uniformly. The bounds and the field's own check (datagen.proportions: Jacobian < 0.5,
+    the teeth clear of the lips, else the draw is halved) are the plausibility check: at spread
+    1 about one draw in 12 is halved, at 1.5 about half of them."""
 
-    enabled: bool = False
+    enabled: bool = True
     spread: float = field(default=1.0, metadata=_meta(min=0.0, max=2.0))
     max_sigma: float = field(default=2.5, metadata=_meta(min=0.5, max=3.0))
     structure: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))

@@ -81,7 +81,7 @@ class ProportionsRig:
     teeth: np.ndarray  # teeth vertex ids (the affine fit runs over them)
     lips: np.ndarray  # skin vertices near the teeth (the clearance check's other side)
     neck_top_y: float  # highest y of the neck cut on the generic neutral
-    check_ids: np.ndarray  # vertices whose Jacobian `check` measures (all but the rigid mouth)
+    check_ids: np.ndarray  # vertices whose Jacobian `check` measures (skin and sockets)
 
 
 def make_rig(topology, neutral: np.ndarray) -> ProportionsRig:
@@ -95,7 +95,9 @@ def make_rig(topology, neutral: np.ndarray) -> ProportionsRig:
     teeth = part("teeth")
     mouth = np.union1d(teeth, part("gums_tongue"))
     loop = neck_loop_ids(topology, neutral)[0]
-    check = np.setdiff1d(np.arange(topology.n_vertices), mouth)
+    # The skin and the sockets: the eyes and lashes sit in the rigid eye blend, the shells are
+    # never rendered, the mouth's rigid parts are checked by their clearance.
+    check = np.unique(np.concatenate([part(n) for n in ("face", "head_neck", "mouth_socket", "eye_socket")]))
     face = part("face")
     p = np.asarray(neutral, np.float64)
     lo, hi = p[teeth].min(axis=0) - 1.0, p[teeth].max(axis=0) + 1.0
@@ -137,20 +139,20 @@ def _handles(L: np.ndarray, eyes_c: tuple, lv: dict, sag: float) -> list:
     cheek = lambda side, eye_corner: np.array([side * 5.6, eye_corner[1] - 2.6, eye_corner[2] - 1.0])  # noqa: E731
     zero = np.zeros(3)
     h = [
-        ((0.0, L[30, 1] - 1.5, L[30, 2] - 5.5), (10.5, 9.0, 8.0), 0.25, zero, 0.035 * lv["face_width"], X),
-        (chin, (8.0, 8.0, 8.0), 0.0, -0.30 * lv["face_length"] * Y, 0.0, X),
-        (el, (5.0, 5.0, 5.0), 0.4, 0.13 * lv["eye_spacing"] * np.sign(el[0]) * X + 0.12 * lv["eye_height"] * Y, 0.0, X),
-        (er, (5.0, 5.0, 5.0), 0.4, 0.13 * lv["eye_spacing"] * np.sign(er[0]) * X + 0.12 * lv["eye_height"] * Y, 0.0, X),
-        (L[30] + (0.0, -0.6, -1.0), (3.0, 3.0, 3.2), 0.0, -(0.15 * lv["nose_length"] + 0.06 * sag) * Y, 0.0, X),
-        (L[30], (2.6, 2.6, 3.0), 0.0, 0.15 * lv["nose_projection"] * Z, 0.0, X),
-        (nose_c, (3.2, 2.6, 3.0), 0.0, zero, 0.07 * lv["nose_width"], X),
+        ((0.0, L[30, 1] - 1.5, L[30, 2] - 5.5), (10.5, 9.0, 8.0), 0.25, zero, 0.045 * lv["face_width"], X),
+        (chin, (8.0, 8.0, 8.0), 0.0, -0.36 * lv["face_length"] * Y, 0.0, X),
+        (el, (5.0, 5.0, 5.0), 0.4, 0.16 * lv["eye_spacing"] * np.sign(el[0]) * X + 0.14 * lv["eye_height"] * Y, 0.0, X),
+        (er, (5.0, 5.0, 5.0), 0.4, 0.16 * lv["eye_spacing"] * np.sign(er[0]) * X + 0.14 * lv["eye_height"] * Y, 0.0, X),
+        (L[30] + (0.0, -0.6, -1.0), (3.0, 3.0, 3.2), 0.0, -(0.20 * lv["nose_length"] + 0.06 * sag) * Y, 0.0, X),
+        (L[30], (2.6, 2.6, 3.0), 0.0, 0.17 * lv["nose_projection"] * Z, 0.0, X),
+        (nose_c, (3.2, 2.6, 3.0), 0.0, zero, 0.08 * lv["nose_width"], X),
         (L[28], (2.2, 3.0, 2.6), 0.0, 0.10 * lv["nose_bridge"] * Z, 0.0, X),
-        (mouth_c, (4.4, 2.8, 3.2), 0.0, zero, 0.06 * lv["mouth_width"], X),
-        (mouth_c, (3.8, 2.6, 3.0), 0.2, zero, 0.10 * lv["lip_thickness"] - 0.06 * sag, Y),
+        (mouth_c, (4.4, 2.8, 3.2), 0.0, zero, 0.07 * lv["mouth_width"], X),
+        (mouth_c, (3.8, 2.6, 3.0), 0.2, zero, 0.13 * lv["lip_thickness"] - 0.06 * sag, Y),
         (chin + (0.0, 0.4, -0.9), (4.6, 3.8, 4.4), 0.0, zero, 0.08 * lv["chin_width"], X),
         (chin, (4.0, 3.6, 4.0), 0.0, 0.20 * lv["chin_projection"] * Z, 0.0, X),
-        (jaw_l, (4.5, 5.0, 5.5), 0.0, -0.25 * lv["jaw_width"] * X, 0.0, X),
-        (jaw_r, (4.5, 5.0, 5.5), 0.0, 0.25 * lv["jaw_width"] * X, 0.0, X),
+        (jaw_l, (4.5, 5.0, 5.5), 0.0, -0.30 * lv["jaw_width"] * X, 0.0, X),
+        (jaw_r, (4.5, 5.0, 5.5), 0.0, 0.30 * lv["jaw_width"] * X, 0.0, X),
         (cheek(np.sign(L[45, 0]), L[45]), (3.2, 3.2, 3.4), 0.0,
          (0.11 * np.sign(L[45, 0]) * X + 0.08 * Z) * lv["cheekbones"], 0.0, X),
         (cheek(np.sign(L[36, 0]), L[36]), (3.2, 3.2, 3.4), 0.0,
