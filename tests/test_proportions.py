@@ -109,7 +109,7 @@ def test_proportions_are_a_function_of_the_identity_seed(face_model, rig, make_m
     assert np.array_equal(out_a, out_b)
     other = make_manifest({"job": {"samples": 4, "seed": 8}, "identity": {"count": 4, "proportions": {"enabled": True}}})
     assert plan_sample(other, 0).proportions != a0
-    off = make_manifest({"job": {"samples": 4}, "identity": {"count": 4}})
+    off = make_manifest({"job": {"samples": 4}, "identity": {"count": 4, "proportions": {"enabled": False}}})
     assert plan_sample(off, 0).proportions is None and "proportions" not in plan_sample(off, 0).record()
     # The shape draw is untouched by the lever: it adds a new stage, it does not reuse one.
     assert np.array_equal(plan_sample(off, 0).identity, plan_sample(m, 0).identity)
