@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Lever -> (handle kind, loading on the sex axis, masculine +). The 1-sigma amplitudes and the
+# Lever -> its loading on the sex-correlated axis (masculine +). The 1-sigma amplitudes and the
 # anchors are in `_handles`.
 LEVERS: dict[str, float] = {
     "face_width": 0.2,  # cheeks and jaw scaled in x
