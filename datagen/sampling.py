@@ -73,6 +73,8 @@ STAGE_BACKGROUND = 23
 # Per-identity draws added later, keyed by identity index (new numbers, never in the tuple above):
 #   IDENTITY_EXTRA    skin tone across the Fitzpatrick range (appearance.fitzpatrick_skin_tone)
 STAGE_IDENTITY_EXTRA = 16
+#   PROPORTIONS       the identity's proportions, structure axis and age (datagen.proportions)
+STAGE_PROPORTIONS = 15
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.
@@ -132,6 +134,7 @@ class SampleSpec:
     split: str = "all"  # identity-disjoint split (identity.splits)
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
     background: dict | None = None  # datagen.backgrounds record; None: the default environment
+    proportions: dict | None = None  # datagen.proportions draw (per identity), with identity.proportions
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -154,6 +157,7 @@ class SampleSpec:
             **({"makeup": self.makeup} if self.makeup is not None else {}),
             **({"sequence": self.sequence} if self.sequence is not None else {}),
             **({"background": self.background} if self.background is not None else {}),
+            **({"proportions": self.proportions} if self.proportions is not None else {}),
         }
 
 
@@ -209,6 +213,15 @@ def sample_identity(m: Manifest, identity_index: int, n_modes_total: int = 100) 
     a[: m.identity.modes] = np.clip(rng.standard_normal(m.identity.modes) * sigma,
                                     -m.identity.max_sigma, m.identity.max_sigma)
     return a
+
+
+def sample_proportions(m: Manifest, identity_index: int) -> dict | None:
+    """The identity's proportions draw (datagen.proportions), None when they are off."""
+    if not m.identity.proportions.enabled:
+        return None
+    from .proportions import draw
+
+    return draw(stage_rng(m.job.seed, STAGE_PROPORTIONS, identity_index), m.identity.proportions)
 
 
 def sample_appearance(m: Manifest, identity_index: int) -> dict:
@@ -474,6 +487,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence, background=background,
         pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
+        proportions=sample_proportions(m, ident),
     )
 
 
