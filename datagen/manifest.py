@@ -236,6 +236,10 @@ class RenderSection:
     # Scale of the diffusion profile (1.0 = the published skin profile, in mm).
     subsurface_scale: float = field(default=1.0, metadata=_meta(min=0.0, max=100.0))
     denoise: bool = False
+    # The denoiser's albedo/normal guides averaged over this n x n grid of sub-pixel positions
+    # (render/passes.denoise_guides): strands thinner than a pixel then guide it by their coverage.
+    # 1: the pixel-centre ground-truth passes, which turn sub-pixel strands into specks.
+    denoise_guide_grid: int = field(default=4, metadata=_meta(min=1, max=16))
     # Bit-identical renders whatever the thread or worker count (box filter, no film splatting).
     deterministic: bool = True
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))

@@ -22,6 +22,31 @@ from pathlib import Path
 from .spine import DEFAULT_MANIFEST
 
 
+STRAND_PARTS = (64, 65, 66, 67)  # hair, brows, lashes, beard
+SPECKLE_RATIO = 2.0  # a pixel at least this far (x or 1/x) from its 5x5 median luminance is a speck
+
+
+def speckle_fraction(beauty, segmentation, parts=STRAND_PARTS) -> tuple[float, int]:
+    """(share of speckled pixels, pixels looked at) in the hair region of one image.
+
+    The region: pixels within 1 px (3x3) of a strand part in the pixel-centre segmentation
+    (strands, their edges, the skin or background between them). A pixel is a speck when its
+    Rec.709 luminance is more than SPECKLE_RATIO times brighter or darker than the median of its
+    5x5 neighbourhood: fireflies, dark dots where the skin should show, single-pixel glints.
+    Real hair has such pixels too (a strand crossing skin), so a render's figure is read against
+    the same sample's high-spp reference without denoiser: its share is the real structure's."""
+    import numpy as np
+    from scipy.ndimage import maximum_filter, median_filter
+
+    lum = np.asarray(beauty, np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    region = maximum_filter(np.isin(segmentation, list(parts)).astype(np.uint8), size=3) > 0
+    if not region.any():
+        return 0.0, 0
+    eps = 0.01 * float(np.median(lum[region])) + 1e-12  # exposure-invariant floor for black pixels
+    ratio = np.abs(np.log((lum + eps) / (median_filter(lum, size=5) + eps)))
+    return float((ratio[region] > np.log(SPECKLE_RATIO)).mean()), int(region.sum())
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("hair", help="added per-sample cost of ray-traced hair by resolution and strand count")
     p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))

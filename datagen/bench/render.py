@@ -109,6 +109,12 @@ def run(args) -> int:
     t_ref = time.perf_counter() - t0
     exposure = meter_exposure(ref, gt["skin_mask"])
     rows = []
+    guides = None  # as the render stage guides the denoiser
+    if m.render.denoise_guide_grid > 1:
+        from ..render.passes import denoise_guides
+
+        strands = [i for c in w.render_stage.contributors for i in getattr(c, "strand_part_ids", ())]
+        guides = denoise_guides(r, gt, m.render.denoise_guide_grid, strands)
     for sampler in args.samplers.split(","):
         for spp in [int(x) for x in args.spp.split(",")]:
             img, times = None, []
@@ -120,7 +126,7 @@ def run(args) -> int:
             rows.append({"sampler": sampler, "spp": spp, "denoise": False, "time_s": t_render,
                          **metrics(img, ref, gt["skin_mask"], exposure)})
             t0 = time.perf_counter()
-            den = denoise(img, gt["albedo"], gt["normal"], gt["hit"])
+            den = denoise(img, *guides) if guides else denoise(img, gt["albedo"], gt["normal"], gt["hit"])
             t_den = time.perf_counter() - t0
             rows.append({"sampler": sampler, "spp": spp, "denoise": True, "time_s": t_render + t_den,
                          **metrics(den, ref, gt["skin_mask"], exposure)})

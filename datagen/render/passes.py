@@ -206,3 +206,79 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
         step = np.where(hit, t + eps_cm, 0.0)
         o[idx] += d[idx] * step[:, None]
     return {pid: m.reshape(h, w) for pid, m in found.items()}
+
+
+
+def guide_pixels(gt: dict, strand_parts=(), reach: int = 2) -> np.ndarray:
+    """(H, W) bool: the pixels whose footprint may hold more than one surface, where the
+    pixel-centre passes are not a fair guide: within `reach` px of a change of part or hit
+    between neighbouring pixel centres, or of a strand part (`strand_parts`: strands thinner
+    than a pixel that a centre may miss next to one it hits)."""
+    from scipy.ndimage import binary_dilation
+
+    seg, hit = gt["segmentation"], gt["hit"]
+    edge = np.zeros(seg.shape, bool)
+    for a in (seg, hit):
+        dx, dy = a[:, 1:] != a[:, :-1], a[1:, :] != a[:-1, :]
+        edge[:, 1:] |= dx
+        edge[:, :-1] |= dx
+        edge[1:, :] |= dy
+        edge[:-1, :] |= dy
+    return binary_dilation(edge | np.isin(seg, list(strand_parts)), iterations=reach)
+
+
+def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.ndarray, np.ndarray]:
+    """(albedo (H, W, 3), normal (H, W, 3)) for the denoiser, averaged over a fixed n x n grid of
+    sub-pixel positions where a pixel's footprint may hold several surfaces (guide_pixels); the
+    pixel-centre passes elsewhere. OIDN expects its auxiliary images filtered like the beauty.
+
+    The ground-truth passes sample each pixel at its centre only. Where a strand (0.1-0.2 px wide
+    at 256^2: brows, lashes, the scalp hair's edge) crosses a pixel, the centre sees the strand
+    in a few pixels and the skin or background in the rest, while the beauty shows the pixel's
+    partial coverage. Given such point-sampled guides as noise-free, the denoiser rebuilds the
+    guide's dot pattern (dark, off-colour specks where a centre hit a strand; the skin's colour
+    elsewhere): the speckled brows and grainy hair edges. Averaged over the box the beauty is
+    filtered with, each pixel's guide is its coverage-weighted albedo and normal.
+    Misses get albedo 1 and normal 0, as denoise() gives the background; labelled shapes carry
+    their label's albedo and light panels count as misses (as in cast_ground_truth). The grid
+    is fixed: deterministic."""
+    mi = renderer.mi
+    import drjit as dr
+
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    hit0 = gt["hit"].reshape(-1)
+    alb = np.where(hit0[:, None], np.clip(gt["albedo"].reshape(-1, 3), 0.0, 1.0), 1.0).astype(np.float32)
+    nrm = np.where(hit0[:, None], gt["normal"].reshape(-1, 3), 0.0).astype(np.float32)
+    px = np.flatnonzero(guide_pixels(gt, strand_parts))
+    if n <= 1 or px.size == 0:
+        return alb.reshape(h, w, 3), nrm.reshape(h, w, 3)
+    rays = [pixel_rays(cam, w, h, offset=((sx + 0.5) / n, (sy + 0.5) / n)) for sy in range(n) for sx in range(n)]
+    o = np.concatenate([np.broadcast_to(r[0], r[1].shape)[px] for r in rays])  # position-major
+    d = np.concatenate([r[1][px] for r in rays])
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    si = renderer.scene.ray_intersect(ray)
+    valid = si.is_valid() & ~si.shape.is_emitter()
+    surface = si.is_valid()
+    labels = _labelled(renderer)
+    on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
+    given = mi.Bool(False)  # labelled shapes with their own colour: no BSDF call (most hair samples)
+    for (_, _, rgb), on in zip(labels, on_label):
+        if rgb is not None:
+            given |= on
+    albedo = si.bsdf().eval_diffuse_reflectance(si, surface & ~given)
+    dr.eval(valid, surface, albedo, si.sh_frame.n, *on_label)
+    hit = np.array(valid, dtype=bool)
+    surface = np.array(surface, dtype=bool)
+    a = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float64)
+    for (_, _, rgb), on in zip(labels, on_label):
+        on = np.array(on, dtype=bool) & surface
+        hit |= on
+        if rgb is not None:
+            a[on] = rgb
+    nn = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float64)
+    a = np.where(hit[:, None], np.clip(a, 0.0, 1.0), 1.0).reshape(n * n, px.size, 3)
+    nn = np.where(hit[:, None], nn, 0.0).reshape(n * n, px.size, 3)
+    alb[px] = a.mean(axis=0)
+    nrm[px] = nn.mean(axis=0)
+    return alb.reshape(h, w, 3), nrm.reshape(h, w, 3)

@@ -245,7 +245,16 @@ class RenderStage:
             from ..render.denoise import denoise
 
             t0 = time.perf_counter()
-            beauty = denoise(beauty, gt["albedo"], gt["normal"], gt["hit"])
+            n = m.render.denoise_guide_grid
+            if n > 1:
+                from ..render.passes import denoise_guides
+
+                strands = [i for c in self.contributors for i in getattr(c, "strand_part_ids", ())]
+                alb, nrm = denoise_guides(r, gt, n, strands)
+                t["denoise_guides"] = time.perf_counter() - t0
+                beauty = denoise(beauty, alb, nrm)
+            else:
+                beauty = denoise(beauty, gt["albedo"], gt["normal"], gt["hit"])
             r.stats.denoise_calls += 1
             t["denoise"] = time.perf_counter() - t0
         if r.backplate is not None:  # the plate the missed samples saw, added after denoising the rest

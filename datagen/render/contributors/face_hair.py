@@ -37,6 +37,7 @@ class FaceHairContributor(SceneContributor):
     def __init__(self, section):
         self.slots = face_hair_slots(section)
         self.parts = tuple(PartSpec(name=p, id=FACE_HAIR_PART_IDS[p], usd_prim=FACE_HAIR_PRIMS[p]) for p in self.slots)
+        self.strand_part_ids = tuple(FACE_HAIR_PART_IDS[p] for p in self.slots)
         self._parked = {p: np.broadcast_to(parked_strand(k), (n, k, 4)).copy() for p, (n, k) in self.slots.items()}
         self.strands = {}  # part -> FaceStrands of the current identity (absent: all parked)
         self.albedo = {p: np.zeros(3, np.float32) for p in self.slots}

@@ -61,6 +61,7 @@ def curve_shape(mi, slots: int, k: int):
 class HairContributor(SceneContributor):
     name = "hair"
     parts = (PartSpec(name="hair", id=HAIR_PART_ID, usd_prim="/World/Hair"),)
+    strand_part_ids = (HAIR_PART_ID,)  # sub-pixel strands: the denoiser's guides are averaged around them
 
     def __init__(self, section):
         self.slots = int(section.strands[1])
