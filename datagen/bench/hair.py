@@ -7,6 +7,11 @@ fixed to that count (so every identity fills every slot; a baldness pattern rend
 The first sample is cold (scene build, kernels, identity maps, groom) and left out; the warm
 ones give the mean seconds per render-stage step and the hair pixel share. The groom itself is
 timed apart (per identity, in the geometry stage).
+
+Each row also reads the speckle of the rendered (denoised) beauty: speckle_fraction below, the
+mean over the configuration's samples; `--guide-grid 1,4` compares the denoiser's pixel-centre
+guides with the sub-pixel-averaged ones (render.denoise_guide_grid), `--first-sample 4` starts at
+the quickstart's long-haired identity.
 """
 
 from __future__ import annotations
@@ -56,6 +61,9 @@ def add_parser(sub) -> None:
     p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
     p.add_argument("--face", default="manifest", help="comma-separated face-bound strand sets per strand count: "
                    "manifest (as the manifest says), off, lashes, brows, beard (every identity bearded), all")
+    p.add_argument("--guide-grid", default="0", help="comma-separated render.denoise_guide_grid values per "
+                   "configuration (0: the manifest's; 1: pixel-centre guides)")
+    p.add_argument("--first-sample", type=int, default=0, help="index of the first sample rendered")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
@@ -76,21 +84,23 @@ def face_hair(hair, face: str):
         facial=dataclasses.replace(hair.facial, enabled=on["beard"], style_probabilities={"beard": 1.0}))
 
 
-def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "manifest") -> dict:
+def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "manifest", guide_grid: int = 0,
+              first: int = 0) -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
     hair = face_hair(dataclasses.replace(manifest.hair, enabled=strands > 0, strands=[max(strands, 1)] * 2), face)
-    render = dataclasses.replace(manifest.render, spp=spp or manifest.render.spp)
+    render = dataclasses.replace(manifest.render, spp=spp or manifest.render.spp,
+                                 denoise_guide_grid=guide_grid or manifest.render.denoise_guide_grid)
     m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
-                            job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
+                            job=dataclasses.replace(manifest.job, samples=max(first + n, manifest.job.samples)),
                             projection=dataclasses.replace(manifest.projection, enabled=False),
                             render=render, hair=hair)
-    per, stages, share, groom_s = [], [], [], []
+    per, stages, share, groom_s, speck = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
         for i in range(n):
-            spec = plan_sample(m, i)
+            spec = plan_sample(m, first + i)
             t0 = time.perf_counter()
             w.geometry.identity(spec)
             groom_s.append(time.perf_counter() - t0)
@@ -101,20 +111,27 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
             seg = rs.passes.get("segmentation")
             if seg is not None:
                 share.append(float((seg >= 64).mean()))
+                if "beauty" in rs.passes:
+                    speck.append(speckle_fraction(rs.passes["beauty"], seg)[0])
         # The last sample again, warm: the fastest of 3 (the least disturbed by other load) of
         # the beauty render, the exact GT cast and the per-sample shape update (BVH rebuild).
-        from ..render.passes import cast_ground_truth
+        from ..render.passes import cast_ground_truth, denoise_guides
 
         r, ident = w.renderer, w.geometry.identity(spec)
         head = w.geometry.pose(spec, ident)
-        best = {"beauty": [], "gt_cast": [], "shape_update": []}
+        best = {"beauty": [], "gt_cast": [], "shape_update": [], "denoise_guides": []}
+        strand_ids = [i for c in w.render_stage.contributors for i in getattr(c, "strand_part_ids", ())]
         for _ in range(3):
             t0 = time.perf_counter()
             r.render_beauty(m.render.spp, 1)
             best["beauty"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
+            gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
             best["gt_cast"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            if m.render.denoise and m.render.denoise_guide_grid > 1:
+                denoise_guides(r, gt, m.render.denoise_guide_grid, strand_ids)
+            best["denoise_guides"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             r.set_geometry(head.points_world, spec)
             best["shape_update"].append(time.perf_counter() - t0)
@@ -124,6 +141,8 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
             "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
             "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
             "hair_pixel_share": statistics.mean(share[1:] or share) if share else None,
+            "denoise_guide_grid": m.render.denoise_guide_grid,
+            "speckle_fraction": statistics.mean(speck) if speck else None,  # every sample (cold one too)
             "first_identity_s (maps + groom)": groom_s[0],
             "min_of_3_s": {k: min(v) for k, v in best.items()}}
 
@@ -136,8 +155,9 @@ def run(args) -> int:
     print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}")
     for res in [int(x) for x in args.resolutions.split(",")]:
         base = None
-        for strands, face in [(int(x), f) for x in args.strands.split(",") for f in args.face.split(",")]:
-            r = bench_one(m, res, strands, args.samples, args.spp, face)
+        for strands, face, grid in [(int(x), f, int(g)) for x in args.strands.split(",") for f in args.face.split(",")
+                                    for g in args.guide_grid.split(",")]:
+            r = bench_one(m, res, strands, args.samples, args.spp, face, grid, args.first_sample)
             if strands == 0 and base is None:
                 base = r["warm_render_stage_mean_s"]
             r["added_vs_no_hair_s"] = None if base is None else r["warm_render_stage_mean_s"] - base
@@ -145,11 +165,14 @@ def run(args) -> int:
             st = r["warm_step_mean_s"]
             added = "" if r["added_vs_no_hair_s"] is None else f"  added {r['added_vs_no_hair_s']:+.3f} s"
             share = "" if r["hair_pixel_share"] is None else f"  hair px {r['hair_pixel_share']:.1%}"
+            if r["speckle_fraction"] is not None:
+                share += f"  speckle {r['speckle_fraction']:.3f} (guides {r['denoise_guide_grid']}x{r['denoise_guide_grid']})"
             b = r["min_of_3_s"]
             print(f"{res:5d}^2 {strands:6d} strands face {face:8s} spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
                   f"{added} (update {st.get('scene_update', 0):.3f}, gt {st.get('ground_truth', 0):.3f}, "
                   f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}){share}; fastest of 3: "
-                  f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, shape update {b['shape_update']:.3f}",
+                  f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, denoise guides {b['denoise_guides']:.3f}, "
+                  f"shape update {b['shape_update']:.3f}",
                   flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))

@@ -252,9 +252,18 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.
     px = np.flatnonzero(guide_pixels(gt, strand_parts))
     if n <= 1 or px.size == 0:
         return alb.reshape(h, w, 3), nrm.reshape(h, w, 3)
-    rays = [pixel_rays(cam, w, h, offset=((sx + 0.5) / n, (sy + 0.5) / n)) for sy in range(n) for sx in range(n)]
-    o = np.concatenate([np.broadcast_to(r[0], r[1].shape)[px] for r in rays])  # position-major
-    d = np.concatenate([r[1][px] for r in rays])
+    # Film positions of the grid in the guided pixels only, position-major; rays as pixel_rays makes them.
+    f = (np.arange(n) + 0.5) / n
+    gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
+    gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
+    if getattr(cam, "lens", None) is not None:
+        d_cam = cam.pixel_directions(gx, gy)
+    else:
+        d_cam = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], axis=-1)
+    wfc = np.asarray(cam.world_from_camera, np.float64)
+    d = d_cam @ wfc[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(wfc[:3, 3], d.shape)
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                    mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
     si = renderer.scene.ray_intersect(ray)
