@@ -257,21 +257,27 @@ def test_validator_recasts_body_and_glasses_labels_from_the_usd(body_job, tmp_pa
     assert rep.ok, rep.summary()
     assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)
     assert all(s.checks["labelled_shape_depth_max_err_cm"] < 1e-3 for s in rep.samples)
-    d = tmp_path / "moved"
-    shutil.copytree(root, d)
-    sdir = d / "shards" / "000000000000"
-    index = json.loads((sdir / "index.json").read_text())
-    f = index["samples"][0]["files"]["usd"]
-    usd = sdir / f["path"]
-    stage = Usd.Stage.Open(str(usd))
-    for prim in ("/World/Body/Torso", "/World/Body/Garment"):
-        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(prim))
-        pts = np.asarray(mesh.GetPointsAttr().Get(), np.float32) + np.float32([1.5, 0.0, 0.0])
-        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
-        mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
-    stage.GetRootLayer().Save()
-    f["sha256"], f["bytes"] = sha256_file(usd), usd.stat().st_size
-    (sdir / "index.json").write_text(json.dumps(index))
-    rep = validate_dataset(d)
-    errs = " ".join(e for s in rep.samples for e in s.errors)
-    assert not rep.ok and "re-cast from the USD" in errs, errs
+    # Sideways 1.5 cm: the labels move; 3 cm away from the camera (+z of the camera): the depth does.
+    for case, shift, want in (("sideways", [1.5, 0.0, 0.0], "re-cast from the USD"), ("back", None, "depth of")):
+        d = tmp_path / case
+        shutil.copytree(root, d)
+        sdir = d / "shards" / "000000000000"
+        index = json.loads((sdir / "index.json").read_text())
+        rec = index["samples"][0]
+        f = rec["files"]["usd"]
+        usd = sdir / f["path"]
+        if shift is None:  # along the camera's viewing axis, from the sample's own camera
+            wfc = np.asarray(rec["params"]["camera"]["world_from_camera"], np.float64)
+            shift = (3.0 * wfc[:3, 2]).tolist()
+        stage = Usd.Stage.Open(str(usd))
+        for prim in ("/World/Body/Torso", "/World/Body/Garment"):
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath(prim))
+            pts = np.asarray(mesh.GetPointsAttr().Get(), np.float32) + np.float32(shift)
+            mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
+            mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+        stage.GetRootLayer().Save()
+        f["sha256"], f["bytes"] = sha256_file(usd), usd.stat().st_size
+        (sdir / "index.json").write_text(json.dumps(index))
+        rep = validate_dataset(d)
+        errs = " ".join(e for s in rep.samples for e in s.errors)
+        assert not rep.ok and want in errs, (case, errs)
