@@ -48,6 +48,7 @@ import torch.nn as nn
 
 from ..errors import DatagenError
 from .basis import SeededBasis
+from .prior import _atomic_torch_save
 
 __all__ = ["EncoderConfig", "LogitEncoder", "EncoderTrainer", "fit_logits", "encoder_path_for",
            "load_encoder", "load_encoder_for", "save_encoder", "random_keep_masks", "add_encoder_parser"]
@@ -178,17 +179,6 @@ def visible_metric(G, w_std: torch.Tensor, eps: float = 0.5, chunk: int = 16) ->
     return (A / (A.square().sum() / G.w_dim).sqrt()).float()
 
 
-def _atomic_save(obj, path: Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 class EncoderTrainer:
     """Trains a :class:`LogitEncoder` for generator G on its own synthesised draws."""
 
@@ -281,7 +271,7 @@ class EncoderTrainer:
         self.net.eval()
 
     def save_state(self, path) -> None:
-        _atomic_save({"format": FORMAT + "-state", "config": asdict(self.cfg), "net": self.net.state_dict(),
+        _atomic_torch_save({"format": FORMAT + "-state", "config": asdict(self.cfg), "net": self.net.state_dict(),
                       "opt": self.opt.state_dict(), "step": self.step, "history": self.history,
                       "wall_s": self.wall_s, "fingerprint": self.fingerprint}, path)
 

@@ -317,6 +317,9 @@ def _curve_summary(hist: list) -> list:
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
+    """torch.save to a per-process temporary beside `path`, fsync, then rename (prior and encoder
+    checkpoints: a kill mid-write never leaves a torn file)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     with open(tmp, "wb") as f:
