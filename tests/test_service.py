@@ -516,7 +516,8 @@ def test_sigkill_restart_sigterm_resume(tmp_path):
             assert int(headers["Retry-After"]) > 0
         except urllib.error.URLError:
             pass  # already gone: the shard in flight ended right away
-        assert srv.proc.wait(120) == 0
+        rc = srv.proc.wait(120)
+        assert rc == 0, f"server exit status {rc}; its log ends: {srv.read_log()[-4000:]}"
         import sqlite3
 
         db = sqlite3.connect(data / ".datagen-service" / "jobs.sqlite3")
@@ -539,3 +540,36 @@ def test_sigkill_restart_sigterm_resume(tmp_path):
     finally:
         assert srv.stop() == 0
     assert "Traceback" not in srv.read_log()
+
+
+def test_runner_threads_block_shutdown_signals_and_park_on_shutdown(tmp_path):
+    """Signals go to the main thread only: runner threads (and the native threads a render
+    starts from them, which inherit the mask) block SIGTERM/SIGINT. Shutdown parks them instead
+    of letting them exit, so no native per-thread teardown runs while the server goes down."""
+    from datagen.service.runner import Runner
+    from datagen.service.store import JobStore
+
+    def blocked_mask(native_id: int) -> int:
+        for line in Path(f"/proc/self/task/{native_id}/status").read_text().splitlines():
+            if line.startswith("SigBlk:"):
+                return int(line.split()[1], 16)
+        raise AssertionError("no SigBlk line")
+
+    store = JobStore(tmp_path / "jobs.sqlite3")
+    runner = Runner(store, tmp_path, max_running=2, render=False)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while any(t.native_id is None for t in runner._threads) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for t in runner._threads:
+            mask = blocked_mask(t.native_id)
+            assert mask & (1 << (signal.SIGTERM - 1)), hex(mask)
+            assert mask & (1 << (signal.SIGINT - 1)), hex(mask)
+        # The main thread (this one) still receives them.
+        assert not blocked_mask(threading.main_thread().native_id) & (1 << (signal.SIGTERM - 1))
+        assert runner.shutdown(10.0) is True
+        assert all(t.is_alive() for t in runner._threads)  # parked, not exited
+        assert runner.health()["ok"]
+    finally:
+        store.close()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import threading
 import time
 from pathlib import Path
@@ -65,6 +66,7 @@ class Runner:
         self._cond = threading.Condition()
         self._stopping = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._parked: list[threading.Event] = []  # set when a thread has left its loop for good
         self._active: dict[str, float] = {}  # job id -> start time of this run
 
     # ----------------------------------------------------------------- control
@@ -74,13 +76,30 @@ class Runner:
             log.warning("job %s was running when the last server stopped: re-queued (resumes from its "
                         "committed shards)", job_id)
         for k in range(self.max_running):
+            self._parked.append(threading.Event())
             self._threads.append(self._spawn(k))
         return requeued
 
     def _spawn(self, k: int) -> threading.Thread:
-        t = threading.Thread(target=self._loop, name=f"datagen-runner-{k}", daemon=True)
+        t = threading.Thread(target=self._thread_main, args=(self._parked[k],), name=f"datagen-runner-{k}",
+                             daemon=True)
         t.start()
         return t
+
+    def _thread_main(self, parked: threading.Event) -> None:
+        # Signals belong to the main thread. Blocking them here, before the first render, also
+        # blocks them in every native thread the renderer starts from this one (Dr.Jit's pool,
+        # Embree, OIDN inherit the mask), so a SIGTERM never lands inside native code.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+        try:
+            self._loop()
+        finally:
+            parked.set()
+        # A stopped runner thread never exits: thread exit would run the native libraries'
+        # per-thread teardown while the process is shutting down. The server ends with
+        # os._exit once every thread is parked here.
+        if self._stopping.is_set():
+            threading.Event().wait()
 
     def health(self) -> dict:
         """Runner threads alive (dead ones are replaced here and counted in `restarts`) and the
@@ -90,6 +109,7 @@ class Runner:
             if not self._stopping.is_set():
                 for k in dead:
                     log.error("runner thread %d was dead; replaced", k)
+                    self._parked[k] = threading.Event()
                     self._threads[k] = self._spawn(k)
                     self.restarts += 1
             now = time.monotonic()
@@ -125,9 +145,9 @@ class Runner:
         self._stopping.set()
         self.notify()
         deadline = time.monotonic() + grace_s
-        for t in self._threads:
-            t.join(max(0.0, deadline - time.monotonic()))
-        alive = [t for t in self._threads if t.is_alive()]
+        for parked in self._parked:
+            parked.wait(max(0.0, deadline - time.monotonic()))
+        alive = [k for k, parked in enumerate(self._parked) if not parked.is_set()]
         # A shard still rendering past the grace period is abandoned (its staging directory is
         # cleared on resume); its job goes back to the queue.
         for job_id in self.active_jobs():
