@@ -156,6 +156,21 @@ def fitzpatrick_skin_tone(rng: np.random.Generator) -> dict:
     return {"melanin": melanin, "eumelanin_ratio": float(rng.uniform(elo, ehi))}
 
 
+def lip_blood_boost(lip_redness: float) -> float:
+    """Extra haemoglobin of the lips over the skin's, as a multiple of it (0.8 to 3.0)."""
+    return 0.8 + 2.2 * lip_redness
+
+
+def lip_melanin_drop(melanin: float) -> float:
+    """Fraction of the skin's melanin the lips lack. Fair lips (types I-II) have about half the
+    face's melanin and read redder and darker than it. Darker lips keep most of it: with a fixed
+    half, a type VI face got lips 12 L* paler than its skin, a painted-on look; from half at 5 %
+    melanin to a tenth at 20 % (log-linear), lips stay as dark as the face or darker, and redder,
+    on every type (tests/test_skin_tone.py)."""
+    t = (np.log(max(melanin, 1e-6)) - np.log(0.05)) / (np.log(0.20) - np.log(0.05))
+    return float(0.5 - 0.4 * np.clip(t, 0.0, 1.0))
+
+
 # --------------------------------------------------------------------------------------------
 # Spectral skin albedo
 # --------------------------------------------------------------------------------------------
@@ -700,8 +715,8 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
     freck = 0.12 * mot * np.maximum(fine - 1.5, 0) * np.clip((0.12 - P.melanin) / 0.1, 0, 1)
     melanin = P.melanin * np.exp(0.13 * mot * m_noise + 0.05 * mot * fine + freck)
     haem = P.haemoglobin * np.exp(0.30 * mot * h_noise)
-    melanin *= 1.0 - 0.5 * reg["lips"]
-    haem *= 1.0 + reg["lips"] * (0.8 + 2.2 * P.lip_redness)
+    melanin *= 1.0 - lip_melanin_drop(P.melanin) * reg["lips"]
+    haem *= 1.0 + reg["lips"] * lip_blood_boost(P.lip_redness)
     haem *= 1.0 + reg["cheeks"] * 1.6 * P.cheek_flush
     haem *= 1.0 + 0.35 * reg["nose"] * (0.5 + 0.5 * P.cheek_flush)
     haem = np.minimum(haem, 0.08)

@@ -93,3 +93,16 @@ def test_contact_sheet_metering_keeps_each_skin_its_own_lightness():
     assert shown[1] < 0.35 * shown[0]
     # no albedo: the skin metering
     assert meter_light_exposure(beauty, mask, None) == meter_exposure(beauty, mask)
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_lips_are_never_paler_than_the_face_and_always_redder(k):
+    # The lip region's melanin and blood, as appearance.py builds them (lip_redness at its middle),
+    # against the surrounding skin of the same type's middle.
+    mel, eu = type_middle(k)
+    hb, ox = float(np.mean(A.DEFAULT_RANGES["haemoglobin"])), float(np.mean(A.DEFAULT_RANGES["oxygenation"]))
+    lip_blood = min(hb * (1.0 + A.lip_blood_boost(float(np.mean(A.DEFAULT_RANGES["lip_redness"])))), 0.08)
+    skin = lab(A.skin_albedo_rgb(mel, hb, eu, ox))
+    lip = lab(A.skin_albedo_rgb(mel * (1.0 - A.lip_melanin_drop(mel)), lip_blood, eu, ox))
+    assert lip[0] <= skin[0] + 1.0, f"type {k + 1}: lips L* {lip[0]:.1f}, skin {skin[0]:.1f}"
+    assert lip[1] > skin[1] + 0.5, f"type {k + 1}: lips a* {lip[1]:.1f}, skin {skin[1]:.1f}"
