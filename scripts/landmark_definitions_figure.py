@@ -166,7 +166,8 @@ def figure(npz: str, out: str) -> None:
                Line2D([], [], color="#ffdc00", lw=2, label="rendered occluding contour of the head (depth edge)")]
     fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=8.5, frameon=False)
     fig.suptitle("68 landmarks: vertex set (red) and iBUG 300-W semantics (green). 300-W: jaw on the visible "
-                 "outline, brows on the brow centre line", fontsize=10)
+                 "outline, brows on the brow centre line,\nlid and inner-lip pairs on the visible margin of the eye / "
+                 "mouth opening (one point when closed)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")

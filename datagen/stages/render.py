@@ -97,7 +97,8 @@ class RenderStage:
         from ..render.passes import landmark_visibility
 
         eye = np.asarray(spec.camera.world_from_camera, np.float64)[:3, 3]
-        lw = landmarks_300w(points, vertex_landmarks, self.model.neutral, self.model.topology, eye)
+        lw = landmarks_300w(points, vertex_landmarks, self.model.neutral, self.model.topology, eye, spec.camera,
+                            self.m.rendered_parts)
         # The camera ray grazes a contour point: test a hair in front of it, towards the camera.
         towards = eye - lw.xyz_world
         towards /= np.linalg.norm(towards, axis=1, keepdims=True)

@@ -116,7 +116,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "camera centre",
             "landmarks68_300w": "the same 68 points in iBUG 300-W semantics (datagen.landmarks): jaw 0-16 on the "
                                 "occluding contour where their path crosses it (on_contour), else the vertex; "
-                                "brows 17-26 on the brow centre line; the rest = landmarks68",
+                                "brows 17-26 on the brow centre line; eye-lid and inner-lip pairs on the visible margin "
+                                "of the eye / mouth opening (one point when closed); the rest = landmarks68",
         },
     }
 
