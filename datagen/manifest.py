@@ -268,7 +268,8 @@ class RenderSection:
     # Dense landmarks exported per sample (2D, 3D, visibility): a named vertex set or ranges.
     dense_landmarks: str = field(default="none", metadata=_meta(choices=DENSE_LANDMARK_SETS))
     # 68-point sets besides the vertex `landmarks68` (always written): "landmarks68_300w" = the
-    # iBUG 300-W semantics (jaw on the occluding contour, brows on their centre line).
+    # iBUG 300-W semantics (jaw on the occluding contour, brows on their centre line, lids and
+    # inner lips on the visible margin of the eye / mouth opening).
     landmark_sets: list = field(default_factory=lambda: ["landmarks68_300w"], metadata=_meta(kind="landmark_sets"))
 
 
