@@ -39,6 +39,7 @@ ALL_PASSES = (
     "albedo",  # diffuse albedo, linear Rec.709
     "triangle_id",  # global triangle index, -1 background
     "barycentric",  # barycentric coordinates (b1, b2) of the visible point
+    "mesh_triangle_id",  # triangle of a body/garment/glasses/set USD mesh, -1 elsewhere
     "position",  # world-space position, cm
     "canonical_position",  # position on the generic neutral head (dense correspondence)
     "part_masks",  # per-part visible and amodal masks ("visible.<part>", "amodal.<part>")

@@ -10,6 +10,10 @@ Per sample, in order (a sample stops at its first failing file check):
             - for every foreground pixel, the point rebuilt from (triangle id, barycentrics)
               and the USD points projects onto the pixel centre and lies at the recorded depth
             - depth at visible landmarks matches the landmark's depth
+            - on the torso, garment, glasses and set (EXR layer mesh_triangle_id), the point
+              rebuilt from (the part's indexed USD mesh prim, triangle id, barycentrics)
+              projects onto the pixel centre and lies at the recorded depth; every pixel of
+              an indexed part has an id (_check_mesh_triangles)
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
               through the USD camera at a mesh built from the USD points (a fresh scene).
             - with parts beyond the face model (legend ids >= 64), that fresh scene also holds
@@ -414,6 +418,8 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
                 sr.errors.append(f"depth differs from the rebuilt surface by up to {dz.max():.4g} cm")
             if len(landmarks):
                 _check_landmark_depth(sr, layers, rec, pts[landmarks] @ cfw[2, :3] + cfw[2, 3], cam)
+    if "mesh_triangle_id" in layers:
+        _check_mesh_triangles(sr, layers, legend, usd_path, cfw)
     shapes = usd_io.read_labelled_shapes(usd_path) if (legend and _has_extra_parts(legend)) else None
     # Every labelled shape is in the stage (curves written before they carried their part are
     # not): the re-cast holds the whole scene and re-derives every pixel's label.
@@ -431,6 +437,69 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         sr.checks["skin_mask_mismatch_fraction"] = mism
         if mism > MASK_MISMATCH_TOL:
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _check_mesh_triangles(sr, layers, legend, usd_path, cfw) -> None:
+    """Dense correspondence on the torso, garment, glasses and set: every pixel with a
+    mesh_triangle_id names a triangle of the USD mesh prim of its part (the prim that carries
+    datagen:meshTriangleIdLayer and the pixel's datagen:partId); the point rebuilt from that
+    triangle's USD points and the pixel's barycentrics projects through the USD camera onto the
+    pixel centre and lies at the pixel's depth. Every pixel of an indexed part has an id (the
+    set's part also labels its window, which has none)."""
+    from .io import usd as usd_io
+
+    tri = layers["mesh_triangle_id"]
+    fg = tri >= 0
+    sr.checks["mesh_triangle_pixels"] = int(fg.sum())
+    if "segmentation" not in layers or "barycentric" not in layers:
+        if np.any(fg):
+            sr.errors.append("mesh_triangle_id needs the segmentation and barycentric layers to be checked")
+        return
+    meshes = usd_io.read_indexed_meshes(usd_path)
+    seg = layers["segmentation"].astype(np.int64)
+    parts = (legend or {}).get("parts", {})
+    need = [pid for pid in meshes if pid != parts.get("set")]
+    missing = np.isin(seg, need) & ~fg
+    if np.any(missing):
+        sr.errors.append(f"{int(missing.sum())} pixels of parts {sorted(np.unique(seg[missing]).tolist())} "
+                         "carry no mesh_triangle_id")
+    rows, cols = np.nonzero(fg)
+    if rows.size == 0:
+        return
+    t, pid = tri[fg].astype(np.int64), seg[fg]
+    b = layers["barycentric"][fg].astype(np.float64)
+    p = np.zeros((len(t), 3))
+    ok = np.zeros(len(t), bool)
+    for part in np.unique(pid):
+        on = pid == part
+        if int(part) not in meshes:
+            sr.errors.append(f"{int(on.sum())} pixels of part {int(part)} carry a mesh_triangle_id but the USD "
+                             "has no indexed mesh prim for that part")
+            continue
+        _, pts, faces = meshes[int(part)]
+        bad = t[on] >= len(faces)
+        if np.any(bad):
+            sr.errors.append(f"{int(bad.sum())} pixels of part {int(part)}: mesh_triangle_id beyond the prim's "
+                             f"{len(faces)} triangles")
+        idx = np.nonzero(on)[0][~bad]
+        v = pts[faces[t[idx]]]
+        bb = b[idx]
+        p[idx] = (1 - bb[:, :1] - bb[:, 1:]) * v[:, 0] + bb[:, :1] * v[:, 1] + bb[:, 1:] * v[:, 2]
+        ok[idx] = True
+    if not np.any(ok):
+        return
+    xy = usd_io.project_points(usd_path, p[ok])
+    d = np.hypot(xy[:, 0] - (cols[ok] + 0.5), xy[:, 1] - (rows[ok] + 0.5))
+    sr.checks["mesh_triangle_reprojection_max_px"] = float(d.max())
+    if d.max() > REPROJECTION_TOL_PX:
+        sr.errors.append(f"{int(np.sum(d > REPROJECTION_TOL_PX))} pixels: surface point from mesh_triangle_id + "
+                         f"barycentrics and the USD mesh projects {d.max():.4g} px from the pixel centre")
+    if "depth" in layers:
+        z = p[ok] @ cfw[2, :3] + cfw[2, 3]
+        dz = np.abs(z - layers["depth"][rows[ok], cols[ok]])
+        sr.checks["mesh_triangle_depth_max_err_cm"] = float(dz.max())
+        if dz.max() > DEPTH_TOL_CM:
+            sr.errors.append(f"depth differs from the surface rebuilt from mesh_triangle_id by up to {dz.max():.4g} cm")
 
 
 def _has_extra_parts(legend) -> bool:

@@ -30,7 +30,7 @@ from . import exr as _exr
 from .exr import LAYERS, read_exr
 from .shards import DatasetLayout
 
-INT_LAYERS = ("triangle_id", "segmentation")
+INT_LAYERS = ("triangle_id", "mesh_triangle_id", "segmentation")
 # Layers stored as one channel per part ("visible.face", ...): read back as {part: (H, W)}.
 PART_LAYERS = tuple(getattr(_exr, "PART_LAYERS", {}))
 

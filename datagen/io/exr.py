@@ -17,6 +17,8 @@ import numpy as np
 import OpenEXR
 
 UINT_BACKGROUND = np.uint32(0xFFFFFFFF)  # triangle_id of background pixels in the file
+# uint32 layers whose background (-1 in memory) is UINT_BACKGROUND in the file.
+TRIANGLE_LAYERS = ("triangle_id", "mesh_triangle_id")
 
 # layer -> (channel suffixes, dtype, description)
 LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
@@ -31,7 +33,12 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "uv": (("U", "V"), "float32", "UDIM texture coordinates of the ICT model (face tile u in [0,1), head [1,2))"),
     "albedo": (("R", "G", "B"), "float32", "diffuse albedo, linear Rec.709, as the renderer sampled it"),
     "triangle_id": (("id",), "uint32", "index into the USD mesh's triangle list; 4294967295 background"),
-    "barycentric": (("b1", "b2"), "float32", "p = (1-b1-b2) v0 + b1 v1 + b2 v2 of the visible triangle"),
+    "mesh_triangle_id": (("id",), "uint32", "on torso, garment, glasses and set pixels: index into the face list "
+                         "(triangles) of the USD mesh prim of the pixel's part (legend mesh_triangle_id.prims; "
+                         "the prim carries datagen:meshTriangleIdLayer); 4294967295 elsewhere (head: see "
+                         "triangle_id)"),
+    "barycentric": (("b1", "b2"), "float32", "p = (1-b1-b2) v0 + b1 v1 + b2 v2 of the visible triangle "
+                    "(triangle_id's on the head, mesh_triangle_id's on the parts it indexes), 0 elsewhere"),
     "position": (("X", "Y", "Z"), "float32", "world-space position in cm of the visible point, 0 background"),
     "canonical_position": (("X", "Y", "Z"), "float32",
                            "model-space position (cm) of the visible point on the generic neutral head "
@@ -102,7 +109,7 @@ def encode_layers(passes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         for k, name in enumerate(names):
             c = a[..., k]
             if dtype == "uint32":
-                c = np.where(c < 0, UINT_BACKGROUND, c).astype(np.uint32) if layer == "triangle_id" else c.astype(np.uint32)
+                c = np.where(c < 0, UINT_BACKGROUND, c).astype(np.uint32) if layer in TRIANGLE_LAYERS else c.astype(np.uint32)
             else:
                 c = c.astype(np.float32)
             channels[name] = np.ascontiguousarray(c)
@@ -138,7 +145,8 @@ def write_rgb_texture(path: str | os.PathLike, image: np.ndarray) -> None:
 
 
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-    """Read back into layers: (H, W[, C]) arrays; triangle_id background becomes -1 (int64)."""
+    """Read back into layers: (H, W[, C]) arrays; triangle_id and mesh_triangle_id background
+    becomes -1 (int64)."""
     # separate_channels: the binding would otherwise merge X.R/G/B into one "X" entry.
     with OpenEXR.File(str(path), separate_channels=True) as f:
         chans = {k: np.array(v.pixels) for k, v in f.channels().items()}
@@ -150,7 +158,7 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
         if not all(n in chans for n in names):
             continue
         stack = np.stack([chans[n] for n in names], axis=-1)
-        if layer == "triangle_id":
+        if layer in TRIANGLE_LAYERS:
             stack = np.where(stack == UINT_BACKGROUND, -1, stack.astype(np.int64))
         layers[layer] = stack[..., 0] if len(names) == 1 else stack
     for layer in sorted({n.split(".", 1)[0] for n in chans if _VARIANT.match(n.split(".", 1)[0])}):

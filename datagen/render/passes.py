@@ -8,8 +8,13 @@ barycentrics) projects back onto the pixel centre.
 Shapes without face-model triangles that a contributor labels (`ground_truth_labels`: hair
 strands, torso, garment) get their part id in `segmentation`, their albedo (the label's colour,
 or the BSDF's own where the label gives none), and their true position, depth and
-normal; `triangle_id` there is -1 (the background value: no triangle), barycentrics, uv and the
-skin mask 0. Emitters (area-light panels) stay unlabelled occluders.
+normal; `triangle_id` there is -1 (the background value: no triangle), uv and the skin mask 0.
+Labelled *meshes* (torso, garment, glasses frame and lens, the set's room) also get
+`mesh_triangle_id`, the hit face of that mesh, and their barycentrics: each such mesh is written
+to the sample's USD with the very face list the scene holds (writer.body_meshes,
+accessory_meshes, set_meshes), so the id indexes the USD prim's triangles. Curves (hair) and
+the set's window (a rectangle) have none: -1 and barycentrics 0 there.
+Emitters (area-light panels) stay unlabelled occluders.
 """
 
 from __future__ import annotations
@@ -59,9 +64,9 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     surface = si.is_valid()
     tri = si.shape.eval_attribute_1("face_tri_id", si)
     albedo = si.bsdf().eval_diffuse_reflectance(si)
-    labels = _labelled(renderer)
+    labels, indexed = _labelled(renderer), _indexed(renderer)
     on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
-    dr.eval(valid, surface, tri, pi.prim_uv, si.p, si.sh_frame.n, albedo, *on_label)
+    dr.eval(valid, surface, tri, pi.prim_uv, pi.prim_index, si.p, si.sh_frame.n, albedo, *on_label)
     renderer.stats.gt_casts += 1
 
     hit = np.array(valid, dtype=bool)  # any labelled surface: face-model parts and labelled shapes
@@ -69,10 +74,13 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     label = np.zeros(len(hit), np.int64)  # part id of a labelled shape, 0 elsewhere
     label_albedo = np.zeros((len(hit), 3), np.float32)
     own_albedo = np.zeros(len(hit), bool)  # labelled meshes whose BSDF gives the albedo (rgb None)
-    for (_, pid, rgb), on in zip(labels, on_label):
+    on_indexed = np.zeros(len(hit), bool)  # labelled meshes whose faces the USD prim repeats
+    for (shape, pid, rgb), on in zip(labels, on_label):
         on = np.array(on, dtype=bool) & surface  # a labelled emitter (the set's window) is a part
         hit |= on
         label[on] = pid
+        if shape.id() in indexed:
+            on_indexed |= on
         if rgb is None:
             own_albedo |= on
         else:
@@ -81,7 +89,9 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     mesh_hit = hit & ~labelled
     tri_id = np.where(mesh_hit, np.rint(np.array(tri)).astype(np.int64), BACKGROUND_TRI)
     bary = np.stack([np.array(pi.prim_uv[0]), np.array(pi.prim_uv[1])], axis=1).astype(np.float32)
+    mesh_bary = np.where(on_indexed[:, None], bary, 0.0).astype(np.float32)
     bary[~mesh_hit] = 0.0  # misses (and curve hits) carry other values
+    mesh_tri = np.where(on_indexed, np.array(pi.prim_index).astype(np.int64), BACKGROUND_TRI)
     pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
     nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
     alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
@@ -100,6 +110,8 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     out = {
         "triangle_id": tri_id.astype(np.int32),
         "barycentric": np.where(mesh_hit[:, None], bary, 0.0),
+        "mesh_triangle_id": mesh_tri.astype(np.int32),
+        "mesh_barycentric": mesh_bary,
         "position": np.where(hit[:, None], pos, zero3),
         "normal": np.where(hit[:, None], nrm, zero3),
         "albedo": np.where(hit[:, None], alb, zero3),
@@ -110,6 +122,13 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
         "hit": hit,
     }
     return {k: v.reshape((h, w) + v.shape[1:]) for k, v in out.items()}
+
+
+def _indexed(renderer) -> set:
+    """Scene keys of the labelled meshes whose face list the sample's USD prim repeats face for
+    face (contributors' `mesh_triangle_keys`): the shapes `mesh_triangle_id` indexes."""
+    fn = getattr(renderer, "mesh_triangle_keys", None)
+    return fn() if fn is not None else set()
 
 
 def _labelled(renderer) -> list:

@@ -131,6 +131,11 @@ class SceneRenderer:
         return [(by_id[key], pid, albedo) for c in self.contributors
                 for key, pid, albedo in getattr(c, "ground_truth_labels", lambda: [])()]
 
+    def mesh_triangle_keys(self) -> set:
+        """Scene keys of labelled meshes the USD repeats face for face (`mesh_triangle_keys` of
+        the contributors): their hit face is the pixel's `mesh_triangle_id`."""
+        return {key for c in self.contributors for key in getattr(c, "mesh_triangle_keys", ())}
+
     # ---------------------------------------------------------------- per-identity update
     def set_identity(self, identity) -> None:
         """Upload an identity's maps and colours (records.IdentityAssets); a no-op when that

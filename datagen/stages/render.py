@@ -19,7 +19,8 @@ from ..facemodel import NARROW_FACE_VERTICES, PART_ID, SKIN_PARTS
 from ..records import IdentityAssets, PosedHead, RenderedSample, quarantine_nonfinite
 from ..registry import LayerSpec
 
-GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric", "position")
+GT_LAYERS = ("skin_mask", "segmentation", "depth", "normal", "uv", "albedo", "triangle_id", "barycentric",
+             "mesh_triangle_id", "position")
 
 
 
@@ -135,6 +136,9 @@ class RenderStage:
             from ..render.contributors import BACKGROUND_PART_ID
 
             gt["segmentation"] = np.where(missed_pixels(r), BACKGROUND_PART_ID, gt["segmentation"]).astype(np.int32)
+        if "mesh_triangle_id" in m.render.passes:  # the body's, clothing's and glasses' barycentrics
+            on = gt["mesh_triangle_id"] >= 0  # (the head's pixels keep theirs: disjoint from these)
+            gt["barycentric"] = np.where(on[..., None], gt["mesh_barycentric"], gt["barycentric"])
         passes = {k: gt[k] for k in GT_LAYERS if k in m.render.passes}
         if "canonical_position" in m.render.passes:
             passes["canonical_position"] = self.canonical_position(gt)

@@ -31,6 +31,10 @@ from ..sampling import sample_identity
 
 IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
 GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
+# Part -> the USD mesh prim whose triangles the EXR layer mesh_triangle_id indexes (one per part).
+MESH_TRIANGLE_PRIMS = {"torso": "/World/Body/Torso", "garment": "/World/Body/Garment",
+                       "glasses_frame": "/World/Accessories/GlassesFrame",
+                       "glasses_lens": "/World/Accessories/GlassesLens", "set": "/World/Set/Room"}
 
 
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
@@ -91,6 +95,19 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                 "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
+            **({"mesh_triangle_id": {
+                "prims": {p: MESH_TRIANGLE_PRIMS[p] for p in extra if p in MESH_TRIANGLE_PRIMS},
+                "meaning": "dense correspondence on the parts beyond the face model: where the pixel's part "
+                           "(segmentation) is one of `prims`, mesh_triangle_id is the index of the visible "
+                           "triangle in that USD mesh prim's faceVertexIndices (rows of 3; every face is a "
+                           "triangle; the prim carries customData datagen:meshTriangleIdLayer) and barycentric "
+                           "holds its (b1, b2): p = (1-b1-b2) v0 + b1 v1 + b2 v2 with the prim's world-space "
+                           "points; 4294967295 in the file (-1 read back) elsewhere. triangle_id (the head's "
+                           "index into the topology) is unchanged and is the background value on these parts; "
+                           "the set's window, hair and face strands have no mesh_triangle_id",
+                "prims_absent": "a part with no prim in a sample's USD (no garment or glasses drawn for that "
+                                "identity) has no pixels either"}}
+               if "mesh_triangle_id" in m.render.passes and set(extra) & set(MESH_TRIANGLE_PRIMS) else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -232,7 +249,8 @@ class WriterStage:
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
                            if identity.groom is not None else None),
             face_strands=face_strands_for_usd(identity, rs.points_world),
-            extra_meshes=self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity) + set_meshes(rs.spec))
+            extra_meshes=self.indexed(self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity)
+                                      + set_meshes(rs.spec)))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -243,6 +261,14 @@ class WriterStage:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def indexed(self, meshes: list[dict]) -> list[dict]:
+        """Mark the meshes `mesh_triangle_id` indexes (all but the set's window rectangle) when
+        the manifest asks for that layer: their USD face list is the scene's, in its order."""
+        if "mesh_triangle_id" not in self.m.render.passes:
+            return meshes
+        return [{**m, "triangle_ids": "mesh_triangle_id"} if m["prim"] in MESH_TRIANGLE_PRIMS.values() else m
+                for m in meshes]
 
     def body_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
         """The torso and garment as USD meshes (posed as the renderer posed them)."""

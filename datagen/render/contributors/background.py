@@ -14,6 +14,9 @@ window, 0.5 cm in front of a side or the back wall). Samples without the set, an
 parked 1 km below the head at 1 mm size; the parked window emits nothing. Both shapes are
 labelled `set`: depth, normals, position and albedo there come from the exact casts
 (render/passes.py); triangle_id is the background value (they are not face-model triangles).
+The room is a `mesh_triangle_keys` shape: its faces start with the USD Room's (room quads, then
+the sample's boxes; parked slots follow and are never seen), so mesh_triangle_id indexes
+/World/Set/Room; the window (a rectangle) has no mesh_triangle_id.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ class BackgroundContributor(SceneContributor):
         self.has_set = section.kinds.get("set", 0.0) > 0
         self.n_boxes = int(section.set_boxes[1])
         self.n_quads = N_WALLS + 6 * self.n_boxes
+        self.mesh_triangle_keys = (SET_KEY,) if self.has_set else ()
         self.env_resolution = tuple(env_resolution)
         parts = []
         if self.has_plates:

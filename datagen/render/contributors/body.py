@@ -14,6 +14,8 @@ angles, high roughness keeps the body matte) and a bitmap base colour.
 
 Ground truth: `ground_truth_labels` names both meshes (segmentation ids TORSO_PART_ID,
 GARMENT_PART_ID; albedo from the BSDF); they carry no face-model triangle (triangle_id -1).
+Both are `mesh_triangle_keys`: the writer puts the same face lists (body.torso_faces,
+body.garment_faces) in the USD, so a pixel's mesh_triangle_id indexes the prim's triangles.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ class BodyContributor(SceneContributor):
         if self.clothing:
             self.parts += (PartSpec(name="garment", id=GARMENT_PART_ID, usd_prim="/World/Body/Garment"),)
         self.skin_part_ids = (TORSO_PART_ID,)
+        self.mesh_triangle_keys = (TORSO_KEY, GARMENT_KEY) if self.clothing else (TORSO_KEY,)
         self.body = None
         self._colours = None
         self._loop_inner = None

@@ -8,7 +8,8 @@ glasses).
 
 Ground truth: `ground_truth_labels` names both (glasses_frame, glasses_lens); lens pixels are
 the lens's (its first hit), the eye and skin behind are in their `amodal.*` masks; landmarks
-behind a lens count as occluded (the visibility ray stops at the lens).
+behind a lens count as occluded (the visibility ray stops at the lens). Both are
+`mesh_triangle_keys`: the identity's frame_faces / lens_faces are the scene's and the USD's.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class GlassesContributor(SceneContributor):
     name = "glasses"
     parts = (PartSpec(name="glasses_frame", id=GLASSES_FRAME_PART_ID, usd_prim="/World/Accessories/GlassesFrame"),
              PartSpec(name="glasses_lens", id=GLASSES_LENS_PART_ID, usd_prim="/World/Accessories/GlassesLens"))
+
+    mesh_triangle_keys = (FRAME_KEY, LENS_KEY)
 
     def __init__(self):
         self.sizes = frame_sizes()
