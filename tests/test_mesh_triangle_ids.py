@@ -122,3 +122,40 @@ def test_validate_rebuilds_the_parts_from_the_usd_and_catches_one_wrong_id(job, 
     errs = [e for s in rep.samples for e in s.errors]
     assert not rep.ok and errs and all("mesh_triangle_id" in e for e in errs), errs
     assert any(e.startswith("1 pixels: surface point from mesh_triangle_id") for e in errs), errs
+
+
+def test_the_sets_room_is_indexed_and_its_window_is_not(make_manifest, tmp_path):
+    """The procedural set (part 88): room and box pixels index /World/Set/Room (the scene's room
+    mesh has spare box slots after the sample's boxes, so the USD's faces are its prefix); the
+    window rectangle's pixels carry the set's label and no mesh_triangle_id; validate passes."""
+    from pxr import Usd, UsdGeom
+
+    from datagen.executors.local import run_job
+    from datagen.io.usd import project_points
+    from datagen.validate import validate_dataset
+
+    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
+                       "background": {"kinds": {"set": 1.0}, "set_boxes": [2, 3]}})
+    root = tmp_path / "set"
+    run_job(m, root, workers=1)
+    legend = json.loads((root / "dataset.json").read_text())["legend"]
+    assert legend["mesh_triangle_id"]["prims"] == {"set": "/World/Set/Room"}
+    _, rec, layers, usd = next(_samples(root))
+    seg, mt, bary = layers["segmentation"], layers["mesh_triangle_id"], layers["barycentric"]
+    room = mt >= 0
+    assert room.sum() > 200 and np.all(seg[room] == 88) and np.all(layers["triangle_id"][room] == -1)
+    stage = Usd.Stage.Open(str(usd))  # held: a prim outlives no stage
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Set/Room"))
+    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+    pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    assert len(faces) == 2 * (5 + 6 * len(rec["params"]["background"]["boxes"])) and mt.max() < len(faces)
+    b = bary[room].astype(np.float64)
+    v = pts[faces[mt[room]]]
+    p = (1 - b[:, :1] - b[:, 1:]) * v[:, 0] + b[:, :1] * v[:, 1] + b[:, 1:] * v[:, 2]
+    rows, cols = np.nonzero(room)
+    xy = project_points(usd, p)
+    assert np.hypot(xy[:, 0] - cols - 0.5, xy[:, 1] - rows - 0.5).max() < 0.01
+    assert np.all(bary[(seg == 88) & ~room] == 0)  # the window (if seen) has none
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary()
+    assert rep.samples[0].checks["mesh_triangle_pixels"] == int(room.sum())
