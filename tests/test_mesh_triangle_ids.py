@@ -159,3 +159,18 @@ def test_the_sets_room_is_indexed_and_its_window_is_not(make_manifest, tmp_path)
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
     assert rep.samples[0].checks["mesh_triangle_pixels"] == int(room.sum())
+
+
+def test_two_workers_write_the_same_bytes(job, tmp_path):
+    import hashlib
+
+    from datagen.executors.local import run_job
+
+    m, root = job
+    run_job(m, tmp_path / "d2", workers=2)
+
+    def tree(r):
+        return {str(p.relative_to(r)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(r.rglob("*")) if p.is_file() and p.name != "timings.json"}
+
+    assert tree(tmp_path / "d2") == tree(root)

@@ -83,15 +83,21 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             **({"body": {"parts": ["torso", "garment"] if m.clothing.enabled else ["torso"],
                          "meaning": "parametric shoulders/torso joined to the ICT neck's cut (datagen.body) and a "
                          "garment over it: segmentation holds their ids; triangle_id is the background value "
-                         "(no face-model triangle) and barycentric, uv, canonical_position and skin_mask are 0 "
-                         "there; depth, position, normal and albedo are the surface's own",
+                         "(no face-model triangle) and "
+                         + ("uv, canonical_position and skin_mask are 0 there (their dense correspondence: "
+                            "mesh_triangle_id and barycentric, see mesh_triangle_id)"
+                            if "mesh_triangle_id" in m.render.passes else
+                            "barycentric, uv, canonical_position and skin_mask are 0 there")
+                         + "; depth, position, normal and albedo are the surface's own",
                          "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
                if m.body.enabled else {}),
             **({"accessories": {"parts": ["glasses_frame", "glasses_lens"],
                                 "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
                                 "their ids where they are the first surface (through a lens the eye is in its "
                                 "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
-                                "background value there",
+                                "background value there"
+                                + ("; mesh_triangle_id and barycentric index the frame's and lens's USD meshes"
+                                   if "mesh_triangle_id" in m.render.passes else ""),
                                 "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
