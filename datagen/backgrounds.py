@@ -46,7 +46,7 @@ LEGEND = {
     "set": "part id 88: the procedural room (walls, floor, ceiling, boxes, the window emitter); depth, position, "
            "normal (flat, per face) and albedo are exact from the pixel-centre cast; triangle_id is the "
            "background value (not face-model triangles); in the USD as /World/Set/Room (room and boxes) and "
-           "/World/Set/Window; mesh_triangle_id, when written, indexes Room's triangles (the window has none).",
+           "/World/Set/Window; mesh_triangle_id, when written, numbers Room's triangles, then Window's.",
     "alpha": "alpha covers any surface the camera ray reaches, the set included (the subject's own coverage "
              "is the visible.* masks of its parts)",
     "record": "params.background in each sample's index record (datagen.backgrounds)",

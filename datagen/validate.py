@@ -13,7 +13,8 @@ Per sample, in order (a sample stops at its first failing file check):
             - on the torso, garment, glasses and set (EXR layer mesh_triangle_id), the point
               rebuilt from (the part's indexed USD mesh prim, triangle id, barycentrics)
               projects onto the pixel centre and lies at the recorded depth; every pixel of
-              an indexed part has an id (_check_mesh_triangles)
+              an indexed part has an id (_check_mesh_triangles; the set's window continues
+              the room's numbering: datagen:meshTriangleIdFirst)
             - the skin mask equals the coverage of the kept region, recomputed by casting rays
               through the USD camera at a mesh built from the USD points (a fresh scene).
             - with parts beyond the face model (legend ids >= 64), that fresh scene also holds
@@ -419,7 +420,7 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
             if len(landmarks):
                 _check_landmark_depth(sr, layers, rec, pts[landmarks] @ cfw[2, :3] + cfw[2, 3], cam)
     if "mesh_triangle_id" in layers:
-        _check_mesh_triangles(sr, layers, legend, usd_path, cfw)
+        _check_mesh_triangles(sr, layers, usd_path, cfw)
     shapes = usd_io.read_labelled_shapes(usd_path) if (legend and _has_extra_parts(legend)) else None
     # Every labelled shape is in the stage (curves written before they carried their part are
     # not): the re-cast holds the whole scene and re-derives every pixel's label.
@@ -439,13 +440,13 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
 
 
-def _check_mesh_triangles(sr, layers, legend, usd_path, cfw) -> None:
+def _check_mesh_triangles(sr, layers, usd_path, cfw) -> None:
     """Dense correspondence on the torso, garment, glasses and set: every pixel with a
-    mesh_triangle_id names a triangle of the USD mesh prim of its part (the prim that carries
-    datagen:meshTriangleIdLayer and the pixel's datagen:partId); the point rebuilt from that
-    triangle's USD points and the pixel's barycentrics projects through the USD camera onto the
-    pixel centre and lies at the pixel's depth. Every pixel of an indexed part has an id (the
-    set's part also labels its window, which has none)."""
+    mesh_triangle_id names a triangle of a USD mesh prim of its part (the prims that carry
+    datagen:meshTriangleIdLayer and the pixel's datagen:partId; a prim's row k is id
+    datagen:meshTriangleIdFirst + k); the point rebuilt from that triangle's USD points and the
+    pixel's barycentrics projects through the USD camera onto the pixel centre and lies at the
+    pixel's depth. Every pixel of an indexed part has an id."""
     from .io import usd as usd_io
 
     tri = layers["mesh_triangle_id"]
@@ -457,9 +458,7 @@ def _check_mesh_triangles(sr, layers, legend, usd_path, cfw) -> None:
         return
     meshes = usd_io.read_indexed_meshes(usd_path)
     seg = layers["segmentation"].astype(np.int64)
-    parts = (legend or {}).get("parts", {})
-    need = [pid for pid in meshes if pid != parts.get("set")]
-    missing = np.isin(seg, need) & ~fg
+    missing = np.isin(seg, list(meshes)) & ~fg
     if np.any(missing):
         sr.errors.append(f"{int(missing.sum())} pixels of parts {sorted(np.unique(seg[missing]).tolist())} "
                          "carry no mesh_triangle_id")
@@ -476,16 +475,16 @@ def _check_mesh_triangles(sr, layers, legend, usd_path, cfw) -> None:
             sr.errors.append(f"{int(on.sum())} pixels of part {int(part)} carry a mesh_triangle_id but the USD "
                              "has no indexed mesh prim for that part")
             continue
-        _, pts, faces = meshes[int(part)]
-        bad = t[on] >= len(faces)
-        if np.any(bad):
-            sr.errors.append(f"{int(bad.sum())} pixels of part {int(part)}: mesh_triangle_id beyond the prim's "
-                             f"{len(faces)} triangles")
-        idx = np.nonzero(on)[0][~bad]
-        v = pts[faces[t[idx]]]
-        bb = b[idx]
-        p[idx] = (1 - bb[:, :1] - bb[:, 1:]) * v[:, 0] + bb[:, :1] * v[:, 1] + bb[:, 1:] * v[:, 2]
-        ok[idx] = True
+        for _, first, pts, faces in meshes[int(part)]:
+            idx = np.nonzero(on & (t >= first) & (t < first + len(faces)))[0]
+            v = pts[faces[t[idx] - first]]
+            bb = b[idx]
+            p[idx] = (1 - bb[:, :1] - bb[:, 1:]) * v[:, 0] + bb[:, :1] * v[:, 1] + bb[:, 1:] * v[:, 2]
+            ok[idx] = True
+        stray = on & ~ok
+        if np.any(stray):
+            sr.errors.append(f"{int(stray.sum())} pixels of part {int(part)}: mesh_triangle_id outside the "
+                             "triangles of the part's USD prims")
     if not np.any(ok):
         return
     xy = usd_io.project_points(usd_path, p[ok])

@@ -55,9 +55,9 @@ def test_every_body_clothing_and_glasses_pixel_names_a_usd_triangle_that_lands_o
     m, root = job
     legend = json.loads((root / "dataset.json").read_text())["legend"]
     prims = legend["mesh_triangle_id"]["prims"]
-    assert prims == {"torso": "/World/Body/Torso", "garment": "/World/Body/Garment",
-                     "glasses_frame": "/World/Accessories/GlassesFrame",
-                     "glasses_lens": "/World/Accessories/GlassesLens"}
+    assert prims == {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
+                     "glasses_frame": ["/World/Accessories/GlassesFrame"],
+                     "glasses_lens": ["/World/Accessories/GlassesLens"]}
     assert legend["exr_layers"]["mesh_triangle_id"]["dtype"] == "uint32"
     seen = {pid: 0 for pid in INDEXED}
     for _, rec, layers, usd in _samples(root):
@@ -66,7 +66,7 @@ def test_every_body_clothing_and_glasses_pixel_names_a_usd_triangle_that_lands_o
         assert np.array_equal(mt >= 0, on)  # exactly the indexed parts' pixels
         assert np.all(tri[on] == -1) and np.all(mt[tri >= 0] == -1)  # the head's ids are untouched
         stage = Usd.Stage.Open(str(usd))
-        for name, path in prims.items():
+        for name, (path,) in prims.items():
             pid = legend["parts"][name]
             px = seg == pid
             seen[pid] += int(px.sum())
@@ -77,6 +77,7 @@ def test_every_body_clothing_and_glasses_pixel_names_a_usd_triangle_that_lands_o
             faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
             pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
             assert mesh.GetPrim().GetCustomDataByKey("datagen:meshTriangleIdLayer") == "mesh_triangle_id"
+            assert mesh.GetPrim().GetCustomDataByKey("datagen:meshTriangleIdFirst") == 0
             t = mt[px]
             assert t.max() < len(faces)
             b = bary[px].astype(np.float64)
@@ -124,41 +125,67 @@ def test_validate_rebuilds_the_parts_from_the_usd_and_catches_one_wrong_id(job, 
     assert any(e.startswith("1 pixels: surface point from mesh_triangle_id") for e in errs), errs
 
 
-def test_the_sets_room_is_indexed_and_its_window_is_not(make_manifest, tmp_path):
+def test_mitsubas_rectangle_is_the_two_triangles_the_usd_window_repeats():
+    """The set's window is a Mitsuba rectangle, which Mitsuba meshes itself: its hit faces index
+    the USD window only while its corners and faces are background.WINDOW_CORNERS / WINDOW_FACES."""
+    from datagen.render.contributors.background import WINDOW_CORNERS, WINDOW_FACES
+    from datagen.render.mitsuba_env import mitsuba
+
+    mi = mitsuba()
+    rect = mi.load_dict({"type": "scene", "r": {"type": "rectangle"}}).shapes()[0]
+    assert rect.is_mesh() and rect.vertex_count() == 4 and rect.face_count() == 2
+    corners = np.array([np.array(rect.vertex_position(i)).ravel() for i in range(4)])
+    faces = np.array([np.array(rect.face_indices(i)).ravel() for i in range(2)])
+    assert np.array_equal(corners[:, :2], WINDOW_CORNERS) and np.all(corners[:, 2] == 0)
+    assert np.array_equal(faces, WINDOW_FACES)
+
+
+def test_the_sets_room_and_window_are_numbered_in_turn(make_manifest, tmp_path):
     """The procedural set (part 88): room and box pixels index /World/Set/Room (the scene's room
-    mesh has spare box slots after the sample's boxes, so the USD's faces are its prefix); the
-    window rectangle's pixels carry the set's label and no mesh_triangle_id; validate passes."""
+    mesh has spare box slots after the sample's boxes, so the USD's faces are its prefix); window
+    pixels continue after the room's triangles into /World/Set/Window; validate passes, and the
+    two USD prims rebuild every set pixel onto its pixel centre."""
     from pxr import Usd, UsdGeom
 
     from datagen.executors.local import run_job
     from datagen.io.usd import project_points
     from datagen.validate import validate_dataset
 
-    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
+    # A wide view from the back of the room: the window is in frame.
+    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64],
+                       "fov_deg": [60.0, 60.0]},
                        "background": {"kinds": {"set": 1.0}, "set_boxes": [2, 3]}})
     root = tmp_path / "set"
     run_job(m, root, workers=1)
     legend = json.loads((root / "dataset.json").read_text())["legend"]
-    assert legend["mesh_triangle_id"]["prims"] == {"set": "/World/Set/Room"}
+    assert legend["mesh_triangle_id"]["prims"] == {"set": ["/World/Set/Room", "/World/Set/Window"]}
     _, rec, layers, usd = next(_samples(root))
     seg, mt, bary = layers["segmentation"], layers["mesh_triangle_id"], layers["barycentric"]
-    room = mt >= 0
-    assert room.sum() > 200 and np.all(seg[room] == 88) and np.all(layers["triangle_id"][room] == -1)
+    on = mt >= 0
+    assert np.array_equal(on, seg == 88) and np.all(layers["triangle_id"][on] == -1)
     stage = Usd.Stage.Open(str(usd))  # held: a prim outlives no stage
-    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Set/Room"))
-    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
-    pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
-    assert len(faces) == 2 * (5 + 6 * len(rec["params"]["background"]["boxes"])) and mt.max() < len(faces)
-    b = bary[room].astype(np.float64)
-    v = pts[faces[mt[room]]]
-    p = (1 - b[:, :1] - b[:, 1:]) * v[:, 0] + b[:, :1] * v[:, 1] + b[:, 1:] * v[:, 2]
-    rows, cols = np.nonzero(room)
+    p = np.zeros((int(on.sum()), 3))
+    first = 0
+    for path in legend["mesh_triangle_id"]["prims"]["set"]:
+        prim = stage.GetPrimAtPath(path)
+        assert prim.GetCustomDataByKey("datagen:meshTriangleIdFirst") == first
+        mesh = UsdGeom.Mesh(prim)
+        faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+        pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+        t = mt[on]
+        mine = (t >= first) & (t < first + len(faces))
+        assert mine.sum() > (200 if path.endswith("Room") else 0), path
+        b = bary[on][mine].astype(np.float64)
+        v = pts[faces[t[mine] - first]]
+        p[mine] = (1 - b[:, :1] - b[:, 1:]) * v[:, 0] + b[:, :1] * v[:, 1] + b[:, 1:] * v[:, 2]
+        first += len(faces)
+    assert first == 2 * (5 + 6 * len(rec["params"]["background"]["boxes"])) + 2 and mt.max() < first
+    rows, cols = np.nonzero(on)
     xy = project_points(usd, p)
     assert np.hypot(xy[:, 0] - cols - 0.5, xy[:, 1] - rows - 0.5).max() < 0.01
-    assert np.all(bary[(seg == 88) & ~room] == 0)  # the window (if seen) has none
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
-    assert rep.samples[0].checks["mesh_triangle_pixels"] == int(room.sum())
+    assert rep.samples[0].checks["mesh_triangle_pixels"] == int(on.sum())
 
 
 def test_two_workers_write_the_same_bytes(job, tmp_path):

@@ -76,10 +76,9 @@ def run(args) -> int:
         rec = w.writer.write_sample(stage, rs, ident)
         usd = stage / rec["files"]["usd"]["path"]
         layers, _ = exr_io.read_exr(stage / rec["files"]["exr"]["path"])
-        legend = {"parts": {n: s.id for n, (s, _) in w.registry.parts.items()}}
         cfw = np.asarray(spec.camera.camera_from_world, np.float64)
         sr = SampleReport(0, args.index)
-        t_val = _time(lambda: _check_mesh_triangles(sr, layers, legend, usd, cfw), args.reps)
+        t_val = _time(lambda: _check_mesh_triangles(sr, layers, usd, cfw), args.reps)
         t_usd = _time(lambda: w.writer.write_sample(stage, rs, ident), args.reps)
         sizes = a.stat().st_size, b.stat().st_size
     row = {"manifest": args.manifest, "index": args.index, "resolution": list(m.camera.resolution),

@@ -420,15 +420,19 @@ def read_face_strands(sample_path, prim_path: str) -> np.ndarray | None:
 
 # customData key on the mesh prims the EXR layer `mesh_triangle_id` indexes (value: that layer).
 MESH_TRIANGLE_ID_KEY = "datagen:meshTriangleIdLayer"
+# customData key: the id of the prim's triangle 0 in that layer (a part numbering several prims in
+# turn, the set's room then window, starts each where the previous one ends; 0 for the rest).
+MESH_TRIANGLE_FIRST_KEY = "datagen:meshTriangleIdFirst"
 
 
 def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
-                      look: dict | None = None, triangle_ids: str | None = None) -> None:
+                      look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0) -> None:
     """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
     points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
     the print is in customData) and the part it is labelled with in the segmentation.
     `triangle_ids`: the EXR layer whose ids index these faces (customData MESH_TRIANGLE_ID_KEY);
-    faceVertexIndices row k is triangle k of that layer (every face is a triangle)."""
+    faceVertexIndices row k is id `triangle_id_first` + k of that layer (MESH_TRIANGLE_FIRST_KEY;
+    every face is a triangle)."""
     path = Sdf.Path(prim)
     for parent in reversed(path.GetParentPath().GetPrefixes()):
         if not stage.GetPrimAtPath(parent).IsValid():
@@ -452,6 +456,7 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
         p.SetCustomDataByKey("datagen:look", json.dumps(look, sort_keys=True, default=_jsonable))
     if triangle_ids:
         p.SetCustomDataByKey(MESH_TRIANGLE_ID_KEY, str(triangle_ids))
+        p.SetCustomDataByKey(MESH_TRIANGLE_FIRST_KEY, int(triangle_id_first))
 
 
 def read_extra_mesh(sample_path, prim: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -532,23 +537,23 @@ def read_labelled_shapes(sample_path) -> dict:
 
 
 def read_indexed_meshes(sample_path, layer: str = "mesh_triangle_id") -> dict:
-    """{part id: (prim path, points (n, 3) world, faces (f, 3))} of the mesh prims whose faces
-    the EXR layer `layer` indexes (customData MESH_TRIANGLE_ID_KEY); at most one per part."""
+    """{part id: [(prim path, first id, points (n, 3) world, faces (f, 3)), ...] by first id} of
+    the mesh prims whose faces the EXR layer `layer` indexes (customData MESH_TRIANGLE_ID_KEY):
+    id `first + k` is the prim's triangle k."""
     stage = _open(sample_path)
-    out = {}
+    out: dict = {}
     for prim in stage.Traverse():
         if not prim.IsA(UsdGeom.Mesh) or prim.GetCustomDataByKey(MESH_TRIANGLE_ID_KEY) != layer:
             continue
-        pid = int(prim.GetCustomDataByKey("datagen:partId"))
-        if pid in out:
-            raise ValueError(f"part {pid}: {out[pid][0]} and {prim.GetPath()} both claim {layer}")
         m = UsdGeom.Mesh(prim)
         counts = np.asarray(m.GetFaceVertexCountsAttr().Get(), np.int64)
         if np.any(counts != 3):
             raise ValueError(f"{prim.GetPath()}: {layer} indexes triangles, the prim has other faces")
-        out[pid] = (str(prim.GetPath()), np.asarray(m.GetPointsAttr().Get(), np.float64),
-                    np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3))
-    return out
+        out.setdefault(int(prim.GetCustomDataByKey("datagen:partId")), []).append(
+            (str(prim.GetPath()), int(prim.GetCustomDataByKey(MESH_TRIANGLE_FIRST_KEY) or 0),
+             np.asarray(m.GetPointsAttr().Get(), np.float64),
+             np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)))
+    return {pid: sorted(v, key=lambda x: x[1]) for pid, v in out.items()}
 
 
 def _subsets(mesh: UsdGeom.Mesh, family: str) -> dict[str, UsdGeom.Subset]:

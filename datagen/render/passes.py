@@ -9,11 +9,11 @@ Shapes without face-model triangles that a contributor labels (`ground_truth_lab
 strands, torso, garment) get their part id in `segmentation`, their albedo (the label's colour,
 or the BSDF's own where the label gives none), and their true position, depth and
 normal; `triangle_id` there is -1 (the background value: no triangle), uv and the skin mask 0.
-Labelled *meshes* (torso, garment, glasses frame and lens, the set's room) also get
-`mesh_triangle_id`, the hit face of that mesh, and their barycentrics: each such mesh is written
-to the sample's USD with the very face list the scene holds (writer.body_meshes,
-accessory_meshes, set_meshes), so the id indexes the USD prim's triangles. Curves (hair) and
-the set's window (a rectangle) have none: -1 and barycentrics 0 there.
+Labelled *meshes* (torso, garment, glasses frame and lens, the set's room and window) also get
+`mesh_triangle_id`, the hit face of that mesh (plus the shape's offset, where a part numbers
+several prims in turn), and their barycentrics: each such mesh is written to the sample's USD
+with the very face list the scene holds (writer.body_meshes, accessory_meshes, set_meshes), so
+the id indexes the USD prim's triangles. Curves (hair) have none: -1 and barycentrics 0 there.
 Emitters (area-light panels) stay unlabelled occluders.
 """
 
@@ -75,12 +75,15 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     label_albedo = np.zeros((len(hit), 3), np.float32)
     own_albedo = np.zeros(len(hit), bool)  # labelled meshes whose BSDF gives the albedo (rgb None)
     on_indexed = np.zeros(len(hit), bool)  # labelled meshes whose faces the USD prim repeats
+    first = np.zeros(len(hit), np.int64)  # their first id (a part's later prims continue the count)
+    offsets = _offsets(renderer)
     for (shape, pid, rgb), on in zip(labels, on_label):
         on = np.array(on, dtype=bool) & surface  # a labelled emitter (the set's window) is a part
         hit |= on
         label[on] = pid
         if shape.id() in indexed:
             on_indexed |= on
+            first[on] = offsets.get(shape.id(), 0)
         if rgb is None:
             own_albedo |= on
         else:
@@ -91,7 +94,7 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
     bary = np.stack([np.array(pi.prim_uv[0]), np.array(pi.prim_uv[1])], axis=1).astype(np.float32)
     mesh_bary = np.where(on_indexed[:, None], bary, 0.0).astype(np.float32)
     bary[~mesh_hit] = 0.0  # misses (and curve hits) carry other values
-    mesh_tri = np.where(on_indexed, np.array(pi.prim_index).astype(np.int64), BACKGROUND_TRI)
+    mesh_tri = np.where(on_indexed, np.array(pi.prim_index).astype(np.int64) + first, BACKGROUND_TRI)
     pos = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float32)
     nrm = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], axis=1).astype(np.float32)
     alb = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float32)
@@ -129,6 +132,11 @@ def _indexed(renderer) -> set:
     face (contributors' `mesh_triangle_keys`): the shapes `mesh_triangle_id` indexes."""
     fn = getattr(renderer, "mesh_triangle_keys", None)
     return fn() if fn is not None else set()
+
+
+def _offsets(renderer) -> dict:
+    fn = getattr(renderer, "mesh_triangle_offsets", None)
+    return fn() if fn is not None else {}
 
 
 def _labelled(renderer) -> list:

@@ -136,6 +136,11 @@ class SceneRenderer:
         the contributors): their hit face is the pixel's `mesh_triangle_id`."""
         return {key for c in self.contributors for key in getattr(c, "mesh_triangle_keys", ())}
 
+    def mesh_triangle_offsets(self) -> dict:
+        """{scene key: first mesh_triangle_id} of shapes numbered after another prim's faces (the
+        set's window after its room); the rest start at 0."""
+        return {k: v for c in self.contributors for k, v in getattr(c, "mesh_triangle_offsets", dict)().items()}
+
     # ---------------------------------------------------------------- per-identity update
     def set_identity(self, identity) -> None:
         """Upload an identity's maps and colours (records.IdentityAssets); a no-op when that

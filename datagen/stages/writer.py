@@ -31,10 +31,12 @@ from ..sampling import sample_identity
 
 IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
 GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
-# Part -> the USD mesh prim whose triangles the EXR layer mesh_triangle_id indexes (one per part).
-MESH_TRIANGLE_PRIMS = {"torso": "/World/Body/Torso", "garment": "/World/Body/Garment",
-                       "glasses_frame": "/World/Accessories/GlassesFrame",
-                       "glasses_lens": "/World/Accessories/GlassesLens", "set": "/World/Set/Room"}
+# Part -> the USD mesh prims whose triangles the EXR layer mesh_triangle_id indexes, numbered in
+# turn (the set: the room's triangles, then the window's).
+MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
+                       "glasses_frame": ["/World/Accessories/GlassesFrame"],
+                       "glasses_lens": ["/World/Accessories/GlassesLens"],
+                       "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
@@ -104,13 +106,14 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             **({"mesh_triangle_id": {
                 "prims": {p: MESH_TRIANGLE_PRIMS[p] for p in extra if p in MESH_TRIANGLE_PRIMS},
                 "meaning": "dense correspondence on the parts beyond the face model: where the pixel's part "
-                           "(segmentation) is one of `prims`, mesh_triangle_id is the index of the visible "
-                           "triangle in that USD mesh prim's faceVertexIndices (rows of 3; every face is a "
-                           "triangle; the prim carries customData datagen:meshTriangleIdLayer) and barycentric "
-                           "holds its (b1, b2): p = (1-b1-b2) v0 + b1 v1 + b2 v2 with the prim's world-space "
+                           "(segmentation) is one of `prims`, mesh_triangle_id numbers the triangles of that "
+                           "part's USD mesh prims in turn (faceVertexIndices rows of 3; every face is a "
+                           "triangle): a prim's row k is id datagen:meshTriangleIdFirst + k (customData, 0 but "
+                           "for the set's window, which follows the room), and barycentric holds the visible "
+                           "point's (b1, b2): p = (1-b1-b2) v0 + b1 v1 + b2 v2 with the prim's world-space "
                            "points; 4294967295 in the file (-1 read back) elsewhere. triangle_id (the head's "
                            "index into the topology) is unchanged and is the background value on these parts; "
-                           "the set's window, hair and face strands have no mesh_triangle_id",
+                           "hair and face strands (curves) have no mesh_triangle_id",
                 "prims_absent": "a part with no prim in a sample's USD (no garment or glasses drawn for that "
                                 "identity) has no pixels either"}}
                if "mesh_triangle_id" in m.render.passes and set(extra) & set(MESH_TRIANGLE_PRIMS) else {}),
@@ -269,12 +272,12 @@ class WriterStage:
         return rec
 
     def indexed(self, meshes: list[dict]) -> list[dict]:
-        """Mark the meshes `mesh_triangle_id` indexes (all but the set's window rectangle) when
-        the manifest asks for that layer: their USD face list is the scene's, in its order."""
+        """Mark the meshes `mesh_triangle_id` indexes when the manifest asks for that layer:
+        their USD face list is the scene's, in its order."""
         if "mesh_triangle_id" not in self.m.render.passes:
-            return meshes
-        return [{**m, "triangle_ids": "mesh_triangle_id"} if m["prim"] in MESH_TRIANGLE_PRIMS.values() else m
-                for m in meshes]
+            return [{k: v for k, v in m.items() if k != "triangle_id_first"} for m in meshes]
+        prims = {p for ps in MESH_TRIANGLE_PRIMS.values() for p in ps}
+        return [{**m, "triangle_ids": "mesh_triangle_id"} if m["prim"] in prims else m for m in meshes]
 
     def body_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
         """The torso and garment as USD meshes (posed as the renderer posed them)."""
@@ -330,17 +333,20 @@ def set_meshes(spec) -> list[dict]:
     rec = getattr(spec, "background", None)
     if not rec or rec.get("kind") != "set":
         return []
-    from ..render.contributors.background import N_WALLS, SET_PART_ID, set_faces, set_geometry, window_matrix
+    from ..render.contributors.background import (N_WALLS, SET_PART_ID, WINDOW_CORNERS, WINDOW_FACES,
+                                                  room_face_count, set_faces, set_geometry, window_matrix)
 
     n_boxes = len(rec["boxes"])
     pos, col = set_geometry(rec, n_boxes)
-    corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], np.float64)
+    # The rectangle's corners and triangles as Mitsuba meshes it (so window hits index them).
+    corners = np.concatenate([WINDOW_CORNERS, np.zeros((4, 1)), np.ones((4, 1))], axis=1)
     window = (corners @ window_matrix(rec["window"]).T)[:, :3].astype(np.float32)
     return [{"prim": "/World/Set/Room", "points": pos, "faces": set_faces(N_WALLS + 6 * n_boxes), "part": "set",
              "part_id": SET_PART_ID, "colors": col, "look": {"bsdf": "two-sided diffuse, per-vertex colour"}},
-            {"prim": "/World/Set/Window", "points": window, "faces": np.array([[0, 1, 2], [0, 2, 3]]), "part": "set",
-             "part_id": SET_PART_ID, "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
-                                              "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
+            {"prim": "/World/Set/Window", "points": window, "faces": WINDOW_FACES, "part": "set",
+             "part_id": SET_PART_ID, "triangle_id_first": room_face_count(rec),
+             "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
+                      "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
 
 
 def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:

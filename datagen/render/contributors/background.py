@@ -14,9 +14,11 @@ window, 0.5 cm in front of a side or the back wall). Samples without the set, an
 parked 1 km below the head at 1 mm size; the parked window emits nothing. Both shapes are
 labelled `set`: depth, normals, position and albedo there come from the exact casts
 (render/passes.py); triangle_id is the background value (they are not face-model triangles).
-The room is a `mesh_triangle_keys` shape: its faces start with the USD Room's (room quads, then
-the sample's boxes; parked slots follow and are never seen), so mesh_triangle_id indexes
-/World/Set/Room; the window (a rectangle) has no mesh_triangle_id.
+Both are `mesh_triangle_keys` shapes, numbered through the set's two USD prims in turn: the
+room's faces start with the USD Room's (room quads, then the sample's boxes; parked slots follow
+and are never seen), so its ids are /World/Set/Room's; the window continues after them
+(`mesh_triangle_offsets`: the sample's Room face count) with the two triangles Mitsuba meshes a
+rectangle into (WINDOW_CORNERS, WINDOW_FACES), which /World/Set/Window repeats.
 """
 
 from __future__ import annotations
@@ -33,6 +35,11 @@ SET_KEY, WINDOW_KEY = "set_room", "set_window"
 # After the face meshes, before the hair (1 << 29) and the lights (1 << 30).
 SET_ORDER = (1 << 28,)
 N_WALLS = 5
+# Mitsuba 3's rectangle is a two-triangle mesh over these local corners (x, y; z = 0) with these
+# faces (tests/test_mesh_triangle_ids.py checks it): the USD window repeats them, so a window
+# pixel's hit face is a USD triangle too.
+WINDOW_CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
+WINDOW_FACES = np.array([[1, 2, 0], [1, 3, 2]])
 PARK_Y_CM = -1e5
 PARKED = {"room": {"x": [0.0, 0.1], "y": [PARK_Y_CM, PARK_Y_CM + 0.1], "z": [0.0, 0.1], "wall_rgb": [0.0] * 3,
                    "side_rgb": [0.0] * 3, "floor_rgb": [0.0] * 3, "ceiling_rgb": [0.0] * 3}, "boxes": []}
@@ -76,6 +83,11 @@ def window_matrix(w: dict) -> np.ndarray:
     return np.asarray(w["to_world"], np.float64) @ np.diag([w["width"] / 2, w["height"] / 2, 1.0, 1.0])
 
 
+def room_face_count(rec: dict) -> int:
+    """Triangles of a set record's room mesh in the USD: walls and its boxes, two per quad."""
+    return 2 * (N_WALLS + 6 * len(rec["boxes"]))
+
+
 def set_faces(n_quads: int) -> np.ndarray:
     base = np.arange(n_quads, dtype=np.uint32)[:, None] * 4
     return np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3)
@@ -89,7 +101,8 @@ class BackgroundContributor(SceneContributor):
         self.has_set = section.kinds.get("set", 0.0) > 0
         self.n_boxes = int(section.set_boxes[1])
         self.n_quads = N_WALLS + 6 * self.n_boxes
-        self.mesh_triangle_keys = (SET_KEY,) if self.has_set else ()
+        self.mesh_triangle_keys = (SET_KEY, WINDOW_KEY) if self.has_set else ()
+        self._room_faces = 0  # the current sample's USD Room face count (where the window's ids start)
         self.env_resolution = tuple(env_resolution)
         parts = []
         if self.has_plates:
@@ -129,6 +142,10 @@ class BackgroundContributor(SceneContributor):
         """[(scene key, part id, albedo)]: albedo None = the BSDF's own (per-face colours)."""
         return [(SET_KEY, SET_PART_ID, None), (WINDOW_KEY, SET_PART_ID, None)] if self.has_set else []
 
+    def mesh_triangle_offsets(self) -> dict:
+        """{scene key: first mesh_triangle_id of its faces} for the current sample."""
+        return {WINDOW_KEY: self._room_faces} if self.has_set else {}
+
     # ---------------------------------------------------------------- per sample
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         rec = (spec.background if spec is not None else None) or {"kind": "environment"}
@@ -142,6 +159,7 @@ class BackgroundContributor(SceneContributor):
     def _place_set(self, ctx: SceneContext, rec: dict | None) -> None:
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
         pos, col = set_geometry(rec or PARKED, self.n_boxes)
+        self._room_faces = room_face_count(rec) if rec is not None else 0
         p[f"{SET_KEY}.vertex_positions"] = mi.Float(pos.ravel())
         p[f"{SET_KEY}.vertex_color"] = mi.Float(col.ravel())
         if rec is not None:
