@@ -131,6 +131,16 @@ class SceneRenderer:
         return [(by_id[key], pid, albedo) for c in self.contributors
                 for key, pid, albedo in getattr(c, "ground_truth_labels", lambda: [])()]
 
+    def mesh_triangle_keys(self) -> set:
+        """Scene keys of labelled meshes the USD repeats face for face (`mesh_triangle_keys` of
+        the contributors): their hit face is the pixel's `mesh_triangle_id`."""
+        return {key for c in self.contributors for key in getattr(c, "mesh_triangle_keys", ())}
+
+    def mesh_triangle_offsets(self) -> dict:
+        """{scene key: first mesh_triangle_id} of shapes numbered after another prim's faces (the
+        set's window after its room); the rest start at 0."""
+        return {k: v for c in self.contributors for k, v in getattr(c, "mesh_triangle_offsets", dict)().items()}
+
     # ---------------------------------------------------------------- per-identity update
     def set_identity(self, identity) -> None:
         """Upload an identity's maps and colours (records.IdentityAssets); a no-op when that

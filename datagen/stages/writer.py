@@ -31,6 +31,12 @@ from ..sampling import sample_identity
 
 IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement")
 GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
+# Part -> the USD mesh prims whose triangles the EXR layer mesh_triangle_id indexes, numbered in
+# turn (the set: the room's triangles, then the window's).
+MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
+                       "glasses_frame": ["/World/Accessories/GlassesFrame"],
+                       "glasses_lens": ["/World/Accessories/GlassesLens"],
+                       "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
@@ -79,18 +85,38 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             **({"body": {"parts": ["torso", "garment"] if m.clothing.enabled else ["torso"],
                          "meaning": "parametric shoulders/torso joined to the ICT neck's cut (datagen.body) and a "
                          "garment over it: segmentation holds their ids; triangle_id is the background value "
-                         "(no face-model triangle) and barycentric, uv, canonical_position and skin_mask are 0 "
-                         "there; depth, position, normal and albedo are the surface's own",
+                         "(no face-model triangle) and "
+                         + ("uv, canonical_position and skin_mask are 0 there (their dense correspondence: "
+                            "mesh_triangle_id and barycentric, see mesh_triangle_id)"
+                            if "mesh_triangle_id" in m.render.passes else
+                            "barycentric, uv, canonical_position and skin_mask are 0 there")
+                         + "; depth, position, normal and albedo are the surface's own",
                          "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
                if m.body.enabled else {}),
             **({"accessories": {"parts": ["glasses_frame", "glasses_lens"],
                                 "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
                                 "their ids where they are the first surface (through a lens the eye is in its "
                                 "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
-                                "background value there",
+                                "background value there"
+                                + ("; mesh_triangle_id and barycentric index the frame's and lens's USD meshes"
+                                   if "mesh_triangle_id" in m.render.passes else ""),
                                 "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
+            **({"mesh_triangle_id": {
+                "prims": {p: MESH_TRIANGLE_PRIMS[p] for p in extra if p in MESH_TRIANGLE_PRIMS},
+                "meaning": "dense correspondence on the parts beyond the face model: where the pixel's part "
+                           "(segmentation) is one of `prims`, mesh_triangle_id numbers the triangles of that "
+                           "part's USD mesh prims in turn (faceVertexIndices rows of 3; every face is a "
+                           "triangle): a prim's row k is id datagen:meshTriangleIdFirst + k (customData, 0 but "
+                           "for the set's window, which follows the room), and barycentric holds the visible "
+                           "point's (b1, b2): p = (1-b1-b2) v0 + b1 v1 + b2 v2 with the prim's world-space "
+                           "points; 4294967295 in the file (-1 read back) elsewhere. triangle_id (the head's "
+                           "index into the topology) is unchanged and is the background value on these parts; "
+                           "hair and face strands (curves) have no mesh_triangle_id",
+                "prims_absent": "a part with no prim in a sample's USD (no garment or glasses drawn for that "
+                                "identity) has no pixels either"}}
+               if "mesh_triangle_id" in m.render.passes and set(extra) & set(MESH_TRIANGLE_PRIMS) else {}),
         },
         "conventions": {
             "units": "centimetres (USD metersPerUnit 0.01)",
@@ -233,7 +259,8 @@ class WriterStage:
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
                            if identity.groom is not None else None),
             face_strands=face_strands_for_usd(identity, rs.points_world),
-            extra_meshes=self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity) + set_meshes(rs.spec))
+            extra_meshes=self.indexed(self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity)
+                                      + set_meshes(rs.spec)))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -244,6 +271,14 @@ class WriterStage:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def indexed(self, meshes: list[dict]) -> list[dict]:
+        """Mark the meshes `mesh_triangle_id` indexes when the manifest asks for that layer:
+        their USD face list is the scene's, in its order."""
+        if "mesh_triangle_id" not in self.m.render.passes:
+            return [{k: v for k, v in m.items() if k != "triangle_id_first"} for m in meshes]
+        prims = {p for ps in MESH_TRIANGLE_PRIMS.values() for p in ps}
+        return [{**m, "triangle_ids": "mesh_triangle_id"} if m["prim"] in prims else m for m in meshes]
 
     def body_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
         """The torso and garment as USD meshes (posed as the renderer posed them)."""
@@ -299,17 +334,20 @@ def set_meshes(spec) -> list[dict]:
     rec = getattr(spec, "background", None)
     if not rec or rec.get("kind") != "set":
         return []
-    from ..render.contributors.background import N_WALLS, SET_PART_ID, set_faces, set_geometry, window_matrix
+    from ..render.contributors.background import (N_WALLS, SET_PART_ID, WINDOW_CORNERS, WINDOW_FACES,
+                                                  room_face_count, set_faces, set_geometry, window_matrix)
 
     n_boxes = len(rec["boxes"])
     pos, col = set_geometry(rec, n_boxes)
-    corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], np.float64)
+    # The rectangle's corners and triangles as Mitsuba meshes it (so window hits index them).
+    corners = np.concatenate([WINDOW_CORNERS, np.zeros((4, 1)), np.ones((4, 1))], axis=1)
     window = (corners @ window_matrix(rec["window"]).T)[:, :3].astype(np.float32)
     return [{"prim": "/World/Set/Room", "points": pos, "faces": set_faces(N_WALLS + 6 * n_boxes), "part": "set",
              "part_id": SET_PART_ID, "colors": col, "look": {"bsdf": "two-sided diffuse, per-vertex colour"}},
-            {"prim": "/World/Set/Window", "points": window, "faces": np.array([[0, 1, 2], [0, 2, 3]]), "part": "set",
-             "part_id": SET_PART_ID, "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
-                                              "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
+            {"prim": "/World/Set/Window", "points": window, "faces": WINDOW_FACES, "part": "set",
+             "part_id": SET_PART_ID, "triangle_id_first": room_face_count(rec),
+             "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
+                      "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
 
 
 def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:
