@@ -111,7 +111,10 @@ def cmd_serve(args) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     # A crash in native code (renderer, denoiser) leaves every thread's Python stack in the log.
-    faulthandler.enable(file=sys.stderr, all_threads=True)
+    try:
+        faulthandler.enable(file=sys.stderr, all_threads=True)
+    except (AttributeError, OSError, ValueError):  # a stderr without a file descriptor (embedded)
+        pass
     for name, v, lo in (("--max-samples", args.max_samples, 1), ("--max-running", args.max_running, 0),
                         ("--max-queued", args.max_queued, 0), ("--max-body", args.max_body, 1024),
                         ("--job-workers", args.job_workers, 1)):
