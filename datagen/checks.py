@@ -25,7 +25,7 @@ PATH_MAX = 4095  # bytes of a whole path (Linux PATH_MAX - 1)
 # Uncompressed bytes per pixel of each pass as written (EXR float32/uint32 channels).
 _PASS_CHANNELS = {"beauty": 3, "alpha": 1, "skin_mask": 1, "segmentation": 1, "depth": 1, "normal": 3,
                   "uv": 2, "albedo": 3, "triangle_id": 1, "barycentric": 2, "position": 3,
-                  "canonical_position": 3}
+                  "canonical_position": 3, "hair_orientation": 2}
 DISK_HEADROOM = 1.10  # the estimate plus 10 % must fit
 FIXED_DATASET_BYTES = 64 << 20  # rig, topology, dataset.json, reports (the rig is ~40 MB)
 

@@ -42,6 +42,7 @@ ALL_PASSES = (
     "position",  # world-space position, cm
     "canonical_position",  # position on the generic neutral head (dense correspondence)
     "part_masks",  # per-part visible and amodal masks ("visible.<part>", "amodal.<part>")
+    "hair_orientation",  # projected strand angle at the pixel centre and its confidence
 )
 DENSE_LANDMARK_SETS = ("none", "face", "narrow_face", "skin")
 # Landmark sets written beside the vertex landmarks68 (datagen.landmarks).

@@ -48,6 +48,8 @@ RIG_TOL_CM = 1e-3
 LANDMARK_DEPTH_SLACK_CM = 0.05  # plus the depth spread of the 4 pixel centres around the landmark
 LANDMARK_SURFACE_SPREAD_CM = 1.0  # wider spread = a depth edge (silhouette): not comparable
 MASK_MISMATCH_TOL = 0.002  # fraction of pixels (float ties on silhouettes)
+ORIENTATION_TOL_RAD = 1e-3  # strand angle at the pixel centre vs the USD curves' (mod pi)
+ORIENTATION_MIN_SINE = 0.02  # strands within ~1.1 deg of the viewing ray: direction not compared
 
 
 @dataclass
@@ -424,6 +426,8 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         mask_usd = (hit_tri >= 0) & keep[np.maximum(hit_tri, 0)]
         if whole and "segmentation" in layers:
             _check_labels(sr, layers, legend, topo, cast, cfw)
+            if "hair_orientation" in layers:
+                _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], {c[2] for c in shapes["curves"]})
     if "skin_mask" in layers:
         kept = layers["skin_mask"] > 0.5
         hair = np.zeros_like(kept) if whole else _hair_pixels(sr, layers, legend, kept, mask_usd)
@@ -435,6 +439,46 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
 
 def _has_extra_parts(legend) -> bool:
     return any(i >= FIRST_FREE_PART_ID for i in legend.get("parts", {}).values())
+
+
+def _check_hair_orientation(sr, layers, cast, usd_path, eye, strand_ids) -> None:
+    """The strand-orientation map (render/orientation.py) re-derived from the USD curves: where
+    the re-cast's first hit is a curve with the recorded label and depth, the tangent there
+    (dp_dv), projected through the USD camera, has the recorded angle (mod pi) to
+    ORIENTATION_TOL_RAD. Left out (counted): strands pointing within ORIENTATION_MIN_SINE of the
+    viewing ray (a dot; its image direction is ill-conditioned) and the grazing pixels whose
+    depth differs (checked against the float-tie budget in _check_labels). Off the strands both
+    channels are 0; the angle lies in [0, pi) and the confidence in [0, 1] everywhere."""
+    from .io import usd as usd_io
+    from .render.orientation import along_ray_sine, projected_angle
+
+    angle, conf = layers["hair_orientation"][..., 0], layers["hair_orientation"][..., 1]
+    if np.any((angle < 0) | (angle >= np.pi)) or np.any((conf < 0) | (conf > 1)):
+        sr.errors.append("hair_orientation: angle outside [0, pi) or confidence outside [0, 1]")
+    curve = cast.get("curve", np.zeros(angle.shape, bool))
+    seg = layers["segmentation"]
+    strand = np.isin(seg, sorted(strand_ids))
+    off = ~strand & ((angle != 0) | (conf != 0))
+    if np.any(off):
+        sr.errors.append(f"hair_orientation: {int(off.sum())} pixels off the strands are not 0")
+    on = curve & (cast["label"] == seg)
+    if "depth" in layers:
+        on &= np.abs(cast["depth"] - layers["depth"]) <= DEPTH_TOL_CM
+    p, t = cast.get("curve_point"), cast.get("curve_tangent")
+    if not np.any(on):
+        sr.checks["hair_orientation_checked_pixels"] = 0
+        return
+    sine = along_ray_sine(p[on], t[on], eye)
+    ok = sine >= ORIENTATION_MIN_SINE
+    usd = projected_angle(lambda q: usd_io.project_points(usd_path, q), p[on][ok], t[on][ok])
+    d = np.abs(np.mod(angle[on][ok] - usd + np.pi / 2, np.pi) - np.pi / 2)
+    sr.checks["hair_orientation_checked_pixels"] = int(ok.sum())
+    sr.checks["hair_orientation_foreshortened_pixels"] = int((~ok).sum())
+    sr.checks["hair_orientation_max_err_rad"] = float(d.max()) if d.size else 0.0
+    sr.checks["hair_orientation_median_err_rad"] = float(np.median(d)) if d.size else 0.0
+    if d.size and d.max() > ORIENTATION_TOL_RAD:
+        sr.errors.append(f"hair_orientation: {int(np.sum(d > ORIENTATION_TOL_RAD))} strand pixels differ from the "
+                         f"USD curves' projected tangent by up to {d.max():.4g} rad")
 
 
 def _check_labels(sr, layers, legend, topo, cast, cfw) -> None:
@@ -627,6 +671,11 @@ class _Caster:
         shape_ids = {s.id(): s for s in scene.shapes()}
         on_head = pi.shape == mi.ShapePtr(shape_ids["head"])
         on = [(pi.shape == mi.ShapePtr(shape_ids[key]), pid) for key, pid in labels]
+        curve_keys = [key for key, _ in labels if key.startswith("curve")]
+        if curve_keys:  # the strand's tangent at the hit (dp_dv on curves), for the orientation map
+            si = pi.compute_surface_interaction(ray)
+            on_curve = [pi.shape == mi.ShapePtr(shape_ids[key]) for key in curve_keys]
+            dr.eval(si.p, si.dp_dv, *on_curve)
         dr.eval(pi.t, pi.prim_index, on_head, *[x for x, _ in on])
         t = np.array(pi.t, np.float64)
         hit = np.isfinite(t)
@@ -641,5 +690,13 @@ class _Caster:
         depth = np.where(hit, pos @ cfw[2, :3] + cfw[2, 3], 0.0)
         shape = (c.height, c.width)
         in_set = any(prim.startswith("/World/Set/") for prim, *_ in (shapes["meshes"] if shapes else ()))
-        return {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape),
-                "set_in_stage": in_set}
+        out = {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape),
+               "set_in_stage": in_set}
+        if curve_keys:
+            curve = np.zeros(len(t), bool)
+            for mask in on_curve:
+                curve |= np.array(mask, bool) & hit
+            out["curve"] = curve.reshape(shape)
+            out["curve_point"] = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).reshape(shape + (3,))
+            out["curve_tangent"] = np.stack([np.array(si.dp_dv[k]) for k in range(3)], axis=1).reshape(shape + (3,))
+        return out

@@ -36,6 +36,12 @@ LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "canonical_position": (("X", "Y", "Z"), "float32",
                            "model-space position (cm) of the visible point on the generic neutral head "
                            "(neutral identity, neutral expression): dense correspondence across samples"),
+    "hair_orientation": (("angle", "confidence"), "float32",
+                         "strands (hair, brows, lashes, beard; datagen.render.orientation): angle in [0, pi) of the "
+                         "pixel-centre strand's tangent projected into the image, x right, y down, 0 = +x "
+                         "(horizontal), pi/2 = vertical, growing clockwise as viewed, mod pi; confidence in [0, 1] "
+                         "= |mean of (cos 2a, sin 2a)| over the pixel centre and a 4x4 sub-pixel grid, non-strand "
+                         "samples counting 0 (coherence x strand coverage); angle 0 and confidence 0 where the centre is on no strand"),
     "projection": (("R", "G", "B"), "float32", "the generator's image P warped back from its crop, linear "
                    "(sRGB-decoded display image divided by the sample's exposure)"),
     "composite": (("R", "G", "B"), "float32", "(G*M)·I + (1 - G*M)·P, linear (as projection)"),

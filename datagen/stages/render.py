@@ -36,7 +36,8 @@ def configure_threads(device: str, threads: int) -> None:
 
 class RenderStage:
     name = "render"
-    layers = tuple(LayerSpec(n) for n in ("beauty", "alpha", *GT_LAYERS, "canonical_position", "visible", "amodal"))
+    layers = tuple(LayerSpec(n) for n in ("beauty", "alpha", *GT_LAYERS, "canonical_position", "visible", "amodal",
+                                          "hair_orientation"))
 
     def __init__(self, manifest, model):
         from ..render.contributors import build_contributors
@@ -51,6 +52,11 @@ class RenderStage:
     def extra_parts(self) -> dict:
         """{name: id} of part kinds beyond the face model's (hair), in contributor order."""
         return {p.name: p.id for c in self.contributors for p in c.parts if p.name not in PART_ID}
+
+    @property
+    def strand_part_ids(self) -> list:
+        """Part ids of the sub-pixel strands (hair, brows, lashes, beard) the contributors add."""
+        return [i for c in self.contributors for i in getattr(c, "strand_part_ids", ())]
 
     @property
     def renderer(self):
@@ -147,6 +153,12 @@ class RenderStage:
                 passes["amodal"]["background"] = np.full(gt["hit"].shape, float(plate), np.float32)
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
+        if "hair_orientation" in m.render.passes:  # zeros, no cast, when no pixel centre is on a strand
+            from ..render.orientation import hair_orientation
+
+            t0 = time.perf_counter()
+            passes["hair_orientation"] = hair_orientation(r, gt, self.strand_part_ids)
+            t["hair_orientation"] = time.perf_counter() - t0
         if "beauty" in m.render.passes:
             passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface)
         points = head.points_world
@@ -249,8 +261,7 @@ class RenderStage:
             if n > 1:
                 from ..render.passes import denoise_guides
 
-                strands = [i for c in self.contributors for i in getattr(c, "strand_part_ids", ())]
-                alb, nrm = denoise_guides(r, gt, n, strands)
+                alb, nrm = denoise_guides(r, gt, n, self.strand_part_ids)
                 t["denoise_guides"] = time.perf_counter() - t0
                 beauty = denoise(beauty, alb, nrm)
             else:

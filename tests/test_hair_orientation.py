@@ -1,0 +1,107 @@
+"""The 2D strand-orientation map (issue 13, item 5): a real render of long straight hair, the
+EXR read back, the angle re-derived by `datagen validate` from the USD curves. Real face model,
+real Mitsuba casts; nothing about the angles is hard-coded but the physics (long straight hair
+hangs under gravity, so beside the face its strands run down the image)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth", "gums_tongue", "eyelashes"]
+HAIR = {"enabled": True, "strands": [3000, 3000], "guides": 32, "points_per_strand": 8, "styles": ["long"],
+        "textures": ["straight"], "colour_probabilities": {"black": 1.0}, "brows": {"enabled": True},
+        "lashes": {"enabled": True}}
+# Frontal, a little further out than a portrait so the hair hanging beside the face is in frame.
+CAMERA = {"resolution": [80, 80], "fov_deg": [22.0, 22.0], "distance_cm": [75.0, 75.0], "yaw_deg": [0.0, 0.0],
+          "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]}
+POSE = {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0], "translation_cm": [0.0, 0.0]}
+PASSES = ["segmentation", "depth", "skin_mask", "hair_orientation"]
+
+
+@pytest.fixture(scope="module")
+def job(make_manifest, tmp_path_factory):
+    from datagen.executors.local import run_job
+
+    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR, "camera": CAMERA,
+                       "head_pose": POSE, "render": {"parts": PARTS, "passes": PASSES, "denoise": False}})
+    root = tmp_path_factory.mktemp("orient") / "d"
+    run_job(m, root, workers=1)
+    return root
+
+
+def _exr(root):
+    from datagen.io.exr import read_exr
+
+    sdir = root / "shards" / "000000000000"
+    index = json.loads((sdir / "index.json").read_text())
+    path = sdir / index["samples"][0]["files"]["exr"]["path"]
+    layers, header = read_exr(path)
+    return sdir, index, path, layers, header
+
+
+def test_orientation_layer_is_defined_on_strands_and_zero_elsewhere(job):
+    _, _, _, layers, _ = _exr(job)
+    a, c = layers["hair_orientation"][..., 0], layers["hair_orientation"][..., 1]
+    seg = layers["segmentation"]
+    strand = np.isin(seg, [64, 65, 66, 67])
+    assert np.sum(seg == 64) > 300 and np.any(seg == 65)  # scalp hair and brows in view
+    assert np.all((a >= 0) & (a < np.pi)) and np.all((c >= 0) & (c <= 1))
+    assert np.all(a[~strand] == 0) and np.all(c[~strand] == 0)
+    assert np.all(c[strand] > 0)  # the centre hit a strand: at least one grid sample near it does
+    assert 0.3 < float(np.median(c[seg == 64])) <= 1.0  # many parallel strands: coherent
+    # Straight long hair beside the face hangs down: the image angle near pi/2 (vertical) on the
+    # hair pixels of the outer columns and the lower half of the image.
+    h, w = seg.shape
+    cols = np.zeros(seg.shape, bool)
+    cols[h // 2:, : w // 4] = True
+    cols[h // 2:, -w // 4:] = True
+    side = (seg == 64) & cols
+    assert side.sum() > 30
+    dev = np.abs(a[side] - np.pi / 2)  # 0 = vertical; pi/2 = horizontal
+    assert float(np.median(dev)) < np.radians(20), np.degrees(np.median(dev))
+    # The brows run across the face: near horizontal (angle near 0 or pi).
+    brow = seg == 65
+    assert float(np.median(np.minimum(a[brow], np.pi - a[brow]))) < np.radians(35)
+
+
+def test_validator_rederives_the_angle_from_the_usd_curves(job):
+    from datagen.validate import ORIENTATION_TOL_RAD, validate_dataset
+
+    rep = validate_dataset(job)
+    assert rep.ok, rep.summary()
+    s = rep.samples[0].checks
+    assert s["hair_orientation_checked_pixels"] > 300
+    assert s["hair_orientation_max_err_rad"] <= ORIENTATION_TOL_RAD
+
+
+@pytest.mark.parametrize("case", ["rotated", "off_strand", "confidence"])
+def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
+    from datagen.io.exr import write_exr
+    from datagen.io.shards import sha256_file
+    from datagen.validate import validate_dataset
+
+    d = tmp_path / case
+    shutil.copytree(job, d)
+    sdir, index, path, layers, header = _exr(d)
+    o = layers["hair_orientation"].copy()
+    seg = layers["segmentation"]
+    hair = np.flatnonzero(seg.reshape(-1) == 64)
+    flat = o.reshape(-1, 2)
+    if case == "rotated":  # a few strand pixels 0.01 rad off (mod pi): ten times the tolerance
+        flat[hair[::10], 0] = np.mod(flat[hair[::10], 0] + 0.01, np.pi).astype(np.float32)
+    elif case == "off_strand":
+        flat[np.flatnonzero(seg.reshape(-1) == 0)[:5], 0] = 1.0
+    else:
+        flat[hair[:3], 1] = 1.5
+    layers["hair_orientation"] = o
+    write_exr(path, layers, header)
+    f = index["samples"][0]["files"]["exr"]
+    f["sha256"], f["bytes"] = sha256_file(path), path.stat().st_size
+    (sdir / "index.json").write_text(json.dumps(index))
+    rep = validate_dataset(d)
+    errs = " ".join(e for s in rep.samples for e in s.errors)
+    assert not rep.ok and "hair_orientation" in errs, errs
