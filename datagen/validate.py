@@ -20,6 +20,9 @@ Per sample, in order (a sample stops at its first failing file check):
               first-hit labels, the skin mask its kept coverage (hair and body occlude it), and
               the depth of strand, body, accessory and set pixels the re-cast's (the procedural
               set is /World/Set/Room and /World/Set/Window; painted backplates are misses in both).
+              With a hair_orientation layer, the tangent of the USD curve's B-spline centre line
+              at each strand pixel's re-cast hit, projected through the USD camera, has the
+              recorded angle to 1e-3 rad (mod pi); both channels are 0 off the strands.
               Datasets whose curves carry no datagen:partId (written before it) fall back to
               the head-only cast: pixels whose first hit is a part >= 64 are left out of the
               comparison (checks.skin_mask_hair_pixels_not_rederived) and must not be kept.
@@ -427,7 +430,7 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         if whole and "segmentation" in layers:
             _check_labels(sr, layers, legend, topo, cast, cfw)
             if "hair_orientation" in layers:
-                _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], {c[2] for c in shapes["curves"]})
+                _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], shapes["curves"])
     if "skin_mask" in layers:
         kept = layers["skin_mask"] > 0.5
         hair = np.zeros_like(kept) if whole else _hair_pixels(sr, layers, legend, kept, mask_usd)
@@ -441,37 +444,45 @@ def _has_extra_parts(legend) -> bool:
     return any(i >= FIRST_FREE_PART_ID for i in legend.get("parts", {}).values())
 
 
-def _check_hair_orientation(sr, layers, cast, usd_path, eye, strand_ids) -> None:
+def _check_hair_orientation(sr, layers, cast, usd_path, eye, curves) -> None:
     """The strand-orientation map (render/orientation.py) re-derived from the USD curves: where
-    the re-cast's first hit is a curve with the recorded label and depth, the tangent there
-    (dp_dv), projected through the USD camera, has the recorded angle (mod pi) to
-    ORIENTATION_TOL_RAD. Left out (counted): strands pointing within ORIENTATION_MIN_SINE of the
-    viewing ray (a dot; its image direction is ill-conditioned) and the grazing pixels whose
-    depth differs (checked against the float-tie budget in _check_labels). Off the strands both
-    channels are 0; the angle lies in [0, pi) and the confidence in [0, 1] everywhere."""
+    the re-cast's first hit is a curve with the recorded label and depth, the tangent of that
+    curve's B-spline centre line (the USD points of the hit segment, at the hit's parameter),
+    projected through the USD camera, has the recorded angle (mod pi) to ORIENTATION_TOL_RAD.
+    Left out (counted): strands within ORIENTATION_MIN_SINE of the viewing ray (a dot: its image
+    direction is ill-conditioned) and grazing pixels whose depth differs (budgeted in
+    _check_labels). Off the strands both channels are 0; the angle lies in [0, pi) and the
+    confidence in [0, 1] everywhere."""
     from .io import usd as usd_io
-    from .render.orientation import along_ray_sine, projected_angle
+    from .render.orientation import along_ray_sine, bspline_point_tangent, projected_angle
 
     angle, conf = layers["hair_orientation"][..., 0], layers["hair_orientation"][..., 1]
     if np.any((angle < 0) | (angle >= np.pi)) or np.any((conf < 0) | (conf > 1)):
         sr.errors.append("hair_orientation: angle outside [0, pi) or confidence outside [0, 1]")
-    curve = cast.get("curve", np.zeros(angle.shape, bool))
     seg = layers["segmentation"]
-    strand = np.isin(seg, sorted(strand_ids))
+    strand = np.isin(seg, sorted({c[2] for c in curves}))
     off = ~strand & ((angle != 0) | (conf != 0))
     if np.any(off):
         sr.errors.append(f"hair_orientation: {int(off.sum())} pixels off the strands are not 0")
-    on = curve & (cast["label"] == seg)
+    curve = cast.get("curve", np.full(angle.shape, -1))
+    on = (curve >= 0) & (cast["label"] == seg)
     if "depth" in layers:
         on &= np.abs(cast["depth"] - layers["depth"]) <= DEPTH_TOL_CM
-    p, t = cast.get("curve_point"), cast.get("curve_tangent")
-    if not np.any(on):
-        sr.checks["hair_orientation_checked_pixels"] = 0
-        return
-    sine = along_ray_sine(p[on], t[on], eye)
+    rows, cols = np.nonzero(on)
+    pts, tan = np.zeros((rows.size, 3)), np.zeros((rows.size, 3))
+    for i, (_, _, _, ctrl, _) in enumerate(curves):
+        sel = curve[rows, cols] == i
+        if not np.any(sel):
+            continue
+        k = ctrl.shape[1]  # k control points per strand: k - 3 cubic segments
+        prim = cast["curve_segment"][rows[sel], cols[sel]]
+        strand_i, first = prim // (k - 3), prim % (k - 3)
+        cp = np.asarray(ctrl, np.float32).astype(np.float64)[strand_i[:, None], first[:, None] + np.arange(4)]
+        pts[sel], tan[sel] = bspline_point_tangent(cp, cast["curve_u"][rows[sel], cols[sel]])
+    sine = along_ray_sine(pts, tan, eye)
     ok = sine >= ORIENTATION_MIN_SINE
-    usd = projected_angle(lambda q: usd_io.project_points(usd_path, q), p[on][ok], t[on][ok])
-    d = np.abs(np.mod(angle[on][ok] - usd + np.pi / 2, np.pi) - np.pi / 2)
+    usd = projected_angle(lambda q: usd_io.project_points(usd_path, q), pts[ok], tan[ok])
+    d = np.abs(np.mod(angle[rows[ok], cols[ok]] - usd + np.pi / 2, np.pi) - np.pi / 2)
     sr.checks["hair_orientation_checked_pixels"] = int(ok.sum())
     sr.checks["hair_orientation_foreshortened_pixels"] = int((~ok).sum())
     sr.checks["hair_orientation_max_err_rad"] = float(d.max()) if d.size else 0.0
@@ -671,12 +682,9 @@ class _Caster:
         shape_ids = {s.id(): s for s in scene.shapes()}
         on_head = pi.shape == mi.ShapePtr(shape_ids["head"])
         on = [(pi.shape == mi.ShapePtr(shape_ids[key]), pid) for key, pid in labels]
-        curve_keys = [key for key, _ in labels if key.startswith("curve")]
-        if curve_keys:  # the strand's tangent at the hit (dp_dv on curves), for the orientation map
-            si = pi.compute_surface_interaction(ray)
-            on_curve = [pi.shape == mi.ShapePtr(shape_ids[key]) for key in curve_keys]
-            dr.eval(si.p, si.dp_dv, *on_curve)
-        dr.eval(pi.t, pi.prim_index, on_head, *[x for x, _ in on])
+        curve_keys = [key for key, _ in labels if key.startswith("curve")]  # curve{i} = shapes["curves"][i]
+        on_curve = [pi.shape == mi.ShapePtr(shape_ids[key]) for key in curve_keys]
+        dr.eval(pi.t, pi.prim_index, pi.prim_uv, on_head, *[x for x, _ in on], *on_curve)
         t = np.array(pi.t, np.float64)
         hit = np.isfinite(t)
         head = hit & np.array(on_head, bool)
@@ -692,11 +700,11 @@ class _Caster:
         in_set = any(prim.startswith("/World/Set/") for prim, *_ in (shapes["meshes"] if shapes else ()))
         out = {"triangle": tri.reshape(shape), "label": label.reshape(shape), "depth": depth.reshape(shape),
                "set_in_stage": in_set}
-        if curve_keys:
-            curve = np.zeros(len(t), bool)
-            for mask in on_curve:
-                curve |= np.array(mask, bool) & hit
+        if curve_keys:  # which curve shape, segment and segment parameter: the orientation map's check
+            curve = np.full(len(t), -1, np.int64)
+            for i, mask in enumerate(on_curve):
+                curve[np.array(mask, bool) & hit] = i
             out["curve"] = curve.reshape(shape)
-            out["curve_point"] = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).reshape(shape + (3,))
-            out["curve_tangent"] = np.stack([np.array(si.dp_dv[k]) for k in range(3)], axis=1).reshape(shape + (3,))
+            out["curve_segment"] = prim.reshape(shape)
+            out["curve_u"] = np.array(pi.prim_uv[0], np.float64).reshape(shape)
         return out

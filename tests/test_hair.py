@@ -111,7 +111,8 @@ def hair_job(make_manifest, tmp_path_factory):
     from datagen.executors.local import run_job
 
     m = make_manifest({"hair": HAIR, "render": {"passes": ["beauty", "alpha", "skin_mask", "segmentation", "depth",
-                                                           "triangle_id", "barycentric", "part_masks"]}})
+                                                           "triangle_id", "barycentric", "part_masks",
+                                                           "hair_orientation"]}})
     root = tmp_path_factory.mktemp("hair") / "d1"
     run_job(m, root, workers=1)
     return m, root

@@ -3,9 +3,9 @@
     hair_orientation(renderer, gt, strand_parts) -> (H, W, 2) float32 (angle, confidence)
 
 angle: the direction of the strand the pixel-centre ray meets first, as the image shows it: the
-tangent of the fibre at that hit (on Mitsuba's curves `uv.y` runs along the strand, so the
-tangent is `dp_dv`; `dp_du` goes around the fibre) projected through the camera (lens
-included), in image pixel coordinates (x right, y down, origin top-left). angle = atan2(dy, dx)
+tangent of the strand's centre line (the cubic B-spline of its control points) at the hit's
+segment parameter, at the centre-line point, projected through the camera (lens included), in
+image pixel coordinates (x right, y down, origin top-left). angle = atan2(dy, dx)
 folded into [0, pi): 0 is a horizontal strand, pi/2 a vertical one; the angle grows from +x
 towards +y, i.e. CLOCKWISE as the image is viewed. A strand has no sign (root and tip look
 alike), hence the fold mod pi. Exact at the pixel centre (the hit's own tangent, no filtering).
@@ -66,6 +66,26 @@ def _rays(cam, gx: np.ndarray, gy: np.ndarray):
     return np.broadcast_to(wfc[:3, 3], d.shape), d
 
 
+def bspline_point_tangent(cp: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre line point and (unnormalised) tangent of uniform cubic B-spline segments: cp (N, 4, 3)
+    the segments' control points, u (N,) the local parameter in [0, 1] (Mitsuba's prim_uv.x on a
+    bsplinecurve hit). The tangent of the centre line, not dp_dv: Mitsuba's dp_dv is the fibre
+    surface's, tilted from the strand by ~radius x curvature and by the side the ray hit."""
+    cp = np.asarray(cp, np.float64)
+    u = np.asarray(u, np.float64)[:, None]
+    b = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3], axis=1) / 6
+    db = np.concatenate([-(1 - u) ** 2, 3 * u ** 2 - 4 * u, -3 * u ** 2 + 2 * u + 1, u ** 2], axis=1) / 2
+    return np.einsum("nk,nkc->nc", b, cp), np.einsum("nk,nkc->nc", db, cp)
+
+
+def _scene_segments(mi, shape, prim: np.ndarray) -> np.ndarray:
+    """(N, 4, 3) control points of the scene's curve segments `prim` (as the scene holds them)."""
+    p = mi.traverse(shape)
+    cp = np.array(p["control_points"], np.float32).reshape(-1, 4)[:, :3]
+    first = np.array(p["segment_indices"], np.int64)[prim]
+    return cp[first[:, None] + np.arange(4)]
+
+
 def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID) -> np.ndarray:
     """(H, W, 2) float32: angle and confidence (module docstring) for the renderer's current scene;
     gt: cast_ground_truth's passes of that scene (their segmentation says which centres are strands)."""
@@ -92,17 +112,20 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                    mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)
-    si = pi.compute_surface_interaction(ray)
-    on = [si.shape == mi.ShapePtr(shape) for shape, pid, _ in _labelled(renderer) if int(pid) in strand_parts]
-    dr.eval(si.p, si.dp_dv, *on)
+    shapes = [shape for shape, pid, _ in _labelled(renderer) if int(pid) in strand_parts]
+    on = [pi.shape == mi.ShapePtr(shape) for shape in shapes]
+    dr.eval(pi.t, pi.prim_index, pi.prim_uv, *on)
+    hit = np.isfinite(np.array(pi.t, np.float64))
+    prim = np.array(pi.prim_index, np.int64)
+    u = np.array(pi.prim_uv[0], np.float64)
     strand = np.zeros(len(o), bool)
-    for m in on:
-        strand |= np.array(m, dtype=bool)
-    strand &= np.isfinite(np.array(pi.t, np.float64))
-    p = np.stack([np.array(si.p[k]) for k in range(3)], axis=1).astype(np.float64)
-    t = np.stack([np.array(si.dp_dv[k]) for k in range(3)], axis=1).astype(np.float64)
     a = np.zeros(len(o))
-    a[strand] = projected_angle(lambda q: cam.project(q)[0], p[strand], t[strand])
+    for shape, mask in zip(shapes, on):
+        sel = np.flatnonzero(np.array(mask, dtype=bool) & hit)
+        if sel.size:
+            c, t = bspline_point_tangent(_scene_segments(mi, shape, prim[sel]), u[sel])
+            a[sel] = projected_angle(lambda q: cam.project(q)[0], c, t)
+            strand[sel] = True
 
     m = px.size
     centre = np.where(strand[:m], a[:m], 0.0)
