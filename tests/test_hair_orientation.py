@@ -105,3 +105,27 @@ def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
     rep = validate_dataset(d)
     errs = " ".join(e for s in rep.samples for e in s.errors)
     assert not rep.ok and "hair_orientation" in errs, errs
+
+
+def test_reusing_the_denoiser_guides_grid_matches_its_own_cast(make_manifest):
+    """With the denoiser on, the confidence reuses denoise_guides' 4x4 hits; cast on its own it
+    agrees: the same angles, the same confidence but for sub-samples grazing a strand's edge."""
+    import tempfile
+
+    from datagen.pipeline import Worker
+    from datagen.render.orientation import hair_orientation
+    from datagen.render.passes import cast_ground_truth
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR, "camera": CAMERA,
+                       "head_pose": POSE, "render": {"parts": PARTS, "passes": ["beauty", *PASSES], "denoise": True}})
+    w = Worker(m, tempfile.mkdtemp())
+    rs = w.render(plan_sample(m, 0), complete=False)
+    stage = w.render_stage
+    gt = cast_ground_truth(w.renderer, w.model.topology, stage.keep_triangles)
+    own = hair_orientation(w.renderer, gt, stage.strand_part_ids)
+    shared = rs.passes["hair_orientation"]
+    assert np.any(own[..., 1] > 0)
+    assert np.array_equal(own[..., 0], shared[..., 0])
+    assert np.mean(own[..., 1] != shared[..., 1]) < 0.01
+    assert np.abs(own[..., 1] - shared[..., 1]).max() <= 2 / 17 + 1e-6

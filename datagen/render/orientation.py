@@ -86,9 +86,62 @@ def _scene_segments(mi, shape, prim: np.ndarray) -> np.ndarray:
     return cp[first[:, None] + np.arange(4)]
 
 
-def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID) -> np.ndarray:
+def _first_hits(renderer, o: np.ndarray, d: np.ndarray, keys) -> dict:
+    """First hits of rays (o, d): t, prim_index, prim_uv.x and a mask per shape id in keys."""
+    mi = renderer.mi
+    import drjit as dr
+
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    pi = renderer.scene.ray_intersect_preliminary(ray)
+    by_id = {s.id(): s for s in renderer.scene.shapes()}
+    on = {k: pi.shape == mi.ShapePtr(by_id[k]) for k in keys}
+    dr.eval(pi.t, pi.prim_index, pi.prim_uv, *on.values())
+    return {"t": np.array(pi.t, np.float64), "prim": np.array(pi.prim_index, np.int64),
+            "u": np.array(pi.prim_uv[0], np.float64), "on": {k: np.array(v, dtype=bool) for k, v in on.items()}}
+
+
+def _strand_angles(renderer, hits: dict, shapes: list) -> tuple[np.ndarray, np.ndarray]:
+    """(on a strand (N,) bool, projected centre-line angle (N,), 0 elsewhere) of first hits."""
+    cam = renderer.camera
+    hit = np.isfinite(hits["t"])
+    strand = np.zeros(len(hit), bool)
+    a = np.zeros(len(hit))
+    for shape in shapes:
+        sel = np.flatnonzero(hits["on"][shape.id()] & hit)
+        if sel.size:
+            c, t = bspline_point_tangent(_scene_segments(renderer.mi, shape, hits["prim"][sel]), hits["u"][sel])
+            a[sel] = projected_angle(lambda q: cam.project(q)[0], c, t)
+            strand[sel] = True
+    return strand, a
+
+
+def _grid_subset(grid_hits: dict | None, px: np.ndarray, n: int, keys) -> dict | None:
+    """denoise_guides' grid hits (render/passes.py) restricted to pixels px, laid out as
+    hair_orientation's own grid cast; None when they do not cover px with this grid."""
+    if not grid_hits or grid_hits.get("n") != n or not all(k in grid_hits["on"] for k in keys):
+        return None
+    gp = grid_hits["pixels"]
+    idx = np.searchsorted(gp, px)
+    if np.any(idx >= gp.size) or np.any(gp[np.minimum(idx, gp.size - 1)] != px):
+        return None
+
+    def pick(a):
+        return a.reshape(n * n, gp.size)[:, idx].ravel()
+
+    return {"t": pick(grid_hits["t"]), "prim": pick(grid_hits["prim"]), "u": pick(grid_hits["u"]),
+            "on": {k: pick(grid_hits["on"][k]) for k in keys}}
+
+
+def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID,
+                     grid_hits: dict | None = None) -> np.ndarray:
     """(H, W, 2) float32: angle and confidence (module docstring) for the renderer's current scene;
-    gt: cast_ground_truth's passes of that scene (their segmentation says which centres are strands)."""
+    gt: cast_ground_truth's passes of that scene (their segmentation says which centres are strands).
+    grid_hits: denoise_guides' hits of the same scene and grid, so no sub-pixel ray is traced twice;
+    without them (or with another grid) the grid is cast here. The two agree up to the float
+    rounding of the ray directions (numpy's matmul over other batches): a sub-sample grazing a
+    strand's edge can hit it in one and miss it in the other (about 1 pixel in 500 then differs
+    by 1/17 in confidence; the angle is the centre's, the same in both)."""
     from .passes import _labelled, pixel_rays
 
     cam, w, h = renderer.camera, renderer.width, renderer.height
@@ -97,43 +150,28 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
     px = np.flatnonzero(np.isin(gt["segmentation"].reshape(-1), strand_parts)) if strand_parts else np.zeros(0, int)
     if px.size == 0:
         return out.reshape(h, w, 2)
-    mi = renderer.mi
-    import drjit as dr
-
-    # The pixel centre: the same ray as cast_ground_truth's (pixel_rays), for these pixels only.
-    o_c, d_c = pixel_rays(cam, w, h)
-    # The n x n grid, position-major (as denoise_guides lays it out).
-    f = (np.arange(n) + 0.5) / n
-    gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
-    gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
-    o_g, d_g = _rays(cam, gx, gy)
-    o = np.concatenate([o_c[px], o_g])
-    d = np.concatenate([d_c[px], d_g])
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
-    pi = renderer.scene.ray_intersect_preliminary(ray)
     shapes = [shape for shape, pid, _ in _labelled(renderer) if int(pid) in strand_parts]
-    on = [pi.shape == mi.ShapePtr(shape) for shape in shapes]
-    dr.eval(pi.t, pi.prim_index, pi.prim_uv, *on)
-    hit = np.isfinite(np.array(pi.t, np.float64))
-    prim = np.array(pi.prim_index, np.int64)
-    u = np.array(pi.prim_uv[0], np.float64)
-    strand = np.zeros(len(o), bool)
-    a = np.zeros(len(o))
-    for shape, mask in zip(shapes, on):
-        sel = np.flatnonzero(np.array(mask, dtype=bool) & hit)
-        if sel.size:
-            c, t = bspline_point_tangent(_scene_segments(mi, shape, prim[sel]), u[sel])
-            a[sel] = projected_angle(lambda q: cam.project(q)[0], c, t)
-            strand[sel] = True
+    keys = [s.id() for s in shapes]
+    # The pixel centre: cast_ground_truth's rays, all of them (a ray grazing two strands can
+    # meet either in batches laid out otherwise: the same batch meets the strand gt recorded).
+    centre = _first_hits(renderer, *pixel_rays(cam, w, h), keys)
+    centre_hit, centre = _strand_angles(renderer, {"t": centre["t"][px], "prim": centre["prim"][px],
+                                                   "u": centre["u"][px], "on": {k: v[px] for k, v in centre["on"].items()}},
+                                        shapes)
+    grid = _grid_subset(grid_hits, px, n, keys)
+    if grid is None:  # the n x n grid, position-major (as denoise_guides lays it out)
+        f = (np.arange(n) + 0.5) / n
+        gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
+        gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
+        grid = _first_hits(renderer, *_rays(cam, gx, gy), keys)
+    grid_hit, grid_a = _strand_angles(renderer, grid, shapes)
 
-    m = px.size
-    centre = np.where(strand[:m], a[:m], 0.0)
     # The centre first, then the grid: 1 + n^2 samples per pixel.
-    sub, hit = a.reshape(1 + n * n, m), strand.reshape(1 + n * n, m)
+    sub = np.concatenate([centre, grid_a]).reshape(1 + n * n, px.size)
+    hit = np.concatenate([centre_hit, grid_hit]).reshape(1 + n * n, px.size)
     c = np.where(hit, np.cos(2 * sub), 0.0).sum(axis=0)
     s = np.where(hit, np.sin(2 * sub), 0.0).sum(axis=0)
     conf = np.clip(np.hypot(c, s) / (1 + n * n), 0.0, 1.0)
-    out[px, 0] = np.minimum(centre.astype(np.float32), ANGLE_MAX)
-    out[px, 1] = np.where(strand[:m], conf, 0.0).astype(np.float32)
+    out[px, 0] = np.minimum(np.where(centre_hit, centre, 0.0).astype(np.float32), ANGLE_MAX)
+    out[px, 1] = np.where(centre_hit, conf, 0.0).astype(np.float32)
     return out.reshape(h, w, 2)

@@ -227,7 +227,7 @@ def guide_pixels(gt: dict, strand_parts=(), reach: int = 2) -> np.ndarray:
     return binary_dilation(edge | np.isin(seg, list(strand_parts)), iterations=reach)
 
 
-def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.ndarray, np.ndarray]:
+def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=(), hits: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(albedo (H, W, 3), normal (H, W, 3)) for the denoiser, averaged over a fixed n x n grid of
     sub-pixel positions where a pixel's footprint may hold several surfaces (guide_pixels); the
     pixel-centre passes elsewhere. OIDN expects its auxiliary images filtered like the beauty.
@@ -241,7 +241,8 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.
     filtered with, each pixel's guide is its coverage-weighted albedo and normal.
     Misses get albedo 1 and normal 0, as denoise() gives the background; labelled shapes carry
     their label's albedo and light panels count as misses (as in cast_ground_truth). The grid
-    is fixed: deterministic."""
+    is fixed: deterministic. `hits` (a dict, optional) receives the grid's first hits (pixels, grid,
+    t, prim_index, prim_uv.x, per labelled shape a mask) for the orientation map to reuse."""
     mi = renderer.mi
     import drjit as dr
 
@@ -266,7 +267,8 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.
     o = np.broadcast_to(wfc[:3, 3], d.shape)
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                    mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
-    si = renderer.scene.ray_intersect(ray)
+    pi = renderer.scene.ray_intersect_preliminary(ray)  # what ray_intersect does, keeping prim_uv
+    si = pi.compute_surface_interaction(ray)
     valid = si.is_valid() & ~si.shape.is_emitter()
     surface = si.is_valid()
     labels = _labelled(renderer)
@@ -277,6 +279,11 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=()) -> tuple[np.
             given |= on
     albedo = si.bsdf().eval_diffuse_reflectance(si, surface & ~given)
     dr.eval(valid, surface, albedo, si.sh_frame.n, *on_label)
+    if hits is not None:
+        dr.eval(pi.t, pi.prim_index, pi.prim_uv)
+        hits.update(pixels=px, n=n, t=np.array(pi.t, np.float64), prim=np.array(pi.prim_index, np.int64),
+                    u=np.array(pi.prim_uv[0], np.float64),
+                    on={shape.id(): np.array(on, dtype=bool) for (shape, _, _), on in zip(labels, on_label)})
     hit = np.array(valid, dtype=bool)
     surface = np.array(surface, dtype=bool)
     a = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float64)

@@ -153,14 +153,15 @@ class RenderStage:
                 passes["amodal"]["background"] = np.full(gt["hit"].shape, float(plate), np.float32)
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
-        if "hair_orientation" in m.render.passes:  # zeros, no cast, when no pixel centre is on a strand
+        grid_hits = {} if "hair_orientation" in m.render.passes else None
+        if "beauty" in m.render.passes:
+            passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface, grid_hits)
+        if grid_hits is not None:  # zeros, no cast, when no pixel centre is on a strand
             from ..render.orientation import hair_orientation
 
-            t0 = time.perf_counter()
-            passes["hair_orientation"] = hair_orientation(r, gt, self.strand_part_ids)
+            t0 = time.perf_counter()  # reuses the denoiser guides' sub-pixel hits (same grid) when they ran
+            passes["hair_orientation"] = hair_orientation(r, gt, self.strand_part_ids, grid_hits=grid_hits)
             t["hair_orientation"] = time.perf_counter() - t0
-        if "beauty" in m.render.passes:
-            passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface)
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
@@ -231,7 +232,7 @@ class RenderStage:
         out.status, out.reason = "quarantined", reason
         return out
 
-    def _beauty(self, spec, head, gt, t, apply_subsurface) -> np.ndarray:
+    def _beauty(self, spec, head, gt, t, apply_subsurface, grid_hits: dict | None = None) -> np.ndarray:
         m, r = self.m, self.renderer
         t0 = time.perf_counter()
         seed = spec.seeds["render"]
@@ -261,7 +262,7 @@ class RenderStage:
             if n > 1:
                 from ..render.passes import denoise_guides
 
-                alb, nrm = denoise_guides(r, gt, n, self.strand_part_ids)
+                alb, nrm = denoise_guides(r, gt, n, self.strand_part_ids, hits=grid_hits)
                 t["denoise_guides"] = time.perf_counter() - t0
                 beauty = denoise(beauty, alb, nrm)
             else:
