@@ -129,3 +129,22 @@ def test_reusing_the_denoiser_guides_grid_matches_its_own_cast(make_manifest):
     assert np.array_equal(own[..., 0], shared[..., 0])
     assert np.mean(own[..., 1] != shared[..., 1]) < 0.01
     assert np.abs(own[..., 1] - shared[..., 1]).max() <= 2 / 17 + 1e-6
+
+
+def test_orientation_through_a_distorted_lens_validates(make_manifest, tmp_path):
+    """Barrel distortion bends the image of a strand: the angle is taken through the camera's
+    lens model, and the validator (USD camera + datagen:lens) re-derives it to the tolerance."""
+    from datagen.executors.local import run_job
+    from datagen.validate import ORIENTATION_TOL_RAD, validate_dataset
+
+    lens = {"model": "brown_conrady", "k1": [-0.4, -0.4], "k2": [0.1, 0.1]}
+    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR,
+                       "camera": {**CAMERA, "lens": lens}, "head_pose": POSE,
+                       "render": {"parts": PARTS, "passes": PASSES, "denoise": False}})
+    run_job(m, tmp_path / "d", workers=1)
+    rec = json.loads(next((tmp_path / "d" / "shards").glob("*/index.json")).read_text())["samples"][0]
+    assert rec["params"]["camera"]["lens"]["k1"] == -0.4  # the sample was drawn with the lens
+    rep = validate_dataset(tmp_path / "d")
+    assert rep.ok, rep.summary()
+    c = rep.samples[0].checks
+    assert c["hair_orientation_checked_pixels"] > 300 and c["hair_orientation_max_err_rad"] <= ORIENTATION_TOL_RAD
