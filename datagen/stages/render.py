@@ -37,7 +37,8 @@ def configure_threads(device: str, threads: int) -> None:
 
 class RenderStage:
     name = "render"
-    layers = tuple(LayerSpec(n) for n in ("beauty", "alpha", *GT_LAYERS, "canonical_position", "visible", "amodal"))
+    layers = tuple(LayerSpec(n) for n in ("beauty", "alpha", *GT_LAYERS, "canonical_position", "visible", "amodal",
+                                          "hair_orientation"))
 
     def __init__(self, manifest, model):
         from ..render.contributors import build_contributors
@@ -52,6 +53,11 @@ class RenderStage:
     def extra_parts(self) -> dict:
         """{name: id} of part kinds beyond the face model's (hair), in contributor order."""
         return {p.name: p.id for c in self.contributors for p in c.parts if p.name not in PART_ID}
+
+    @property
+    def strand_part_ids(self) -> list:
+        """Part ids of the sub-pixel strands (hair, brows, lashes, beard) the contributors add."""
+        return [i for c in self.contributors for i in getattr(c, "strand_part_ids", ())]
 
     @property
     def renderer(self):
@@ -152,8 +158,15 @@ class RenderStage:
                 passes["amodal"]["background"] = np.full(gt["hit"].shape, float(plate), np.float32)
         if "alpha" in m.render.passes:
             passes["alpha"] = coverage_alpha(r)
+        grid_hits = {} if "hair_orientation" in m.render.passes else None
         if "beauty" in m.render.passes:
-            passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface)
+            passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface, grid_hits)
+        if grid_hits is not None:  # zeros, no cast, when no pixel centre is on a strand
+            from ..render.orientation import hair_orientation
+
+            t0 = time.perf_counter()  # reuses the denoiser guides' sub-pixel hits (same grid) when they ran
+            passes["hair_orientation"] = hair_orientation(r, gt, self.strand_part_ids, grid_hits=grid_hits)
+            t["hair_orientation"] = time.perf_counter() - t0
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t)
@@ -224,7 +237,7 @@ class RenderStage:
         out.status, out.reason = "quarantined", reason
         return out
 
-    def _beauty(self, spec, head, gt, t, apply_subsurface) -> np.ndarray:
+    def _beauty(self, spec, head, gt, t, apply_subsurface, grid_hits: dict | None = None) -> np.ndarray:
         m, r = self.m, self.renderer
         t0 = time.perf_counter()
         seed = spec.seeds["render"]
@@ -254,8 +267,7 @@ class RenderStage:
             if n > 1:
                 from ..render.passes import denoise_guides
 
-                strands = [i for c in self.contributors for i in getattr(c, "strand_part_ids", ())]
-                alb, nrm = denoise_guides(r, gt, n, strands)
+                alb, nrm = denoise_guides(r, gt, n, self.strand_part_ids, hits=grid_hits)
                 t["denoise_guides"] = time.perf_counter() - t0
                 beauty = denoise(beauty, alb, nrm)
             else:
