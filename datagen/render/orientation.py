@@ -54,18 +54,6 @@ def along_ray_sine(p: np.ndarray, t: np.ndarray, eye: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.cross(t, v), axis=1)
 
 
-def _rays(cam, gx: np.ndarray, gy: np.ndarray):
-    """World origins and unit directions through film positions (gx, gy), as pixel_rays makes them."""
-    if getattr(cam, "lens", None) is not None:
-        d_cam = cam.pixel_directions(gx, gy)
-    else:
-        d_cam = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], axis=-1)
-    wfc = np.asarray(cam.world_from_camera, np.float64)
-    d = d_cam @ wfc[:3, :3].T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return np.broadcast_to(wfc[:3, 3], d.shape), d
-
-
 def bspline_point_tangent(cp: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centre line point and (unnormalised) tangent of uniform cubic B-spline segments: cp (N, 4, 3)
     the segments' control points, u (N,) the local parameter in [0, 1] (Mitsuba's prim_uv.x on a
@@ -142,7 +130,7 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
     rounding of the ray directions (numpy's matmul over other batches): a sub-sample grazing a
     strand's edge can hit it in one and miss it in the other (about 1 pixel in 500 then differs
     by 1/17 in confidence; the angle is the centre's, the same in both)."""
-    from .passes import _labelled, pixel_rays
+    from .passes import _labelled, film_rays, pixel_rays
 
     cam, w, h = renderer.camera, renderer.width, renderer.height
     out = np.zeros((h * w, 2), np.float32)
@@ -163,7 +151,7 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
         f = (np.arange(n) + 0.5) / n
         gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
         gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
-        grid = _first_hits(renderer, *_rays(cam, gx, gy), keys)
+        grid = _first_hits(renderer, *film_rays(cam, gx, gy), keys)
     grid_hit, grid_a = _strand_angles(renderer, grid, shapes)
 
     # The centre first, then the grid: 1 + n^2 samples per pixel.

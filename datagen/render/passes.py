@@ -45,6 +45,19 @@ def pixel_rays(cam, width: int, height: int, offset: tuple = (0.5, 0.5)) -> tupl
     return o, d
 
 
+def film_rays(cam, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-space origins and unit directions (N, 3) through film positions (gx, gy) (N,), in
+    pixels, as pixel_rays makes them for its grid."""
+    if getattr(cam, "lens", None) is not None:
+        d_cam = cam.pixel_directions(gx, gy)
+    else:
+        d_cam = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], axis=-1)
+    wfc = np.asarray(cam.world_from_camera, np.float64)
+    d = d_cam @ wfc[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(wfc[:3, 3], d.shape), d
+
+
 def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) -> dict[str, np.ndarray]:
     """Cast pixel-centre rays into the renderer's current scene; returns (H, W[, C]) arrays.
 
@@ -284,14 +297,7 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=(), hits: dict |
     f = (np.arange(n) + 0.5) / n
     gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
     gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
-    if getattr(cam, "lens", None) is not None:
-        d_cam = cam.pixel_directions(gx, gy)
-    else:
-        d_cam = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], axis=-1)
-    wfc = np.asarray(cam.world_from_camera, np.float64)
-    d = d_cam @ wfc[:3, :3].T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o = np.broadcast_to(wfc[:3, 3], d.shape)
+    o, d = film_rays(cam, gx, gy)
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
                    mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)  # what ray_intersect does, keeping prim_uv
