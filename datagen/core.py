@@ -128,6 +128,18 @@ class CameraSpec:
         b = (np.asarray(v, np.float64) - self.cy) / (self.fy * magnification)
         return lens_model.camera_directions(self.lens, a, b, min(self.fx, self.fy))
 
+    def rays(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Origin (3,) and unit world directions (N, 3) of the rays through pixel positions (u, v)
+        (corner origin, the convention of project), through the lens centre."""
+        if self.lens is not None:
+            d = self.pixel_directions(u, v)
+        else:
+            u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+            d = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+        wfc = np.asarray(self.world_from_camera, np.float64)
+        d = d @ wfc[:3, :3].T
+        return wfc[:3, 3], d / np.linalg.norm(d, axis=1, keepdims=True)
+
     def to_dict(self) -> dict:
         return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
                 "cx": self.cx, "cy": self.cy, "near": self.near, "far": self.far,

@@ -299,24 +299,10 @@ def build_margin_anchors(neutral: np.ndarray, topo: FaceTopology) -> MarginAncho
     return MarginAnchors(region_class=cls)
 
 
-def _pixel_rays(camera, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Origin (3,) and unit world directions (N, 3) of the camera rays through pixel positions
-    xy (N, 2), the convention of camera.project (and of render.passes.pixel_rays)."""
-    xy = np.asarray(xy, np.float64)
-    if getattr(camera, "lens", None) is not None:
-        d = camera.pixel_directions(xy[:, 0], xy[:, 1])
-    else:
-        d = np.stack([(xy[:, 0] - camera.cx) / camera.fx, (xy[:, 1] - camera.cy) / camera.fy,
-                      np.ones(len(xy))], axis=1)
-    wfc = np.asarray(camera.world_from_camera, np.float64)
-    d = d @ wfc[:3, :3].T
-    return wfc[:3, 3], d / np.linalg.norm(d, axis=1, keepdims=True)
-
-
 def _first_hits(camera, xy, tri_sets, pts, topo):
     """(triangle (N,) or -1, point (N, 3)) of the first triangle each pixel's ray meets among
     its own candidates tri_sets (N, C) (-1 = padding)."""
-    o, d = _pixel_rays(camera, xy)
+    o, d = camera.rays(xy[:, 0], xy[:, 1])
     v = pts[topo.triangles[np.maximum(tri_sets, 0)]]  # (N, C, 3, 3)
     e1, e2 = v[:, :, 1] - v[:, :, 0], v[:, :, 2] - v[:, :, 0]
     pv = np.cross(d[:, None], e2)

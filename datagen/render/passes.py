@@ -48,14 +48,8 @@ def pixel_rays(cam, width: int, height: int, offset: tuple = (0.5, 0.5)) -> tupl
 def film_rays(cam, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World-space origins and unit directions (N, 3) through film positions (gx, gy) (N,), in
     pixels, as pixel_rays makes them for its grid."""
-    if getattr(cam, "lens", None) is not None:
-        d_cam = cam.pixel_directions(gx, gy)
-    else:
-        d_cam = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], axis=-1)
-    wfc = np.asarray(cam.world_from_camera, np.float64)
-    d = d_cam @ wfc[:3, :3].T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return np.broadcast_to(wfc[:3, 3], d.shape), d
+    o, d = cam.rays(gx, gy)
+    return np.broadcast_to(o, d.shape), d
 
 
 def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) -> dict[str, np.ndarray]:
