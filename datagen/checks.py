@@ -27,6 +27,11 @@ _PASS_CHANNELS = {"beauty": 3, "alpha": 1, "skin_mask": 1, "segmentation": 1, "d
                   "uv": 2, "albedo": 3, "triangle_id": 1, "barycentric": 2, "position": 3,
                   "canonical_position": 3, "hair_orientation": 2}
 DISK_HEADROOM = 1.10  # the estimate plus 10 % must fit
+# Scalp hair per control point of the scene's strand slots (hair.strands upper bound x
+# hair.points_per_strand): Mitsuba's B-spline curve shape with its BVH holds ~170 B (measured:
+# 100k strands x 16 points 321 MB resident, 20k 107 MB), held twice (the renderer's scene and the
+# validator's re-cast), plus the contributor's float64 model and parked copies and the groom.
+HAIR_BYTES_PER_CONTROL_POINT = 460
 FIXED_DATASET_BYTES = 64 << 20  # rig, topology, dataset.json, reports (the rig is ~40 MB)
 
 
@@ -166,7 +171,16 @@ def estimate_resources(m) -> dict:
     spp = m.render.spp
     # The integrator holds a few float32 images per pass and its sample buffer (spp x 4 x px).
     mem = px * (ch * 4 * 4 + min(spp, 64) * 16) + t * t * 4 * 4 * 6 + (512 << 20)
-    return {"disk_bytes": int(disk), "memory_bytes": int(mem), "per_sample_disk_bytes": int(per_sample_disk)}
+    hair_mem = hair_memory_bytes(m)
+    return {"disk_bytes": int(disk), "memory_bytes": int(mem + hair_mem), "hair_memory_bytes": int(hair_mem),
+            "per_sample_disk_bytes": int(per_sample_disk)}
+
+
+def hair_memory_bytes(m) -> int:
+    """Memory the scalp groom's strand slots hold in a worker (0 without hair)."""
+    if not m.hair.enabled:
+        return 0
+    return int(m.hair.strands[1]) * int(m.hair.points_per_strand) * HAIR_BYTES_PER_CONTROL_POINT
 
 
 def _available_memory() -> int | None:
@@ -192,14 +206,27 @@ def check_resources(m, out: str | os.PathLike) -> dict:
             f"a job that fits the free disk space: about {est['disk_bytes'] / 1e9:.2f} GB estimated "
             f"(job.samples x camera.resolution {m.camera.resolution} x {len(m.render.passes)} render.passes) "
             f"but {free / 1e9:.2f} GB are free under {base}")
-    avail = _available_memory()
-    if avail is not None and est["memory_bytes"] > avail:
-        raise ManifestError(
-            "camera.resolution", m.camera.resolution,
-            f"a sample that fits in memory: about {est['memory_bytes'] / 1e9:.2f} GB estimated per sample "
-            f"(camera.resolution x render.passes x render.spp, appearance.texture_resolution "
-            f"{m.appearance.texture_resolution}) but {avail / 1e9:.2f} GB are available")
+    check_memory(m, est, _available_memory())
     return est
+
+
+def check_memory(m, est: dict, available: int | None) -> None:
+    """A sample's estimated working set must fit `available` bytes; the error names the field
+    that drives the estimate most (the groom's strand slots, or the image)."""
+    if available is None or est["memory_bytes"] <= available:
+        return
+    hair = est.get("hair_memory_bytes", 0)
+    if hair > est["memory_bytes"] - hair:
+        raise ManifestError(
+            "hair.strands", m.hair.strands,
+            f"a groom that fits in memory: about {est['memory_bytes'] / 1e9:.2f} GB estimated per sample, "
+            f"{hair / 1e9:.2f} GB of it the hair (hair.strands upper bound {m.hair.strands[1]} x "
+            f"hair.points_per_strand {m.hair.points_per_strand}), but {available / 1e9:.2f} GB are available")
+    raise ManifestError(
+        "camera.resolution", m.camera.resolution,
+        f"a sample that fits in memory: about {est['memory_bytes'] / 1e9:.2f} GB estimated per sample "
+        f"(camera.resolution x render.passes x render.spp, appearance.texture_resolution "
+        f"{m.appearance.texture_resolution}) but {available / 1e9:.2f} GB are available")
 
 
 def preflight(m, out: str | os.PathLike, *, field: str = "--out") -> dict:
