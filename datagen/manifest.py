@@ -515,7 +515,9 @@ class ClothingSection:
 @dataclass(frozen=True)
 class AccessoriesSection:
     """Accessories fitted to the face (datagen.accessories): eyeglasses per identity with
-    `glasses_probability`, of which `sunglasses_probability` have dark lenses."""
+    `glasses_probability`, of which `sunglasses_probability` have dark lenses; a face mask
+    (datagen.accessories.face_mask) with `face_mask_probability` (0: none, nothing in the scene),
+    its kind drawn from `mask_kinds`."""
 
     enabled: bool = False
     glasses_probability: float = field(default=0.3, metadata=_meta(min=0.0, max=1.0))
@@ -524,6 +526,8 @@ class AccessoriesSection:
     lens_width_cm: list = _range(4.6, 5.6, 3.0, 7.5)
     lens_height_cm: list = _range(3.0, 4.2, 2.0, 6.0)
     frame_radius_cm: list = _range(0.08, 0.16, 0.03, 0.5)
+    face_mask_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    mask_kinds: list = field(default_factory=lambda: list(accessory_names.MASK_KINDS), metadata=_meta(kind="mask_kinds"))
 
 
 @dataclass(frozen=True)
@@ -680,9 +684,11 @@ NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary",
                    "iris_families", "lipstick_shades", "blush_shades", "eyeliner_shades",
                    "landmark_sets")
 NAME_LIST_KINDS += ("fabrics", "rim_shapes")
+NAME_LIST_KINDS += ("mask_kinds",)
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
+NON_EMPTY_NAME_LISTS += ("mask_kinds",)
 # Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
 IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
@@ -698,7 +704,7 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "hair_patterns": hair_families.PATTERNS, "hair_colours": tuple(hair_families.COLOURS),
             "facial_styles": hair_facial.FACIAL_STYLES,
             "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
-            "rim_shapes": accessory_names.RIM_SHAPES,
+            "rim_shapes": accessory_names.RIM_SHAPES, "mask_kinds": accessory_names.MASK_KINDS,
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
             "background_kinds": BACKGROUND_KINDS,

@@ -58,6 +58,8 @@ STAGE_BODY = 20
 STAGE_GARMENT = 21
 # The identity's accessories (glasses: whether, rim, size, colours, tint), by identity index.
 STAGE_ACCESSORIES = 22
+# The identity's face mask (whether, kind, colour, print, fabric grain), by identity index.
+STAGE_FACE_MASK = 30
 # EYE_DETAIL: the iris pattern and sclera, by (identity index, EYE_LOOK); the pupil's jitter by
 # (sample index, or SEQUENCE_TAG and sequence index, EYE_PUPIL); the eye pass's Monte Carlo seed by
 # (sample index, EYE_RENDER).

@@ -1,6 +1,8 @@
-"""One identity's accessories: the draws (STAGE_ACCESSORIES, by identity index) and geometry.
+"""One identity's accessories: the draws (STAGE_ACCESSORIES; the mask's STAGE_FACE_MASK, by
+identity index) and geometry.
 
     make_accessories(m, identity_index, mesh, topology) -> Accessories     once per identity
+    posed_face_mask(acc, spec, points_world) -> FaceMaskGeometry (world)   per sample
 """
 
 from __future__ import annotations
@@ -10,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..facemodel import PART_ID
-from ..sampling import STAGE_ACCESSORIES, stage_rng
+from ..sampling import STAGE_ACCESSORIES, STAGE_FACE_MASK, stage_rng
+from .face_mask import FaceMaskGeometry, FaceMaskParams, fit_face_mask, mask_texture, sample_face_mask
 from .glasses import Glasses, GlassesParams, fit_glasses
 
 # Frame colours (linear): black, tortoiseshell brown, gunmetal, gold-ish, clear-ish grey.
@@ -20,11 +23,25 @@ SUN_TINTS = ((0.08, 0.08, 0.08), (0.12, 0.09, 0.05), (0.06, 0.09, 0.07))
 
 
 @dataclass(frozen=True)
+class FaceMask:
+    """A mask's draw and what fitting it per sample needs (the geometry follows each posed face)."""
+
+    params: FaceMaskParams
+    texture: np.ndarray  # (TEXTURE_RES, TEXTURE_RES, 3) linear albedo
+    landmarks68: np.ndarray  # (68,) vertex ids
+    skin_vertices: np.ndarray  # face and head/neck vertex ids (the hull's candidates)
+
+
+@dataclass(frozen=True)
 class Accessories:
     glasses: Glasses | None
+    face_mask: FaceMask | None = None
 
     def record(self) -> dict:
-        return {"glasses": self.glasses.params.to_dict() if self.glasses is not None else None}
+        out = {"glasses": self.glasses.params.to_dict() if self.glasses is not None else None}
+        if self.face_mask is not None:  # no key without a mask: records of jobs without masks keep their bytes
+            out["face_mask"] = self.face_mask.params.to_dict()
+        return out
 
 
 def _u(rng, r) -> float:
@@ -46,9 +63,34 @@ def sample_glasses(section, seed: int, identity_index: int) -> GlassesParams | N
     return p if wears else None
 
 
+def make_face_mask(section, seed: int, identity_index: int, topology) -> FaceMask | None:
+    if section.face_mask_probability <= 0.0:  # no draw at all: the job's other draws are untouched
+        return None
+    rng = stage_rng(seed, STAGE_FACE_MASK, identity_index)
+    params = sample_face_mask(rng, section.face_mask_probability, list(section.mask_kinds))
+    if params is None:
+        return None
+    head = np.unique(topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    return FaceMask(params=params, texture=mask_texture(params, rng), landmarks68=np.asarray(topology.landmarks68),
+                    skin_vertices=head)
+
+
 def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Accessories:
     params = sample_glasses(m.accessories, m.job.seed, identity_index)
+    mask = make_face_mask(m.accessories, m.job.seed, identity_index, topology)
     if params is None:
-        return Accessories(glasses=None)
+        return Accessories(glasses=None, face_mask=mask)
     head = np.unique(topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
-    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head))
+    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask)
+
+
+def posed_face_mask(mask: FaceMask, spec, points_world: np.ndarray) -> FaceMaskGeometry:
+    """The mask fitted to one sample's posed face (in the head's frame: it follows the jaw and the
+    expression), then posed with the head: world-space points."""
+    from ..facemodel import pose_points
+
+    r = np.asarray(spec.head_rotation, np.float64)
+    t = np.asarray(spec.head_translation, np.float64)
+    local = np.einsum("vi,ij->vj", np.asarray(points_world, np.float64) - t, r, optimize=False)  # R^T (p - t)
+    g = fit_face_mask(mask.params, local, mask.landmarks68, mask.skin_vertices)
+    return FaceMaskGeometry(points=pose_points(g.points, r, t), faces=g.faces, uv=g.uv, sheet_vertices=g.sheet_vertices)

@@ -5,3 +5,6 @@ GLASSES_FRAME_PART_ID = 82
 GLASSES_LENS_PART_ID = 83
 
 RIM_SHAPES = ("round", "soft_square", "rectangle")
+
+FACE_MASK_PART_ID = 86
+MASK_KINDS = ("surgical", "cloth")

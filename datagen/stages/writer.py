@@ -36,6 +36,7 @@ GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model s
 MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
                        "glasses_frame": ["/World/Accessories/GlassesFrame"],
                        "glasses_lens": ["/World/Accessories/GlassesLens"],
+                       "face_mask": ["/World/Accessories/FaceMask"],
                        "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
@@ -100,7 +101,12 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                 "background value there"
                                 + ("; mesh_triangle_id and barycentric index the frame's and lens's USD meshes"
                                    if "mesh_triangle_id" in m.render.passes else ""),
-                                "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens"}}
+                                "usd": "/World/Accessories/GlassesFrame and /World/Accessories/GlassesLens",
+                                **({"face_mask": "a surgical or cloth mask (datagen.accessories.face_mask, part "
+                                    "face_mask) re-fitted to each sample's posed face: the face under it is in "
+                                    "its amodal mask only, landmarks under it count as occluded; USD "
+                                    "/World/Accessories/FaceMask (sheet and ear loops, world space)"}
+                                   if m.accessories.face_mask_probability > 0 else {})}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
             **({"mesh_triangle_id": {
@@ -301,7 +307,24 @@ class WriterStage:
     def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
         """The glasses' frame and lenses as USD meshes (rigid with the head, as rendered)."""
         acc = getattr(identity, "accessories", None)
-        if acc is None or acc.glasses is None:
+        if acc is None:
+            return []
+        return self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc)
+
+    def face_mask_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+        """The face mask fitted to this sample's posed face, as rendered (sheet and ear loops)."""
+        if getattr(acc, "face_mask", None) is None:
+            return []
+        from ..accessories.assets import posed_face_mask
+        from ..accessories.names import FACE_MASK_PART_ID
+
+        g = posed_face_mask(acc.face_mask, rs.spec, rs.points_world)
+        return [{"prim": "/World/Accessories/FaceMask", "part": "face_mask", "part_id": FACE_MASK_PART_ID,
+                 "points": g.points, "faces": g.faces, "colors": [acc.face_mask.params.rgb],
+                 "look": {"bsdf": "twosided principled with sheen", **acc.face_mask.params.to_dict()}}]
+
+    def glasses_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+        if acc.glasses is None:
             return []
         from ..accessories.names import GLASSES_FRAME_PART_ID, GLASSES_LENS_PART_ID
         from ..facemodel import pose_points
