@@ -129,12 +129,37 @@ def test_no_skin_vertex_of_the_mask_region_is_in_front_of_the_mask(mask_worker):
             (i, np.median(gap), np.percentile(gap, 95), gap.max())
 
 
+def test_the_mask_follows_the_open_jaw(face_model):
+    """Fitted per posed face: opening the jaw moves the mask's bottom edge down with the chin
+    while its top edge stays on the nose bridge (fabric stretched, not a rigid shell)."""
+    from datagen.accessories.face_mask import N_PHI, N_THETA, FaceMaskParams, fit_face_mask
+    from datagen.core import EXPRESSION_NAMES, EXPRESSION_PRESETS
+
+    topo = face_model.topology
+    skin = np.unique(topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    params = FaceMaskParams(kind="surgical", colour="white", rgb=(0.7, 0.7, 0.7), print="none")
+    ident = np.zeros(face_model.n_identity)
+    sheets = {}
+    for name in ("neutral", "jaw_open"):
+        w = np.zeros(len(EXPRESSION_NAMES))
+        for k, v in EXPRESSION_PRESETS[name].items():
+            w[EXPRESSION_NAMES.index(k)] = v
+        pts = face_model.evaluate(ident, w[:face_model.n_expression])
+        g = fit_face_mask(params, pts, topo.landmarks68, skin)
+        sheets[name] = (g.points[:N_THETA * N_PHI].reshape(N_THETA, N_PHI, 3), pts[topo.landmarks68[8]])
+    (a, chin_a), (b, chin_b) = sheets["neutral"], sheets["jaw_open"]
+    mid = N_THETA // 2
+    assert chin_b[1] < chin_a[1] - 0.5  # the preset does open the jaw
+    assert b[mid, -1, 1] < a[mid, -1, 1] - 0.4 * (chin_a[1] - chin_b[1])
+    assert abs(b[mid, 0, 1] - a[mid, 0, 1]) < 0.3
+
+
 def _tree_hashes(root):
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"}
 
 
-def test_mask_job_validates_and_the_usd_holds_the_mask(make_manifest, tmp_path):
+def test_mask_job_validates_is_the_same_bytes_with_two_workers_and_the_usd_holds_the_mask(make_manifest, tmp_path):
     import json
 
     from datagen.executors.local import run_job
@@ -144,6 +169,8 @@ def test_mask_job_validates_and_the_usd_holds_the_mask(make_manifest, tmp_path):
     m = make_manifest({**ON, **VIEW, "job": {"samples": 2, "shard_size": 2}, "render": {"passes": PASSES}})
     root = tmp_path / "d"
     run_job(m, root, workers=1)
+    run_job(m, tmp_path / "d2", workers=2)
+    assert _tree_hashes(tmp_path / "d2") == _tree_hashes(root)
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
     assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)

@@ -1,8 +1,9 @@
-"""`datagen bench body`: what the torso, garment and glasses add to a sample's render.
+"""`datagen bench body`: what the torso, garment, glasses and face masks add to a sample's render.
 
 For each resolution, a Worker per configuration renders `--samples` samples of the manifest
 (default the quickstart, neural completion off, nothing written): "off" (no body, no
-accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity).
+accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity), "face_mask" (a mask on every identity, no
+body, no glasses).
 The first sample is cold (scene build, kernels, identity maps) and left out; the warm ones give
 the mean seconds of the render stage and of each step, the body's own hook time (posing and
 normals), and the share of pixels the new parts cover.
@@ -24,13 +25,14 @@ from .spine import DEFAULT_MANIFEST
 
 CONFIGS = {"off": (False, False, False), "torso": (True, False, False), "torso+garment": (True, True, False),
            "torso+garment+glasses": (True, True, True)}
+MASK_CONFIGS = {"face_mask": (False, False, False)}  # (body, garment, glasses) with a mask on every identity
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("body", help="added per-sample cost of the torso, garment and glasses by resolution")
     p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
     p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
-    p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {list(CONFIGS)}")
+    p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {list(CONFIGS) + list(MASK_CONFIGS)}")
     p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
@@ -40,14 +42,17 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    body_on, cloth_on, glasses_on = CONFIGS[config]
+    mask_on = config in MASK_CONFIGS
+    body_on, cloth_on, glasses_on = MASK_CONFIGS[config] if mask_on else CONFIGS[config]
     m = dataclasses.replace(
         manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
         job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
         projection=dataclasses.replace(manifest.projection, enabled=False),
         body=dataclasses.replace(manifest.body, enabled=body_on),
         clothing=dataclasses.replace(manifest.clothing, enabled=cloth_on, probability=1.0),
-        accessories=dataclasses.replace(manifest.accessories, enabled=glasses_on, glasses_probability=1.0))
+        accessories=dataclasses.replace(manifest.accessories, enabled=glasses_on or mask_on,
+                                        glasses_probability=1.0 if glasses_on else 0.0,
+                                        face_mask_probability=1.0 if mask_on else 0.0))
     per, stages, share = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
@@ -59,8 +64,8 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
             stages.append(rs.timings)
             seg = rs.passes.get("segmentation")
             if seg is not None:
-                share.append(float(np.isin(seg, [80, 81, 82, 83]).mean()))
-        hooks = {k: v for k, v in w.renderer.stats.contributor_s.items() if k in ("body", "glasses")}
+                share.append(float(np.isin(seg, [80, 81, 82, 83, 86]).mean()))
+        hooks = {k: v for k, v in w.renderer.stats.contributor_s.items() if k in ("body", "glasses", "face_mask")}
     warm = stages[1:] or stages
     keys = sorted({k for s in warm for k in s})
     return {"resolution": res, "config": config, "spp": m.render.spp, "samples": n,

@@ -1,0 +1,60 @@
+"""Face masks on quickstart samples (docs/face_mask.png).
+
+Renders the same samples of the quickstart (hair, body, garment, glasses as configured; neural
+stage off) twice in one process: top row without masks, bottom row with a mask on every identity
+(accessories.face_mask_probability = 1, kinds from accessories.mask_kinds). Usage:
+    python scripts/face_mask_figure.py OUT.png [--resolution 256] [--samples 4] [--seed 2026]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
+from datagen.manifest import load_manifest
+from datagen.pipeline import Worker
+from datagen.sampling import plan_sample
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--resolution", type=int, default=256)
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=2026)
+    a = ap.parse_args()
+    q = load_manifest(REPO / "manifests" / "quickstart.toml")
+    q = dataclasses.replace(
+        q, job=dataclasses.replace(q.job, samples=a.samples, seed=a.seed),
+        identity=dataclasses.replace(q.identity, count=a.samples),
+        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2),
+        projection=dataclasses.replace(q.projection, enabled=False))
+    on = dataclasses.replace(q, accessories=dataclasses.replace(q.accessories, enabled=True, face_mask_probability=1.0))
+    rows = []
+    for label, m in (("without", q), ("with", on)):
+        w = Worker(m, tempfile.mkdtemp())
+        for i in range(a.samples):
+            spec = plan_sample(m, i)
+            t0 = time.perf_counter()
+            rs = w.render(spec, complete=False)
+            acc = w.geometry.identity(spec).accessories
+            mask = getattr(acc, "face_mask", None) if acc is not None else None
+            print(f"{label} mask, sample {i}: {time.perf_counter() - t0:.2f} s, head yaw {spec.head_euler_deg[0]:+.0f}, expression {spec.expression_preset}, "
+                  f"mask {mask.params.kind + ' ' + mask.params.colour if mask else '-'}", flush=True)
+            b = rs.passes["beauty"]
+            rows.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+    write_png(a.out, contact_sheet(rows, columns=a.samples))
+    print(f"wrote {a.out}: top = without masks, bottom = with; {a.samples} samples at {a.resolution}²")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
