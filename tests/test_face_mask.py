@@ -176,6 +176,7 @@ def test_mask_job_validates_is_the_same_bytes_with_two_workers_and_the_usd_holds
     assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)
     header = json.loads((root / "dataset.json").read_text())
     assert header["legend"]["parts"]["face_mask"] == MASK
+    assert "face_mask" in header["legend"]["accessories"]["parts"] and "face_mask" in header["legend"]["accessories"]
     assert header["legend"]["mesh_triangle_id"]["prims"]["face_mask"] == ["/World/Accessories/FaceMask"]
     index_path = sorted(root.glob("shards/*/index.json"))[0]
     rec = json.loads(index_path.read_text())["samples"][0]

@@ -94,7 +94,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          + "; depth, position, normal and albedo are the surface's own",
                          "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
                if m.body.enabled else {}),
-            **({"accessories": {"parts": ["glasses_frame", "glasses_lens"],
+            **({"accessories": {"parts": ["glasses_frame", "glasses_lens"]
+                                + (["face_mask"] if m.accessories.face_mask_probability > 0 else []),
                                 "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
                                 "their ids where they are the first surface (through a lens the eye is in its "
                                 "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
