@@ -426,6 +426,10 @@ class HairSection:
     # Fibre radius. A real scalp has ~100k hairs of 0.002-0.005 cm; 12-20k strands of that radius
     # leave the scalp and the background showing through at 256 px, so a strand stands for a few.
     radius_cm: list = field(default_factory=lambda: [0.008, 0.011], metadata=_meta(kind="range", min=1e-4, max=0.1))
+    # Level of detail: strands are widened to at least this many pixels at the job's nominal pixel
+    # footprint (camera resolution, fov and distance mid-ranges), never beyond the coverage of a real
+    # head (groom.REAL_HAIR_COUNT hairs of groom.REAL_HAIR_RADIUS_CM); 0 keeps radius_cm as drawn.
+    min_width_px: float = field(default=0.4, metadata=_meta(min=0.0, max=4.0))
     pattern_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_PATTERN_PROBABILITIES),
                                         metadata=_meta(kind="hair_patterns"))
     colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),

@@ -52,6 +52,48 @@ def speckle_fraction(beauty, segmentation, parts=STRAND_PARTS) -> tuple[float, i
     return float((ratio[region] > np.log(SPECKLE_RATIO)).mean()), int(region.sum())
 
 
+BACKGROUND_PARTS = (0, 87, 88)  # nothing (the environment), a backplate, the set
+SIDE_BAND_CLOSING_PX = 7  # gaps between strands narrower than this lie inside the hair's silhouette
+
+
+def side_hair_band(segmentation, hair_part: int = 64, face_part: int = 1):
+    """(H, W) bool: the hair hanging beside the face. The scalp hair's silhouette (its pixel-centre
+    mask closed over SIDE_BAND_CLOSING_PX, so the gaps between strands belong to it) left and right
+    of the face (outside the 5th-95th percentile of the face part's columns) and below the upper
+    40 % of the face's rows. Empty without a face or hair."""
+    import numpy as np
+    from scipy.ndimage import binary_closing
+
+    seg = np.asarray(segmentation)
+    hair = seg == hair_part
+    face = seg == face_part
+    if not hair.any() or not face.any():
+        return np.zeros(seg.shape, bool)
+    sil = binary_closing(hair, structure=np.ones((SIDE_BAND_CLOSING_PX,) * 2, bool)) | hair
+    ys, xs = np.nonzero(face)
+    lo, hi = np.percentile(xs, 5), np.percentile(xs, 95)
+    yy, xx = np.mgrid[: seg.shape[0], : seg.shape[1]]
+    return sil & ((xx < lo) | (xx > hi)) & (yy > np.percentile(ys, 40))
+
+
+def background_through(segmentation, band=None) -> tuple[float, int]:
+    """(share of the side hair band whose pixel centre sees the background between strands,
+    band pixels): what shows as light streaks through long dark hair (issue 13)."""
+    import numpy as np
+
+    band = side_hair_band(segmentation) if band is None else band
+    if not band.any():
+        return 0.0, 0
+    return float(np.isin(segmentation, BACKGROUND_PARTS)[band].mean()), int(band.sum())
+
+
+def bright_share(display_luminance, band, threshold: float = 0.45) -> float:
+    """Share of band pixels brighter than `threshold` in display (sRGB-encoded) luminance."""
+    import numpy as np
+
+    return float((np.asarray(display_luminance)[band] > threshold).mean()) if band.any() else 0.0
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("hair", help="added per-sample cost of ray-traced hair by resolution and strand count")
     p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))

@@ -56,6 +56,14 @@ CROWN_POINT = np.array([0.0, 13.2, -4.5])
 SPACING_POWER = 1.6
 TIP_TAPER = 0.6  # the radius falls to (1 - TIP_TAPER) of the root's at the tip
 CURL_MIN_POINTS_PER_TURN = 3.5  # a curl is never tighter than the control points can carry
+# Level of detail (hair.min_width_px): a groom has 10-20k strands where a scalp has ~100k-150k
+# hairs of 50-100 um diameter (Robbins, "Chemical and Physical Behavior of Human Hair", ch. 1), so
+# at the drawn radius the hair hanging at the sides covers a third of what real hair covers and the
+# background shows between strands, as light streaks through dark hair. Strands are widened to
+# hair.min_width_px at the job's pixel footprint, capped at the width that gives the groom the
+# summed width of REAL_HAIR_COUNT hairs of REAL_HAIR_RADIUS_CM (one strand stands for several hairs).
+REAL_HAIR_COUNT = 100_000
+REAL_HAIR_RADIUS_CM = 0.0035
 PUSH_ITERATIONS = 32
 PUSH_MARGIN_CM = 2e-4  # pushed points clear the gap by 2 um, so float32 storage keeps them outside
 
@@ -224,6 +232,29 @@ def _skin_triangles(topology) -> np.ndarray:
     return topology.triangles[np.isin(topology.tri_part, [PART_ID[p] for p in SCALP_PARTS])].astype(np.int64)
 
 
+def pixel_footprint_cm(camera) -> float:
+    """cm per pixel at the subject for a camera section's mid-range distance and field of view
+    (horizontal, or from the focal length on a 36 mm wide sensor)."""
+    import math
+
+    d = 0.5 * (camera.distance_cm[0] + camera.distance_cm[1])
+    if camera.focal_length_mm:
+        f = 0.5 * (camera.focal_length_mm[0] + camera.focal_length_mm[1])
+        half = math.atan(18.0 / f)
+    else:
+        half = math.radians(0.25 * (camera.fov_deg[0] + camera.fov_deg[1]))
+    return 2.0 * d * math.tan(half) / float(camera.resolution[0])
+
+
+def lod_radius_cm(radius_cm: float, strands_full: int, min_width_px: float, footprint_cm: float) -> float:
+    """The strand radius the groom renders with (see REAL_HAIR_COUNT): the drawn radius, raised to
+    half of min_width_px pixels, but never beyond a real head's summed width over strands_full."""
+    if min_width_px <= 0 or footprint_cm <= 0:
+        return float(radius_cm)
+    cap = REAL_HAIR_COUNT * REAL_HAIR_RADIUS_CM / max(int(strands_full), 1)
+    return float(max(radius_cm, min(0.5 * min_width_px * footprint_cm, cap)))
+
+
 def _sample_roots(rng, scalp: Scalp, mesh: np.ndarray, density: np.ndarray, n: int):
     """n points on the scalp by area x density: (triangle index into scalp.triangles, barycentrics)."""
     tri = scalp.triangles
@@ -283,10 +314,13 @@ def _walk_guides(col: HeadCollider, roots, normals, comb, p: dict, k: int) -> np
 
 
 def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.ndarray, topology,
-               neutral: np.ndarray, scalp: Scalp | None = None) -> Groom:
-    """The identity's groom (see the module docstring)."""
+               neutral: np.ndarray, scalp: Scalp | None = None, footprint_cm: float = 0.0) -> Groom:
+    """The identity's groom (see the module docstring); footprint_cm: the job's pixel footprint
+    (pixel_footprint_cm), which sets the strand width's level of detail (0: the drawn radius)."""
     rng = stage_rng(job_seed, STAGE_HAIR, identity_index)
     p = draw_params(section, rng)
+    p["radius_lod_cm"] = lod_radius_cm(p["radius_cm"], p["strands_full"], getattr(section, "min_width_px", 0.0),
+                                       footprint_cm)
     k = int(section.points_per_strand)
     scalp = scalp or Scalp(topology, neutral)
     dens = scalp.density(p)
@@ -354,7 +388,7 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
     gap = lift[:, None] * _smoothstep(0.0, 1.0, s)[None, :]
     pts = col.push_out(child.reshape(-1, 3), gap.reshape(-1)).reshape(n, walk, 3)
     pts = np.concatenate([pts[:, :1], pts], axis=1)  # the repeated root
-    r = p["radius_cm"] * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
+    r = p["radius_lod_cm"] * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
     radius = np.broadcast_to(r, (n, k))
     return Groom(identity_index, pts.astype(np.float32), np.ascontiguousarray(radius, np.float32),
                  *melanin, g, p)

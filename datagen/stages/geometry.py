@@ -117,12 +117,12 @@ class GeometryStage:
         """The identity's hair (datagen.groom), or None when the manifest has no hair."""
         if not self.m.hair.enabled:
             return None
-        from ..groom.groom import Scalp, make_groom
+        from ..groom.groom import Scalp, make_groom, pixel_footprint_cm
 
         if self._scalp is None:
             self._scalp = Scalp(self.model.topology, self.model.neutral)
         g = make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
-                       self.model.neutral, scalp=self._scalp)
+                       self.model.neutral, scalp=self._scalp, footprint_cm=pixel_footprint_cm(self.m.camera))
         h = self.m.hair
         if not (h.lashes.enabled or h.brows.enabled or h.facial.enabled):
             return g
