@@ -350,9 +350,19 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
     guides = _walk_guides(col, roots[:g], normals[:g], comb[:g], p, walk)
     from scipy.spatial import cKDTree
 
+    # Guides from the child's own side of the parting only: a child at the parting blending guides
+    # combed left and right lost its sideways comb and hung straight down across the face.
     nn = min(3, g)
-    dist, gi = cKDTree(roots[:g]).query(roots, k=nn)
-    dist, gi = dist.reshape(n, nn), gi.reshape(n, nn)
+    dist, gi = np.zeros((n, nn)), np.zeros((n, nn), np.int64)
+    right = generic[:, 0] >= p["parting_x_cm"]
+    for side in (False, True):
+        pool = np.nonzero(right[:g] == side)[0]
+        if len(pool) < nn:
+            pool = np.arange(g)
+        kids = np.nonzero(right == side)[0]
+        if len(kids):
+            d, j = cKDTree(roots[pool]).query(roots[kids], k=nn)
+            dist[kids], gi[kids] = d.reshape(-1, nn), pool[j.reshape(-1, nn)]
     w = 1.0 / (dist + 0.05) ** 2
     w /= w.sum(axis=1, keepdims=True)
     shape = guides - guides[:, :1]
