@@ -19,8 +19,9 @@ Model space (cm, +Y up, the face looks along +Z). The steps:
 3. Guides (the first `hair.guides` roots) are walked from the root: off the scalp along the normal
    and the comb direction (away from a side parting, backwards at the front), bending under
    gravity, pushed out of the head at every step.
-4. Children (every root) blend the 3 nearest guides' shapes, clump towards their nearest guide
-   towards the tip, then get curls (helix) or waves (planar sine), frizz and a per-strand lift.
+4. Children (every root) blend the 3 nearest guides' shapes on their own side of the parting,
+   clump towards their nearest guide towards the tip, then get curls (helix) or waves (planar
+   sine), frizz and a per-strand lift. Their radius is the level of detail (lod_radius_cm).
 5. Every control point is pushed out of the head: `head_clearance` >= 0 for all of them (the
    signed distance along the normal of the nearest head sample point: vertices and triangle
    centroids of the skin parts of the identity's neutral mesh).
