@@ -658,6 +658,9 @@ def _height_to_normal(disp_mm, texel_mm):
     return n.astype(np.float32)
 
 
+height_to_normal = _height_to_normal  # public: datagen.wrinkles re-derives a window per sample
+
+
 def _splat_pores(rng, shape, cell, keep_prob, depth, sigma):
     """Jittered-grid (blue-noise-ish) impulses blurred into Gaussian dimples, (H, W)."""
     H, W = shape

@@ -240,10 +240,24 @@ class LightsSection:
 
 
 @dataclass(frozen=True)
+class WrinklesSection:
+    """Expression wrinkles (datagen/wrinkles.py): per identity, crease templates in the skin atlas
+    (forehead, glabella, crow's feet, nasolabial folds, bunny lines), blended per sample into the
+    normal map by the blendshape weights that drive them. `strength`: the identity's depth scale,
+    drawn uniformly (1 = the reference depths, a few tenths of a mm); `age_depth`: how much the
+    proportions' age (identity.proportions) deepens them: x (1 - age_depth/2 + age_depth * age)."""
+
+    enabled: bool = False
+    strength: list = _range(0.6, 1.0, 0.0, 2.0)
+    age_depth: float = field(default=0.6, metadata=_meta(min=0.0, max=1.0))
+
+
+@dataclass(frozen=True)
 class AppearanceSection:
     # Overrides of AppearanceParams ranges: name -> [lo, hi]; e.g. melanin = [0.02, 0.45].
     ranges: dict = field(default_factory=dict, metadata=_meta(kind="float_ranges"))
     texture_resolution: int = field(default=512, metadata=_meta(choices=(128, 256, 512, 1024, 2048)))
+    wrinkles: WrinklesSection = field(default_factory=WrinklesSection)
 
 
 @dataclass(frozen=True)

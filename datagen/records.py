@@ -37,6 +37,7 @@ class IdentityAssets:
     eyes: object = None  # eyes.EyeLook when eyes.textured (iris patterns, sclera textures)
     mouth: object = None  # mouth.MouthLook: teeth shade, gums, tongue
     proportions: dict | None = None  # datagen.proportions draw + its plausibility check, when on
+    wrinkles: object = None  # wrinkles.WrinkleTemplates when appearance.wrinkles is on
 
     def __post_init__(self):
         expect_shape("IdentityAssets.mesh", self.mesh, (None, 3))

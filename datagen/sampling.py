@@ -75,6 +75,8 @@ STAGE_BACKGROUND = 23
 STAGE_IDENTITY_EXTRA = 16
 #   PROPORTIONS       the identity's proportions, structure axis and age (datagen.proportions)
 STAGE_PROPORTIONS = 15
+#   WRINKLES          the identity's expression-wrinkle templates and depth (datagen.wrinkles)
+STAGE_WRINKLES = 27
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.

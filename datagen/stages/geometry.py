@@ -50,7 +50,8 @@ class GeometryStage:
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial),
                                         body=self.body(spec, mesh), accessories=self.accessories(spec, mesh),
-                                        eyes=self.eyes(spec), mouth=self.mouth(spec), proportions=proportions)
+                                        eyes=self.eyes(spec), mouth=self.mouth(spec), proportions=proportions,
+                                        wrinkles=self.wrinkles(spec, atlas, maps, proportions))
         self.identity_builds += 1
         return self._identity
 
@@ -65,6 +66,24 @@ class GeometryStage:
             self._proportions_rig = make_rig(self.model.topology, self.model.neutral)
         mesh, check = deform(mesh, self._proportions_rig, spec.proportions)
         return mesh, {**spec.proportions, "check": check}
+
+    def wrinkles(self, spec, atlas, maps, proportions):
+        """The identity's expression-wrinkle templates (datagen.wrinkles), None when off."""
+        section = self.m.appearance.wrinkles
+        if not section.enabled:
+            return None
+        import time
+
+        import numpy as np
+
+        from ..sampling import STAGE_WRINKLES
+        from ..wrinkles import make_wrinkle_templates
+
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(stage_seed(self.m.job.seed, STAGE_WRINKLES, spec.identity_index))
+        out = make_wrinkle_templates(atlas, maps, rng, section, (proportions or {}).get("age"))
+        out.build_s = time.perf_counter() - t0
+        return out
 
     def facial_params(self, spec) -> dict | None:
         """The identity's lash/brow/facial-hair draws (datagen.groom.facial), None without hair."""

@@ -103,6 +103,10 @@ class SceneContributor:
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         pass
 
+    def sample_report(self) -> tuple[dict, dict]:
+        """(timings {name: s}, index fields) of the last set_sample; most report nothing."""
+        return {}, {}
+
 
 class FaceMeshContributor(SceneContributor):
     """Parts of the ICT mesh: one Mitsuba mesh per (part, material) group.

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...wrinkles import WRINKLE_KINDS
 from ..materials import material_key
 from .base import FaceMeshContributor, SceneContext
 
@@ -23,6 +24,9 @@ class HeadContributor(FaceMeshContributor):
         self.tex_res = int(texture_resolution)
         self._skin = None
         self._albedo = None
+        self._wrinkles = None  # the identity's wrinkles.WrinkleTemplates (appearance.wrinkles)
+        self._normal_act = None  # activations the uploaded normal map carries (None: the identity's own)
+        self._report = ({}, {})
 
     def _texture(self, channels: int, value: float, raw: bool) -> dict:
         r = self.tex_res
@@ -63,6 +67,36 @@ class HeadContributor(FaceMeshContributor):
             p[f"{pre}.nested_bsdf.{lobe}.roughness.data"] = mi.TensorXf(np.ascontiguousarray(mp.roughness, np.float32)[..., None])
         p[f"{pre}.nested_bsdf.weight.data"] = mi.TensorXf(np.ascontiguousarray(mp.specular, np.float32)[..., None])
         p[f"{pre}.normalmap.data"] = mi.TensorXf(np.ascontiguousarray(mp.normal * 0.5 + 0.5, np.float32))
+        self._wrinkles = getattr(identity, "wrinkles", None)
+        self._normal_act = None
+
+    def set_sample(self, ctx: SceneContext, spec, head) -> None:
+        super().set_sample(ctx, spec, head)
+        if self._wrinkles is not None:
+            self._set_wrinkles(ctx, spec)
+
+    def _set_wrinkles(self, ctx: SceneContext, spec) -> None:
+        """Blend the identity's creases into the normal map by the sample's blendshape weights
+        (datagen.wrinkles); a sample with no driver active gets the identity's own map back, and
+        one with the activations already uploaded (motion-blur subframes) costs nothing."""
+        import time
+
+        t0 = time.perf_counter()
+        w = self._wrinkles
+        act = w.activations(spec.expression)
+        key = tuple(np.round(act * w.scale, 12)) if act.any() else None
+        record = {"scale": w.scale, "activations": {k: float(a) for k, a in zip(WRINKLE_KINDS, act) if a > 0}}
+        if key != self._normal_act:
+            nm = w.normal_map(act) if key is not None else w.base_normal
+            ctx.params[f"{self.prefix}.normalmap.data"] = ctx.mi.TensorXf(np.ascontiguousarray(nm * 0.5 + 0.5, np.float32))
+            self._normal_act = key
+            self._report = ({"wrinkles": time.perf_counter() - t0}, {"wrinkles": record})
+        else:
+            self._report = ({}, {"wrinkles": record})
+
+    def sample_report(self) -> tuple[dict, dict]:
+        """(timings, index fields) of the last set_sample."""
+        return self._report
 
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         mi, p, pre = ctx.mi, ctx.params, self.prefix
