@@ -249,3 +249,43 @@ def make_wrinkle_templates(atlas, maps, rng: np.random.Generator, section, age: 
                             texel_mm=atlas.texel_mm[r0:r1, c0:c1].astype(np.float64),
                             base_normal=np.ascontiguousarray(maps.normal, np.float32), scale=params["scale"],
                             params=params)
+
+
+def guide_normals(normal, gt: dict, points_world, topology, wrinkled, base) -> np.ndarray:
+    """The denoiser's normal guide (H, W, 3) with the creases in it: on skin pixels, the world
+    normal tilted by the change the wrinkled normal map makes there (nearest texel of the hit's
+    UV), in the tangent frame Mitsuba's normalmap uses (s along dP/du, t = n x s). Without this
+    the guide (geometry only) tells the denoiser the creases are noise and it smooths them away.
+    Pixels whose texel the wrinkles leave alone keep their guide exactly."""
+    from .facemodel import PART_ID, SKIN_PARTS
+
+    H, W = normal.shape[:2]
+    R = wrinkled.shape[0]
+    tri = gt["triangle_id"].reshape(-1)
+    skin = np.isin(gt["segmentation"].reshape(-1), [PART_ID[p] for p in SKIN_PARTS]) & (tri >= 0)
+    px = np.flatnonzero(skin)
+    out = np.array(normal, np.float32, copy=True).reshape(-1, 3)
+    if not px.size:
+        return out.reshape(H, W, 3)
+    uv = gt["uv"].reshape(-1, 2)[px].astype(np.float64)
+    row = np.clip(np.floor((1.0 - uv[:, 1]) * R).astype(np.int64), 0, R - 1)
+    col = np.clip(np.floor(uv[:, 0] * R).astype(np.int64), 0, 2 * R - 1)
+    d = wrinkled[row, col].astype(np.float64) - base[row, col]
+    moved = np.abs(d).max(1) > 0
+    px, d, t_ids = px[moved], d[moved], tri[px[moved]]
+    if not px.size:
+        return out.reshape(H, W, 3)
+    P = np.asarray(points_world, np.float64)[topology.triangles[t_ids]]
+    UV = topology.uvs[topology.tri_uvs[t_ids]].astype(np.float64)
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    d1, d2 = UV[:, 1] - UV[:, 0], UV[:, 2] - UV[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    det = np.where(np.abs(det) > 1e-14, det, 1e-14)
+    dpdu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / det[:, None]
+    n = out[px].astype(np.float64)
+    s = dpdu - n * np.einsum("nk,nk->n", n, dpdu)[:, None]
+    s /= np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12)
+    t = np.cross(n, s)
+    g = n + d[:, :1] * s + d[:, 1:2] * t + d[:, 2:3] * n
+    out[px] = (g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+    return out.reshape(H, W, 3)

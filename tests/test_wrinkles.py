@@ -122,7 +122,7 @@ def test_raised_brows_render_forehead_furrows_and_neutral_is_byte_identical(make
                        "point": {"count": [1, 1], "intensity": [2500.0, 2500.0], "distance_cm": [80.0, 80.0],
                                  "elevation_deg": [50.0, 50.0], "azimuth_deg": [10.0, 10.0]}},
             "appearance": {"texture_resolution": 256, "wrinkles": {"enabled": on}},
-            "render": {"spp": 64, "denoise": False, "passes": ["beauty"],
+            "render": {"spp": 16, "denoise": True, "passes": ["beauty"],
                        "parts": ["face", "head_neck", "eye_socket", "eye_left", "eye_right"]}})
 
     out = {}

@@ -232,6 +232,12 @@ class RenderStage:
         t["eyes"] = time.perf_counter() - t0
         return out.reshape(beauty.shape).astype(np.float32)
 
+    def _guide_normals(self, nrm, gt, head):
+        """The normal guide with the contributors' per-sample shading detail (expression wrinkles)."""
+        for c in self.contributors:
+            nrm = c.guide_normals(nrm, gt, head.points_world)
+        return nrm
+
     def _quarantined(self, spec, head: PosedHead, reason: str, t: dict) -> RenderedSample:
         """A sample that cannot be rendered: an index record with its reason and no files."""
         lm3 = head.landmarks_3d
@@ -273,10 +279,11 @@ class RenderStage:
                 from ..render.passes import denoise_guides
 
                 alb, nrm = denoise_guides(r, gt, n, self.strand_part_ids, hits=grid_hits)
+                nrm = self._guide_normals(nrm, gt, head)
                 t["denoise_guides"] = time.perf_counter() - t0
                 beauty = denoise(beauty, alb, nrm)
             else:
-                beauty = denoise(beauty, gt["albedo"], gt["normal"], gt["hit"])
+                beauty = denoise(beauty, gt["albedo"], self._guide_normals(gt["normal"], gt, head), gt["hit"])
             r.stats.denoise_calls += 1
             t["denoise"] = time.perf_counter() - t0
         if r.backplate is not None:  # the plate the missed samples saw, added after denoising the rest

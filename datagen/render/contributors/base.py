@@ -103,6 +103,11 @@ class SceneContributor:
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         pass
 
+    def guide_normals(self, normal, gt: dict, points_world):
+        """The denoiser's normal guide with this contributor's per-sample shading detail (the
+        head's expression wrinkles); most add none and hand it back unchanged."""
+        return normal
+
     def sample_report(self) -> tuple[dict, dict]:
         """(timings {name: s}, index fields) of the last set_sample; most report nothing."""
         return {}, {}

@@ -26,6 +26,7 @@ class HeadContributor(FaceMeshContributor):
         self._albedo = None
         self._wrinkles = None  # the identity's wrinkles.WrinkleTemplates (appearance.wrinkles)
         self._normal_act = None  # activations the uploaded normal map carries (None: the identity's own)
+        self._wrinkled = None  # that normal map, (R, 2R, 3), when it carries creases
         self._report = ({}, {})
 
     def _texture(self, channels: int, value: float, raw: bool) -> dict:
@@ -68,7 +69,7 @@ class HeadContributor(FaceMeshContributor):
         p[f"{pre}.nested_bsdf.weight.data"] = mi.TensorXf(np.ascontiguousarray(mp.specular, np.float32)[..., None])
         p[f"{pre}.normalmap.data"] = mi.TensorXf(np.ascontiguousarray(mp.normal * 0.5 + 0.5, np.float32))
         self._wrinkles = getattr(identity, "wrinkles", None)
-        self._normal_act = None
+        self._normal_act = self._wrinkled = None
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         super().set_sample(ctx, spec, head)
@@ -88,11 +89,19 @@ class HeadContributor(FaceMeshContributor):
         record = {"scale": w.scale, "activations": {k: float(a) for k, a in zip(WRINKLE_KINDS, act) if a > 0}}
         if key != self._normal_act:
             nm = w.normal_map(act) if key is not None else w.base_normal
+            self._wrinkled = nm if key is not None else None
             ctx.params[f"{self.prefix}.normalmap.data"] = ctx.mi.TensorXf(np.ascontiguousarray(nm * 0.5 + 0.5, np.float32))
             self._normal_act = key
             self._report = ({"wrinkles": time.perf_counter() - t0}, {"wrinkles": record})
         else:
             self._report = ({}, {"wrinkles": record})
+
+    def guide_normals(self, normal, gt: dict, points_world):
+        if self._wrinkled is None:
+            return normal
+        from ...wrinkles import guide_normals
+
+        return guide_normals(normal, gt, points_world, self.topology, self._wrinkled, self._wrinkles.base_normal)
 
     def sample_report(self) -> tuple[dict, dict]:
         """(timings, index fields) of the last set_sample."""
