@@ -27,13 +27,17 @@ def manifest(size: int, on: bool, seed: int = 2026):
 
     return parse_manifest({
         "job": {"seed": seed, "samples": 1}, "identity": {"count": 1},
-        "camera": {"resolution": [size, size], "fov_deg": [13.0, 13.0], "distance_cm": [75.0, 75.0],
+        "camera": {"resolution": [size, size], "fov_deg": [17.0, 17.0], "distance_cm": [75.0, 75.0],
                    "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "principal_point_jitter_px": 0.0},
-        "head_pose": {"yaw_deg": [-12.0, -12.0], "pitch_deg": [-4.0, -4.0], "roll_deg": [0.0, 0.0]},
-        "lights": {"environment": {"sources": ["studio"], "intensity": [1.0, 1.0]}, "point": {"count": [0, 0]},
+        "head_pose": {"yaw_deg": [-12.0, -12.0], "pitch_deg": [6.0, 6.0], "roll_deg": [0.0, 0.0]},
+        # the quickstart's studio environment and area light, plus a key light above the face
+        "lights": {"environment": {"sources": ["studio"], "intensity": [0.8, 0.8]},
+                   "point": {"count": [1, 1], "intensity": [1500.0, 1500.0], "distance_cm": [90.0, 90.0],
+                             "elevation_deg": [45.0, 45.0], "azimuth_deg": [20.0, 20.0]},
                    "area": {"count": [1, 1]}},
         "appearance": {"texture_resolution": 512, "wrinkles": {"enabled": on}},
-        "render": {"spp": 35, "passes": ["beauty", "segmentation"],
+        # the quickstart's render settings (16 spp, denoised)
+        "render": {"spp": 16, "denoise": True, "max_depth": 4, "passes": ["beauty", "segmentation"],
                    "parts": ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth",
                              "gums_tongue", "eyelashes"]},
     })
@@ -86,18 +90,25 @@ def figure(src: str, dst: str) -> None:
         c = img[cy - half:cy + half, cx - half:cx + half]
         return np.kron(c, np.ones((S // (4 * half), S // (4 * half), 1), np.uint8))
 
+    c = 84  # crop size, shown 2x: forehead, the image-left eye's outer corner, its nasolabial fold
     brow = L[17:27].mean(0)
-    fore = (brow[0], brow[1] - 0.09 * S)
-    eye = (L[36, 0] - 0.02 * S, L[36, 1])  # the image-left eye corner
-    half = S // 16
+    centres = [(brow[0], brow[1] - 0.10 * S), (L[36, 0] - 0.06 * S, L[36, 1] + 0.01 * S),
+               (0.5 * (L[31, 0] + L[48, 0]) - 0.03 * S, 0.5 * (L[31, 1] + L[48, 1]))]
+
+    def crops(img):
+        out = []
+        for cx, cy in centres:
+            x0 = int(np.clip(cx - c // 2, 0, S - c))
+            y0 = int(np.clip(cy - c // 2, 0, S - c))
+            out.append(np.kron(img[y0:y0 + c, x0:x0 + c], np.ones((2, 2, 1), np.uint8)))
+        col = np.concatenate(out, 0)
+        return np.concatenate([col, np.full((S - col.shape[0], col.shape[1], 3), 255, np.uint8)], 0)
+
     rows = []
     for name in EXPRESSIONS:
-        tiles = []
-        for on in (False, True):
-            full = tone(imgs[f"{name}|{on}"])
-            sub = np.concatenate([crop(full, *fore, half), crop(full, *eye, half)], 0)
-            tiles += [full, sub]
-        rows.append(np.concatenate(tiles, 1))
+        off, on = tone(imgs[f"{name}|False"]), tone(imgs[f"{name}|True"])
+        gap = np.full((S, 4, 3), 255, np.uint8)
+        rows.append(np.concatenate([off, gap, on, gap, crops(off), gap, crops(on)], 1))
     sep = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
     fig = np.concatenate([x for r in rows for x in (r, sep)][:-1], 0)
     write_png(dst, fig)

@@ -23,3 +23,4 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.identity", fromlist=["add_parser"]).add_parser(sub)  # datagen bench identity
     __import__("datagen.bench.landmarks", fromlist=["add_parser"]).add_parser(sub)  # datagen bench landmarks
     __import__("datagen.bench.mesh_ids", fromlist=["add_parser"]).add_parser(sub)  # datagen bench mesh-ids
+    __import__("datagen.bench.wrinkles", fromlist=["add_parser"]).add_parser(sub)  # datagen bench wrinkles
