@@ -58,8 +58,8 @@ DRIVER_COLUMNS = np.nonzero(DRIVER_MATRIX.any(0))[0]
 # Crease depth (mm) at activation 1 and strength 1, and the valley's half-width (Gaussian sigma,
 # cm). Expression lines are valleys one to a few millimetres wide: narrower ones average away
 # inside a pixel at 256^2 (a valley's bright and dark flanks fall in one pixel) and only alias.
-DEPTH_MM = {"forehead": 0.45, "glabella": 0.40, "crows_feet": 0.30, "nasolabial": 0.70, "bunny": 0.25}
-WIDTH_CM = {"forehead": 0.10, "glabella": 0.08, "crows_feet": 0.06, "nasolabial": 0.14, "bunny": 0.05}
+DEPTH_MM = {"forehead": 0.38, "glabella": 0.40, "crows_feet": 0.30, "nasolabial": 0.70, "bunny": 0.25}
+WIDTH_CM = {"forehead": 0.13, "glabella": 0.08, "crows_feet": 0.06, "nasolabial": 0.14, "bunny": 0.05}
 
 
 def _smoothstep(e0, e1, x):

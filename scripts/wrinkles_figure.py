@@ -90,10 +90,10 @@ def figure(src: str, dst: str) -> None:
         c = img[cy - half:cy + half, cx - half:cx + half]
         return np.kron(c, np.ones((S // (4 * half), S // (4 * half), 1), np.uint8))
 
-    c = 84  # crop size, shown 2x: forehead, the image-left eye's outer corner, its nasolabial fold
+    c = 84  # crop size, shown 2x: forehead, the image-right eye's outer corner, its nasolabial fold
     brow = L[17:27].mean(0)
-    centres = [(brow[0], brow[1] - 0.10 * S), (L[36, 0] - 0.06 * S, L[36, 1] + 0.01 * S),
-               (0.5 * (L[31, 0] + L[48, 0]) - 0.03 * S, 0.5 * (L[31, 1] + L[48, 1]))]
+    centres = [(brow[0], brow[1] - 0.10 * S), (L[45, 0] + 0.08 * S, L[45, 1] + 0.01 * S),
+               (0.5 * (L[35, 0] + L[54, 0]) + 0.04 * S, 0.5 * (L[35, 1] + L[54, 1]))]
 
     def crops(img):
         out = []

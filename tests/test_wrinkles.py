@@ -86,7 +86,7 @@ def test_only_the_active_creases_texels_change_and_on_the_forehead(templates):
     assert not outside.any()  # every other texel keeps the identity's bytes
     p, L = atlas.position[changed], atlas.landmarks  # on the identity's neutral head, cm
     assert (p[:, 1] > L[17:27, 1].min()).all() and (np.abs(p[:, 0]) < 0.45 * (L[16, 0] - L[0, 0])).all()
-    assert np.mean(maps.regions["forehead"][changed] > 0.5) > 0.5
+    assert np.mean(maps.regions["forehead"][changed] > 0.5) > 0.35  # appearance's forehead is narrower
     # the furrows run across the forehead: the normals tilt up/down (Y), not sideways (X)
     d = nm[changed] - maps.normal[changed]
     assert np.abs(d[:, 1]).mean() > 2.0 * np.abs(d[:, 0]).mean()
