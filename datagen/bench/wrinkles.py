@@ -90,10 +90,12 @@ def run(args) -> int:
             wk.render(spec, complete=False)  # warm: scene build, identity
         total = {False: [], True: []}
         wr = []
-        for _ in range(args.reps):
+        for rep in range(args.reps):
+            # a new expression each time (the head keeps an uploaded map whose activations repeat)
+            s = dataclasses.replace(spec, expression=(ex * (1.0 - 0.02 * (rep + 1))).astype(np.float32))
             for on in (False, True):
                 t0 = time.perf_counter()
-                rs = workers[on].render(spec, complete=False)
+                rs = workers[on].render(s, complete=False)
                 total[on].append(time.perf_counter() - t0)
                 if on:
                     wr.append(rs.timings.get("wrinkles", 0.0))
