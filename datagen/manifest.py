@@ -559,7 +559,12 @@ class EyesSection:
     pupil: Moon & Spencer's fit); `pupil_jitter` is the log-normal spread between people.
     `extra_spp`: Monte Carlo samples added to every pixel that sees an eye (the iris is lit
     only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
-    of a face); 0 switches it off, and a sample with its eyes closed costs nothing."""
+    of a face); 0 switches it off, and a sample with its eyes closed costs nothing.
+    `tear_film`: render ICT's lacrimal-fluid strip (the tear meniscus between the lid margins and
+    the eyeball, ~1 mm wide, deformed by the blendshapes like the lids) as a thin water film
+    (thindielectric, IOR 1.33): a wet highlight along the lid margins. It is the kit's own part
+    (`lacrimal_fluid`, id 9): ground truth labels its pixels with that id, the USD shows it. Off by
+    default (needs an eye in render.parts)."""
 
     textured: bool = True
     families: list = field(default_factory=lambda: list(IRIS_FAMILIES), metadata=_meta(kind="iris_families"))
@@ -569,6 +574,7 @@ class EyesSection:
     # ~30 cd/m^2 per unit radiance: the quickstart's lights then read as a dim room (pupils 3-5 mm).
     luminance_scale: float = field(default=30.0, metadata=_meta(min=1e-6, max=1e9))
     extra_spp: int = field(default=48, metadata=_meta(min=0, max=65536))
+    tear_film: bool = False
 
 
 @dataclass(frozen=True)
@@ -643,7 +649,9 @@ class Manifest:
         """The face-model parts the render shows: render.parts, less ICT's eyelash card when
         strand lashes (hair.lashes) replace it."""
         lashes = self.hair.enabled and self.hair.lashes.enabled
-        return [p for p in self.render.parts if not (lashes and p == "eyelashes")]
+        parts = [p for p in self.render.parts if not (lashes and p == "eyelashes")]
+        # The tear film is the kit's lacrimal-fluid shell, shown last (the other parts keep their order).
+        return parts + (["lacrimal_fluid"] if self.eyes.tear_film else [])
 
     @property
     def samples_per_identity(self) -> int:
@@ -927,6 +935,8 @@ def _cross_checks(m: Manifest) -> None:
     if m.clothing.enabled and not m.body.enabled:
         raise ManifestError("clothing.enabled", True, "false unless body.enabled is true (garments dress the torso)")
     _background_cross_checks(m)
+    if m.eyes.tear_film and not set(m.render.parts) & {"eye_left", "eye_right"}:
+        raise ManifestError("eyes.tear_film", m.eyes.tear_film, "false when render.parts has no eye (eye_left, eye_right)")
     if not set(m.render.parts) & {"face"}:
         raise ManifestError("render.parts", m.render.parts, "a list that includes 'face' (the skin being rendered)")
 

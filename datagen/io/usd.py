@@ -361,7 +361,7 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     if iris_rgb is not None:
         _write_eye_colours(head, iris_rgb)
     if material:
-        _bind_looks(stage, head, "/World/Looks", material, iris_rgb)
+        _bind_looks(stage, head, "/World/Looks", material, iris_rgb, shown=parts)
     if groom_relpath is not None:
         hair = UsdGeom.Xform.Define(stage, "/World/Hair")
         hair.GetPrim().GetReferences().AddReference(_anchored(groom_relpath))
@@ -589,7 +589,7 @@ def _write_eye_colours(head: UsdGeom.Mesh, iris_rgb) -> None:
     pv.SetIndices(angles.GetIndices())
 
 
-def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None):
+def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None, shown=None):
     """One material per look subset of `mesh` (family materialBind), bound on the subset; the
     mesh itself is bound to the skin (importers that skip subsets still get the skin right)."""
     UsdGeom.Scope.Define(stage, looks_path)
@@ -599,7 +599,8 @@ def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris
     for name, sub in _subsets(mesh, LOOK_FAMILY).items():
         look = name[len(LOOK_PREFIX):] if name.startswith(LOOK_PREFIX) else name
         if look not in made:
-            made[look] = _write_constant_material(stage, f"{looks_path}/{look}", look, iris_rgb)
+            made[look] = _write_constant_material(stage, f"{looks_path}/{look}", look, iris_rgb,
+                                                  tear_film=shown is not None and "lacrimal_fluid" in shown)
         prim = stage.OverridePrim(sub.GetPath())
         UsdShade.MaterialBindingAPI.Apply(prim).Bind(made[look])
     return made
@@ -908,13 +909,16 @@ def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
     return mat
 
 
-def _write_constant_material(stage, path: str, look: str, iris_rgb=None) -> UsdShade.Material:
+def _write_constant_material(stage, path: str, look: str, iris_rgb=None, tear_film: bool = False) -> UsdShade.Material:
     """A look the renderer shades with constants (render/materials.PART_MATERIALS), or, for a
-    look it never renders (the real-time shells), a fully transparent one."""
-    from ..render.materials import PART_MATERIALS, SCLERA_RGB
+    look it never renders (the real-time shells), a fully transparent one. `tear_film`: the
+    sample shows the lacrimal-fluid shell (eyes.tear_film), a clear water film."""
+    from ..render.materials import PART_MATERIALS, SCLERA_RGB, TEAR_FILM_BSDF
 
     mat, surf = _preview_surface(stage, path)
     params = PART_MATERIALS.get(look)
+    if tear_film and look == "lacrimal_fluid":  # its look is its part (material_key)
+        params = TEAR_FILM_BSDF
     f = Sdf.ValueTypeNames
     if params is None:  # never rendered: invisible for importers that ignore holeIndices
         surf.CreateInput("opacity", f.Float).Set(0.0)
@@ -922,7 +926,7 @@ def _write_constant_material(stage, path: str, look: str, iris_rgb=None) -> UsdS
         return mat
     surf.CreateInput("useSpecularWorkflow", f.Int).Set(0)
     surf.CreateInput("metallic", f.Float).Set(0.0)
-    if params.get("type") == "dielectric":  # clear cornea shell over the eyeball
+    if params.get("type") in ("dielectric", "thindielectric"):  # clear cornea shell, tear film
         surf.CreateInput("diffuseColor", f.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
         surf.CreateInput("opacity", f.Float).Set(0.0)
         surf.CreateInput("roughness", f.Float).Set(0.0)

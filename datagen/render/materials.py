@@ -30,6 +30,14 @@ PART_MATERIALS: dict[str, dict] = {
 PART_MATERIALS["M_ScleraRight"] = PART_MATERIALS["M_ScleraLeft"]
 PART_MATERIALS["M_IrisRight"] = PART_MATERIALS["M_IrisLeft"]
 
+# ICT's lacrimal-fluid shell, shown only with eyes.tear_film (so not in PART_MATERIALS, which
+# also decides the USD looks of every job): the tear meniscus along the lid margins, an open
+# ~1 mm strip from the lid onto the eyeball. Water as a thin sheet: an open surface cannot bound
+# a refracting volume, and the meniscus is thin enough that its refraction offset is below a
+# pixel; what it adds is the smooth specular reflection of a wet surface.
+TEAR_FILM_MATERIAL = "M_LacrimalFluid"
+TEAR_FILM_BSDF = {"type": "thindielectric", "int_ior": 1.33, "ext_ior": 1.0}
+
 # Parts shaded with the identity's skin maps (they live in the skin UV tiles 0 and 1).
 SKIN_SHADED_PARTS = ("face", "head_neck", "eye_socket")
 
