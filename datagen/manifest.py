@@ -561,8 +561,9 @@ class EyesSection:
     only through the dielectric cornea, where light sampling cannot reach: the noisiest pixels
     of a face); 0 switches it off, and a sample with its eyes closed costs nothing.
     `tear_film`: render ICT's lacrimal-fluid strip (the tear meniscus between the lid margins and
-    the eyeball, ~1 mm wide, deformed by the blendshapes like the lids) as a thin water film
-    (thindielectric, IOR 1.33): a wet highlight along the lid margins. It is the kit's own part
+    the eyeball, ~1 mm wide, deformed by the blendshapes like the lids) as a wet surface (water's
+    specular over the lid-margin tissue, meniscus normals): a wet line along the lid margins
+    (render/materials.TEAR_FILM_BSDF says why it is not a clear dielectric). It is the kit's own part
     (`lacrimal_fluid`, id 9): ground truth labels its pixels with that id, the USD shows it. Off by
     default (needs an eye in render.parts)."""
 

@@ -32,11 +32,14 @@ PART_MATERIALS["M_IrisRight"] = PART_MATERIALS["M_IrisLeft"]
 
 # ICT's lacrimal-fluid shell, shown only with eyes.tear_film (so not in PART_MATERIALS, which
 # also decides the USD looks of every job): the tear meniscus along the lid margins, an open
-# ~1 mm strip from the lid onto the eyeball. Water as a thin sheet: an open surface cannot bound
-# a refracting volume, and the meniscus is thin enough that its refraction offset is below a
-# pixel; what it adds is the smooth specular reflection of a wet surface.
+# ~1 mm strip from the lid onto the eyeball. Not a transparent dielectric: Mitsuba's path tracer
+# lets no shadow ray through any surface, so a clear film (thindielectric, IOR 1.33, tried)
+# only darkened what it covers (mean radiance on its pixels 0.031 -> 0.018 in the quickstart
+# at 512^2) and showed no highlight. Instead an opaque wet surface: water's smooth specular
+# (F0 0.02 = principled specular 0.25, roughness 0.05) over the colour of the lid-margin tissue
+# seen through it; with the meniscus normals (contributors/eyes.py) it gives the margin's line.
 TEAR_FILM_MATERIAL = "M_LacrimalFluid"
-TEAR_FILM_BSDF = {"type": "thindielectric", "int_ior": 1.33, "ext_ior": 1.0}
+TEAR_FILM_BSDF = {"base_color": [0.36, 0.24, 0.22], "roughness": 0.05, "specular": 0.25}
 
 # Parts shaded with the identity's skin maps (they live in the skin UV tiles 0 and 1).
 SKIN_SHADED_PARTS = ("face", "head_neck", "eye_socket")

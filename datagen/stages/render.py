@@ -216,8 +216,7 @@ class RenderStage:
     def _eye_samples(self, spec, gt, beauty, t) -> np.ndarray:
         """Add eyes.extra_spp samples to the pixels that see an eye (their iris is lit only
         through the dielectric cornea); nothing to do when no eye is visible (eyes closed)."""
-        # The tear film (eyes.tear_film) is a dielectric too: its pixels get the same samples.
-        eye = np.isin(gt["segmentation"], (PART_ID["eye_left"], PART_ID["eye_right"], PART_ID["lacrimal_fluid"])).reshape(-1)
+        eye = np.isin(gt["segmentation"], (PART_ID["eye_left"], PART_ID["eye_right"])).reshape(-1)
         t["eye_pixels"] = int(eye.sum())
         if not eye.any():
             return beauty

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..materials import PART_MATERIALS, TEAR_FILM_BSDF, TEAR_FILM_MATERIAL, eyeball_colours
+from ..materials import PART_MATERIALS, TEAR_FILM_BSDF, TEAR_FILM_MATERIAL, eyeball_colours, principled_dict
 from .base import FaceMeshContributor, SceneContext
 
 EYE_PARTS = ("eye_left", "eye_right", "lacrimal_fluid")
@@ -51,7 +51,7 @@ class EyesContributor(FaceMeshContributor):
 
     def group_bsdf(self, mi, g):
         if g.material == TEAR_FILM_MATERIAL:
-            return mi.load_dict(dict(TEAR_FILM_BSDF))
+            return mi.load_dict(principled_dict(TEAR_FILM_BSDF))
         if self.textured and g in self._eyeballs():
             p = {k: v for k, v in PART_MATERIALS[g.material].items() if k != "base_color"}
             r = self.tex_res
