@@ -535,7 +535,8 @@ class AccessoriesSection:
     """Accessories fitted to the face (datagen.accessories): eyeglasses per identity with
     `glasses_probability`, of which `sunglasses_probability` have dark lenses; a face mask
     (datagen.accessories.face_mask) with `face_mask_probability` (0: none, nothing in the scene),
-    its kind drawn from `mask_kinds`."""
+    its kind drawn from `mask_kinds`; a pair of earrings (datagen.accessories.earrings) with
+    `earring_probability` (0: none, nothing in the scene), their kind drawn from `earring_kinds`."""
 
     enabled: bool = False
     glasses_probability: float = field(default=0.3, metadata=_meta(min=0.0, max=1.0))
@@ -546,6 +547,9 @@ class AccessoriesSection:
     frame_radius_cm: list = _range(0.08, 0.16, 0.03, 0.5)
     face_mask_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     mask_kinds: list = field(default_factory=lambda: list(accessory_names.MASK_KINDS), metadata=_meta(kind="mask_kinds"))
+    earring_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    earring_kinds: list = field(default_factory=lambda: list(accessory_names.EARRING_KINDS),
+                                metadata=_meta(kind="earring_kinds"))
 
 
 @dataclass(frozen=True)
@@ -703,10 +707,12 @@ NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary",
                    "landmark_sets")
 NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 NAME_LIST_KINDS += ("mask_kinds",)
+NAME_LIST_KINDS += ("earring_kinds",)
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
 NON_EMPTY_NAME_LISTS += ("mask_kinds",)
+NON_EMPTY_NAME_LISTS += ("earring_kinds",)
 # Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
 IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
@@ -723,6 +729,7 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "facial_styles": hair_facial.FACIAL_STYLES,
             "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
             "rim_shapes": accessory_names.RIM_SHAPES, "mask_kinds": accessory_names.MASK_KINDS,
+            "earring_kinds": accessory_names.EARRING_KINDS,
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
             "background_kinds": BACKGROUND_KINDS,

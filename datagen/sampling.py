@@ -60,6 +60,8 @@ STAGE_GARMENT = 21
 STAGE_ACCESSORIES = 22
 # The identity's face mask (whether, kind, colour, print, fabric grain), by identity index.
 STAGE_FACE_MASK = 30
+# The identity's earrings (whether, kind, metal, roughness, sizes), by identity index.
+STAGE_EARRINGS = 32
 # EYE_DETAIL: the iris pattern and sclera, by (identity index, EYE_LOOK); the pupil's jitter by
 # (sample index, or SEQUENCE_TAG and sequence index, EYE_PUPIL); the eye pass's Monte Carlo seed by
 # (sample index, EYE_RENDER).

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..facemodel import PART_ID
-from ..sampling import STAGE_ACCESSORIES, STAGE_FACE_MASK, stage_rng
+from ..sampling import STAGE_ACCESSORIES, STAGE_EARRINGS, STAGE_FACE_MASK, stage_rng
+from .earrings import Earrings, fit_earrings, sample_earrings, skin_normals
 from .face_mask import FaceMaskGeometry, FaceMaskParams, fit_face_mask, mask_texture, sample_face_mask
 from .glasses import Glasses, GlassesParams, fit_glasses
 
@@ -36,11 +37,14 @@ class FaceMask:
 class Accessories:
     glasses: Glasses | None
     face_mask: FaceMask | None = None
+    earrings: Earrings | None = None
 
     def record(self) -> dict:
         out = {"glasses": self.glasses.params.to_dict() if self.glasses is not None else None}
         if self.face_mask is not None:  # no key without a mask: records of jobs without masks keep their bytes
             out["face_mask"] = self.face_mask.params.to_dict()
+        if self.earrings is not None:  # likewise
+            out["earrings"] = self.earrings.params.to_dict()
         return out
 
 
@@ -75,13 +79,26 @@ def make_face_mask(section, seed: int, identity_index: int, topology) -> FaceMas
                     skin_vertices=head)
 
 
+def make_earrings(section, seed: int, identity_index: int, mesh: np.ndarray, topology) -> Earrings | None:
+    """The pair on the identity's neutral head (rigid with the head: expressions barely move lobes)."""
+    if section.earring_probability <= 0.0:  # no draw at all: the job's other draws are untouched
+        return None
+    rng = stage_rng(seed, STAGE_EARRINGS, identity_index)
+    params = sample_earrings(rng, section.earring_probability, list(section.earring_kinds))
+    if params is None:
+        return None
+    tris = topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+    return fit_earrings(params, mesh, skin_normals(mesh, tris), tris)
+
+
 def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Accessories:
     params = sample_glasses(m.accessories, m.job.seed, identity_index)
     mask = make_face_mask(m.accessories, m.job.seed, identity_index, topology)
+    ear = make_earrings(m.accessories, m.job.seed, identity_index, mesh, topology)
     if params is None:
-        return Accessories(glasses=None, face_mask=mask)
+        return Accessories(glasses=None, face_mask=mask, earrings=ear)
     head = np.unique(topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
-    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask)
+    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear)
 
 
 _LAST_FIT: dict = {}  # the latest fit of this process: the renderer and the writer ask for the same one

@@ -8,3 +8,6 @@ RIM_SHAPES = ("round", "soft_square", "rectangle")
 
 FACE_MASK_PART_ID = 86
 MASK_KINDS = ("surgical", "cloth")
+
+EARRINGS_PART_ID = 85
+EARRING_KINDS = ("stud", "hoop")

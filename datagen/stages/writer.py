@@ -37,6 +37,7 @@ MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/
                        "glasses_frame": ["/World/Accessories/GlassesFrame"],
                        "glasses_lens": ["/World/Accessories/GlassesLens"],
                        "face_mask": ["/World/Accessories/FaceMask"],
+                       "earrings": ["/World/Accessories/Earrings"],
                        "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
@@ -95,7 +96,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                          "usd": "/World/Body/Torso and /World/Body/Garment: world-space triangle meshes"}}
                if m.body.enabled else {}),
             **({"accessories": {"parts": ["glasses_frame", "glasses_lens"]
-                                + (["face_mask"] if m.accessories.face_mask_probability > 0 else []),
+                                + (["face_mask"] if m.accessories.face_mask_probability > 0 else [])
+                                + (["earrings"] if m.accessories.earring_probability > 0 else []),
                                 "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
                                 "their ids where they are the first surface (through a lens the eye is in its "
                                 "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
@@ -107,7 +109,11 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                     "face_mask) re-fitted to each sample's posed face: the face under it is in "
                                     "its amodal mask only, landmarks under it count as occluded; USD "
                                     "/World/Accessories/FaceMask (sheet and ear loops, world space)"}
-                                   if m.accessories.face_mask_probability > 0 else {})}}
+                                   if m.accessories.face_mask_probability > 0 else {}),
+                                **({"earrings": "a pair of studs or hoops (datagen.accessories.earrings, part "
+                                    "earrings) on the ear lobes, rigid with the head, gold or silver "
+                                    "roughconductor; USD /World/Accessories/Earrings (both ears, world space)"}
+                                   if m.accessories.earring_probability > 0 else {})}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
             **({"mesh_triangle_id": {
@@ -310,7 +316,20 @@ class WriterStage:
         acc = getattr(identity, "accessories", None)
         if acc is None:
             return []
-        return self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc)
+        return self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc) + self.earring_meshes(rs, acc)
+
+    def earring_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+        """The earrings posed with the head, as rendered (both ears in one mesh)."""
+        e = getattr(acc, "earrings", None)
+        if e is None:
+            return []
+        from ..accessories.earrings import METAL_RGB
+        from ..accessories.names import EARRINGS_PART_ID
+        from ..facemodel import pose_points
+
+        return [{"prim": "/World/Accessories/Earrings", "part": "earrings", "part_id": EARRINGS_PART_ID,
+                 "points": pose_points(e.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": e.faces,
+                 "colors": [METAL_RGB[e.params.metal]], "look": {"bsdf": "roughconductor", **e.params.to_dict()}}]
 
     def face_mask_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The face mask fitted to this sample's posed face, as rendered (sheet and ear loops)."""

@@ -1,0 +1,73 @@
+"""Earrings on quickstart samples turned to show an ear (docs/earrings.png).
+
+Renders quickstart samples (hair, body, garment, glasses as configured; neural stage off) with
+earrings on every identity (accessories.earring_probability = 1), the head turned by
+--yaw (alternately to either side, so either ear faces the camera), even columns studs, odd
+columns hoops. Top row: the sample; bottom row: the ear's region (a quarter of the image around
+the earring's pixels, or the image centre when hair hides it) enlarged 4x. Usage:
+    python scripts/earrings_figure.py OUT.png [--resolution 256] [--samples 4] [--seed 2026] [--yaw 70]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from datagen.accessories.names import EARRINGS_PART_ID
+from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
+from datagen.manifest import load_manifest
+from datagen.pipeline import Worker
+from datagen.sampling import plan_sample
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--resolution", type=int, default=256)
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--yaw", type=float, default=70.0)
+    a = ap.parse_args()
+    q = load_manifest(REPO / "manifests" / "quickstart.toml")
+    q = dataclasses.replace(
+        q, job=dataclasses.replace(q.job, samples=a.samples, seed=a.seed),
+        identity=dataclasses.replace(q.identity, count=a.samples),
+        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2),
+        projection=dataclasses.replace(q.projection, enabled=False))
+    tops, crops = [], []
+    for i in range(a.samples):
+        yaw = a.yaw if i % 2 == 0 else -a.yaw
+        m = dataclasses.replace(
+            q, head_pose=dataclasses.replace(q.head_pose, yaw_deg=[yaw - 5.0, yaw + 5.0]),
+            accessories=dataclasses.replace(q.accessories, enabled=True, earring_probability=1.0,
+                                            earring_kinds=["stud"] if i % 2 == 0 else ["hoop"]))
+        w = Worker(m, tempfile.mkdtemp())
+        spec = plan_sample(m, i)
+        t0 = time.perf_counter()
+        rs = w.render(spec, complete=False)
+        e = w.geometry.identity(spec).accessories.earrings
+        on = rs.passes["segmentation"] == EARRINGS_PART_ID
+        print(f"sample {i}: {time.perf_counter() - t0:.2f} s, head yaw {spec.head_euler_deg[0]:+.0f}, "
+              f"{e.params.kind} {e.params.metal} ({int(on.sum())} earring pixels)", flush=True)
+        b = rs.passes["beauty"]
+        img = to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"])))
+        tops.append(img)
+        h = a.resolution // 8
+        ys, xs = np.nonzero(on)
+        cy, cx = (int(ys.mean()), int(xs.mean())) if len(ys) else (a.resolution // 2, a.resolution // 2)
+        cy, cx = int(np.clip(cy, h, a.resolution - h)), int(np.clip(cx, h, a.resolution - h))
+        crops.append(np.repeat(np.repeat(img[cy - h:cy + h, cx - h:cx + h], 4, 0), 4, 1))
+    write_png(a.out, contact_sheet(tops + crops, columns=a.samples))
+    print(f"wrote {a.out}: top = samples, bottom = the ear enlarged 4x; {a.samples} samples at {a.resolution}²")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
