@@ -117,20 +117,35 @@ def test_earrings_touch_the_lobe_and_never_enter_the_head(face_model, kind, radi
         assert not inside.any(), (kind, i, int(inside.sum()))
 
 
+def test_metal_constants_are_mitsubas_au_and_ag():
+    from datagen.accessories.earrings import METAL_ETA_K, metal_f0
+    from datagen.render.mitsuba_env import mitsuba
+
+    mi = mitsuba()
+    for metal, (eta, k) in METAL_ETA_K.items():
+        p = mi.traverse(mi.load_dict({"type": "roughconductor", "material": metal}))
+        assert np.allclose(np.ravel(p["eta.value"]), eta, rtol=1e-4) and np.allclose(np.ravel(p["k.value"]), k, rtol=1e-4)
+    gold, silver = metal_f0("Au"), metal_f0("Ag")
+    assert gold[0] > 0.9 and gold[2] < 0.5 and min(silver) > 0.85  # yellow gold, neutral silver
+
+
 def _tree_hashes(root):
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"}
 
 
-def test_earring_job_shows_the_earring_validates_and_is_the_same_bytes_with_two_workers(make_manifest, tmp_path):
+@pytest.mark.parametrize("kind", ["stud", "hoop"])
+def test_earring_job_shows_the_earring_validates_and_is_the_same_bytes_with_two_workers(make_manifest, tmp_path, kind):
     import json
 
+    from datagen.accessories.earrings import metal_f0
     from datagen.executors.local import run_job
     from datagen.io.usd import read_extra_mesh, read_labelled_shapes
     from datagen.pipeline import Worker
     from datagen.validate import validate_dataset
 
-    over = {**ON, **VIEW, "job": {"samples": 2, "shard_size": 2}, "identity": {"count": 2},
+    over = {"accessories": {**ON["accessories"], "earring_kinds": [kind]}, **VIEW,
+            "job": {"samples": 2, "shard_size": 2}, "identity": {"count": 2},
             "render": {"passes": PASSES}}
     m = make_manifest(over)
     w = Worker(m, str(tmp_path / "w"))
@@ -143,8 +158,10 @@ def test_earring_job_shows_the_earring_validates_and_is_the_same_bytes_with_two_
         assert on.sum() >= 3, (i, on.sum())
         assert rs.passes["visible"]["earrings"].sum() == on.sum()
         assert (rs.passes["mesh_triangle_id"][on] >= 0).all()
-        # Metal in front of the skin, a little below and beside the ear: depth finite, albedo > 0.
-        assert np.isfinite(rs.passes["depth"][on]).all() and (rs.passes["albedo"][on].max(axis=1) > 0).all()
+        # Metal: depth finite, albedo the worn metal's F0 (gold's blue channel is far below its red).
+        f0 = metal_f0(w.geometry.identity(plan_sample(m, i)).accessories.earrings.params.metal)
+        assert np.isfinite(rs.passes["depth"][on]).all()
+        assert np.allclose(rs.passes["albedo"][on], f0, atol=1e-5)
     root = tmp_path / "d"
     run_job(m, root, workers=1)
     run_job(m, tmp_path / "d2", workers=2)
@@ -159,7 +176,7 @@ def test_earring_job_shows_the_earring_validates_and_is_the_same_bytes_with_two_
     recs = json.loads(index_path.read_text())["samples"]
     assert [r["status"] for r in recs] == ["ok", "ok"], [r.get("reason") for r in recs]
     rec = recs[0]
-    assert rec["accessories"]["earrings"]["kind"] in m.accessories.earring_kinds
+    assert rec["accessories"]["earrings"]["kind"] == kind
     got = read_extra_mesh(index_path.parent / rec["files"]["usd"]["path"], "/World/Accessories/Earrings")
     assert got is not None and len(got[1]) == 2 * 2 * 32 * 10
     shapes = read_labelled_shapes(index_path.parent / rec["files"]["usd"]["path"])["meshes"]

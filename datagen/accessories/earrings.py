@@ -30,8 +30,17 @@ LOBE_BAND_CM = (0.25, 0.75)
 GAP_CM = 0.02
 STUD_FLATTEN = 0.7
 METALS = ("Au", "Ag")
-# Linear colours the USD look carries (the renderer uses the spectral-to-RGB eta/k of Mitsuba's Au/Ag).
-METAL_RGB = {"Au": (0.95, 0.64, 0.54), "Ag": (0.95, 0.93, 0.88)}
+# (eta, k) per RGB channel: Mitsuba's tabulated Au / Ag as its RGB variants give them
+# (`roughconductor` with `material`; tests/test_earrings.py keeps them equal).
+METAL_ETA_K = {"Au": ((0.143036, 0.375307, 1.44205), (3.983, 2.38556, 1.60336)),
+               "Ag": ((0.155276, 0.116728, 0.138388), (4.82835, 3.12222, 2.1469))}
+
+
+def metal_f0(metal: str) -> tuple:
+    """Normal-incidence Fresnel reflectance of the metal per channel: its albedo in the ground
+    truth and its colour in the USD (a conductor has no diffuse albedo)."""
+    eta, k = (np.asarray(x, np.float64) for x in METAL_ETA_K[metal])
+    return tuple(float(x) for x in ((eta - 1) ** 2 + k ** 2) / ((eta + 1) ** 2 + k ** 2))
 
 
 @dataclass(frozen=True)

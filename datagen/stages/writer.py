@@ -323,13 +323,13 @@ class WriterStage:
         e = getattr(acc, "earrings", None)
         if e is None:
             return []
-        from ..accessories.earrings import METAL_RGB
+        from ..accessories.earrings import metal_f0
         from ..accessories.names import EARRINGS_PART_ID
         from ..facemodel import pose_points
 
         return [{"prim": "/World/Accessories/Earrings", "part": "earrings", "part_id": EARRINGS_PART_ID,
                  "points": pose_points(e.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": e.faces,
-                 "colors": [METAL_RGB[e.params.metal]], "look": {"bsdf": "roughconductor", **e.params.to_dict()}}]
+                 "colors": [metal_f0(e.params.metal)], "look": {"bsdf": "roughconductor", **e.params.to_dict()}}]
 
     def face_mask_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The face mask fitted to this sample's posed face, as rendered (sheet and ear loops)."""

@@ -2,11 +2,12 @@
 
 One fixed slot (earrings.sizes: two vertex grids, studs and hoops alike), whatever the draw; an
 identity without earrings parks it 1 km below the head. Per identity: the fitted pair (head
-frame, analytic normals) and the metal (`roughconductor` with Mitsuba's Au or Ag eta/k and the
+frame, analytic normals) and the metal (`roughconductor` with Mitsuba's Au or Ag eta/k, earrings.METAL_ETA_K, and the
 draw's roughness). Per sample: posed with the head's rigid transform, as the glasses are.
 
-Ground truth: `ground_truth_labels` names it (segmentation id EARRINGS_PART_ID, albedo from the
-BSDF); the lobe under a stud stays in the face's `amodal.*` mask. It is a `mesh_triangle_keys`
+Ground truth: `ground_truth_labels` names it (segmentation id EARRINGS_PART_ID; albedo the metal's
+normal-incidence reflectance F0, since a conductor has no diffuse albedo and the BSDF's
+eval_diffuse_reflectance of a rough conductor is a view-dependent lobe value); the lobe under a stud stays in the face's `amodal.*` mask. It is a `mesh_triangle_keys`
 shape: the writer puts the same face list in the USD (/World/Accessories/Earrings).
 """
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...accessories.earrings import grid_faces, sizes
+from ...accessories.earrings import METAL_ETA_K, grid_faces, metal_f0, sizes
 from ...accessories.names import EARRINGS_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
@@ -33,12 +34,6 @@ def _parked(n: int) -> np.ndarray:
     return out
 
 
-def metal_eta_k(mi, metal: str) -> tuple:
-    """Mitsuba's tabulated eta and k of `metal` (Au, Ag) in the active RGB variant."""
-    p = mi.traverse(mi.load_dict({"type": "roughconductor", "material": metal}))
-    return [float(x) for x in np.ravel(p["eta.value"])], [float(x) for x in np.ravel(p["k.value"])]
-
-
 class EarringsContributor(SceneContributor):
     name = "earrings"
     parts = (PartSpec(name="earrings", id=EARRINGS_PART_ID, usd_prim="/World/Accessories/Earrings"),)
@@ -47,6 +42,7 @@ class EarringsContributor(SceneContributor):
     def __init__(self):
         self.sizes = sizes()
         self.earrings = None
+        self.albedo = None  # the worn metal's normal-incidence reflectance
 
     def objects(self, mi) -> list:
         nv, nf = self.sizes
@@ -63,7 +59,7 @@ class EarringsContributor(SceneContributor):
         return [(EARRINGS_ORDER + (0,), EARRINGS_KEY, mesh)]
 
     def ground_truth_labels(self) -> list:
-        return [(EARRINGS_KEY, EARRINGS_PART_ID, None)]
+        return [(EARRINGS_KEY, EARRINGS_PART_ID, self.albedo)]
 
     def set_identity(self, ctx: SceneContext, identity) -> None:
         acc = getattr(identity, "accessories", None)
@@ -75,7 +71,8 @@ class EarringsContributor(SceneContributor):
         if (len(e.points), len(e.faces)) != self.sizes:
             raise ValueError("earring geometry does not fit the scene's slot")
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
-        eta, k = metal_eta_k(mi, e.params.metal)
+        eta, k = METAL_ETA_K[e.params.metal]
+        self.albedo = metal_f0(e.params.metal)
         p[f"{EARRINGS_KEY}.bsdf.eta.value"] = o(mi.Color3f(*eta))
         p[f"{EARRINGS_KEY}.bsdf.k.value"] = o(mi.Color3f(*k))
         p[f"{EARRINGS_KEY}.bsdf.alpha.value"] = o(mi.Float(float(e.params.roughness)))
