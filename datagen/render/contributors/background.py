@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import PARK_Y_CM, SceneContext, SceneContributor
 from .lights import PARKED_RECTANGLE
 
 BACKGROUND_PART_ID = 87
@@ -40,7 +40,6 @@ N_WALLS = 5
 # pixel's hit face is a USD triangle too.
 WINDOW_CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
 WINDOW_FACES = np.array([[1, 2, 0], [1, 3, 2]])
-PARK_Y_CM = -1e5
 PARKED = {"room": {"x": [0.0, 0.1], "y": [PARK_Y_CM, PARK_Y_CM + 0.1], "z": [0.0, 0.1], "wall_rgb": [0.0] * 3,
                    "side_rgb": [0.0] * 3, "floor_rgb": [0.0] * 3, "ceiling_rgb": [0.0] * 3}, "boxes": []}
 

@@ -81,6 +81,20 @@ class SceneContext:
         return value
 
 
+# Unused shape slots are "parked": moved far below the scene (no ray reaches them) instead of
+# being removed, so the scene keeps its structure and no kernel is recompiled.
+PARK_Y_CM = -1e5
+
+
+def parked_points(n: int) -> np.ndarray:
+    """(n, 3) float32 vertices of a parked mesh: a tiny non-degenerate patch at PARK_Y_CM."""
+    out = np.zeros((n, 3), np.float32)
+    out[:, 0] = np.linspace(0.0, 0.1, n)
+    out[:, 2] = np.linspace(0.0, 0.1, n) ** 2
+    out[:, 1] = PARK_Y_CM
+    return out
+
+
 class SceneContributor:
     """Default no-op hooks; see the module docstring for the contract."""
 

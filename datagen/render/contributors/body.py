@@ -26,11 +26,10 @@ from ...body.garment import GARMENT_ROWS, TEXTURE_RES
 from ...body.names import GARMENT_PART_ID, TORSO_PART_ID
 from ...body.torso import neck_loop_size, torso_rows
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import PARK_Y_CM, SceneContext, SceneContributor
 
 TORSO_KEY, GARMENT_KEY = "torso", "garment"
 BODY_ORDER = (1 << 28,)  # after the face meshes, before hair and the lights
-PARK_Y_CM = -1e5
 # Skin of the torso: the head's skin maps average about these (appearance.py).
 TORSO_SKIN = {"roughness": 0.5, "specular": 0.35}
 FABRIC = {"roughness": 0.85, "specular": 0.2, "sheen": 0.7, "sheen_tint": 0.4}

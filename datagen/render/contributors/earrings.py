@@ -19,19 +19,10 @@ from ...accessories.earrings import METAL_ETA_K, grid_faces, metal_f0, sizes
 from ...accessories.names import EARRINGS_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import SceneContext, SceneContributor, parked_points
 
 EARRINGS_KEY = "earrings"
 EARRINGS_ORDER = (1 << 28, 4)  # after the face mask, before hair and the lights
-PARK_Y_CM = -1e5
-
-
-def _parked(n: int) -> np.ndarray:
-    out = np.zeros((n, 3), np.float32)
-    out[:, 0] = np.linspace(0.0, 0.1, n)
-    out[:, 2] = np.linspace(0.0, 0.1, n) ** 2
-    out[:, 1] = PARK_Y_CM
-    return out
 
 
 class EarringsContributor(SceneContributor):
@@ -51,7 +42,7 @@ class EarringsContributor(SceneContributor):
         props["bsdf"] = bsdf
         mesh = mi.Mesh(EARRINGS_KEY, nv, nf, props=props, has_vertex_normals=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(_parked(nv).ravel())
+        p["vertex_positions"] = mi.Float(parked_points(nv).ravel())
         p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), nv))
         p["faces"] = mi.UInt32(grid_faces().ravel())
         p.update()
@@ -80,7 +71,7 @@ class EarringsContributor(SceneContributor):
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         mi, p = ctx.mi, ctx.params
         if self.earrings is None:
-            p[f"{EARRINGS_KEY}.vertex_positions"] = mi.Float(_parked(self.sizes[0]).ravel())
+            p[f"{EARRINGS_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
             return
         r = np.asarray(spec.head_rotation, np.float64)
         p[f"{EARRINGS_KEY}.vertex_positions"] = mi.Float(

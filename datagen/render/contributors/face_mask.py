@@ -23,20 +23,11 @@ import numpy as np
 from ...accessories.face_mask import TEXTURE_RES, grid_sizes
 from ...accessories.names import FACE_MASK_PART_ID
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import SceneContext, SceneContributor, parked_points
 
 MASK_KEY = "face_mask"
 MASK_ORDER = (1 << 28, 3)  # after the glasses, before hair and the lights
-PARK_Y_CM = -1e5
 FABRIC = {"roughness": 0.9, "specular": 0.15, "sheen": 0.8, "sheen_tint": 0.3}
-
-
-def _parked(n: int) -> np.ndarray:
-    out = np.zeros((n, 3), np.float32)
-    out[:, 0] = np.linspace(0.0, 0.1, n)
-    out[:, 2] = np.linspace(0.0, 0.1, n) ** 2
-    out[:, 1] = PARK_Y_CM
-    return out
 
 
 class FaceMaskContributor(SceneContributor):
@@ -58,7 +49,7 @@ class FaceMaskContributor(SceneContributor):
         props["bsdf"] = bsdf
         mesh = mi.Mesh(MASK_KEY, nv, nf, props=props, has_vertex_normals=True, has_vertex_texcoords=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(_parked(nv).ravel())
+        p["vertex_positions"] = mi.Float(parked_points(nv).ravel())
         p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), nv))
         p["vertex_texcoords"] = mi.Float(np.zeros(nv * 2, np.float32))
         p["faces"] = mi.UInt32((np.arange(nf * 3, dtype=np.uint32) % nv))
@@ -89,7 +80,7 @@ class FaceMaskContributor(SceneContributor):
 
         mi, p = ctx.mi, ctx.params
         if self.mask is None:
-            p[f"{MASK_KEY}.vertex_positions"] = mi.Float(_parked(self.sizes[0]).ravel())
+            p[f"{MASK_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
             return
         g = posed_face_mask(self.mask, spec, head.points_world)
         if (len(g.points), len(g.faces)) != self.sizes:

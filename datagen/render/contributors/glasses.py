@@ -20,20 +20,11 @@ from ...accessories.glasses import frame_sizes
 from ...accessories.names import GLASSES_FRAME_PART_ID, GLASSES_LENS_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import SceneContext, SceneContributor, parked_points
 
 FRAME_KEY, LENS_KEY = "glasses_frame", "glasses_lens"
 GLASSES_ORDER = (1 << 28, 2)  # after the body's meshes, before hair and the lights
-PARK_Y_CM = -1e5
 LENS_REFLECTANCE = 0.3  # of the uncoated Fresnel reflectance (anti-reflection coating)
-
-
-def _parked(n: int) -> np.ndarray:
-    out = np.zeros((n, 3), np.float32)
-    out[:, 0] = np.linspace(0.0, 0.1, n)
-    out[:, 2] = np.linspace(0.0, 0.1, n) ** 2
-    out[:, 1] = PARK_Y_CM
-    return out
 
 
 class GlassesContributor(SceneContributor):
@@ -52,7 +43,7 @@ class GlassesContributor(SceneContributor):
         props["bsdf"] = bsdf
         mesh = mi.Mesh(key, n_verts, n_faces, props=props, has_vertex_normals=False)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(_parked(n_verts).ravel())
+        p["vertex_positions"] = mi.Float(parked_points(n_verts).ravel())
         f = np.arange(n_faces * 3, dtype=np.uint32).reshape(-1, 3) % n_verts
         p["faces"] = mi.UInt32(f.ravel())
         p.update()
@@ -101,8 +92,8 @@ class GlassesContributor(SceneContributor):
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         mi, p = ctx.mi, ctx.params
         if self.glasses is None:
-            p[f"{FRAME_KEY}.vertex_positions"] = mi.Float(_parked(self.sizes[0]).ravel())
-            p[f"{LENS_KEY}.vertex_positions"] = mi.Float(_parked(self.sizes[2]).ravel())
+            p[f"{FRAME_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
+            p[f"{LENS_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[2]).ravel())
             return
         frame, lens = self.posed(spec)
         p[f"{FRAME_KEY}.vertex_positions"] = mi.Float(frame.ravel())

@@ -22,12 +22,11 @@ import numpy as np
 from ...facemodel import pose_points
 from ...groom.groom import HAIR_PART_ID  # 64 = registry.FIRST_FREE_PART_ID, the first beyond the face model's
 from ...registry import PartSpec
-from .base import SceneContext, SceneContributor
+from .base import PARK_Y_CM, SceneContext, SceneContributor
 
 HAIR_KEY = "hair"
 # After every mesh, before the lights (LIGHTS_ORDER = (1 << 30,)).
 HAIR_ORDER = (1 << 29,)
-PARK_Y_CM = -1e5
 PARK_RADIUS_CM = 1e-4
 # Fibre optics (Mitsuba `hair` BSDF); melanin comes per identity from its groom.
 FIBRE = {"longitudinal_roughness": 0.25, "azimuthal_roughness": 0.3, "scale_tilt": 2.0, "int_ior": 1.55}
