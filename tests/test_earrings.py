@@ -58,12 +58,13 @@ def test_bad_probability_exits_2_naming_the_field(tmp_path, face_model_path):
 def test_lobes_are_the_bottom_of_each_ear(face_model):
     """On the generic head the anchors sit on the ears' outer faces, a few mm above each ear's
     lowest point, mirror images of each other, normals outward."""
-    from datagen.accessories.earrings import find_lobes, skin_normals
+    from datagen.accessories.earrings import find_lobes
+    from datagen.landmarks import vertex_normals
 
     topo = face_model.topology
     pts = face_model.evaluate(np.zeros(face_model.n_identity), np.zeros(face_model.n_expression))
     tris = _skin(topo)
-    right, left = find_lobes(pts, skin_normals(pts, tris), np.unique(tris))
+    right, left = find_lobes(pts, vertex_normals(pts, tris), np.unique(tris))
     for lobe, side in ((right, 1.0), (left, -1.0)):
         a = lobe.anchor
         assert side * a[0] > 7.0 and -3.0 < a[1] < 0.0 and -1.0 < a[2] < 2.5, a  # beside the jaw's hinge
@@ -80,7 +81,8 @@ def test_earrings_touch_the_lobe_and_never_enter_the_head(face_model, kind, radi
     """Each earring meets its lobe within 2 mm of the skin (nearest skin point, Mitsuba's
     closest-surface query by ray casts along the lobe normal), and no earring vertex is inside
     the head: a ray from it along the lobe's normal never meets the skin's back face first."""
-    from datagen.accessories.earrings import EarringParams, N_U, N_V, fit_earrings, skin_normals
+    from datagen.accessories.earrings import EarringParams, N_U, N_V, fit_earrings
+    from datagen.landmarks import vertex_normals
     from datagen.render.mitsuba_env import mitsuba
 
     mi = mitsuba()
@@ -91,7 +93,7 @@ def test_earrings_touch_the_lobe_and_never_enter_the_head(face_model, kind, radi
     tris = _skin(topo)
     params = EarringParams(kind=kind, metal="Ag", roughness=0.1, stud_radius_cm=0.25, hoop_radius_cm=radius,
                            wire_radius_cm=0.07)
-    e = fit_earrings(params, pts, skin_normals(pts, tris), tris)
+    e = fit_earrings(params, pts, vertex_normals(pts, tris), tris)
     mesh = mi.Mesh("skin", len(pts), len(tris))
     p = mi.traverse(mesh)
     p["vertex_positions"] = mi.Float(pts.astype(np.float32).ravel())

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..facemodel import PART_ID
+from ..landmarks import vertex_normals
 from ..sampling import STAGE_ACCESSORIES, STAGE_EARRINGS, STAGE_FACE_MASK, stage_rng
-from .earrings import Earrings, fit_earrings, sample_earrings, skin_normals
+from .earrings import Earrings, fit_earrings, sample_earrings
 from .face_mask import FaceMaskGeometry, FaceMaskParams, fit_face_mask, mask_texture, sample_face_mask
 from .glasses import Glasses, GlassesParams, fit_glasses
 
@@ -67,6 +68,11 @@ def sample_glasses(section, seed: int, identity_index: int) -> GlassesParams | N
     return p if wears else None
 
 
+def _skin_triangles(topology) -> np.ndarray:
+    """(T, 3) the face and head/neck triangles: the skin accessories sit on."""
+    return topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+
+
 def make_face_mask(section, seed: int, identity_index: int, topology) -> FaceMask | None:
     if section.face_mask_probability <= 0.0:  # no draw at all: the job's other draws are untouched
         return None
@@ -74,7 +80,7 @@ def make_face_mask(section, seed: int, identity_index: int, topology) -> FaceMas
     params = sample_face_mask(rng, section.face_mask_probability, list(section.mask_kinds))
     if params is None:
         return None
-    head = np.unique(topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    head = np.unique(_skin_triangles(topology))
     return FaceMask(params=params, texture=mask_texture(params, rng), landmarks68=np.asarray(topology.landmarks68),
                     skin_vertices=head)
 
@@ -87,8 +93,8 @@ def make_earrings(section, seed: int, identity_index: int, mesh: np.ndarray, top
     params = sample_earrings(rng, section.earring_probability, list(section.earring_kinds))
     if params is None:
         return None
-    tris = topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
-    return fit_earrings(params, mesh, skin_normals(mesh, tris), tris)
+    tris = _skin_triangles(topology)
+    return fit_earrings(params, mesh, vertex_normals(mesh, tris), tris)
 
 
 def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Accessories:
@@ -97,7 +103,7 @@ def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Acce
     ear = make_earrings(m.accessories, m.job.seed, identity_index, mesh, topology)
     if params is None:
         return Accessories(glasses=None, face_mask=mask, earrings=ear)
-    head = np.unique(topology.triangles[np.isin(topology.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    head = np.unique(_skin_triangles(topology))
     return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear)
 
 

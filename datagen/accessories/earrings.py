@@ -133,16 +133,6 @@ def _one(params: EarringParams, lobe: Lobe) -> tuple[np.ndarray, np.ndarray, np.
     return pts.reshape(-1, 3), nr.reshape(-1, 3), centre - nrm * STUD_FLATTEN * r
 
 
-def skin_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals of the skin triangles (zero where a vertex has none)."""
-    p = np.asarray(points, np.float64)
-    fn = np.cross(p[triangles[:, 1]] - p[triangles[:, 0]], p[triangles[:, 2]] - p[triangles[:, 0]])
-    n = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(n, triangles[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
 def _segment_closest(p, a, b):
     ab = b - a
     t = np.clip(np.einsum("...j,...j->...", p - a, ab) / np.maximum(np.einsum("...j,...j->...", ab, ab), 1e-18), 0, 1)
