@@ -71,7 +71,7 @@ class RenderedSample:
     status: str = "ok"
     reason: str = ""
     dense: dict | None = None  # dense landmarks (render.dense_landmarks)
-    # extra 68-point sets (render.landmark_sets): name -> {xy, xyz_world, visible, on_contour}
+    # extra 68-point sets (render.landmark_sets): name -> {xy, xyz_world, visible, on_contour, on_margin}
     landmark_sets: dict = field(default_factory=dict)
     neural: dict | None = None  # projection record (exposure, quality, basis, iterations)
     extra_records: dict = field(default_factory=dict)  # per-sample index fields added by stages

@@ -126,6 +126,12 @@ def test_the_300w_set_is_in_the_index_and_the_dataset_reader(tiny_dataset):
     same = [k for k in range(27, 68) if k not in MARGINS]
     assert np.array_equal(s["landmarks68_300w_xy"][same], s["landmarks68_xy"][same])
     assert not np.array_equal(s["landmarks68_300w_xy"][17:27], s["landmarks68_xy"][17:27])
+    # on_margin flags exactly the eye-lid / inner-lip points that left their vertex.
+    flag = s["landmarks68_300w_on_margin"]
+    assert flag.dtype == bool and flag.shape == (68,)
+    assert set(np.nonzero(flag)[0]) <= set(MARGINS)
+    moved = np.any(s["landmarks68_300w_xyz"] != s["landmarks68_xyz"], axis=1)
+    assert np.array_equal(flag[list(MARGINS)], moved[list(MARGINS)])
 
 
 QUICKSTART_PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth",
@@ -216,6 +222,8 @@ def test_lid_and_inner_lip_points_lie_on_the_edge_of_the_opening(open_mouth):
         assert not away.any(), np.array(idx)[away]
     xy2, _ = cam.project(np.asarray(lm["xyz_world"]))
     assert np.abs(xy2 - xy).max() < 1e-6
+    # Every lid and inner-lip point of this open face moved onto its margin and says so.
+    assert np.asarray(lm["on_margin"])[[k for p in EYE_PAIRS + LIP_PAIRS for k in p]].all()
 
 
 def test_a_closed_mouth_puts_each_inner_lip_pair_on_one_point(face_model, make_manifest):

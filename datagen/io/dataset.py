@@ -6,7 +6,7 @@
     s["beauty"]                 # (H, W, 3) float32, linear Rec.709
     s["visible"]["face"]        # per-part layers (render pass part_masks): {part: (H, W)}
     s["landmarks68_xy"]         # (68, 2) pixels, origin at the top-left pixel's corner
-    s["landmarks68_300w_xy"]    # the same 68 in 300-W semantics (also _xyz, _visible, _on_contour)
+    s["landmarks68_300w_xy"]    # the same 68 in 300-W semantics (also _xyz, _visible, _on_contour, _on_margin)
     s["camera"]["K"]            # (3, 3), same convention as sampling.CameraSpec
     ds.get(sample_index)        # by the dataset's own sample index
     ds.records                  # every index record, quarantined ones included
@@ -142,7 +142,9 @@ class Dataset:
                for name in ("landmarks68_300w",) if name in rec
                for k, src, dt, shape in (("xy", "xy", np.float64, (-1, 2)), ("visible", "visible", bool, (-1,)),
                                          ("xyz", "xyz_world", np.float64, (-1, 3)),
-                                         ("on_contour", "on_contour", bool, (-1,)))},
+                                         ("on_contour", "on_contour", bool, (-1,)),
+                                         ("on_margin", "on_margin", bool, (-1,)))
+               if src in rec[name]},
             "camera": {"K": K, "world_from_camera": np.asarray(cam["world_from_camera"], np.float64),
                        "width": int(cam["width"]), "height": int(cam["height"])},
             "params": rec["params"],
@@ -179,7 +181,8 @@ def _to_torch(sample: dict, layer_names: list[str]) -> dict:
     out["landmarks68_xy"] = torch.from_numpy(sample["landmarks68_xy"].astype(np.float32))
     out["landmarks68_xyz"] = torch.from_numpy(sample["landmarks68_xyz"].astype(np.float32))
     out["landmarks68_visible"] = torch.from_numpy(sample["landmarks68_visible"].copy())
-    for k in ("landmarks68_300w_xy", "landmarks68_300w_xyz", "landmarks68_300w_visible", "landmarks68_300w_on_contour"):
+    for k in ("landmarks68_300w_xy", "landmarks68_300w_xyz", "landmarks68_300w_visible", "landmarks68_300w_on_contour",
+              "landmarks68_300w_on_margin"):
         if k in sample:
             a = sample[k]
             out[k] = torch.from_numpy(a.copy() if a.dtype == bool else a.astype(np.float32))

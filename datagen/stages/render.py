@@ -112,7 +112,8 @@ class RenderStage:
         probe = lw.xyz_world + np.where(lw.on_contour[:, None], CONTOUR_VISIBILITY_OFFSET_CM * towards, 0.0)
         xy, _ = spec.camera.project(lw.xyz_world)
         return {"xy": np.asarray(xy, np.float64), "xyz_world": lw.xyz_world,
-                "visible": landmark_visibility(self.renderer, probe), "on_contour": lw.on_contour}
+                "visible": landmark_visibility(self.renderer, probe), "on_contour": lw.on_contour,
+                "on_margin": np.zeros(68, bool) if lw.on_margin is None else lw.on_margin}
 
     def render(self, spec, identity: IdentityAssets, head: PosedHead) -> RenderedSample:
         from ..render.passes import cast_ground_truth, coverage_alpha, landmark_visibility, peel_parts

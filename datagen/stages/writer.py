@@ -156,7 +156,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
             "landmarks68_300w": "the same 68 points in iBUG 300-W semantics (datagen.landmarks): jaw 0-16 on the "
                                 "occluding contour where their path crosses it (on_contour), else the vertex; "
                                 "brows 17-26 on the brow centre line; eye-lid and inner-lip pairs on the visible margin "
-                                "of the eye / mouth opening (one point when closed); the rest = landmarks68",
+                                "of the eye / mouth opening (one point when closed), flagged on_margin where one "
+                                "moved there; the rest = landmarks68",
         },
     }
 
@@ -243,7 +244,8 @@ class WriterStage:
         for set_name, lm in rs.landmark_sets.items():
             rec[set_name] = {"xy": np.asarray(lm["xy"]).tolist(), "visible": np.asarray(lm["visible"]).tolist(),
                              "xyz_world": np.asarray(lm["xyz_world"]).tolist(),
-                             "on_contour": np.asarray(lm["on_contour"]).tolist()}
+                             "on_contour": np.asarray(lm["on_contour"]).tolist(),
+                             "on_margin": np.asarray(lm["on_margin"]).tolist()}
         if "eye_left" in self.m.render.parts or "eye_right" in self.m.render.parts:
             rec["gaze"] = self.gaze(rs.points_world, spec)
         if rs.neural is not None:
