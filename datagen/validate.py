@@ -58,6 +58,9 @@ LANDMARK_SURFACE_SPREAD_CM = 1.0  # wider spread = a depth edge (silhouette): no
 MASK_MISMATCH_TOL = 0.002  # fraction of pixels (float ties on silhouettes)
 ORIENTATION_TOL_RAD = 1e-3  # strand angle at the pixel centre vs the USD curves' (mod pi)
 ORIENTATION_MIN_SINE = 0.02  # strands within ~1.1 deg of the viewing ray: direction not compared
+ORIENTATION_CONF_TOL = 1e-3  # confidence vs the USD re-cast's, per strand pixel
+ORIENTATION_CONF_BUDGET = 0.01  # fraction of strand pixels a grazing sub-sample may change (quickstart: <= 0.15 %)
+ORIENTATION_CONF_GRAZE_MAX = 2 / 17 + 1e-3  # at most two grazing sub-samples (1/17 each) in one pixel
 
 
 @dataclass
@@ -437,7 +440,7 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         if whole and "segmentation" in layers:
             _check_labels(sr, layers, legend, topo, cast, cfw)
             if "hair_orientation" in layers:
-                _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], shapes["curves"])
+                _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], shapes["curves"], cam)
     if "skin_mask" in layers:
         kept = layers["skin_mask"] > 0.5
         hair = np.zeros_like(kept) if whole else _hair_pixels(sr, layers, legend, kept, mask_usd)
@@ -512,7 +515,7 @@ def _has_extra_parts(legend) -> bool:
     return any(i >= FIRST_FREE_PART_ID for i in legend.get("parts", {}).values())
 
 
-def _check_hair_orientation(sr, layers, cast, usd_path, eye, curves) -> None:
+def _check_hair_orientation(sr, layers, cast, usd_path, eye, curves, cam: dict) -> None:
     """The strand-orientation map (render/orientation.py) re-derived from the USD curves: where
     the re-cast's first hit is a curve with the recorded label and depth, the tangent of that
     curve's B-spline centre line (the USD points of the hit segment, at the hit's parameter),
@@ -558,6 +561,66 @@ def _check_hair_orientation(sr, layers, cast, usd_path, eye, curves) -> None:
     if d.size and d.max() > ORIENTATION_TOL_RAD:
         sr.errors.append(f"hair_orientation: {int(np.sum(d > ORIENTATION_TOL_RAD))} strand pixels differ from the "
                          f"USD curves' projected tangent by up to {d.max():.4g} rad")
+    if "curve_rays" in cast:
+        _check_hair_orientation_confidence(sr, conf, strand & (curve >= 0), cast, usd_path, curves, cam)
+
+
+def _curve_angles(hits: dict, usd_path, curves) -> np.ndarray:
+    """(N,) projected centre-line angle of each hit on a USD curve (hits["curve"] >= 0), 0 elsewhere."""
+    from .io import usd as usd_io
+    from .render.orientation import bspline_point_tangent, projected_angle
+
+    a = np.zeros(len(hits["curve"]))
+    for i, (_, _, _, ctrl, _) in enumerate(curves):
+        sel = np.flatnonzero(hits["curve"] == i)
+        if not sel.size:
+            continue
+        k = ctrl.shape[1]
+        prim = hits["segment"][sel]
+        strand_i, first = prim // (k - 3), prim % (k - 3)
+        cp = np.asarray(ctrl, np.float32).astype(np.float64)[strand_i[:, None], first[:, None] + np.arange(4)]
+        pts, tan = bspline_point_tangent(cp, hits["u"][sel])
+        a[sel] = projected_angle(lambda q: usd_io.project_points(usd_path, q), pts, tan)
+    return a
+
+
+def _check_hair_orientation_confidence(sr, conf, pixels, cast, usd_path, curves, cam: dict) -> None:
+    """The confidence re-derived from the USD: the doubled-angle coherence over the pixel centre
+    and the ORIENTATION_GRID x ORIENTATION_GRID sub-pixel cell centres (render/orientation.py),
+    cast into the stage's scene through the USD camera. A sub-sample grazing a strand's edge can
+    meet it in one cast and miss it (or meet the strand behind) in the other, which moves that
+    pixel by 1/17 to 2/17: such pixels are counted against ORIENTATION_CONF_BUDGET, and none may
+    differ by more than that."""
+    from .render.orientation import ORIENTATION_GRID
+    from .render.passes import film_rays
+    from .sampling import CameraSpec
+
+    rows, cols = np.nonzero(pixels)
+    if not rows.size:
+        return
+    n = ORIENTATION_GRID
+    cam = CameraSpec.from_dict(cam)
+    f = (np.arange(n) + 0.5) / n
+    gx = (cols[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
+    gy = (rows[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
+    grid = cast["curve_rays"](*film_rays(cam, gx, gy))
+    centre = {"curve": cast["curve"][rows, cols], "segment": cast["curve_segment"][rows, cols],
+              "u": cast["curve_u"][rows, cols]}
+    a = np.concatenate([_curve_angles(centre, usd_path, curves), _curve_angles(grid, usd_path, curves)])
+    hit = np.concatenate([centre["curve"], grid["curve"]]) >= 0
+    a, hit = a.reshape(1 + n * n, rows.size), hit.reshape(1 + n * n, rows.size)
+    c = np.where(hit, np.cos(2 * a), 0.0).sum(axis=0)
+    s = np.where(hit, np.sin(2 * a), 0.0).sum(axis=0)
+    usd = np.clip(np.hypot(c, s) / (1 + n * n), 0.0, 1.0)
+    d = np.abs(conf[rows, cols].astype(np.float64) - usd)
+    off = d > ORIENTATION_CONF_TOL
+    sr.checks["hair_orientation_confidence_checked_pixels"] = int(rows.size)
+    sr.checks["hair_orientation_confidence_differing_fraction"] = float(off.mean())
+    sr.checks["hair_orientation_confidence_median_err"] = float(np.median(d))
+    sr.checks["hair_orientation_confidence_max_err"] = float(d.max())
+    if off.mean() > ORIENTATION_CONF_BUDGET or d.max() > ORIENTATION_CONF_GRAZE_MAX:
+        sr.errors.append(f"hair_orientation: confidence differs from the USD re-cast's on {off.mean():.2%} of "
+                         f"strand pixels (budget {ORIENTATION_CONF_BUDGET:.0%}), by up to {d.max():.3g}")
 
 
 def _check_labels(sr, layers, legend, topo, cast, cfw) -> None:
@@ -775,4 +838,23 @@ class _Caster:
             out["curve"] = curve.reshape(shape)
             out["curve_segment"] = prim.reshape(shape)
             out["curve_u"] = np.array(pi.prim_uv[0], np.float64).reshape(shape)
+            out["curve_rays"] = lambda o, d: self._curve_hits(scene, shape_ids, curve_keys, o, d)
         return out
+
+    def _curve_hits(self, scene, shape_ids, curve_keys, o, d) -> dict:
+        """First hits of rays (o, d) in the scene as the last cast left it: which curve shape
+        (index into the stage's curves, -1: something else or nothing), segment and parameter."""
+        import drjit as dr
+
+        mi = self.mi
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+        pi = scene.ray_intersect_preliminary(ray)
+        on = [pi.shape == mi.ShapePtr(shape_ids[key]) for key in curve_keys]
+        dr.eval(pi.t, pi.prim_index, pi.prim_uv, *on)
+        hit = np.isfinite(np.array(pi.t, np.float64))
+        curve = np.full(len(hit), -1, np.int64)
+        for i, mask in enumerate(on):
+            curve[np.array(mask, bool) & hit] = i
+        return {"curve": curve, "segment": np.array(pi.prim_index).astype(np.int64),
+                "u": np.array(pi.prim_uv[0], np.float64)}

@@ -76,9 +76,15 @@ def test_validator_rederives_the_angle_from_the_usd_curves(job):
     s = rep.samples[0].checks
     assert s["hair_orientation_checked_pixels"] > 300
     assert s["hair_orientation_max_err_rad"] <= ORIENTATION_TOL_RAD
+    # The confidence too: re-cast on the 4 x 4 grid through the USD camera, against the USD curves.
+    from datagen.validate import ORIENTATION_CONF_BUDGET
+
+    assert s["hair_orientation_confidence_checked_pixels"] > 300
+    assert s["hair_orientation_confidence_differing_fraction"] <= ORIENTATION_CONF_BUDGET
+    assert s["hair_orientation_confidence_median_err"] < 1e-4
 
 
-@pytest.mark.parametrize("case", ["rotated", "off_strand", "confidence"])
+@pytest.mark.parametrize("case", ["rotated", "off_strand", "confidence", "confidence_value"])
 def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
     from datagen.io.exr import write_exr
     from datagen.io.shards import sha256_file
@@ -95,8 +101,10 @@ def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
         flat[hair[::10], 0] = np.mod(flat[hair[::10], 0] + 0.01, np.pi).astype(np.float32)
     elif case == "off_strand":
         flat[np.flatnonzero(seg.reshape(-1) == 0)[:5], 0] = 1.0
-    else:
+    elif case == "confidence":
         flat[hair[:3], 1] = 1.5
+    else:  # in range but wrong on one hair pixel in ten: coherent hair reads as crossing strands
+        flat[hair[::10], 1] = (0.5 * flat[hair[::10], 1]).astype(np.float32)
     layers["hair_orientation"] = o
     write_exr(path, layers, header)
     f = index["samples"][0]["files"]["exr"]
