@@ -75,6 +75,9 @@ class RenderedSample:
     landmark_sets: dict = field(default_factory=dict)
     neural: dict | None = None  # projection record (exposure, quality, basis, iterations)
     extra_records: dict = field(default_factory=dict)  # per-sample index fields added by stages
+    # USD prim -> geometry a contributor fitted to this sample (the face mask on the posed face),
+    # so the writer writes the very surface that was rendered without fitting it again
+    posed_meshes: dict = field(default_factory=dict)
 
     def __post_init__(self):
         expect_shape("RenderedSample.points_world", self.points_world, (None, 3))

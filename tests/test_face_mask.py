@@ -84,6 +84,16 @@ def test_mask_covers_mouth_and_nose_tip_not_the_eyes(mask_worker):
         # Fabric: albedo from the dye, depth in front of the skin it hides.
         assert np.all(rs.passes["albedo"][seg == MASK] > 0)
         assert (rs.passes["mesh_triangle_id"][seg == MASK] >= 0).all()
+        # The fit the renderer used travels to the writer with the sample: the same surface as a
+        # fresh fit of this sample's posed face (the fit is deterministic).
+        from datagen.accessories.assets import posed_face_mask
+        from datagen.accessories.names import FACE_MASK_PRIM
+
+        spec = plan_sample(w.m, i)
+        ident = w.geometry.identity(spec)
+        fresh = posed_face_mask(ident.accessories.face_mask, spec, w.geometry.pose(spec, ident).points_world)
+        assert np.array_equal(rs.posed_meshes[FACE_MASK_PRIM].points, fresh.points)
+        assert np.array_equal(rs.posed_meshes[FACE_MASK_PRIM].faces, fresh.faces)
 
 
 def test_no_skin_vertex_of_the_mask_region_is_in_front_of_the_mask(mask_worker):

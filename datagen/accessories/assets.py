@@ -107,27 +107,14 @@ def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Acce
     return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear)
 
 
-_LAST_FIT: dict = {}  # the latest fit of this process: the renderer and the writer ask for the same one
-
-
 def posed_face_mask(mask: FaceMask, spec, points_world: np.ndarray) -> FaceMaskGeometry:
     """The mask fitted to one sample's posed face (in the head's frame: it follows the jaw and the
-    expression), then posed with the head: world-space points. The latest fit is kept (keyed by
-    the draw and the exact bytes of the pose and points), so the writer's call costs nothing."""
-    import hashlib
-
+    expression), then posed with the head: world-space points. The renderer's fit travels to the
+    writer in RenderedSample.posed_meshes."""
     from ..facemodel import pose_points
 
     r = np.asarray(spec.head_rotation, np.float64)
     t = np.asarray(spec.head_translation, np.float64)
-    pts = np.ascontiguousarray(points_world)
-    key = (mask.params, mask.texture.shape, str(pts.dtype), pts.shape, hashlib.sha256(pts.tobytes()).hexdigest(),
-           r.tobytes(), t.tobytes())
-    if key in _LAST_FIT:
-        return _LAST_FIT[key]
     local = np.einsum("vi,ij->vj", np.asarray(points_world, np.float64) - t, r, optimize=False)  # R^T (p - t)
     g = fit_face_mask(mask.params, local, mask.landmarks68, mask.skin_vertices)
-    out = FaceMaskGeometry(points=pose_points(g.points, r, t), faces=g.faces, uv=g.uv, sheet_vertices=g.sheet_vertices)
-    _LAST_FIT.clear()
-    _LAST_FIT[key] = out
-    return out
+    return FaceMaskGeometry(points=pose_points(g.points, r, t), faces=g.faces, uv=g.uv, sheet_vertices=g.sheet_vertices)

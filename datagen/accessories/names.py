@@ -7,6 +7,7 @@ GLASSES_LENS_PART_ID = 83
 RIM_SHAPES = ("round", "soft_square", "rectangle")
 
 FACE_MASK_PART_ID = 86
+FACE_MASK_PRIM = "/World/Accessories/FaceMask"  # the sample's USD mesh of the fitted mask
 MASK_KINDS = ("surgical", "cloth")
 
 EARRINGS_PART_ID = 85

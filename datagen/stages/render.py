@@ -129,11 +129,12 @@ class RenderStage:
             return self._quarantined(spec, head, str(exc), t)
         r = self.renderer
         t["scene_update"] = time.perf_counter() - t0
-        extra = {}
+        extra, posed = {}, {}
         for c in self.contributors:  # e.g. the head's expression wrinkles: their cost and activations
             ct, rec = c.sample_report()
             t.update(ct)
             extra.update(rec)
+            posed.update(c.posed_meshes())
 
         t0 = time.perf_counter()
         topo = self.model.topology
@@ -175,7 +176,8 @@ class RenderStage:
             t["hair_orientation"] = time.perf_counter() - t0
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
-                             landmarks_visible=vis, env_image=env, timings=t, extra_records=extra)
+                             landmarks_visible=vis, env_image=env, timings=t, extra_records=extra,
+                             posed_meshes=posed)
         if "landmarks68_300w" in m.render.landmark_sets:
             t0 = time.perf_counter()
             out.landmark_sets["landmarks68_300w"] = self.landmarks_300w(spec, points, lm3)

@@ -338,10 +338,12 @@ class WriterStage:
         if getattr(acc, "face_mask", None) is None:
             return []
         from ..accessories.assets import posed_face_mask
-        from ..accessories.names import FACE_MASK_PART_ID
+        from ..accessories.names import FACE_MASK_PART_ID, FACE_MASK_PRIM
 
-        g = posed_face_mask(acc.face_mask, rs.spec, rs.points_world)
-        return [{"prim": "/World/Accessories/FaceMask", "part": "face_mask", "part_id": FACE_MASK_PART_ID,
+        g = rs.posed_meshes.get(FACE_MASK_PRIM)
+        if g is None:  # a sample that did not come from the render stage (benchmarks): fit it
+            g = posed_face_mask(acc.face_mask, rs.spec, rs.points_world)
+        return [{"prim": FACE_MASK_PRIM, "part": "face_mask", "part_id": FACE_MASK_PART_ID,
                  "points": g.points, "faces": g.faces, "colors": [acc.face_mask.params.rgb],
                  "look": {"bsdf": "twosided principled with sheen", **acc.face_mask.params.to_dict()}}]
 

@@ -126,6 +126,11 @@ class SceneContributor:
         """(timings {name: s}, index fields) of the last set_sample; most report nothing."""
         return {}, {}
 
+    def posed_meshes(self) -> dict:
+        """{USD prim: geometry} fitted in the last set_sample for this sample alone (the face mask);
+        rigid or rebuilt-from-the-identity parts report nothing: the writer poses those itself."""
+        return {}
+
 
 class FaceMeshContributor(SceneContributor):
     """Parts of the ICT mesh: one Mitsuba mesh per (part, material) group.

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...accessories.face_mask import TEXTURE_RES, grid_sizes
-from ...accessories.names import FACE_MASK_PART_ID
+from ...accessories.names import FACE_MASK_PART_ID, FACE_MASK_PRIM
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor, parked_points
 
@@ -39,6 +39,7 @@ class FaceMaskContributor(SceneContributor):
         self.sizes = grid_sizes()
         self.mask = None
         self._bsdf_prefix = None
+        self._posed = {}
 
     def objects(self, mi) -> list:
         nv, nf = self.sizes
@@ -79,13 +80,18 @@ class FaceMaskContributor(SceneContributor):
         from ..scene import vertex_normals
 
         mi, p = ctx.mi, ctx.params
+        self._posed = {}
         if self.mask is None:
             p[f"{MASK_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
             return
         g = posed_face_mask(self.mask, spec, head.points_world)
+        self._posed = {FACE_MASK_PRIM: g}
         if (len(g.points), len(g.faces)) != self.sizes:
             raise ValueError("face mask geometry does not fit the scene's slot")
         p[f"{MASK_KEY}.faces"] = mi.UInt32(g.faces.ravel())
         p[f"{MASK_KEY}.vertex_positions"] = mi.Float(g.points.ravel())
         p[f"{MASK_KEY}.vertex_normals"] = mi.Float(vertex_normals(g.points, g.faces.astype(np.int64)).ravel())
         p[f"{MASK_KEY}.vertex_texcoords"] = mi.Float(g.uv.ravel())
+
+    def posed_meshes(self) -> dict:
+        return dict(self._posed)
