@@ -186,6 +186,24 @@ def test_the_sets_room_and_window_are_numbered_in_turn(make_manifest, tmp_path):
     rep = validate_dataset(root)
     assert rep.ok, rep.summary()
     assert rep.samples[0].checks["mesh_triangle_pixels"] == int(on.sum())
+    # The window's emission is a UsdLux RectLight too (a DCC lights the room with it): its size,
+    # radiance and facing are the record's; it is not one of the sample's lights.
+    from pxr import UsdLux
+
+    from datagen.io.usd import read_sample_stage
+
+    w = rec["params"]["background"]["window"]
+    lux = UsdLux.RectLight(stage.GetPrimAtPath("/World/Set/WindowLight"))
+    assert lux and lux.GetWidthAttr().Get() == pytest.approx(w["width"]) and lux.GetHeightAttr().Get() == pytest.approx(w["height"])
+    colour = np.array(lux.GetColorAttr().Get()) * lux.GetIntensityAttr().Get()
+    assert np.allclose(colour, w["radiance_rgb"], rtol=1e-5)
+    m_usd = np.array(UsdGeom.Xformable(lux.GetPrim()).ComputeLocalToWorldTransform(0)).T  # column vectors
+    to_world = np.asarray(w["to_world"], np.float64)
+    emits = -m_usd[:3, 2] / np.linalg.norm(m_usd[:3, 2])  # a RectLight emits along its -Z
+    assert np.allclose(emits, to_world[:3, 2], atol=1e-6)  # into the room, as the renderer's rectangle
+    gap = (m_usd[:3, 3] - to_world[:3, 3]) @ to_world[:3, 2]
+    assert 0 < gap < 0.1 and np.allclose(m_usd[:3, 3] - gap * to_world[:3, 2], to_world[:3, 3], atol=1e-5)
+    assert len(read_sample_stage(usd)["lights"]) == len(rec["params"]["lights"])
 
 
 def test_two_workers_write_the_same_bytes(job, tmp_path):

@@ -323,7 +323,7 @@ def _rig_info_for(sample_path, rig_relpath):
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
                        material, parts=None, iris_rgb=None, groom_relpath=None, face_strands=None,
-                       extra_meshes=None) -> None:
+                       extra_meshes=None, extra_lights=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -340,6 +340,9 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     part, part id])} of the strands that deform with the face (lashes, brows, beard), written per sample as
     B-spline BasisCurves in world space.
     `extra_meshes`: meshes of other contributors (the torso and garment), see _write_extra_mesh.
+    `extra_lights`: {prim path: light dict} of emitters that belong to a part of the scene rather
+    than to the sample's lighting (the set's window), written as UsdLux prims at those paths, outside
+    /World/Lights (which holds the sample's lights, the ones `read_sample_stage` returns).
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -375,6 +378,8 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         _define_bspline_curves(stage, prim_path, pts, radius, eu, pheo, *label)
     for mesh in extra_meshes or []:
         _write_extra_mesh(stage, **mesh)
+    for light_path, light in sorted((extra_lights or {}).items()):
+        _write_light(stage, light_path, light)
     stage.GetRootLayer().Save()
 
 

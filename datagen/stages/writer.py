@@ -275,7 +275,8 @@ class WriterStage:
                            if identity.groom is not None else None),
             face_strands=face_strands_for_usd(identity, rs.points_world),
             extra_meshes=self.indexed(self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity)
-                                      + set_meshes(rs.spec)))
+                                      + set_meshes(rs.spec)),
+            extra_lights=set_lights(rs.spec))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
@@ -395,6 +396,27 @@ def set_meshes(spec) -> list[dict]:
              "part_id": SET_PART_ID, "triangle_id_first": room_face_count(rec),
              "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
                       "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
+
+
+# The window's UsdLux light sits this far in front of its mesh (towards the room), so a DCC that
+# draws both sees no coplanar surfaces fighting.
+WINDOW_LIGHT_OFFSET_CM = 0.05
+
+
+def set_lights(spec) -> dict:
+    """{USD prim: area-light dict} of the procedural set's window, the emitter the renderer puts
+    behind /World/Set/Window's mesh: a UsdLux RectLight of the same size, radiance and facing
+    (Mitsuba's rectangle emits along its local +Z), WINDOW_LIGHT_OFFSET_CM into the room, so a
+    DCC lights the room as the renderer did. Nothing for other backgrounds."""
+    rec = getattr(spec, "background", None)
+    if not rec or rec.get("kind") != "set":
+        return {}
+    w = rec["window"]
+    to_world = np.array(w["to_world"], np.float64)
+    to_world[:3, 3] += WINDOW_LIGHT_OFFSET_CM * to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])
+    return {"/World/Set/WindowLight": {"type": "area", "width": float(w["width"]), "height": float(w["height"]),
+                                       "radiance_rgb": [float(c) for c in w["radiance_rgb"]],
+                                       "to_world": to_world.tolist(), "part": "set window"}}
 
 
 def face_strands_for_usd(identity: IdentityAssets, points_world: np.ndarray) -> dict:
