@@ -444,6 +444,9 @@ class HairSection:
     # footprint (camera resolution, fov and distance mid-ranges), never beyond the coverage of a real
     # head (groom.REAL_HAIR_COUNT hairs of groom.REAL_HAIR_RADIUS_CM); 0 keeps radius_cm as drawn.
     min_width_px: float = field(default=0.4, metadata=_meta(min=0.0, max=4.0))
+    # Hair that reaches the ears is tucked behind them (datagen.groom.tuck_behind_ears): strands
+    # that would hug the side of the head over the ear cut its helix into a point.
+    tuck_behind_ears: bool = True
     pattern_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_PATTERN_PROBABILITIES),
                                         metadata=_meta(kind="hair_patterns"))
     colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),

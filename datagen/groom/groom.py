@@ -22,6 +22,8 @@ Model space (cm, +Y up, the face looks along +Z). The steps:
 4. Children (every root) blend the 3 nearest guides' shapes on their own side of the parting,
    clump towards their nearest guide towards the tip, then get curls (helix) or waves (planar
    sine), frizz and a per-strand lift. Their radius is the level of detail (lod_radius_cm).
+   With hair.tuck_behind_ears, points that would lie over an ear move back behind it
+   (tuck_behind_ears).
 5. Every control point is pushed out of the head: `head_clearance` >= 0 for all of them (the
    signed distance along the normal of the nearest head sample point: vertices and triangle
    centroids of the skin parts of the identity's neutral mesh).
@@ -66,6 +68,13 @@ CURL_MIN_POINTS_PER_TURN = 3.5  # a curl is never tighter than the control point
 REAL_HAIR_COUNT = 100_000
 REAL_HAIR_RADIUS_CM = 0.0035
 PUSH_ITERATIONS = 32
+# Tucking behind the ears (tuck_behind_ears): hair passes TUCK_CLEARANCE_CM behind the ear's back
+# edge; the displacement ramps in over TUCK_RAMP_CM above the ear's top, and holds only within
+# TUCK_REACH_CM outside the ear's outer edge (hair further out does not touch the ear).
+TUCK_CLEARANCE_CM = 0.4
+EAR_HEIGHT_CM = 7.0  # an ear is ~6 cm tall: ear vertices further below its top are the neck's
+TUCK_RAMP_CM = 2.5
+TUCK_REACH_CM = 4.0
 PUSH_MARGIN_CM = 2e-4  # pushed points clear the gap by 2 um, so float32 storage keeps them outside
 
 
@@ -220,6 +229,45 @@ class HeadCollider:
             # swap its nearest one: each round pushes a little further, so it settles.
             q[idx] += (gap[idx] - d + PUSH_MARGIN_CM * (1 + it))[:, None] * n
         return q
+
+
+def ear_boxes(mesh: np.ndarray, scalp: "Scalp") -> list[dict]:
+    """Per ear (the generic mesh's ear vertices, on this identity's mesh): its side (+1 / -1 in x),
+    the |x| where it leaves the skull and its outer |x|, its top, and its front and back z."""
+    p = np.asarray(mesh, np.float64)[scalp.ear]
+    out = []
+    for side in (1.0, -1.0):
+        e = p[np.sign(p[:, 0]) == side]
+        if len(e) < 8:
+            continue
+        e = e[e[:, 1] > e[:, 1].max() - EAR_HEIGHT_CM]  # the ear alone (the mask also holds the neck's flare)
+        ax = np.abs(e[:, 0])
+        out.append({"side": side, "x_in": float(ax.min()), "x_out": float(ax.max()), "y_top": float(e[:, 1].max()),
+                    "z_front": float(e[:, 2].max()), "z_back": float(e[:, 2].min())})
+    return out
+
+
+def tuck_behind_ears(pts: np.ndarray, ears: list[dict]) -> np.ndarray:
+    """(N, W, 3) strands with the points that would lie over an ear moved back behind it.
+
+    A strand hanging past the ear otherwise hugs the side of the head over the ear (the collider
+    keeps it outside the ear, but on it): in front of the camera its edge cuts the helix
+    diagonally and the rounded ear top reads as a pointed one. A point beside the ear (|x| between
+    the skull and TUCK_REACH_CM beyond the ear) and below its top (ramping in over TUCK_RAMP_CM
+    above it) is moved back in z to TUCK_CLEARANCE_CM behind the ear's back edge, if it is in
+    front of that. The root (index 0) never moves; a smooth weight keeps the strand smooth, and
+    the caller's push-out keeps every point outside the head."""
+    q = np.array(pts, np.float64)
+    for ear in ears:
+        x, y, z = q[..., 0] * ear["side"], q[..., 1], q[..., 2]
+        wx = (_smoothstep(ear["x_in"] - 1.0, ear["x_in"] - 0.3, x)
+              * (1.0 - _smoothstep(ear["x_out"] + 0.5 * TUCK_REACH_CM, ear["x_out"] + TUCK_REACH_CM, x)))
+        wy = 1.0 - _smoothstep(ear["y_top"], ear["y_top"] + TUCK_RAMP_CM, y)
+        dz = np.minimum(0.0, ear["z_back"] - TUCK_CLEARANCE_CM - z)
+        w = wx * wy
+        w[:, 0] = 0.0
+        q[..., 2] = z + w * dz
+    return q
 
 
 def head_clearance(groom_points: np.ndarray, identity_mesh: np.ndarray, topology) -> np.ndarray:
@@ -393,6 +441,8 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
         rng.uniform(size=g), rng.normal(size=n)  # keep later draws independent of the texture
     child = child + p["frizz_cm"] * t ** 2 * rng.normal(size=child.shape)
     child[:, 0] = roots
+    if getattr(section, "tuck_behind_ears", False):
+        child = tuck_behind_ears(child, ear_boxes(mesh, scalp))
 
     # Every control point outside the head: the root on it, the rest lifted per strand.
     lift = rng.uniform(0.02, max(0.03, min(p["volume_cm"], 0.5 * p["length_cm"])), size=n)
