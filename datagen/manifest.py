@@ -536,7 +536,9 @@ class AccessoriesSection:
     `glasses_probability`, of which `sunglasses_probability` have dark lenses; a face mask
     (datagen.accessories.face_mask) with `face_mask_probability` (0: none, nothing in the scene),
     its kind drawn from `mask_kinds`; a pair of earrings (datagen.accessories.earrings) with
-    `earring_probability` (0: none, nothing in the scene), their kind drawn from `earring_kinds`."""
+    `earring_probability` (0: none, nothing in the scene), their kind drawn from `earring_kinds`;
+    headwear (datagen.accessories.headwear: a knit beanie or a baseball cap) with
+    `headwear_probability` (0: none, nothing in the scene), its kind drawn from `headwear_kinds`."""
 
     enabled: bool = False
     glasses_probability: float = field(default=0.3, metadata=_meta(min=0.0, max=1.0))
@@ -550,6 +552,9 @@ class AccessoriesSection:
     earring_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     earring_kinds: list = field(default_factory=lambda: list(accessory_names.EARRING_KINDS),
                                 metadata=_meta(kind="earring_kinds"))
+    headwear_probability: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    headwear_kinds: list = field(default_factory=lambda: list(accessory_names.HEADWEAR_KINDS),
+                                 metadata=_meta(kind="headwear_kinds"))
 
 
 @dataclass(frozen=True)
@@ -717,11 +722,13 @@ NAME_LIST_KINDS = ("passes", "parts", "env_sources", "presets", "sequence_vary",
 NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 NAME_LIST_KINDS += ("mask_kinds",)
 NAME_LIST_KINDS += ("earring_kinds",)
+NAME_LIST_KINDS += ("headwear_kinds",)
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
 NON_EMPTY_NAME_LISTS += ("mask_kinds",)
 NON_EMPTY_NAME_LISTS += ("earring_kinds",)
+NON_EMPTY_NAME_LISTS += ("headwear_kinds",)
 # Iris colour families (the keys of sampling.IRIS_PALETTE, sorted; a test keeps them equal).
 IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
@@ -739,6 +746,7 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "fabrics": body_names.FABRICS, "necklines": body_names.NECKLINES,
             "rim_shapes": accessory_names.RIM_SHAPES, "mask_kinds": accessory_names.MASK_KINDS,
             "earring_kinds": accessory_names.EARRING_KINDS,
+            "headwear_kinds": accessory_names.HEADWEAR_KINDS,
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
             "background_kinds": BACKGROUND_KINDS,

@@ -62,6 +62,8 @@ STAGE_ACCESSORIES = 22
 STAGE_FACE_MASK = 30
 # The identity's earrings (whether, kind, metal, roughness, sizes), by identity index.
 STAGE_EARRINGS = 32
+# The identity's headwear (whether, kind, colour, sizes, knit/twill texture), by identity index.
+STAGE_HEADWEAR = 34
 # EYE_DETAIL: the iris pattern and sclera, by (identity index, EYE_LOOK); the pupil's jitter by
 # (sample index, or SEQUENCE_TAG and sequence index, EYE_PUPIL); the eye pass's Monte Carlo seed by
 # (sample index, EYE_RENDER).

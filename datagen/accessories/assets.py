@@ -13,10 +13,11 @@ import numpy as np
 
 from ..facemodel import PART_ID
 from ..landmarks import vertex_normals
-from ..sampling import STAGE_ACCESSORIES, STAGE_EARRINGS, STAGE_FACE_MASK, stage_rng
+from ..sampling import STAGE_ACCESSORIES, STAGE_EARRINGS, STAGE_FACE_MASK, STAGE_HEADWEAR, stage_rng
 from .earrings import Earrings, fit_earrings, sample_earrings
 from .face_mask import FaceMaskGeometry, FaceMaskParams, fit_face_mask, mask_texture, sample_face_mask
 from .glasses import Glasses, GlassesParams, fit_glasses
+from .headwear import Headwear, fit_headwear, headwear_texture, sample_headwear
 
 # Frame colours (linear): black, tortoiseshell brown, gunmetal, gold-ish, clear-ish grey.
 FRAME_COLOURS = ((0.015, 0.015, 0.015), (0.10, 0.04, 0.015), (0.12, 0.12, 0.13), (0.45, 0.33, 0.12),
@@ -39,6 +40,7 @@ class Accessories:
     glasses: Glasses | None
     face_mask: FaceMask | None = None
     earrings: Earrings | None = None
+    headwear: Headwear | None = None
 
     def record(self) -> dict:
         out = {"glasses": self.glasses.params.to_dict() if self.glasses is not None else None}
@@ -46,6 +48,8 @@ class Accessories:
             out["face_mask"] = self.face_mask.params.to_dict()
         if self.earrings is not None:  # likewise
             out["earrings"] = self.earrings.params.to_dict()
+        if self.headwear is not None:  # likewise
+            out["headwear"] = self.headwear.params.to_dict()
         return out
 
 
@@ -97,14 +101,27 @@ def make_earrings(section, seed: int, identity_index: int, mesh: np.ndarray, top
     return fit_earrings(params, mesh, vertex_normals(mesh, tris), tris)
 
 
+def make_headwear(section, seed: int, identity_index: int, mesh: np.ndarray, topology) -> Headwear | None:
+    """The beanie or cap on the identity's neutral head (rigid with the head)."""
+    if section.headwear_probability <= 0.0:  # no draw at all: the job's other draws are untouched
+        return None
+    rng = stage_rng(seed, STAGE_HEADWEAR, identity_index)
+    params = sample_headwear(rng, section.headwear_probability, list(section.headwear_kinds))
+    if params is None:
+        return None
+    return fit_headwear(params, headwear_texture(params, rng), mesh, _skin_triangles(topology), topology.landmarks68)
+
+
 def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Accessories:
     params = sample_glasses(m.accessories, m.job.seed, identity_index)
     mask = make_face_mask(m.accessories, m.job.seed, identity_index, topology)
     ear = make_earrings(m.accessories, m.job.seed, identity_index, mesh, topology)
+    hat = make_headwear(m.accessories, m.job.seed, identity_index, mesh, topology)
     if params is None:
-        return Accessories(glasses=None, face_mask=mask, earrings=ear)
+        return Accessories(glasses=None, face_mask=mask, earrings=ear, headwear=hat)
     head = np.unique(_skin_triangles(topology))
-    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear)
+    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear,
+                       headwear=hat)
 
 
 _LAST_FIT: dict = {}  # the latest fit of this process: the renderer and the writer ask for the same one

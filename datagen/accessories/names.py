@@ -11,3 +11,6 @@ MASK_KINDS = ("surgical", "cloth")
 
 EARRINGS_PART_ID = 85
 EARRING_KINDS = ("stud", "hoop")
+
+HEADWEAR_PART_ID = 84
+HEADWEAR_KINDS = ("beanie", "cap")

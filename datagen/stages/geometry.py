@@ -40,6 +40,7 @@ class GeometryStage:
         if self._atlas is None:
             self._atlas = UVAtlas(self.model.topology, self.model.neutral, resolution=self.m.appearance.texture_resolution)
         facial = self.facial_params(spec)
+        accessories = self.accessories(spec, mesh)
         atlas = self._atlas.with_vertices(mesh)
         maps = make_appearance_maps(self.appearance(spec, facial), atlas,
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
@@ -47,9 +48,10 @@ class GeometryStage:
             from ..makeup import apply_makeup
 
             maps = apply_makeup(maps, atlas, spec.makeup)
+        groom = self.hair_under_headwear(self.groom(spec, mesh, facial), accessories, mesh)
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
-                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=self.groom(spec, mesh, facial),
-                                        body=self.body(spec, mesh), accessories=self.accessories(spec, mesh),
+                                        iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=groom,
+                                        body=self.body(spec, mesh), accessories=accessories,
                                         eyes=self.eyes(spec), mouth=self.mouth(spec), proportions=proportions,
                                         wrinkles=self.wrinkles(spec, atlas, maps, proportions))
         self.identity_builds += 1
@@ -172,6 +174,17 @@ class GeometryStage:
         from ..accessories.assets import make_accessories
 
         return make_accessories(self.m, spec.identity_index, mesh, self.model.topology)
+
+    def hair_under_headwear(self, groom, accessories, mesh):
+        """The scalp groom with the hair under the identity's hat taken out (datagen.accessories.
+        headwear.tuck_hair): the one groom the renderer draws and the writer stores."""
+        hat = getattr(accessories, "headwear", None)
+        if groom is None or hat is None:
+            return groom
+        from ..accessories.headwear import tuck_hair
+        from ..groom.groom import _skin_triangles
+
+        return tuck_hair(groom, hat, mesh, _skin_triangles(self.model.topology))
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),

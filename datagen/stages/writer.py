@@ -38,6 +38,7 @@ MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/
                        "glasses_lens": ["/World/Accessories/GlassesLens"],
                        "face_mask": ["/World/Accessories/FaceMask"],
                        "earrings": ["/World/Accessories/Earrings"],
+                       "headwear": ["/World/Accessories/Headwear"],
                        "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
@@ -97,7 +98,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                if m.body.enabled else {}),
             **({"accessories": {"parts": ["glasses_frame", "glasses_lens"]
                                 + (["face_mask"] if m.accessories.face_mask_probability > 0 else [])
-                                + (["earrings"] if m.accessories.earring_probability > 0 else []),
+                                + (["earrings"] if m.accessories.earring_probability > 0 else [])
+                                + (["headwear"] if m.accessories.headwear_probability > 0 else []),
                                 "meaning": "eyeglasses fitted to the face (datagen.accessories): segmentation holds "
                                 "their ids where they are the first surface (through a lens the eye is in its "
                                 "amodal mask only; landmarks behind a lens count as occluded); triangle_id is the "
@@ -113,7 +115,13 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                 **({"earrings": "a pair of studs or hoops (datagen.accessories.earrings, part "
                                     "earrings) on the ear lobes, rigid with the head, gold or silver "
                                     "roughconductor; USD /World/Accessories/Earrings (both ears, world space)"}
-                                   if m.accessories.earring_probability > 0 else {})}}
+                                   if m.accessories.earring_probability > 0 else {}),
+                                **({"headwear": "a knit beanie or a baseball cap (datagen.accessories.headwear, part "
+                                    "headwear) fitted to the neutral head, rigid with the head, twosided principled "
+                                    "with sheen; the scalp hair above its rim is taken out of the groom (the USD "
+                                    "groom is the one rendered), the scalp under it is in its amodal mask only; USD "
+                                    "/World/Accessories/Headwear (world space)"}
+                                   if m.accessories.headwear_probability > 0 else {})}}
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
             **({"mesh_triangle_id": {
@@ -316,7 +324,20 @@ class WriterStage:
         acc = getattr(identity, "accessories", None)
         if acc is None:
             return []
-        return self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc) + self.earring_meshes(rs, acc)
+        return (self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc) + self.earring_meshes(rs, acc)
+                + self.headwear_meshes(rs, acc))
+
+    def headwear_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+        """The beanie or cap posed with the head, as rendered (crown, brim and button in one mesh)."""
+        h = getattr(acc, "headwear", None)
+        if h is None:
+            return []
+        from ..accessories.names import HEADWEAR_PART_ID
+        from ..facemodel import pose_points
+
+        return [{"prim": "/World/Accessories/Headwear", "part": "headwear", "part_id": HEADWEAR_PART_ID,
+                 "points": pose_points(h.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": h.faces,
+                 "colors": [h.params.rgb], "look": {"bsdf": "twosided principled with sheen", **h.params.to_dict()}}]
 
     def earring_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The earrings posed with the head, as rendered (both ears in one mesh)."""

@@ -11,6 +11,7 @@ from .body import GARMENT_PART_ID, TORSO_PART_ID, BodyContributor
 from .glasses import GlassesContributor
 from .face_mask import FaceMaskContributor
 from .earrings import EarringsContributor
+from .headwear import HeadwearContributor
 from .background import BACKGROUND_PART_ID, SET_PART_ID, BackgroundContributor
 from .base import FaceMeshContributor, MeshGroup, SceneContext, SceneContributor, build_groups
 from .eyes import EyesContributor
@@ -24,7 +25,7 @@ __all__ = ["SceneContributor", "FaceMeshContributor", "SceneContext", "MeshGroup
            "HeadContributor", "EyesContributor", "TeethContributor", "LightsContributor",
            "PARKED_RECTANGLE", "HairContributor", "HAIR_PART_ID", "FaceHairContributor", "FACE_HAIR_PART_IDS",
            "build_contributors", "BodyContributor", "TORSO_PART_ID", "GARMENT_PART_ID", "GlassesContributor",
-           "FaceMaskContributor", "EarringsContributor",
+           "FaceMaskContributor", "EarringsContributor", "HeadwearContributor",
            "BackgroundContributor", "BACKGROUND_PART_ID", "SET_PART_ID"]
 
 
@@ -43,6 +44,8 @@ def build_contributors(m, topology) -> list[SceneContributor]:
             found.append(FaceMaskContributor())
         if m.accessories.earring_probability > 0:  # default 0: nothing added, nothing costs
             found.append(EarringsContributor())
+        if m.accessories.headwear_probability > 0:  # default 0: nothing added, nothing costs
+            found.append(HeadwearContributor())
     if m.hair.enabled:
         found.append(HairContributor(m.hair))
         face_hair = FaceHairContributor(m.hair)
