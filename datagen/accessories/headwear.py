@@ -18,10 +18,11 @@ band (thicker from the rim to CUFF_T, a rounded step at its top) and a little sl
 crown; the cap has six panels (seams pressed in along six azimuths) and a button at the pole.
 The rim's lower edge turns in to GAP_CM off the skin (row 0), so the hat closes on the head.
 
-Brim (cap only): a visor from the front rim (azimuths within +-BRIM_HALF_ANGLE_DEG), reaching
-forward along each rim point's horizontal outward direction, BRIM_DEPTH_CM at the front,
-tapering to the sides as a half-ellipse, tilted down and bent down at its sides; a closed slab
-(top, rounded edge, bottom) of BRIM_THICK_CM.
+Brim (cap only): a visor from the crown's front (azimuths within +-BRIM_HALF_ANGLE_DEG), its
+base a near-level line on the crown at the front rim's height (the rim itself drops steeply to
+the ears on the ICT head, a visor along it would rise to the front), reaching forward (its sides
+splayed by BRIM_SPLAY), BRIM_DEPTH_CM at the front, tapering to the sides as a half-ellipse,
+tilted down and bent down at its sides; a closed slab (top, rounded edge, bottom) of BRIM_THICK_CM.
 
 One vertex layout for both kinds (crown grid, brim grid, button grid), so the scene's slot never
 changes: the beanie collapses its brim and button onto the crown's pole (their triangles are
@@ -65,11 +66,15 @@ SEAM_DEPTH_CM = 0.06
 BRIM_HALF_ANGLE_DEG = 68.0
 BRIM_DEPTH_CM = (6.2, 7.4)
 BRIM_THICK_CM = 0.25
+BRIM_BASE_DROP_CM = 0.8
+BRIM_SPLAY = 0.35  # how much the visor's sides open outward (0: straight forward)
 BRIM_TILT_DEG = (8.0, 16.0)  # down from horizontal
 BRIM_BEND_CM = (0.6, 1.4)  # the sides bent down by this much
 BUTTON_RADIUS_CM = 0.55
 HAIR_SQUEEZE_CM = 6.0
-TUCK_BLEND_CM = 3.0
+TUCK_BLEND_CM = 5.0
+TUCK_FLARE = 0.15  # how fast tucked hair may leave the skin below the rim (cm per cm of strand)
+MIN_EMERGING_CM = 2.0  # shorter tails under the rim are hidden (short hair stays under the hat)
 TUCK_INSET_CM = 0.25  # tucked hair passes this far inside the rim's outer surface
 TEXTURE_RES = 512
 EAR_CLEARANCE_CM = {"beanie": 0.3, "cap": 1.1}  # the rim passes this far above the ears' top
@@ -160,9 +165,13 @@ class HeadRadius:
     def __call__(self, dirs: np.ndarray) -> np.ndarray:
         d = np.asarray(dirs, np.float64).reshape(-1, 3)
         r = np.full(len(d), 9.0)
-        for _ in range(24):
-            dist, n = self.col.clearance(self.c + r[:, None] * d)
-            r = np.clip(r - dist / np.maximum(np.einsum("ij,ij->i", n, d), 0.3), 3.0, 20.0)
+        live = np.arange(len(d))
+        for _ in range(32):
+            dist, n = self.col.clearance(self.c + r[live, None] * d[live])
+            r[live] = np.clip(r[live] - dist / np.maximum(np.einsum("ij,ij->i", n, d[live]), 0.3), 3.0, 20.0)
+            live = live[np.abs(dist) > 1e-4]
+            if not len(live):
+                break
         return r.reshape(np.shape(dirs)[:-1])
 
 
@@ -192,7 +201,7 @@ def rim_heights(params: HeadwearParams, brow_y: float, ear_top_y: float) -> np.n
 def rim_directions(radius: HeadRadius, centre: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """(N_U, 3) d_rim: per azimuth, the direction from C to the skin point at the rim's height."""
     az = RIM_AZIMUTHS
-    el = np.linspace(np.radians(-60.0), np.radians(80.0), 281)
+    el = np.linspace(np.radians(-60.0), np.radians(80.0), 71)  # 2 degree steps, interpolated
     dirs = np.stack([np.cos(el)[None, :] * np.sin(az)[:, None], np.broadcast_to(np.sin(el), (N_U, len(el))),
                      np.cos(el)[None, :] * np.cos(az)[:, None]], -1)
     pts = centre + radius(dirs)[..., None] * dirs
@@ -252,7 +261,7 @@ def fit_headwear(params: HeadwearParams, texture: np.ndarray, mesh: np.ndarray, 
                                     indexing="ij"), -1)
     pole = rows[0, -1]
     if params.kind == "cap":
-        brim, brim_uv = _brim(params, c, rim, r_out[:, 0], az)
+        brim, brim_uv = _brim(params, rows[:, 2:], az)
         button, button_uv = _button(pole, _normalize(pole - c))
     else:
         brim, brim_uv = np.broadcast_to(pole, (N_BU * N_BV, 3)), np.zeros((N_BU * N_BV, 2))
@@ -270,26 +279,36 @@ def _slerp_one(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     return _normalize((np.sin((1 - t) * om) * a + np.sin(t * om) * b[None, :]) / s)
 
 
-def _brim(params: HeadwearParams, c, rim, r_rim, az) -> tuple[np.ndarray, np.ndarray]:
-    """(N_BU * N_BV, 3) the visor slab and its uv, from the front rim forward."""
+def _brim(params: HeadwearParams, shell: np.ndarray, az: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N_BU * N_BV, 3) the visor slab and its uv. Its base is a near-level line on the crown's
+    outer shell (`shell`, (N_U, N_T, 3)) at the front rim's height, dropping BRIM_BASE_DROP_CM
+    towards its ends (the crown's sides reach lower, under it); from there it reaches forward."""
     half = np.radians(BRIM_HALF_ANGLE_DEG)
     a = np.linspace(-half, half, N_BU)
-    # The rim (outer, at the bottom of the crown) at these azimuths, interpolated round the crown.
     order = np.argsort(az)
-    base_pts = c + r_rim[:, None] * rim
-    base = np.stack([np.interp(a, az[order], base_pts[order, k], period=2 * np.pi) for k in range(3)], -1)
-    out = _normalize(np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], -1))
+    col = np.stack([np.stack([np.interp(a, az[order], shell[order, j, k], period=2 * np.pi) for k in range(3)], -1)
+                    for j in range(shell.shape[1])], 1)  # (N_BU, N_T, 3) the crown at these azimuths
+    y_front = float(np.interp(0.0, az[order], shell[order, 0, 1], period=2 * np.pi))
+    y_base = y_front - BRIM_BASE_DROP_CM * (a / half) ** 2
+    base = np.empty((N_BU, 3))
+    for i in range(N_BU):  # the first crown row at or above the base height (the crown rises with t)
+        y = col[i, :, 1]
+        j = int(np.clip(np.argmax(y >= y_base[i]), 1, len(y) - 1))
+        f = float(np.clip((y_base[i] - y[j - 1]) / max(y[j] - y[j - 1], 1e-9), 0.0, 1.0)) if y[0] < y_base[i] else 0.0
+        base[i] = col[i, j - 1] + f * (col[i, j] - col[i, j - 1]) if y[0] < y_base[i] else col[i, 0]
+    out = _normalize(np.stack([BRIM_SPLAY * np.sin(a), np.zeros_like(a), np.ones_like(a)], -1))  # a visor points forward
     depth = params.brim_depth_cm * np.sqrt(np.clip(1 - (a / half) ** 2, 0, 1))
     tilt = np.radians(params.brim_tilt_deg)
-    v = np.linspace(0.0, 1.0, N_BV // 2)  # along the visor from the rim to its edge
+    v = np.linspace(0.0, 1.0, N_BV // 2)  # along the visor from the base to its edge
     s = depth[:, None] * v[None, :]
     drop = s * np.tan(tilt) + params.brim_bend_cm * (a / half)[:, None] ** 2 * v[None, :] ** 2
-    top = base[:, None, :] + s[..., None] * out[:, None, :] - drop[..., None] * np.array([0.0, 1.0, 0.0])
+    up = np.array([0.0, 1.0, 0.0])
+    top = base[:, None, :] + s[..., None] * out[:, None, :] - drop[..., None] * up
     th = BRIM_THICK_CM * np.sqrt(np.clip(1 - (a / half) ** 6, 0.05, 1))[:, None]
-    # Cross-section: top from the rim outward, then the bottom back in (the edge rounded by the taper).
+    # Cross-section: top from the base outward, then the bottom back in (the edge rounded by the taper).
     taper = np.sqrt(np.clip(1 - v ** 8, 0.0, 1.0))
-    bottom = top - (th * taper[None, :])[..., None] * np.array([0.0, 1.0, 0.0])
-    top = top + 0.02 * np.array([0.0, 1.0, 0.0])
+    bottom = top - (th * taper[None, :])[..., None] * up
+    top = top + 0.02 * up
     loop = np.concatenate([top, bottom[:, ::-1]], axis=1)  # (N_BU, N_BV, 3)
     uvv = np.concatenate([v, v[::-1]])
     uv = np.stack(np.meshgrid((a + half) / (2 * half), 0.9 + 0.1 * uvv, indexing="ij"), -1)
@@ -360,9 +379,9 @@ def sample_headwear(rng: np.random.Generator, probability: float, kinds: list) -
 # --- the hidden volume and the hair under it -------------------------------------------------
 
 
-def _t_of(h: Headwear, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(azimuth, t, radius from C) of points q (M, 3) in the crown's coordinates;
-    t < 0 below the rim."""
+def _t_of(h: Headwear, q: np.ndarray, pad_cm: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(azimuth, t, radius from C) of points q (M, 3) in the crown's coordinates; t < 0 below the
+    rim. pad_cm lowers the rim by that arc length (a margin for float32 storage)."""
     v = np.asarray(q, np.float64) - h.centre
     r = np.linalg.norm(v, axis=1)
     d = v / np.maximum(r, 1e-9)[:, None]
@@ -370,6 +389,7 @@ def _t_of(h: Headwear, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     order = np.argsort(az_rim)
     az = _azimuth(d)
     el_rim = np.interp(az, az_rim[order], np.arcsin(np.clip(h.rim_dirs[order, 1], -1, 1)), period=2 * np.pi)
+    el_rim = el_rim - pad_cm / np.maximum(r, 1.0)
     el = np.arcsin(np.clip(d[:, 1], -1, 1))
     t = (el - el_rim) / np.maximum(np.pi / 2 - el_rim, 1e-6)
     return az, t, r
@@ -394,12 +414,13 @@ def _crown_at(h: Headwear, az: np.ndarray, t: np.ndarray, table: np.ndarray) -> 
     return lo + f * (hi - lo)
 
 
-def hidden(h: Headwear, q: np.ndarray) -> np.ndarray:
-    """(M,) bool: points under the hat (above its rim, within the crown + HAIR_SQUEEZE_CM)."""
-    az, t, r = _t_of(h, q)
+def hidden(h: Headwear, q: np.ndarray, pad_cm: float = 0.0) -> np.ndarray:
+    """(M,) bool: points under the hat (above its rim, within the crown + HAIR_SQUEEZE_CM), the
+    volume grown by pad_cm."""
+    az, t, r = _t_of(h, q, pad_cm)
     out = t > 0.0
     if out.any():
-        out[out] = r[out] < _crown_at(h, az[out], t[out], h.crown_radius) + HAIR_SQUEEZE_CM
+        out[out] = r[out] < _crown_at(h, az[out], t[out], h.crown_radius) + HAIR_SQUEEZE_CM + pad_cm
     return out
 
 
@@ -413,77 +434,114 @@ def inside_shell(h: Headwear, q: np.ndarray, margin_cm: float = 0.0) -> np.ndarr
 
 
 def _resample(poly: np.ndarray, rad: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """A polyline (M, 3) with radii (M,) as k - 1 points spaced like datagen.groom's (denser at the
-    root), the root repeated: (k, 3), (k,)."""
+    """Polylines (M, P, 3) with radii (M, P) as k - 1 points each, spaced like datagen.groom's
+    (denser at the root), the root repeated: (M, k, 3), (M, k). Rows may repeat their last
+    point (padding): zero-length segments change nothing."""
     from ..groom.groom import SPACING_POWER
 
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    want = s[-1] * (np.arange(k - 1) / (k - 2)) ** SPACING_POWER
-    pts = np.stack([np.interp(want, s, poly[:, j]) for j in range(3)], -1)
-    rr = np.interp(want, s, rad)
-    return np.concatenate([pts[:1], pts]), np.concatenate([rr[:1], rr])
+    seg = np.linalg.norm(np.diff(poly, axis=1), axis=2)
+    s = np.concatenate([np.zeros((len(poly), 1)), np.cumsum(seg, axis=1)], axis=1)
+    want = s[:, -1:] * ((np.arange(k - 1) / (k - 2)) ** SPACING_POWER)[None, :]
+    # Per row: the segment each wanted arc length falls in, and the fraction along it.
+    j = np.array([np.searchsorted(s[m], want[m], side="right") for m in range(len(s))], np.int64).reshape(want.shape)
+    j = np.clip(j - 1, 0, poly.shape[1] - 2)
+    s0 = np.take_along_axis(s, j, 1)
+    s1 = np.take_along_axis(s, j + 1, 1)
+    f = np.where(s1 - s0 > 1e-12, (want - s0) / np.where(s1 - s0 > 1e-12, s1 - s0, 1.0), 0.0)
+    p0 = np.take_along_axis(poly, j[..., None], 1)
+    p1 = np.take_along_axis(poly, (j + 1)[..., None], 1)
+    pts = p0 + f[..., None] * (p1 - p0)
+    r0, r1 = np.take_along_axis(rad, j, 1), np.take_along_axis(rad, j + 1, 1)
+    rr = r0 + f * (r1 - r0)
+    return np.concatenate([pts[:, :1], pts], 1), np.concatenate([rr[:, :1], rr], 1)
+
+
+TUCK_PASSES = 4
+TRIM_PAD_CM = 0.01  # trimmed against the volume grown by this: float32 storage keeps points outside
 
 
 def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
     """The groom with the hair under the hat taken out (see the module's docstring), or the same
-    groom when no strand reaches under it."""
+    groom when no strand reaches under it. A resampled tail can cut a corner of the hidden volume
+    (a chord between two points outside it, the pull under the rim): it is trimmed again, up to
+    TUCK_PASSES times; a strand still reaching under the hat after that is dropped."""
     from ..groom.groom import HeadCollider
 
+    col = HeadCollider(mesh, triangles)
     pts = np.asarray(groom.points, np.float64)
+    rad = np.asarray(groom.radius, np.float64)
+    n0 = len(pts)
+    touched_any = False
+    for _ in range(TUCK_PASSES):
+        pts, rad, touched = _trim_once(h, pts, rad, col)
+        touched_any |= touched
+        if not touched:
+            break
+    if not touched_any:
+        return groom
+    pts = _press(h, pts, col)
+    still = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(pts.shape[:2]).any(axis=1)
+    pts, rad = pts[~still], rad[~still]
+    kept_untouched = int((~hidden(h, np.asarray(groom.points, np.float64).reshape(-1, 3))
+                          .reshape(groom.points.shape[:2]).any(axis=1)).sum())
+    params = {**groom.params, "under_headwear": {"hidden_strands": int(n0 - len(pts)),
+                                                 "emerging_strands": int(len(pts) - kept_untouched)}}
+    return dataclasses.replace(groom, points=pts.astype(np.float32), radius=rad.astype(np.float32), params=params)
+
+
+def _trim_once(h: Headwear, pts: np.ndarray, rad: np.ndarray, col) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One pass: strands with points in the hidden volume cut after their last hidden point,
+    resampled and tucked; untouched strands first, in their order, then the trimmed ones."""
     n, k, _ = pts.shape
-    hid = hidden(h, pts.reshape(-1, 3)).reshape(n, k)
+    hid = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(n, k)
     touched = hid.any(axis=1)
     if not touched.any():
-        return groom
-    col = HeadCollider(mesh, triangles)
+        return pts, rad, False
+    idx = np.nonzero(touched)[0]
+    last = (k - 1) - np.argmax(hid[idx, ::-1], axis=1)  # each touched strand's last hidden point
+    out = idx[last < k - 2]  # at least two points after it
+    last = last[last < k - 2]
+    a, b = pts[out, last], pts[out, last + 1]
+    lo, hi = np.zeros(len(out)), np.ones(len(out))
+    for _ in range(20):  # where the control polygon leaves the hidden volume (bisection)
+        mid = 0.5 * (lo + hi)
+        inside = hidden(h, a + mid[:, None] * (b - a), TRIM_PAD_CM)
+        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+    start = a + hi[:, None] * (b - a)
+    # The remaining polyline, padded with its tip to k points (the tail is at most k - 1 long).
+    cols = np.clip(last[:, None] + 1 + np.arange(k - 1)[None, :], 0, k - 1)
+    poly = np.concatenate([start[:, None], pts[out[:, None], cols]], 1)
+    prad = np.concatenate([rad[out, last][:, None], rad[out[:, None], cols]], 1)
+    long_enough = np.linalg.norm(np.diff(poly, axis=1), axis=2).sum(axis=1) >= MIN_EMERGING_CM  # no stubs
+    out, poly, prad = out[long_enough], poly[long_enough], prad[long_enough]
+    new_p, new_r = _resample(poly, prad, k)
     keep = ~touched
-    new_p, new_r = [pts[keep]], [np.asarray(groom.radius, np.float64)[keep]]
-    emerged = 0
-    for i in np.nonzero(touched)[0]:
-        last = int(np.nonzero(hid[i])[0].max())
-        if last >= k - 2:  # nothing (or a single point) outside: the strand is under the hat
-            continue
-        a, b = pts[i, last], pts[i, last + 1]
-        lo, hi = 0.0, 1.0
-        for _ in range(20):  # where the control polygon leaves the hidden volume
-            mid = 0.5 * (lo + hi)
-            if hidden(h, (a + mid * (b - a))[None])[0]:
-                lo = mid
-            else:
-                hi = mid
-        start = a + hi * (b - a)
-        poly = np.concatenate([start[None], pts[i, last + 1:]])
-        rad = np.concatenate([[groom.radius[i, last]], groom.radius[i, last + 1:]]).astype(np.float64)
-        if float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()) < 0.3:
-            continue  # a stub at the rim
-        p, r = _resample(poly, rad, k)
-        p = _tuck(h, p, col)
-        new_p.append(p[None])
-        new_r.append(r[None])
-        emerged += 1
-    points = np.concatenate(new_p).astype(np.float32)
-    radius = np.concatenate(new_r).astype(np.float32)
-    params = {**groom.params, "under_headwear": {"hidden_strands": int(touched.sum() - emerged),
-                                                 "emerging_strands": emerged}}
-    return dataclasses.replace(groom, points=points, radius=radius, params=params)
+    return np.concatenate([pts[keep], new_p]), np.concatenate([rad[keep], new_r]), True
 
 
-def _tuck(h: Headwear, p: np.ndarray, col) -> np.ndarray:
-    """The first TUCK_BLEND_CM of an emerging strand pulled in towards C to inside the rim's outer
-    surface (hair pressed by the hat's band), then pushed back out of the head."""
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    w = np.clip(1.0 - s / TUCK_BLEND_CM, 0.0, 1.0) ** 2
-    if not (w > 0).any():
+def _press(h: Headwear, p: np.ndarray, col) -> np.ndarray:
+    """Strands (M, k, 3) pressed to the head under and just below the hat's band: a point
+    delta cm below the rim (arc length from C) may stand at most the rim's inner band
+    (ease - TUCK_INSET_CM) + TUCK_FLARE * delta off the skin (HeadCollider), in full down to half
+    of TUCK_BLEND_CM below the rim and fading out (smoothstep) to TUCK_BLEND_CM, then is pushed back out of the head; a point that would land in
+    the hidden volume keeps its place. Long hair then leaves the rim close to the head and hangs,
+    short hair around the rim lies flat instead of standing out from under the hat."""
+    flat = p.reshape(-1, 3)
+    az, t, r = _t_of(h, flat)
+    az_rim = _azimuth(h.rim_dirs)
+    order = np.argsort(az_rim)
+    el_rim = np.interp(az, az_rim[order], np.arcsin(np.clip(h.rim_dirs[order, 1], -1, 1)), period=2 * np.pi)
+    el = np.arcsin(np.clip((flat[:, 1] - h.centre[1]) / np.maximum(r, 1e-9), -1, 1))
+    delta = np.maximum(el_rim - el, 0.0) * r
+    f = np.clip((delta - 0.5 * TUCK_BLEND_CM) / (0.5 * TUCK_BLEND_CM), 0.0, 1.0)
+    w = 1.0 - f * f * (3 - 2 * f)  # full press down to half the blend, then fading out
+    d, n = col.clearance(flat)
+    allowed = max(h.params.ease_cm - TUCK_INSET_CM, 0.1) + TUCK_FLARE * delta
+    excess = np.maximum(d - allowed, 0.0) * w * (t <= 0)
+    moved = excess > 1e-6
+    if not moved.any():
         return p
-    az, _, r = _t_of(h, p)
-    rim_r = _crown_at(h, az, np.zeros(len(p)), h.crown_radius) - TUCK_INSET_CM
-    head_r = _crown_at(h, az, np.zeros(len(p)), h.head_radius)
-    target = np.maximum(np.minimum(r, rim_r), head_r + 0.05)
-    r_new = r + w * (target - r)
-    v = p - h.centre
-    q = h.centre + v / np.maximum(r, 1e-9)[:, None] * r_new[:, None]
-    q = col.push_out(q, np.full(len(q), 0.02))
-    q = np.where(hidden(h, q)[:, None], p, q)  # never pulled back into the hat
-    return q
+    q = flat.copy()
+    q[moved] = col.push_out(flat[moved] - excess[moved, None] * n[moved], np.full(int(moved.sum()), 0.02))
+    q = np.where(hidden(h, q, TRIM_PAD_CM)[:, None], flat, q)
+    return q.reshape(p.shape)

@@ -3,7 +3,8 @@
 For each resolution, a Worker per configuration renders `--samples` samples of the manifest
 (default the quickstart, neural completion off, nothing written): "off" (no body, no
 accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity), "face_mask" (a mask on every identity, no
-body, no glasses), "earrings" (a pair on every identity, no body, no glasses).
+body, no glasses), "earrings" (a pair on every identity, no body, no glasses), "headwear" (a beanie or
+cap on every identity, no body, no glasses; the hair under it trimmed).
 The first sample is cold (scene build, kernels, identity maps) and left out; the warm ones give
 the mean seconds of the render stage and of each step, the body's own hook time (posing and
 normals), and the share of pixels the new parts cover.
@@ -27,6 +28,7 @@ CONFIGS = {"off": (False, False, False), "torso": (True, False, False), "torso+g
            "torso+garment+glasses": (True, True, True)}
 MASK_CONFIGS = {"face_mask": (False, False, False)}  # (body, garment, glasses) with a mask on every identity
 MASK_CONFIGS["earrings"] = (False, False, False)  # earrings on every identity (own line: merges)
+MASK_CONFIGS["headwear"] = (False, False, False)  # a hat on every identity (own line: merges)
 
 
 def add_parser(sub) -> None:
@@ -43,8 +45,9 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    mask_on = config in MASK_CONFIGS and config != "earrings"
+    mask_on = config in MASK_CONFIGS and config not in ("earrings", "headwear")
     ear_on = config == "earrings"
+    hat_on = config == "headwear"
     body_on, cloth_on, glasses_on = MASK_CONFIGS[config] if config in MASK_CONFIGS else CONFIGS[config]
     m = dataclasses.replace(
         manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
@@ -52,10 +55,11 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
         projection=dataclasses.replace(manifest.projection, enabled=False),
         body=dataclasses.replace(manifest.body, enabled=body_on),
         clothing=dataclasses.replace(manifest.clothing, enabled=cloth_on, probability=1.0),
-        accessories=dataclasses.replace(manifest.accessories, enabled=glasses_on or mask_on or ear_on,
+        accessories=dataclasses.replace(manifest.accessories, enabled=glasses_on or mask_on or ear_on or hat_on,
                                         glasses_probability=1.0 if glasses_on else 0.0,
                                         face_mask_probability=1.0 if mask_on else 0.0,
-                                        earring_probability=1.0 if ear_on else 0.0))
+                                        earring_probability=1.0 if ear_on else 0.0,
+                                        headwear_probability=1.0 if hat_on else 0.0))
     per, stages, share = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
@@ -67,8 +71,9 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
             stages.append(rs.timings)
             seg = rs.passes.get("segmentation")
             if seg is not None:
-                share.append(float(np.isin(seg, [80, 81, 82, 83, 85, 86]).mean()))
-        hooks = {k: v for k, v in w.renderer.stats.contributor_s.items() if k in ("body", "glasses", "face_mask", "earrings")}
+                share.append(float(np.isin(seg, [80, 81, 82, 83, 84, 85, 86]).mean()))
+        hooks = {k: v for k, v in w.renderer.stats.contributor_s.items() if k in ("body", "glasses", "face_mask", "earrings",
+                                                                                     "headwear")}
     warm = stages[1:] or stages
     keys = sorted({k for s in warm for k in s})
     return {"resolution": res, "config": config, "spp": m.render.spp, "samples": n,

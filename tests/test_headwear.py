@@ -1,0 +1,240 @@
+"""Headwear (datagen.accessories.headwear, render/contributors/headwear.py): the beanie and the cap
+fitted to real ICT heads, checked against real Mitsuba ray casts; the scalp hair under the hat;
+real renders, real files and the validator."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from datagen.errors import ManifestError
+from datagen.facemodel import PART_ID
+from datagen.sampling import plan_sample
+
+HEADWEAR = 84
+HAIR = {"enabled": True, "strands": [1500, 2500], "guides": 64, "points_per_strand": 10, "radius_cm": [0.02, 0.03],
+        "styles": ["long"]}
+PASSES = ["beauty", "segmentation", "depth", "normal", "albedo", "triangle_id", "barycentric", "part_masks",
+          "mesh_triangle_id", "skin_mask"]
+ON = {"accessories": {"enabled": True, "glasses_probability": 0.0, "headwear_probability": 1.0}}
+
+
+def _skin(topo):
+    return topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+
+
+@pytest.mark.parametrize("over, field", [
+    ({"accessories": {"enabled": True, "headwear_probability": 1.5}}, "accessories.headwear_probability"),
+    ({"accessories": {"enabled": True, "headwear_probability": -0.1}}, "accessories.headwear_probability"),
+    ({"accessories": {"enabled": True, "headwear_kinds": ["fedora"]}}, "accessories.headwear_kinds[0]"),
+    ({"accessories": {"enabled": True, "headwear_kinds": []}}, "accessories.headwear_kinds"),
+])
+def test_bad_headwear_fields_name_the_field(make_manifest, over, field):
+    with pytest.raises(ManifestError) as e:
+        make_manifest(over)
+    assert e.value.path == field
+
+
+def test_bad_kind_exits_2_naming_the_field(tmp_path, face_model_path):
+    import subprocess
+    import sys
+
+    toml = tmp_path / "m.toml"
+    toml.write_text(f'[face_model]\npath = "{face_model_path}"\n[accessories]\nenabled = true\n'
+                    'headwear_probability = 1.0\nheadwear_kinds = ["beanie", "tophat"]\n')
+    r = subprocess.run([sys.executable, "-m", "datagen", "run", str(toml), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    assert "accessories.headwear_kinds[1]" in r.stderr + r.stdout and "tophat" in r.stderr + r.stdout
+    assert not (tmp_path / "o" / "dataset.json").exists()
+
+
+def _fit(face_model, kind, seed):
+    from datagen.accessories.headwear import fit_headwear, headwear_texture, sample_headwear
+
+    rng = np.random.default_rng(seed)
+    ident = rng.normal(0.0, 1.0, face_model.n_identity) * 0.8
+    pts = face_model.evaluate(ident, np.zeros(face_model.n_expression))
+    params = sample_headwear(rng, 1.0, [kind])
+    tris = _skin(face_model.topology)
+    return pts, tris, fit_headwear(params, headwear_texture(params, rng), pts, tris, face_model.topology.landmarks68)
+
+
+def _scene(mi, shapes):
+    d = {"type": "scene"}
+    for name, (pts, tris) in shapes.items():
+        mesh = mi.Mesh(name, len(pts), len(tris))
+        p = mi.traverse(mesh)
+        p["vertex_positions"] = mi.Float(np.asarray(pts, np.float32).ravel())
+        p["faces"] = mi.UInt32(np.asarray(tris, np.uint32).ravel())
+        p.update()
+        d[name] = mesh
+    return mi.load_dict(d)
+
+
+def _cast(mi, scene, origins, dirs):
+    o = np.asarray(origins, np.float32)
+    d = np.asarray(dirs, np.float32)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k]) for k in range(3)]), mi.Vector3f(*[mi.Float(d[:, k]) for k in range(3)]))
+    si = scene.ray_intersect(ray)
+    n = np.stack([np.array(si.n[k]) for k in range(3)], 1)
+    return np.array(si.is_valid()), np.array(si.t), n, si
+
+
+@pytest.mark.parametrize("kind, seed", [("beanie", 3), ("cap", 3), ("beanie", 11), ("cap", 11)])
+def test_hat_never_enters_the_head_and_its_rim_sits_on_the_skin(face_model, kind, seed):
+    """No hat vertex is inside the head (a ray from it, away from the cranium's centre, never
+    leaves the skin first); the rim's inner edge is within 3 mm of the skin (a ray towards the
+    centre) at the forehead, temples and back; the crown stands over the skin all round."""
+    from datagen.accessories.headwear import N_ROWS, N_U
+    from datagen.render.mitsuba_env import mitsuba
+
+    mi = mitsuba()
+    pts, tris, h = _fit(face_model, kind, seed)
+    scene = _scene(mi, {"skin": (pts, tris)})
+    v = h.points.astype(np.float64)
+    d = v - h.centre
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    hit, t, n, _ = _cast(mi, scene, v, d)
+    inside = hit & (np.einsum("ij,ij->i", n, d) > 0)  # leaves the skin: it started inside
+    assert not inside.any(), (kind, int(inside.sum()))
+    rows = v[:N_U * N_ROWS].reshape(N_U, N_ROWS, 3)
+    inner = rows[:, 0]
+    to_c = h.centre - inner
+    dist = np.linalg.norm(to_c, axis=1)
+    hit, t, _, _ = _cast(mi, scene, inner, to_c / dist[:, None])
+    az = np.degrees(np.arctan2(inner[:, 0], inner[:, 2] - h.centre[2]))
+    for a in (0.0, 45.0, -45.0, 180.0):
+        k = int(np.argmin(np.abs((az - a + 180.0) % 360.0 - 180.0)))
+        assert hit[k] and t[k] < 0.3, (kind, a, t[k])
+    # The crown (rows above the rim) over the skin by at least the ease less the cap's seams.
+    assert ((h.crown_radius - h.head_radius) > 0.4).all()
+
+
+@pytest.fixture(scope="module")
+def hat_job(make_manifest, tmp_path_factory):
+    """One small job per kind with long hair: two identities, 2 samples, 1 and 2 workers."""
+    from datagen.executors.local import run_job
+
+    out = {}
+    for kind in ("beanie", "cap"):
+        over = {"accessories": {**ON["accessories"], "headwear_kinds": [kind]}, "hair": HAIR,
+                "job": {"samples": 2, "shard_size": 2}, "identity": {"count": 2},
+                "camera": {"resolution": [80, 80]}, "render": {"passes": PASSES}}
+        m = make_manifest(over)
+        root = tmp_path_factory.mktemp(f"hat_{kind}")
+        run_job(m, root / "d", workers=1)
+        run_job(m, root / "d2", workers=2)
+        out[kind] = (m, root / "d", root / "d2")
+    return out
+
+
+def _tree_hashes(root):
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"}
+
+
+@pytest.mark.parametrize("kind", ["beanie", "cap"])
+def test_hat_job_validates_and_is_the_same_bytes_with_two_workers(hat_job, kind):
+    from datagen.io.usd import read_extra_mesh, read_labelled_shapes
+    from datagen.validate import validate_dataset
+
+    m, root, root2 = hat_job[kind]
+    assert _tree_hashes(root2) == _tree_hashes(root)
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary()
+    header = json.loads((root / "dataset.json").read_text())
+    assert header["legend"]["parts"]["headwear"] == HEADWEAR
+    assert "headwear" in header["legend"]["accessories"]["parts"]
+    assert header["legend"]["mesh_triangle_id"]["prims"]["headwear"] == ["/World/Accessories/Headwear"]
+    index_path = sorted(root.glob("shards/*/index.json"))[0]
+    recs = json.loads(index_path.read_text())["samples"]
+    assert [r["status"] for r in recs] == ["ok", "ok"], [r.get("reason") for r in recs]
+    assert recs[0]["accessories"]["headwear"]["kind"] == kind
+    usd = index_path.parent / recs[0]["files"]["usd"]["path"]
+    got = read_extra_mesh(usd, "/World/Accessories/Headwear")
+    from datagen.accessories.headwear import sizes
+
+    assert got is not None and (len(got[0]), len(got[1])) == sizes()
+    shapes = read_labelled_shapes(usd)["meshes"]
+    assert [(s[0], s[1], s[2]) for s in shapes if s[2] == HEADWEAR] == [("/World/Accessories/Headwear", "headwear",
+                                                                        HEADWEAR)]
+
+
+@pytest.mark.parametrize("kind", ["beanie", "cap"])
+def test_hat_pixels_are_labelled_and_no_rendered_hair_is_under_the_hat(hat_job, kind, tmp_path):
+    """Rendered hat pixels: segmentation, visible mask, mesh_triangle_id, depth agree; the hair
+    the renderer draws (the USD's curves) has no point under the hat: no control point in the
+    hidden volume, and no point of its B-spline inside the crown (a ray from it, away from the
+    centre, meets the hat's inside first), while the same identity's groom without the hat did
+    have hair there; long hair still hangs below the rim."""
+    from datagen.accessories.headwear import hidden
+    from datagen.groom.groom import make_groom
+    from datagen.io.usd import read_groom_world_points
+    from datagen.pipeline import Worker
+    from datagen.render.mitsuba_env import mitsuba
+
+    m, root, _ = hat_job[kind]
+    w = Worker(m, str(tmp_path / "w"))
+    w.ensure_dataset_files()
+    assert w.registry.part_id("headwear") == HEADWEAR
+    mi = mitsuba()
+    index_path = sorted(root.glob("shards/*/index.json"))[0]
+    recs = json.loads(index_path.read_text())["samples"]
+    for i in range(2):
+        spec = plan_sample(m, i)
+        rs = w.render(spec, complete=False)
+        seg = rs.passes["segmentation"]
+        on = seg == HEADWEAR
+        assert on.sum() >= 30, (kind, i, on.sum())
+        assert (rs.passes["visible"]["headwear"] == on).all()
+        assert (rs.passes["mesh_triangle_id"][on] >= 0).all()
+        assert np.isfinite(rs.passes["depth"][on]).all()
+        assert (rs.passes["albedo"][on].max(axis=-1) > 0).all()
+        ident = w.geometry.identity(spec)
+        h, g = ident.accessories.headwear, ident.groom
+        # The USD's curves are the groom the renderer drew, posed.
+        world = read_groom_world_points(index_path.parent / recs[i]["files"]["usd"]["path"])
+        r = np.asarray(spec.head_rotation, np.float64)
+        local = np.einsum("nkj,ji->nki", world - np.asarray(spec.head_translation), r)  # R^T (p - t)
+        assert np.allclose(local, g.points, atol=1e-3)
+        assert not hidden(h, g.points.reshape(-1, 3).astype(np.float64)).any()
+        # Without the hat the same groom has hair in the hidden volume (the test can fail).
+        full = make_groom(m.hair, m.job.seed, spec.identity_index, ident.mesh, w.model.topology, w.model.neutral)
+        assert hidden(h, full.points.reshape(-1, 3).astype(np.float64)).sum() > 100
+        # Points along each strand's B-spline (uniform cubic, 4 per span).
+        c = g.points.astype(np.float64)
+        u = np.array([0.0, 0.25, 0.5, 0.75])[:, None]
+        basis = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3],
+                               1) / 6.0
+        spans = np.stack([c[:, j:j + 4] for j in range(c.shape[1] - 3)], 1)  # (N, S, 4, 3)
+        curve = np.einsum("uk,nskj->nsuj", basis, spans).reshape(-1, 3)
+        scene = _scene(mi, {"hat": (h.points, h.faces)})
+        d = curve - h.centre
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        hit, _, n, _ = _cast(mi, scene, curve, d)
+        under = hit & (np.einsum("ij,ij->i", n, d) > 0)
+        assert under.mean() < 1e-3, (kind, int(under.sum()), len(curve))
+        # Long hair emerges below the rim: strands remain, most of them rooted under the hat.
+        assert g.params["under_headwear"]["emerging_strands"] > 100
+
+
+def test_off_is_the_same_bytes_as_the_field_absent(make_manifest, tmp_path):
+    """headwear_probability = 0 (the default) adds nothing: the same bytes as a manifest without
+    the field, glasses and hair included; no contributor and no part in the registry."""
+    from datagen.executors.local import run_job
+    from datagen.pipeline import Worker
+
+    base = {"accessories": {"enabled": True, "glasses_probability": 1.0}, "hair": HAIR, "job": {"samples": 1},
+            "identity": {"count": 1}}
+    absent = make_manifest(base)
+    zero = make_manifest({**base, "accessories": {**base["accessories"], "headwear_probability": 0.0}})
+    run_job(absent, tmp_path / "a", workers=1)
+    run_job(zero, tmp_path / "b", workers=1)
+    assert _tree_hashes(tmp_path / "a") == _tree_hashes(tmp_path / "b")
+    w = Worker(zero, str(tmp_path / "w"))
+    assert not any(c.name == "headwear" for c in w.render_stage.contributors)
+    assert "headwear" not in w.registry.parts
