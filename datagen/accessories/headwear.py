@@ -57,11 +57,12 @@ N_KU, N_KV = 12, 6  # button: longitudes, pole to pole
 GAP_CM = 0.08  # the rim's inner edge off the skin
 RIM_FRONT_CM = {"beanie": (1.4, 2.2), "cap": (2.0, 2.8)}  # above the brows' mean height
 RIM_BACK_CM = {"beanie": (2.8, 3.8), "cap": (1.8, 2.6)}  # below the brows' mean height, at the back
-EASE_CM = {"beanie": (0.8, 1.1), "cap": (0.6, 0.85)}  # compressed hair + fabric over the skin
+EASE_CM = {"beanie": (0.8, 1.1), "cap": (0.5, 0.75)}  # compressed hair + fabric over the skin
 CUFF_T = 0.16  # the beanie's cuff: the first CUFF_T of t (rim to pole)
 CUFF_EXTRA_CM = 0.3
 SLOUCH_CM = (0.0, 0.6)  # the beanie's extra height at the crown
 PANELS = 6
+CAP_CROWN_RISE_CM = 0.2
 SEAM_DEPTH_CM = 0.06
 BRIM_HALF_ANGLE_DEG = 68.0
 BRIM_DEPTH_CM = (6.2, 7.4)
@@ -233,7 +234,7 @@ def _crown_offsets(params: HeadwearParams, t: np.ndarray, az: np.ndarray) -> np.
         phase = (az[:, None] * PANELS / (2 * np.pi)) % 1.0
         seam = np.exp(-0.5 * ((np.minimum(phase, 1 - phase)) / 0.035) ** 2)
         off = off - SEAM_DEPTH_CM * seam * np.clip(t / 0.1, 0, 1)[None, :] * np.clip((1 - t) / 0.1, 0, 1)[None, :]
-        off = off + 0.25 * np.sin(np.pi * np.clip(t, 0, 1))[None, :]  # the crown's panels stand a little off
+        off = off + CAP_CROWN_RISE_CM * np.sin(np.pi * np.clip(t, 0, 1))[None, :]  # the panels stand a little off
     return off
 
 
@@ -482,8 +483,8 @@ def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
     pts = _press(h, pts, col)
     still = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(pts.shape[:2]).any(axis=1)
     pts, rad = pts[~still], rad[~still]
-    kept_untouched = int((~hidden(h, np.asarray(groom.points, np.float64).reshape(-1, 3))
-                          .reshape(groom.points.shape[:2]).any(axis=1)).sum())
+    kept_untouched = int((~hidden(h, np.asarray(groom.points, np.float64).reshape(-1, 3), TRIM_PAD_CM)
+                          .reshape(groom.points.shape[:2]).any(axis=1)).sum())  # as _trim_once tells them
     params = {**groom.params, "under_headwear": {"hidden_strands": int(n0 - len(pts)),
                                                  "emerging_strands": int(len(pts) - kept_untouched)}}
     return dataclasses.replace(groom, points=pts.astype(np.float32), radius=rad.astype(np.float32), params=params)

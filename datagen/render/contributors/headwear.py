@@ -31,7 +31,7 @@ HEADWEAR_KEY = "headwear"
 HEADWEAR_ORDER = (1 << 28, 5)  # after the earrings, before hair and the lights
 SPECULAR = 0.15  # a plain float in Mitsuba's principled (not a texture): one for both kinds
 FABRIC = {"beanie": {"roughness": 0.95, "sheen": 1.0, "sheen_tint": 0.4},
-          "cap": {"roughness": 0.85, "sheen": 0.5, "sheen_tint": 0.2}}
+          "cap": {"roughness": 0.85, "sheen": 0.25, "sheen_tint": 0.2}}
 
 
 class HeadwearContributor(SceneContributor):
