@@ -1,15 +1,16 @@
 """Headwear (a knit beanie, a baseball cap) fitted to the identity's neutral head, rigid with the head.
 
 Frame: the head frame of the identity's neutral mesh (cm, +Y up, the face looks along +Z). The
-hat is built in spherical coordinates around the cranium's centre C (the mean of the skin above
-the brows, lowered to the ear tops): a direction's azimuth is atan2(x, z) (0 = front) and its
+hat is built in spherical coordinates around the cranium's centre C (the centre of the skin's box
+above the brows, 1.5 cm below the brows' height): a direction's azimuth is atan2(x, z) (0 = front) and its
 elevation is measured from the horizontal plane through C.
 
-Rim. A plane tilted front-to-back, as hats are worn: through the forehead RIM_FRONT_CM above the
-brows' mean height and, at the back, RIM_BACK_CM below it (the beanie's back reaches the occiput,
-the cap's sits above it). For each of N_U azimuths, the rim point is where that plane meets the
-skin (marching from C's horizontal down-and-up, by the head's radius along each direction);
-its direction from C is the rim direction d_rim(azimuth).
+Rim. A height per azimuth (rim_heights), as hats are worn: the forehead RIM_FRONT_CM above the
+brows' mean height, EAR_CLEARANCE_CM above the ears' top at the sides, RIM_BACK_CM below the
+brows at the back (the beanie's back reaches the occiput, the cap's sits above it), smoothed
+round the head. For each of N_U azimuths, the rim point is where the skin (the head's radius
+along directions from C, marching up in elevation) reaches that height; its direction from C is
+the rim direction d_rim(azimuth).
 
 Crown. Rows of directions from d_rim up to the pole (spherical interpolation, t = 0 at the rim,
 1 at the pole), each at the head's radius along it (HeadRadius: the skin seen from C) plus the
@@ -33,9 +34,11 @@ direction of its azimuth and whose distance from C is below the crown's radius +
 everything of the scalp hair above the rim goes under the hat (compressed by it). Each strand
 with control points in that volume keeps only its part after its last hidden control point,
 starting where the control polygon crosses out of the volume (bisection), resampled to the
-groom's K points (root repeated, as datagen.groom writes strands); its first TUCK_BLEND_CM are
-pulled in to the rim's inner band and pushed back out of the head (HeadCollider), so long hair
-emerges from under the rim and hangs below it. Strands entirely inside are dropped. Brows,
+groom's K points (root repeated, as datagen.groom writes strands); tails shorter than
+MIN_EMERGING_CM and strands entirely inside are dropped (repeated up to TUCK_PASSES times until
+no control point is inside). Then the hair around the rim is pressed to the head (_press: the
+clearance over the skin limited near the rim, pushed back out of the head by HeadCollider), so
+long hair emerges from under the rim close to the head and hangs below it. Brows,
 lashes and beard (Groom.face) are untouched. The trimmed groom replaces the identity's groom,
 so what is rendered is what the USD holds.
 
@@ -76,7 +79,7 @@ HAIR_SQUEEZE_CM = 6.0
 TUCK_BLEND_CM = 6.0
 TUCK_FLARE = 0.1  # how fast tucked hair may leave the skin below the rim (cm per cm of strand)
 MIN_EMERGING_CM = 2.0  # shorter tails under the rim are hidden (short hair stays under the hat)
-TUCK_INSET_CM = 0.25  # tucked hair passes this far inside the rim's outer surface
+TUCK_INSET_CM = 0.25  # pressed hair stands at most the ease less this off the skin at the rim
 TEXTURE_RES = 512
 EAR_CLEARANCE_CM = {"beanie": 0.3, "cap": 1.1}  # the rim passes this far above the ears' top
 RIM_AZIMUTHS = np.linspace(-np.pi, np.pi, N_U, endpoint=False) + np.pi / N_U
@@ -422,15 +425,6 @@ def hidden(h: Headwear, q: np.ndarray, pad_cm: float = 0.0) -> np.ndarray:
     out = t > 0.0
     if out.any():
         out[out] = r[out] < _crown_at(h, az[out], t[out], h.crown_radius) + HAIR_SQUEEZE_CM + pad_cm
-    return out
-
-
-def inside_shell(h: Headwear, q: np.ndarray, margin_cm: float = 0.0) -> np.ndarray:
-    """(M,) bool: points above the rim and inside the crown's outer surface (less margin_cm)."""
-    az, t, r = _t_of(h, q)
-    out = t > 0.0
-    if out.any():
-        out[out] = r[out] < _crown_at(h, az[out], t[out], h.crown_radius) - margin_cm
     return out
 
 
