@@ -519,12 +519,15 @@ class BodySection:
 @dataclass(frozen=True)
 class ClothingSection:
     """A procedural garment over the torso (datagen.body.garment); needs [body]. Per identity:
-    whether it wears one (`probability`), the neckline from `necklines` (name = probability), a
-    fabric from `fabrics`, a colour from the palette, stripes with `stripe_probability`."""
+    whether it wears one (`probability`), its kind from `kinds` (name = probability: the T-shirt,
+    or a collared shirt, hoodie or sweater, datagen.body.garment_kinds), the T-shirt's neckline from
+    `necklines` (name = probability), a T-shirt fabric from `fabrics` (the other kinds have their
+    own knit), a colour from the palette, stripes with `stripe_probability`."""
 
     enabled: bool = False
     probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))
     necklines: dict = field(default_factory=lambda: {"crew": 0.6, "vneck": 0.4}, metadata=_meta(kind="necklines"))
+    kinds: dict = field(default_factory=lambda: {"tshirt": 1.0}, metadata=_meta(kind="garment_kinds"))
     fabrics: list = field(default_factory=lambda: list(body_names.FABRICS), metadata=_meta(kind="fabrics"))
     stripe_probability: float = field(default=0.25, metadata=_meta(min=0.0, max=1.0))
     thickness_cm: list = _range(0.25, 0.5, 0.05, 3.0)
@@ -727,6 +730,7 @@ IRIS_FAMILIES = ("blue", "brown", "dark_brown", "green", "grey", "hazel")
 # Tables of name = probability (each in [0, 1], summing to 1, at least one name).
 PROBABILITY_KINDS = ("hair_patterns", "hair_colours", "facial_styles", "necklines")
 PROBABILITY_KINDS += ("background_kinds",)  # background.kinds (own line: merges)
+PROBABILITY_KINDS += ("garment_kinds",)  # clothing.kinds (own line: merges)
 
 
 def allowed_names(kind: str) -> tuple[str, ...]:
@@ -742,6 +746,7 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
             "background_kinds": BACKGROUND_KINDS,
+            "garment_kinds": body_names.GARMENT_KINDS,
             "landmark_sets": LANDMARK_SETS}[kind]
 
 

@@ -56,6 +56,9 @@ STAGE_FACIAL_HAIR = 14
 STAGE_BODY = 20
 # The identity's garment (neckline, fabric, palette, print), by identity index.
 STAGE_GARMENT = 21
+# The garment's kind and its kind's own draws (collar, buttons, hood, drawstrings, knit: datagen.body.garment_kinds),
+# by identity index: a stream of its own, so the T-shirt draws of STAGE_GARMENT do not shift.
+STAGE_GARMENT_EXTRA = 35
 # The identity's accessories (glasses: whether, rim, size, colours, tint), by identity index.
 STAGE_ACCESSORIES = 22
 # The identity's face mask (whether, kind, colour, print, fabric grain), by identity index.

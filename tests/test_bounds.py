@@ -22,6 +22,7 @@ INTRINSIC |= {"fabrics", "necklines", "rim_shapes"}  # name list and name = prob
 INTRINSIC |= {"background_kinds"}  # a probability table (own line: merges)
 INTRINSIC |= {"mask_kinds"}  # a name list (checked in test_face_mask; own line: merges)
 INTRINSIC |= {"earring_kinds"}  # a name list (checked in test_earrings; own line: merges)
+INTRINSIC |= {"garment_kinds"}  # a probability table (checked in test_garment_kinds; own line: merges)
 BASE = {"job": {"samples": 2, "shard_size": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
         "render": {"spp": 2, "sampler": "independent"}, "appearance": {"texture_resolution": 128}}
 

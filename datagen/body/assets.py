@@ -13,8 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 
-from ..sampling import STAGE_BODY, STAGE_GARMENT, stage_rng
+from ..sampling import STAGE_BODY, STAGE_GARMENT, STAGE_GARMENT_EXTRA, stage_rng
 from .garment import PALETTE, GarmentParams, fabric_texture, garment_grid
+from .shapes import neck_profile, neck_rings
+from .garment_kinds import GarmentStyle, Trim, band_texture, build_trims, kind_texture, sample_style, styled_params
 from .torso import BodyParams, TorsoFrame, grid_faces, neck_loop_ids, pose_body, surface, torso_frame, torso_rows
 
 # The ICT neutral's neck cut: half-width and depth (cm) the manifest's widths refer to.
@@ -35,9 +37,17 @@ class BodyAssets:
     garment_uv: np.ndarray | None
     garment_faces: np.ndarray | None
     fabric: np.ndarray | None  # (T, T, 3) linear albedo tile
+    # A kind beyond the T-shirt (clothing.kinds): its draws, its trims (collar, hood, ...) and the
+    # neck band's own rib tile. None / () for a T-shirt, whose record is unchanged.
+    style: GarmentStyle | None = None
+    trims: tuple[Trim, ...] = ()
+    band_fabric: np.ndarray | None = None
 
     def record(self) -> dict:
-        return {"torso": self.params.to_dict(), "garment": self.garment.to_dict() if self.garment else None}
+        out = {"torso": self.params.to_dict(), "garment": self.garment.to_dict() if self.garment else None}
+        if self.style is not None:
+            out["garment_kind"] = self.style.to_dict()
+        return out
 
 
 def _u(rng, r) -> float:
@@ -84,14 +94,25 @@ def make_body(m, identity_index: int, mesh: np.ndarray, topology, loop_ids=None)
     frame = torso_frame(params, lp, p[inner])
     rows = torso_rows()
     faces = grid_faces(len(loop), len(rows))
-    g = gp = gt = guv = gf = fab = None
+    g = gp = gt = guv = gf = fab = style = band = None
+    trims = ()
     if m.clothing.enabled:
         g, rng = sample_garment(m.clothing, m.job.seed, identity_index)
         if g is not None:
+            # Only a manifest with kinds beyond the T-shirt draws from the kinds' stream.
+            if set(m.clothing.kinds) - {"tshirt"}:
+                extra = stage_rng(m.job.seed, STAGE_GARMENT_EXTRA, identity_index)
+                style = sample_style(m.clothing, extra)
+            if style is not None:
+                g = styled_params(g, style)
+                neck = neck_profile(p, loop, neck_rings(topology, loop))
+                trims = tuple(build_trims(frame, g, style, neck))
+                band = band_texture(g) if style.kind == "sweater" else None
             gp, gt, guv, gf = garment_grid(frame, g)
-            fab = fabric_texture(g, rng)
+            fab = fabric_texture(g, rng) if style is None else kind_texture(g, style, extra)
     return BodyAssets(params=params, loop=loop, frame=frame, rows=rows, torso_faces=faces, garment=g,
-                      garment_points=gp, garment_t=gt, garment_uv=guv, garment_faces=gf, fabric=fab)
+                      garment_points=gp, garment_t=gt, garment_uv=guv, garment_faces=gf, fabric=fab,
+                      style=style, trims=trims, band_fabric=band)
 
 
 def posed_torso(body: BodyAssets, spec, head_points_world: np.ndarray) -> np.ndarray:
@@ -108,3 +129,9 @@ def posed_torso(body: BodyAssets, spec, head_points_world: np.ndarray) -> np.nda
 def posed_garment(body: BodyAssets, spec) -> np.ndarray:
     return pose_body(body.garment_points, body.garment_t, body.frame.pivot, spec.head_euler_deg,
                      spec.head_rotation, spec.head_translation, body.params.torso_share)
+
+
+def posed_trim(body: BodyAssets, trim: Trim, spec) -> np.ndarray:
+    """A trim's world points: the same pose blend as the garment under it (its anchors' t)."""
+    return pose_body(trim.points, trim.t, body.frame.pivot, spec.head_euler_deg, spec.head_rotation,
+                     spec.head_translation, body.params.torso_share)

@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import SCHEMA_VERSION, __version__
 from ..backgrounds import LEGEND as BACKGROUND_LEGEND
+from ..body.names import TRIM_ORDER
 from ..facemodel import PART_ID, FaceModel, eye_axis
 from ..groom.groom import HAIR_PART_ID
 from ..io import exr as exr_io
@@ -33,7 +34,8 @@ IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement"
 GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
 # Part -> the USD mesh prims whose triangles the EXR layer mesh_triangle_id indexes, numbered in
 # turn (the set: the room's triangles, then the window's).
-MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
+MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"],
+                       "garment": ["/World/Body/Garment"] + [f"/World/Body/Garment{n}" for n in TRIM_ORDER],
                        "glasses_frame": ["/World/Accessories/GlassesFrame"],
                        "glasses_lens": ["/World/Accessories/GlassesLens"],
                        "face_mask": ["/World/Accessories/FaceMask"],
@@ -298,7 +300,8 @@ class WriterStage:
         body = getattr(identity, "body", None)
         if body is None:
             return []
-        from ..body.assets import posed_garment, posed_torso
+        from ..body.assets import posed_garment, posed_torso, posed_trim
+        from ..render.contributors.body import trim_offsets
         from ..body.names import GARMENT_PART_ID, TORSO_PART_ID
 
         out = [{"prim": "/World/Body/Torso", "points": posed_torso(body, rs.spec, rs.points_world),
@@ -309,6 +312,13 @@ class WriterStage:
                         "faces": body.garment_faces, "part": "garment", "part_id": GARMENT_PART_ID,
                         "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
                                                                **body.garment.to_dict()}})
+            # The kind's trims (collar, hood, ...), numbered after the body as the scene numbers them.
+            firsts = trim_offsets(body) if body.trims else {}
+            for trim in sorted(body.trims, key=lambda t: TRIM_ORDER.index(t.name)):
+                out.append({"prim": f"/World/Body/Garment{trim.name}", "points": posed_trim(body, trim, rs.spec),
+                            "faces": trim.faces, "part": "garment", "part_id": GARMENT_PART_ID,
+                            "colors": [trim.rgb], "triangle_id_first": firsts[trim.name],
+                            "look": {"bsdf": "principled", "trim": trim.name.lower(), **body.style.to_dict()}})
         return out
 
     def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:

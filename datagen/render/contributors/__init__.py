@@ -36,7 +36,7 @@ def build_contributors(m, topology) -> list[SceneContributor]:
              TeethContributor(topology, parts)]
     found = [c for c in found if c.active()]  # skip rule: parts switched off are not in the scene
     if m.body.enabled:
-        found.append(BodyContributor(topology, m.clothing.enabled))
+        found.append(BodyContributor(topology, m.clothing.enabled, tuple(m.clothing.kinds)))
     if m.accessories.enabled:
         found.append(GlassesContributor())
         if m.accessories.face_mask_probability > 0:  # default 0: nothing added, nothing costs

@@ -16,6 +16,14 @@ Ground truth: `ground_truth_labels` names both meshes (segmentation ids TORSO_PA
 GARMENT_PART_ID; albedo from the BSDF); they carry no face-model triangle (triangle_id -1).
 Both are `mesh_triangle_keys`: the writer puts the same face lists (body.torso_faces,
 body.garment_faces) in the USD, so a pixel's mesh_triangle_id indexes the prim's triangles.
+
+Garment kinds (datagen.body.garment_kinds, only when clothing.kinds names one beyond the
+T-shirt): one more fixed slot per trim of each named kind (collar + placket, buttons, hood,
+drawstrings, neck band), parked when the identity's garment has no such trim. Per identity its
+faces (padded with faces over parked vertices), texture coordinates and tile; per sample posed
+with the garment's own pose blend. Each is labelled `garment` and is a `mesh_triangle_keys`
+shape numbered after the garment body (`mesh_triangle_offsets`), in TRIM_ORDER, as the writer's
+/World/Body/Garment<Trim> prims carry them (datagen:meshTriangleIdFirst).
 """
 
 from __future__ import annotations
@@ -23,10 +31,11 @@ from __future__ import annotations
 import numpy as np
 
 from ...body.garment import GARMENT_ROWS, TEXTURE_RES
+from ...body.garment_kinds import TRIM_ORDER, TRIMS, slot_sizes
 from ...body.names import GARMENT_PART_ID, TORSO_PART_ID
 from ...body.torso import neck_loop_size, torso_rows
 from ...registry import PartSpec
-from .base import PARK_Y_CM, SceneContext, SceneContributor
+from .base import PARK_Y_CM, SceneContext, SceneContributor, parked_points
 
 TORSO_KEY, GARMENT_KEY = "torso", "garment"
 BODY_ORDER = (1 << 28,)  # after the face meshes, before hair and the lights
@@ -34,6 +43,26 @@ BODY_ORDER = (1 << 28,)  # after the face meshes, before hair and the lights
 TORSO_SKIN = {"roughness": 0.5, "specular": 0.35}
 FABRIC = {"roughness": 0.85, "specular": 0.2, "sheen": 0.7, "sheen_tint": 0.4}
 SEAM_BLEND_ROWS = 5  # rows over which the torso's colour goes from the neck's edge to its median
+# The trims' materials: fabric trims take a tile (the garment's, or the band's rib); buttons are
+# a smooth plastic, drawstrings a woven cord.
+TEXTURED_TRIMS = ("Yoke", "Collar", "Hood", "Band")
+BUTTON = {"roughness": 0.3, "specular": 0.5}
+CORD = {"roughness": 0.8, "specular": 0.2, "sheen": 0.5, "sheen_tint": 0.4}
+
+
+def trim_key(name: str) -> str:
+    return f"garment_{name.lower()}"
+
+
+def trim_offsets(body) -> dict:
+    """{trim name: first mesh_triangle_id of its faces}: after the garment body, in TRIM_ORDER."""
+    out, first = {}, len(body.garment_faces)
+    present = {t.name: t for t in body.trims}
+    for name in TRIM_ORDER:
+        if name in present:
+            out[name] = first
+            first += len(present[name].faces)
+    return out
 
 
 def _normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -57,7 +86,7 @@ def vertex_albedo(albedo_map: np.ndarray, topology, vertex_ids: np.ndarray) -> n
 class BodyContributor(SceneContributor):
     name = "body"
 
-    def __init__(self, topology, clothing: bool):
+    def __init__(self, topology, clothing: bool, garment_kinds=()):
         self.topology = topology
         self.n = neck_loop_size(topology)
         self.rows = len(torso_rows())
@@ -67,6 +96,10 @@ class BodyContributor(SceneContributor):
             self.parts += (PartSpec(name="garment", id=GARMENT_PART_ID, usd_prim="/World/Body/Garment"),)
         self.skin_part_ids = (TORSO_PART_ID,)
         self.mesh_triangle_keys = (TORSO_KEY, GARMENT_KEY) if self.clothing else (TORSO_KEY,)
+        kinds = set(garment_kinds or ()) if self.clothing else set()
+        self.trims = tuple(n for n in TRIM_ORDER if any(n in TRIMS.get(k, ()) for k in kinds))
+        self.mesh_triangle_keys += tuple(trim_key(n) for n in self.trims)
+        self._offsets = {}
         self.body = None
         self._colours = None
         self._loop_inner = None
@@ -108,6 +141,19 @@ class BodyContributor(SceneContributor):
             uv = np.zeros((ng, 2), np.float32)
             out.append((BODY_ORDER + (1,), GARMENT_KEY,
                         self._mesh(mi, GARMENT_KEY, ng, open_grid_faces(self.n + 1, GARMENT_ROWS), cloth, uv)))
+        for k, name in enumerate(self.trims):
+            nv, nf = slot_sizes(name)
+            if name in TEXTURED_TRIMS:
+                tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "repeat",
+                       "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+                bsdf = mi.load_dict({"type": "principled", "base_color": tex, **FABRIC})
+            else:
+                look = BUTTON if name == "Buttons" else CORD
+                bsdf = mi.load_dict({"type": "principled", "base_color": {"type": "rgb", "value": [0.5] * 3}, **look})
+            faces = np.arange(nf * 3, dtype=np.uint32).reshape(nf, 3) % nv
+            out.append((BODY_ORDER + (2 + k,), trim_key(name),
+                        self._mesh(mi, trim_key(name), nv, faces, bsdf,
+                                   np.zeros((nv, 2), np.float32) if name in TEXTURED_TRIMS else None)))
         return out
 
     def bind(self, params) -> None:
@@ -120,7 +166,12 @@ class BodyContributor(SceneContributor):
         out = [(TORSO_KEY, TORSO_PART_ID, None)]
         if self.clothing:
             out.append((GARMENT_KEY, GARMENT_PART_ID, None))
+        out += [(trim_key(n), GARMENT_PART_ID, None) for n in self.trims]
         return out
+
+    def mesh_triangle_offsets(self) -> dict:
+        """{scene key: first mesh_triangle_id} of the trims the current identity wears."""
+        return {trim_key(n): first for n, first in self._offsets.items()}
 
     def set_identity(self, ctx: SceneContext, identity) -> None:
         body = getattr(identity, "body", None)
@@ -138,6 +189,31 @@ class BodyContributor(SceneContributor):
         if self.clothing and body.garment is not None:
             p[f"{GARMENT_KEY}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(body.fabric))
             p[f"{GARMENT_KEY}.vertex_texcoords"] = mi.Float(body.garment_uv.ravel())
+        self._set_trims(ctx, body)
+
+    def _set_trims(self, ctx: SceneContext, body) -> None:
+        """Per identity: each worn trim's faces (padded over parked vertices), uv and material."""
+        mi, p = ctx.mi, ctx.params
+        worn = {t.name: t for t in body.trims} if body.garment is not None else {}
+        self._offsets = trim_offsets(body) if worn else {}
+        for name in self.trims:
+            key, (nv, nf) = trim_key(name), slot_sizes(name)
+            trim = worn.get(name)
+            if trim is None:
+                continue  # set_sample parks it
+            n_used = len(trim.points)
+            pad = nf - len(trim.faces)
+            filler = (n_used + np.arange(pad * 3) % max(nv - n_used, 3)).reshape(pad, 3) % nv
+            faces = np.concatenate([trim.faces.astype(np.int64), filler]).astype(np.uint32)
+            p[f"{key}.faces"] = mi.UInt32(faces.ravel())
+            if name in TEXTURED_TRIMS:
+                uv = np.zeros((nv, 2), np.float32)
+                uv[:n_used] = trim.uv
+                p[f"{key}.vertex_texcoords"] = mi.Float(uv.ravel())
+                tile = body.band_fabric if name == "Band" else body.fabric
+                p[f"{key}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(tile))
+            else:
+                p[f"{key}.bsdf.base_color.value"] = ctx.opaque(mi.Color3f(*trim.rgb))
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         from ...body.assets import posed_garment, posed_torso
@@ -158,10 +234,29 @@ class BodyContributor(SceneContributor):
             park[:, 0] = np.linspace(0.0, 0.1, len(park))
             park[:, 1] = PARK_Y_CM
             p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(park.ravel())
+            self._pose_trims(ctx, b, spec)
             return
         g = posed_garment(b, spec)
         p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(g.ravel())
         p[f"{GARMENT_KEY}.vertex_normals"] = mi.Float(_normals(g, b.garment_faces).ravel())
+        self._pose_trims(ctx, b, spec)
+
+    def _pose_trims(self, ctx: SceneContext, b, spec) -> None:
+        from ...body.assets import posed_trim
+
+        mi, p = ctx.mi, ctx.params
+        worn = {t.name: t for t in b.trims} if b.garment is not None else {}
+        for name in self.trims:
+            key, (nv, _) = trim_key(name), slot_sizes(name)
+            pts = parked_points(nv)
+            nrm = np.tile(np.array([0, 0, 1], np.float32), (nv, 1))
+            trim = worn.get(name)
+            if trim is not None:
+                posed = posed_trim(b, trim, spec)
+                pts[:len(posed)] = posed
+                nrm[:len(posed)] = _normals(posed, trim.faces)
+            p[f"{key}.vertex_positions"] = mi.Float(pts.ravel())
+            p[f"{key}.vertex_normals"] = mi.Float(nrm.ravel())
 
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         if self._colours is None:
