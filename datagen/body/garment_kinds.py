@@ -385,7 +385,7 @@ def _band(body: _Body, lift, g, style) -> Trim:
     v = np.linspace(0.0, 1.0, BAND_V)[None, :]
     top = body.base_q(theta) + 0.6
     q = top - v * style.band_width_cm
-    h = 0.2 + (lift - 0.05) * v + 0.36 * np.sin(np.pi * np.clip(v * 1.1, 0, 1)) ** 0.5
+    h = 0.3 + (lift - 0.15) * v + 0.36 * np.sin(np.pi * np.clip(v * 1.1, 0, 1)) ** 0.5
     pts, tt, faces, uv = body.slab(np.broadcast_to(theta, q.shape), q, h, 0.22, closed_u=True)
     return Trim("Band", pts.astype(np.float32), tt, faces, uv.astype(np.float32), g.rgb)
 
