@@ -3,7 +3,8 @@
 For each resolution, a Worker per configuration renders `--samples` samples of the manifest
 (default the quickstart, neural completion off, nothing written): "off" (no body, no
 accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity), "face_mask" (a mask on every identity, no
-body, no glasses), "earrings" (a pair on every identity, no body, no glasses).
+body, no glasses), "earrings" (a pair on every identity, no body, no glasses), and one per garment kind ("collared_shirt",
+"hoodie", "sweater": torso and that garment on every identity, no glasses).
 The first sample is cold (scene build, kernels, identity maps) and left out; the warm ones give
 the mean seconds of the render stage and of each step, the body's own hook time (posing and
 normals), and the share of pixels the new parts cover.
@@ -27,13 +28,16 @@ CONFIGS = {"off": (False, False, False), "torso": (True, False, False), "torso+g
            "torso+garment+glasses": (True, True, True)}
 MASK_CONFIGS = {"face_mask": (False, False, False)}  # (body, garment, glasses) with a mask on every identity
 MASK_CONFIGS["earrings"] = (False, False, False)  # earrings on every identity (own line: merges)
+# A garment kind on every identity (torso + garment; clothing.kinds = {kind = 1}): what its trims add
+# over "torso+garment" (the T-shirt).
+KIND_CONFIGS = {"collared_shirt": (True, True, False), "hoodie": (True, True, False), "sweater": (True, True, False)}
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("body", help="added per-sample cost of the torso, garment and glasses by resolution")
     p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
     p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
-    p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {list(CONFIGS) + list(MASK_CONFIGS)}")
+    p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {list(CONFIGS) + list(MASK_CONFIGS) + list(KIND_CONFIGS)}")
     p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
@@ -45,13 +49,14 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
 
     mask_on = config in MASK_CONFIGS and config != "earrings"
     ear_on = config == "earrings"
-    body_on, cloth_on, glasses_on = MASK_CONFIGS[config] if config in MASK_CONFIGS else CONFIGS[config]
+    body_on, cloth_on, glasses_on = {**CONFIGS, **MASK_CONFIGS, **KIND_CONFIGS}[config]
+    kinds = {config: 1.0} if config in KIND_CONFIGS else {"tshirt": 1.0}
     m = dataclasses.replace(
         manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
         job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
         projection=dataclasses.replace(manifest.projection, enabled=False),
         body=dataclasses.replace(manifest.body, enabled=body_on),
-        clothing=dataclasses.replace(manifest.clothing, enabled=cloth_on, probability=1.0),
+        clothing=dataclasses.replace(manifest.clothing, enabled=cloth_on, probability=1.0, kinds=kinds),
         accessories=dataclasses.replace(manifest.accessories, enabled=glasses_on or mask_on or ear_on,
                                         glasses_probability=1.0 if glasses_on else 0.0,
                                         face_mask_probability=1.0 if mask_on else 0.0,
