@@ -160,7 +160,7 @@ class _Body:
     def base_q(self, theta):
         """Where a collar or band meets the neck proper (up-coordinate): lower at the throat."""
         front = np.clip(np.cos(theta), 0.0, 1.0)
-        return shapes.neck_level(self.neck, theta, NECK_MARGIN_CM) * (1.0 - 0.55 * front ** 2)
+        return shapes.neck_level(self.neck, theta, NECK_MARGIN_CM) * (1.0 - 0.5 * front ** 1.2)  # a round front
 
     def neckline_q(self, theta):
         s = shapes.column_of_angle(self.frame, theta)
@@ -221,10 +221,6 @@ def _slab_trim(frame, s, t, h, thickness, closed_u=False):
     tt = np.tile(np.asarray(t, np.float64).ravel(), 2)
     uv = np.tile(_uv(mid), (2, 1))
     return pts, tt, faces, uv
-
-
-def _theta_to_s(frame, theta):
-    return shapes.column_of_angle(frame, theta)
 
 
 def _yoke(body: _Body, lift, g, top_offset_cm: float) -> Trim:
@@ -357,7 +353,7 @@ def _cords(frame, t0, lift, g, style) -> Trim:
     r = 0.22
     for side in (-1.0, 1.0):
         theta = side * np.radians(13.0)
-        s = np.full(CORD_L, _theta_to_s(frame, np.array([theta]))[0])
+        s = np.full(CORD_L, shapes.column_of_angle(frame, np.array([theta]))[0])
         tn = float(t0(s[:1])[0])
         t = shapes.t_shift(frame, s, tn + 0.01, np.linspace(0.0, 1.0, CORD_L) * style.cord_length_cm)
         c, n = _sheet(frame, s, t, np.full(CORD_L, lift + r + 0.05))
@@ -383,7 +379,7 @@ def _band(body: _Body, lift, g, style) -> Trim:
     yoke's top, rounded at its top edge and settling onto the yoke at the bottom."""
     theta = np.linspace(0.0, 2 * np.pi, BAND_U, endpoint=False)[:, None]
     v = np.linspace(0.0, 1.0, BAND_V)[None, :]
-    top = body.base_q(theta) + 0.6
+    top = body.base_q(theta) + 0.6 + 0.4 * np.clip(np.cos(theta), 0.0, 1.0)  # crew: no dip at the throat
     q = top - v * style.band_width_cm
     h = 0.3 + (lift - 0.15) * v + 0.36 * np.sin(np.pi * np.clip(v * 1.1, 0, 1)) ** 0.5
     pts, tt, faces, uv = body.slab(np.broadcast_to(theta, q.shape), q, h, 0.22, closed_u=True)

@@ -68,13 +68,6 @@ def normal_at(frame: TorsoFrame, s: np.ndarray, t: np.ndarray, h: float = 1e-3) 
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
 
 
-def cm_per_t(frame: TorsoFrame, s: np.ndarray, t: np.ndarray, h: float = 1e-3) -> np.ndarray:
-    """(K,) how many cm of torso surface one unit of t spans at (s, t) (converts lengths to t)."""
-    s, t = np.asarray(s, np.float64), np.asarray(t, np.float64)
-    lo, hi = np.clip(t - h, 0.0, 2.0), np.clip(t + h, 0.0, 2.0)
-    return np.linalg.norm(at(frame, s, hi) - at(frame, s, lo), axis=1) / np.maximum(hi - lo, 1e-9)
-
-
 T_GRID = np.linspace(0.0, 2.0, 801)
 
 
