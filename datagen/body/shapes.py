@@ -71,38 +71,54 @@ def normal_at(frame: TorsoFrame, s: np.ndarray, t: np.ndarray, h: float = 1e-3) 
 T_GRID = np.linspace(0.0, 2.0, 801)
 
 
-def _arc_tables(frame: TorsoFrame, s: np.ndarray):
-    """(unique columns' inverse index, (U, len(T_GRID)) surface arc from t = 0) for columns s."""
-    keys, inv = np.unique(np.round(np.asarray(s, np.float64).ravel(), 6), return_inverse=True)
-    tables = []
-    for sk in keys:
-        pts = at(frame, np.full(len(T_GRID), sk), T_GRID)
-        tables.append(np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    return inv.ravel(), tables
+_ARC_CACHE: list = []  # [(frame, (N, len(T_GRID)) arc of every column from t = 0)]: the last frame's
+
+
+def _column_arcs(frame: TorsoFrame) -> np.ndarray:
+    """(N, len(T_GRID)) surface arc (cm) from the loop along each whole column, once per frame."""
+    if _ARC_CACHE and _ARC_CACHE[0][0] is frame:
+        return _ARC_CACHE[0][1]
+    pts = surface(frame, np.broadcast_to(T_GRID, (len(frame.p0), len(T_GRID))))
+    arcs = np.concatenate([np.zeros((len(pts), 1)), np.cumsum(np.linalg.norm(np.diff(pts, axis=1), axis=2), 1)], 1)
+    _ARC_CACHE[:] = [(frame, arcs)]
+    return arcs
+
+
+def _arcs_at(frame: TorsoFrame, s: np.ndarray) -> np.ndarray:
+    """(K, len(T_GRID)) arc tables at fractional columns (blended between the two neighbours)."""
+    arcs = _column_arcs(frame)
+    n = len(arcs)
+    s = np.mod(s, n)
+    c0 = np.floor(s).astype(int) % n
+    w = (s - np.floor(s))[:, None]
+    return (1 - w) * arcs[c0] + w * arcs[(c0 + 1) % n]
+
+
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """np.interp of x[k] on the increasing row xp[k] (fp shared or per row), clamped, vectorised."""
+    j = np.clip(np.sum(xp <= x[:, None], axis=1) - 1, 0, xp.shape[1] - 2)
+    k = np.arange(len(x))
+    x0, x1 = xp[k, j], xp[k, j + 1]
+    f = fp if fp.ndim == 2 else np.broadcast_to(fp, xp.shape)
+    w = np.clip((x - x0) / np.maximum(x1 - x0, 1e-12), 0.0, 1.0)
+    return f[k, j] + w * (f[k, j + 1] - f[k, j])
 
 
 def t_shift(frame: TorsoFrame, s, t, d_cm) -> np.ndarray:
     """The torso parameter d_cm of surface arc below t (above for d_cm < 0) along fractional
     column s, clamped to [0, 2]; s, t, d_cm broadcast together."""
     s, t, d = np.broadcast_arrays(*(np.asarray(x, np.float64) for x in (s, t, d_cm)))
-    inv, tables = _arc_tables(frame, s)
-    out = np.empty(inv.shape)
-    tf, df = t.ravel(), d.ravel()
-    for k, arc in enumerate(tables):
-        sel = inv == k
-        out[sel] = np.interp(np.interp(tf[sel], T_GRID, arc) + df[sel], arc, T_GRID)
-    return out.reshape(s.shape)
+    rows = _arcs_at(frame, s.ravel())
+    grid = np.broadcast_to(T_GRID, rows.shape)
+    start = _interp_rows(t.ravel(), grid, rows)
+    return _interp_rows(start + d.ravel(), rows, T_GRID).reshape(s.shape)
 
 
 def arc_from_loop(frame: TorsoFrame, s, t) -> np.ndarray:
     """cm of torso surface from the neck loop (t = 0) down to t along fractional column s."""
     s, t = np.broadcast_arrays(np.asarray(s, np.float64), np.asarray(t, np.float64))
-    inv, tables = _arc_tables(frame, s)
-    out = np.empty(inv.shape)
-    for k, arc in enumerate(tables):
-        sel = inv == k
-        out[sel] = np.interp(t.ravel()[sel], T_GRID, arc)
-    return out.reshape(s.shape)
+    rows = _arcs_at(frame, s.ravel())
+    return _interp_rows(t.ravel(), np.broadcast_to(T_GRID, rows.shape), rows).reshape(s.shape)
 
 
 def cm_per_column(frame: TorsoFrame, s: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -286,20 +302,18 @@ def neck_at(prof: NeckProfile, theta: np.ndarray, up_cm: np.ndarray) -> tuple[np
 
 def neck_level(prof: NeckProfile, theta: np.ndarray, margin_cm: float) -> np.ndarray:
     """Arc up the neck (cm) where its radius first comes within margin_cm of the neck's radius at
-    the top ring: the base of the neck proper, above the cut's flare (per angle)."""
-    theta = np.mod(np.asarray(theta, np.float64), 2 * np.pi)
-    shp = theta.shape
-    a_ext = np.r_[prof.theta, 2 * np.pi]
-    out = np.empty(theta.size)
-    for k, th in enumerate(theta.ravel()):
-        rad = np.array([np.interp(th, a_ext, np.r_[r, r[0]]) for r in prof.radius])
-        arc = np.array([np.interp(th, a_ext, np.r_[a, a[0]]) for a in prof.arc])
-        target = rad[-1] + margin_cm
-        below = np.nonzero(rad <= target)[0]
+    the top ring: the base of the neck proper, above the cut's flare (per angle; found on the
+    profile's own angles, interpolated between them)."""
+    target = prof.radius[-1] + margin_cm
+    level = np.empty(len(prof.theta))
+    for k in range(len(prof.theta)):
+        rad, arc = prof.radius[:, k], prof.arc[:, k]
+        below = np.nonzero(rad <= target[k])[0]
         j = int(below[0]) if len(below) else len(rad) - 1
         if j == 0:
-            out[k] = 0.0
+            level[k] = 0.0
             continue
-        w = (rad[j - 1] - target) / max(rad[j - 1] - rad[j], 1e-9)
-        out[k] = arc[j - 1] + np.clip(w, 0.0, 1.0) * (arc[j] - arc[j - 1])
-    return out.reshape(shp)
+        w = (rad[j - 1] - target[k]) / max(rad[j - 1] - rad[j], 1e-9)
+        level[k] = arc[j - 1] + np.clip(w, 0.0, 1.0) * (arc[j] - arc[j - 1])
+    theta = np.mod(np.asarray(theta, np.float64), 2 * np.pi)
+    return np.interp(theta, np.r_[prof.theta, 2 * np.pi], np.r_[level, level[0]])
