@@ -240,6 +240,9 @@ def test_mixed_kinds_job_validates_with_the_trims_in_the_usd(mixed_job):
             sizes = [len(faces) for _, _, _, faces in prims]
             assert first == list(np.cumsum([0] + sizes[:-1]))
     assert seen == set(ALL)
+    legend = json.loads((root / "dataset.json").read_text())["legend"]["mesh_triangle_id"]["prims"]
+    assert legend["garment"] == ["/World/Body/Garment"] + [f"/World/Body/Garment{n}" for n in
+                                                           ("Yoke", "Collar", "Buttons", "Hood", "Cords", "Band")]
     assert sum(s.checks.get("mesh_triangle_pixels", 0) for s in rep.samples) > 0
 
 

@@ -43,6 +43,14 @@ MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"],
                        "set": ["/World/Set/Room", "/World/Set/Window"]}
 
 
+def garment_prims(m: Manifest) -> list[str]:
+    """The garment's USD prims this job can write: the body, then the trims of its kinds."""
+    from ..body.garment_kinds import TRIMS
+
+    worn = {n for k in m.clothing.kinds for n in TRIMS.get(k, ())}
+    return ["/World/Body/Garment"] + [f"/World/Body/Garment{n}" for n in TRIM_ORDER if n in worn]
+
+
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
     """What dataset.json records: enough to explain the dataset years later. The part legend is
     the face model's part table plus every part kind the job's contributors add (registry)."""
@@ -119,7 +127,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
             **({"mesh_triangle_id": {
-                "prims": {p: MESH_TRIANGLE_PRIMS[p] for p in extra if p in MESH_TRIANGLE_PRIMS},
+                "prims": {p: garment_prims(m) if p == "garment" else MESH_TRIANGLE_PRIMS[p]
+                          for p in extra if p in MESH_TRIANGLE_PRIMS},
                 "meaning": "dense correspondence on the parts beyond the face model: where the pixel's part "
                            "(segmentation) is one of `prims`, mesh_triangle_id numbers the triangles of that "
                            "part's USD mesh prims in turn (faceVertexIndices rows of 3; every face is a "
