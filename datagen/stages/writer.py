@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import SCHEMA_VERSION, __version__
 from ..backgrounds import LEGEND as BACKGROUND_LEGEND
+from ..body.names import TRIM_ORDER
 from ..facemodel import PART_ID, FaceModel, eye_axis
 from ..groom.groom import HAIR_PART_ID
 from ..io import exr as exr_io
@@ -33,13 +34,22 @@ IDENTITY_TEXTURES = ("albedo", "roughness", "specular", "normal", "displacement"
 GROOM_FILE = "groom.usdc"  # identities/<id>/: the groom as BasisCurves, model space
 # Part -> the USD mesh prims whose triangles the EXR layer mesh_triangle_id indexes, numbered in
 # turn (the set: the room's triangles, then the window's).
-MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"], "garment": ["/World/Body/Garment"],
+MESH_TRIANGLE_PRIMS = {"torso": ["/World/Body/Torso"],
+                       "garment": ["/World/Body/Garment"] + [f"/World/Body/Garment{n}" for n in TRIM_ORDER],
                        "glasses_frame": ["/World/Accessories/GlassesFrame"],
                        "glasses_lens": ["/World/Accessories/GlassesLens"],
                        "face_mask": ["/World/Accessories/FaceMask"],
                        "earrings": ["/World/Accessories/Earrings"],
                        "headwear": ["/World/Accessories/Headwear"],
                        "set": ["/World/Set/Room", "/World/Set/Window"]}
+
+
+def garment_prims(m: Manifest) -> list[str]:
+    """The garment's USD prims this job can write: the body, then the trims of its kinds."""
+    from ..body.garment_kinds import TRIMS
+
+    worn = {n for k in m.clothing.kinds for n in TRIMS.get(k, ())}
+    return ["/World/Body/Garment"] + [f"/World/Body/Garment{n}" for n in TRIM_ORDER if n in worn]
 
 
 def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = None) -> dict:
@@ -125,7 +135,8 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                if m.accessories.enabled else {}),
             **({"backgrounds": BACKGROUND_LEGEND} if {"background", "set"} & set(extra) else {}),
             **({"mesh_triangle_id": {
-                "prims": {p: MESH_TRIANGLE_PRIMS[p] for p in extra if p in MESH_TRIANGLE_PRIMS},
+                "prims": {p: garment_prims(m) if p == "garment" else MESH_TRIANGLE_PRIMS[p]
+                          for p in extra if p in MESH_TRIANGLE_PRIMS},
                 "meaning": "dense correspondence on the parts beyond the face model: where the pixel's part "
                            "(segmentation) is one of `prims`, mesh_triangle_id numbers the triangles of that "
                            "part's USD mesh prims in turn (faceVertexIndices rows of 3; every face is a "
@@ -309,7 +320,8 @@ class WriterStage:
         body = getattr(identity, "body", None)
         if body is None:
             return []
-        from ..body.assets import posed_garment, posed_torso
+        from ..body.assets import posed_garment, posed_torso, posed_trim
+        from ..render.contributors.body import trim_offsets
         from ..body.names import GARMENT_PART_ID, TORSO_PART_ID
 
         out = [{"prim": "/World/Body/Torso", "points": posed_torso(body, rs.spec, rs.points_world),
@@ -320,6 +332,13 @@ class WriterStage:
                         "faces": body.garment_faces, "part": "garment", "part_id": GARMENT_PART_ID,
                         "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
                                                                **body.garment.to_dict()}})
+            # The kind's trims (collar, hood, ...), numbered after the body as the scene numbers them.
+            firsts = trim_offsets(body) if body.trims else {}
+            for trim in sorted(body.trims, key=lambda t: TRIM_ORDER.index(t.name)):
+                out.append({"prim": f"/World/Body/Garment{trim.name}", "points": posed_trim(body, trim, rs.spec),
+                            "faces": trim.faces, "part": "garment", "part_id": GARMENT_PART_ID,
+                            "colors": [trim.rgb], "triangle_id_first": firsts[trim.name],
+                            "look": {"bsdf": "principled", "trim": trim.name.lower(), **body.style.to_dict()}})
         return out
 
     def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
