@@ -93,6 +93,23 @@ class ProportionsSection:
 
 
 @dataclass(frozen=True)
+class LookSection:
+    """Per-identity look levers a face recogniser reads (datagen.identity_look): eye size and
+    canthal tilt (a similarity of each eye assembly inside the proportions' rigid eye blend, so
+    they need identity.proportions on), brow thickness and arch (the strand brows, hair.brows).
+    Each lever is N(0, 1) clipped to +-max_sigma, times its sigma here (0: the lever is off).
+    The bounds keep the extremes inside adult variation: +-20 % eye size at 2.5 sigma of the
+    largest sigma, +-15 deg of tilt, brows 0.37x-2.7x as thick, arches +-0.75 cm."""
+
+    enabled: bool = False
+    eye_size: float = field(default=0.04, metadata=_meta(min=0.0, max=0.08))
+    canthal_tilt_deg: float = field(default=3.0, metadata=_meta(min=0.0, max=6.0))
+    brow_thickness: float = field(default=0.25, metadata=_meta(min=0.0, max=0.4))
+    brow_arch_cm: float = field(default=0.12, metadata=_meta(min=0.0, max=0.3))
+    max_sigma: float = field(default=2.5, metadata=_meta(min=0.5, max=2.5))
+
+
+@dataclass(frozen=True)
 class IdentitySection:
     count: int = field(default=2, metadata=_meta(min=1, max=10**9))
     modes: int = field(default=100, metadata=_meta(min=0, max=100))
@@ -110,6 +127,7 @@ class IdentitySection:
     # Identity-disjoint splits, e.g. {train = 0.8, val = 0.1, test = 0.1}; empty: one split "all".
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
     proportions: ProportionsSection = field(default_factory=ProportionsSection)
+    look: LookSection = field(default_factory=LookSection)
 
 
 @dataclass(frozen=True)

@@ -169,10 +169,15 @@ def _handles(L: np.ndarray, eyes_c: tuple, lv: dict, sag: float) -> list:
 class Field:
     """The displacement field of one identity's proportions (see the module docstring)."""
 
-    def __init__(self, rig: ProportionsRig, mesh: np.ndarray, params: dict, scale: float = 1.0):
+    def __init__(self, rig: ProportionsRig, mesh: np.ndarray, params: dict, scale: float = 1.0, look: dict | None = None):
+        from .identity_look import eye_matrix
+
         p = np.asarray(mesh, np.float64)
         self.rig = rig
         self.eyes_c = tuple(p[v].mean(axis=0) for v in rig.eyes)
+        # The identity look's eye similarity (datagen.identity_look), None without one: the eye
+        # assembly then only translates.
+        self.eye_m = tuple(eye_matrix(look, float(np.sign(c[0])), scale) for c in self.eyes_c) if look else None
         lv = {k: v * scale for k, v in params["levers"].items()}
         self.handles = _handles(p[rig.landmarks], self.eyes_c, lv, params["sag"] * scale)
         self.neck_y0 = rig.neck_top_y + NECK_MARGIN_CM
@@ -187,21 +192,28 @@ class Field:
             d += w[:, None] * lin
         return d
 
+    def _eye_rigid(self, k: int, x: np.ndarray) -> np.ndarray:
+        """The rigid motion of eye assembly k at points x: its centre's translation, plus the
+        look's similarity about the centre when there is one."""
+        if self.eye_m is None:
+            return self.eye_d[k][None, :]
+        return self.eye_d[k][None, :] + (x - self.eyes_c[k]) @ self.eye_m[k].T
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """d(x) for points (N, 3) of the skin, sockets and eyes (the mouth's rigid parts apart)."""
         d = self._raw(x)
         r0, r1 = EYE_RIGID_CM
-        for c, dc in zip(self.eyes_c, self.eye_d):
+        for k, c in enumerate(self.eyes_c):
             b = _bump(x, c, (r1, r1, r1), r0 / r1)
-            d += b[:, None] * (dc[None, :] - d)
+            d += b[:, None] * (self._eye_rigid(k, x) - d)
         u = np.clip((x[:, 1] - self.neck_y0) / NECK_FADE_CM, 0.0, 1.0)
         return d * (u * u * u * (u * (6.0 * u - 15.0) + 10.0))[:, None]
 
     def displacements(self, mesh: np.ndarray) -> np.ndarray:
         p = np.asarray(mesh, np.float64)
         d = self(p)
-        for v, dc in zip(self.rig.eyes, self.eye_d):  # exactly one vector per eyeball
-            d[v] = dc
+        for k, v in enumerate(self.rig.eyes):  # exactly the rigid motion on every eyeball vertex
+            d[v] = self._eye_rigid(k, p[v])
         d[self.rig.rigid_mouth] = self.mouth_affine(p)(p[self.rig.rigid_mouth])
         return d
 
@@ -236,12 +248,13 @@ class Field:
                 "teeth_clearance_before_cm": before}
 
 
-def deform(mesh: np.ndarray, rig: ProportionsRig, params: dict) -> tuple[np.ndarray, dict]:
+def deform(mesh: np.ndarray, rig: ProportionsRig, params: dict, look: dict | None = None) -> tuple[np.ndarray, dict]:
     """(deformed mesh (V, 3) float32, check record). A draw that fails the plausibility check
-    is halved (at most MAX_HALVINGS times, then dropped) so the face never folds."""
+    is halved (at most MAX_HALVINGS times, then dropped) so the face never folds. `look`: the
+    identity look's eye levers (datagen.identity_look), halved with the rest."""
     scale = 1.0
     for _ in range(MAX_HALVINGS + 1):
-        f = Field(rig, mesh, params, scale)
+        f = Field(rig, mesh, params, scale, look)
         rec = f.check(mesh)
         if rec["max_jacobian"] < MAX_JACOBIAN and \
                 rec["teeth_clearance_cm"] >= MIN_TEETH_CLEARANCE * rec["teeth_clearance_before_cm"]:

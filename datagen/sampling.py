@@ -81,6 +81,8 @@ STAGE_IDENTITY_EXTRA = 16
 STAGE_PROPORTIONS = 15
 #   WRINKLES          the identity's expression-wrinkle templates and depth (datagen.wrinkles)
 STAGE_WRINKLES = 27
+#   IDENTITY_LOOK     eye size and canthal tilt, brow thickness and arch (datagen.identity_look)
+STAGE_IDENTITY_LOOK = 36
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.
@@ -141,6 +143,7 @@ class SampleSpec:
     sequence: dict | None = None  # sequence jobs: index, frame, trajectory weight (sequence_position)
     background: dict | None = None  # datagen.backgrounds record; None: the default environment
     proportions: dict | None = None  # datagen.proportions draw (per identity), with identity.proportions
+    look: dict | None = None  # datagen.identity_look draw (per identity), with identity.look
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -164,6 +167,7 @@ class SampleSpec:
             **({"sequence": self.sequence} if self.sequence is not None else {}),
             **({"background": self.background} if self.background is not None else {}),
             **({"proportions": self.proportions} if self.proportions is not None else {}),
+            **({"look": self.look} if self.look is not None else {}),
         }
 
 
@@ -228,6 +232,15 @@ def sample_proportions(m: Manifest, identity_index: int) -> dict | None:
     from .proportions import draw
 
     return draw(stage_rng(m.job.seed, STAGE_PROPORTIONS, identity_index), m.identity.proportions)
+
+
+def sample_look(m: Manifest, identity_index: int) -> dict | None:
+    """The identity's look draw (datagen.identity_look), None when it is off."""
+    if not m.identity.look.enabled:
+        return None
+    from .identity_look import draw
+
+    return draw(stage_rng(m.job.seed, STAGE_IDENTITY_LOOK, identity_index), m.identity.look)
 
 
 def sample_appearance(m: Manifest, identity_index: int) -> dict:
@@ -493,7 +506,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence, background=background,
         pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
-        proportions=sample_proportions(m, ident),
+        proportions=sample_proportions(m, ident), look=sample_look(m, ident),
     )
 
 

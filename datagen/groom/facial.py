@@ -285,15 +285,48 @@ def _comb_strands(rng, mesh, tris, t, bary, direction, length, lift, bend, k, fr
     return pts
 
 
+def _brow_band(mesh, L: np.ndarray, thickness: float, arch_cm: float) -> np.ndarray:
+    """appearance.region_weights' brow tube with the identity look's brows: its radius times
+    `thickness` (about the same centre line) and the line lifted by `arch_cm` x
+    identity_look.BROW_ARCH_PROFILE (most over the outer third). At thickness 1, arch 0 it is
+    region_weights' brows to the bit (same arithmetic, same float32 rounding)."""
+    from ..appearance import _polyline_dist, _smoothstep
+    from ..identity_look import BROW_ARCH_PROFILE
+
+    p = np.asarray(mesh, np.float64)
+    L = np.asarray(L.astype(np.float32), np.float64)
+    sub = np.nonzero(p[:, 2] > L[0, 2] - 3.5)[0]  # region_weights' face-front subset
+    q = p[sub]
+    front = _smoothstep(L[0, 2] - 2.5, L[0, 2] - 0.5, q[:, 2])
+    lift = np.asarray(BROW_ARCH_PROFILE) * arch_cm
+    band = np.zeros(len(q))
+    for idx, prof in ((list(range(17, 22)), lift), (list(range(22, 27)), lift[::-1])):  # inner end last / first
+        pts = L[idx] - np.array([0.0, 0.15, 0.0])
+        if arch_cm:
+            pts[:, 1] += prof
+        d = _polyline_dist(q, pts)
+        band = np.maximum(band, 1 - _smoothstep(0.3 * thickness, 0.6 * thickness, d))
+    band *= front
+    full = np.zeros(len(p), np.float32)
+    full[sub] = band
+    return full.astype(np.float64)
+
+
 def _brows(section, rng, rig, mesh, p, melanin, collider) -> FaceStrands:
     from ..appearance import region_weights
 
     sec = section.brows
     L = np.asarray(mesh, np.float64)[rig.topology.landmarks68]
-    reg = region_weights(mesh, L.astype(np.float32))["brows"].astype(np.float64)
+    thickness = p.get("brow_thickness", 1.0)
+    if "brow_thickness" in p or "brow_arch_cm" in p:  # the identity look's brows (datagen.identity_look)
+        reg = _brow_band(mesh, L, thickness, p.get("brow_arch_cm", 0.0))
+    else:
+        reg = region_weights(mesh, L.astype(np.float32))["brows"].astype(np.float64)
     reg = np.where(reg > 0.25, reg, 0.0) ** 2
     tris = rig.face_tris
     n = int(rng.integers(sec.strands[0], sec.strands[1] + 1)) * 2
+    if thickness != 1.0:  # a wider band holds proportionally more strands: the same density
+        n = int(round(n * thickness))
     t, bary = _sample_on(rng, mesh, tris, reg, n)
     n = len(t)
     root = np.einsum("nj,njc->nc", bary, np.asarray(mesh, np.float64)[tris[t]])

@@ -58,13 +58,19 @@ class GeometryStage:
     def proportioned(self, spec, mesh):
         """The identity's neutral mesh with its proportions (datagen.proportions) applied, before
         every expression and every asset built on the mesh (groom, body, glasses). (mesh, record)."""
-        if spec.proportions is None:
+        look = getattr(spec, "look", None)
+        if spec.proportions is None and look is None:
             return mesh, None
-        from ..proportions import deform, make_rig
+        from ..proportions import LEVERS, deform, make_rig
 
         if self._proportions_rig is None:
             self._proportions_rig = make_rig(self.model.topology, self.model.neutral)
-        mesh, check = deform(mesh, self._proportions_rig, spec.proportions)
+        # The look's eye levers ride on the proportions' field (without proportions: a field of
+        # zero levers, the eye similarity alone).
+        params = spec.proportions or {"levers": dict.fromkeys(LEVERS, 0.0), "sag": 0.0}
+        mesh, check = deform(mesh, self._proportions_rig, params, look)
+        if spec.proportions is None:
+            return mesh, None
         return mesh, {**spec.proportions, "check": check}
 
     def wrinkles(self, spec, atlas, maps, proportions):
@@ -91,7 +97,10 @@ class GeometryStage:
             return None
         from ..groom.facial import draw_facial_params
 
-        return draw_facial_params(self.m.hair, self.m.job.seed, spec.identity_index)
+        from ..identity_look import brow_params
+
+        return {**draw_facial_params(self.m.hair, self.m.job.seed, spec.identity_index),
+                **brow_params(getattr(spec, "look", None))}
 
     def appearance(self, spec, facial) -> AppearanceParams:
         """The sample's skin parameters; strands take over what they replace (a faint tint of
