@@ -99,11 +99,12 @@ class LookSection:
     they need identity.proportions on), brow thickness and arch (the strand brows, hair.brows).
     Each lever is N(0, 1) clipped to +-max_sigma, times its sigma here (0: the lever is off).
     The bounds keep the extremes inside adult variation: +-20 % eye size at 2.5 sigma of the
-    largest sigma, +-15 deg of tilt, brows 0.37x-2.7x as thick, arches +-0.75 cm."""
+    largest sigma, +-15 deg of tilt, brows 0.37x-2.7x as thick (their strands capped at the
+    scene's hair.brows slots), arches +-0.75 cm."""
 
     enabled: bool = False
     eye_size: float = field(default=0.04, metadata=_meta(min=0.0, max=0.08))
-    canthal_tilt_deg: float = field(default=3.0, metadata=_meta(min=0.0, max=6.0))
+    canthal_tilt_deg: float = field(default=2.5, metadata=_meta(min=0.0, max=6.0))
     brow_thickness: float = field(default=0.25, metadata=_meta(min=0.0, max=0.4))
     brow_arch_cm: float = field(default=0.12, metadata=_meta(min=0.0, max=0.3))
     max_sigma: float = field(default=2.5, metadata=_meta(min=0.5, max=2.5))

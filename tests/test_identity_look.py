@@ -17,17 +17,18 @@ from datagen.sampling import plan_sample
 
 # Close frontal camera, a cheap scalp, strand brows (as tests/test_face_hair.py).
 HAIR = {"enabled": True, "strands": [300, 400], "guides": 16, "points_per_strand": 8, "radius_cm": [0.02, 0.03],
-        "brows": {"enabled": True, "strands": [200, 250], "radius_cm": [0.012, 0.015]}}
+        "brows": {"enabled": True, "strands": [150, 400], "radius_cm": [0.012, 0.015]}}
 CLOSE = {"resolution": [96, 96], "fov_deg": [9.0, 9.0], "distance_cm": [75.0, 75.0], "yaw_deg": [0.0, 0.0],
          "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]}
 POSE = {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0], "translation_cm": [0.0, 0.0]}
+PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth", "gums_tongue"]
 PASSES = ["beauty", "segmentation", "skin_mask", "triangle_id", "depth", "albedo", "part_masks"]
 
 
 def _manifest(make_manifest, look: dict):
-    return make_manifest({"job": {"samples": 1}, "identity": {"count": 1, "look": look}, "hair": HAIR, "camera": CLOSE,
+    return make_manifest({"job": {"samples": 1}, "identity": {"count": 1, "look": look, "proportions": {"enabled": False}}, "hair": HAIR, "camera": CLOSE,
                           "head_pose": POSE, "expression": {"sparsity": 1.0, "preset_probability": 0.0},
-                          "render": {"spp": 4, "passes": PASSES}})
+                          "render": {"spp": 4, "parts": PARTS, "passes": PASSES}})
 
 
 def _render(m, look_values: dict | None = None):
@@ -49,10 +50,10 @@ ZERO = {"eye_size": 0.0, "canthal_tilt_deg": 0.0, "brow_thickness": 1.0, "brow_a
 
 @pytest.fixture(scope="module")
 def renders(make_manifest):
-    """Look off; on with zero amplitude; eyes 15 % larger; brows 1.8x as thick; twice the big eyes."""
+    """Look off; on with zero amplitude; eyes 12 % larger; brows 1.8x as thick; twice the big eyes."""
     off = _manifest(make_manifest, {"enabled": False})
     on = _manifest(make_manifest, {"enabled": True})
-    big_eyes = {**ZERO, "eye_size": 0.15}
+    big_eyes = {**ZERO, "eye_size": 0.12}
     return {"off": _render(off), "zero": _render(on, ZERO), "eyes": _render(on, big_eyes),
             "eyes_again": _render(on, big_eyes), "brows": _render(on, {**ZERO, "brow_thickness": 1.8})}
 
@@ -65,20 +66,21 @@ def test_zero_amplitude_renders_byte_identical_to_the_look_off(renders):
 
 
 def test_eye_size_enlarges_the_rendered_eyes_deterministically(renders, face_model):
-    """A 15 % larger eye assembly: the eyeballs' own vertices are scaled by 1.15 about their
+    """A 12 % larger eye assembly: the eyeballs' own vertices are scaled by 1.12 about their
     centres (a similarity: the lids stay on the eyeball), and the rendered eyeball area grows by
-    about 1.15^2; rendering it twice gives the same bytes."""
+    about that squared; rendering it twice gives the same bytes."""
     off_mesh, eyes_mesh = renders["off"][1].mesh.astype(np.float64), renders["eyes"][1].mesh.astype(np.float64)
+    scale = 1.0  # proportions off: the eye similarity alone, inside the check (Jacobian ~0.35)
     for name in ("M_IrisLeft", "M_IrisRight"):
         v = face_model.topology.eye_rims[name][0]
         r0 = np.linalg.norm(off_mesh[v] - off_mesh[v].mean(0), axis=1)
         r1 = np.linalg.norm(eyes_mesh[v] - eyes_mesh[v].mean(0), axis=1)
-        assert np.allclose(r1, 1.15 * r0, rtol=1e-4)
+        assert np.allclose(r1, (1 + 0.12 * scale) * r0, rtol=1e-4)
         assert np.linalg.norm(eyes_mesh[v].mean(0) - off_mesh[v].mean(0)) < 1e-4  # scaled about the centre
     seg0, seg1 = renders["off"][0]["segmentation"], renders["eyes"][0]["segmentation"]
     eye_ids = [PART_ID["eye_left"], PART_ID["eye_right"]]
     a0, a1 = np.isin(seg0, eye_ids).sum(), np.isin(seg1, eye_ids).sum()
-    assert a0 > 20 and 1.15 < a1 / a0 < 1.6, (a0, a1)
+    assert a0 > 20 and (1 + 0.1 * scale) < a1 / a0 < 1.6, (a0, a1)
     for name in ("beauty", "segmentation", "depth"):
         assert np.asarray(renders["eyes"][0][name]).tobytes() == np.asarray(renders["eyes_again"][0][name]).tobytes()
 
@@ -100,9 +102,11 @@ def test_canthal_tilt_raises_the_outer_corners_on_both_sides(face_model):
 
 
 def test_brow_thickness_widens_the_rendered_brows(renders):
-    """1.8x as thick brows: more strands on a wider band, more brow pixels in the render."""
+    """1.8x as thick brows: 1.8x the strands (the same draw, up to the scene's slots) on a wider
+    band, more brow pixels in the render."""
     thin, thick = renders["off"][1].groom.face["brows"], renders["brows"][1].groom.face["brows"]
-    assert thick.n_strands > 1.5 * thin.n_strands
+    assert thick.n_strands == min(round(thin.n_strands * 1.8), 2 * HAIR["brows"]["strands"][1])
+    assert thick.n_strands > 1.2 * thin.n_strands
     b0 = (renders["off"][0]["segmentation"] == 65).sum()
     b1 = (renders["brows"][0]["segmentation"] == 65).sum()
     assert b0 > 10 and b1 > 1.3 * b0, (b0, b1)

@@ -325,8 +325,8 @@ def _brows(section, rng, rig, mesh, p, melanin, collider) -> FaceStrands:
     reg = np.where(reg > 0.25, reg, 0.0) ** 2
     tris = rig.face_tris
     n = int(rng.integers(sec.strands[0], sec.strands[1] + 1)) * 2
-    if thickness != 1.0:  # a wider band holds proportionally more strands: the same density
-        n = int(round(n * thickness))
+    if thickness != 1.0:  # a wider band holds proportionally more strands (the same density), up to
+        n = min(int(round(n * thickness)), 2 * int(sec.strands[1]))  # the scene's slots (face_hair_slots)
     t, bary = _sample_on(rng, mesh, tris, reg, n)
     n = len(t)
     root = np.einsum("nj,njc->nc", bary, np.asarray(mesh, np.float64)[tris[t]])
