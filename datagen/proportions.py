@@ -69,6 +69,9 @@ MAX_JACOBIAN = 0.5
 # mean ICT head's: 0.083 cm, vertex to vertex).
 MIN_TEETH_CLEARANCE = 0.6
 MAX_HALVINGS = 4
+# The identity look's eye similarity is given up first, in these steps, before the proportions
+# are halved (the look is the smaller, later lever).
+LOOK_SCALES = (1.0, 0.5, 0.25, 0.0)
 
 
 @dataclass(frozen=True)
@@ -169,7 +172,8 @@ def _handles(L: np.ndarray, eyes_c: tuple, lv: dict, sag: float) -> list:
 class Field:
     """The displacement field of one identity's proportions (see the module docstring)."""
 
-    def __init__(self, rig: ProportionsRig, mesh: np.ndarray, params: dict, scale: float = 1.0, look: dict | None = None):
+    def __init__(self, rig: ProportionsRig, mesh: np.ndarray, params: dict, scale: float = 1.0, look: dict | None = None,
+                 look_scale: float = 1.0):
         from .identity_look import eye_matrix
 
         p = np.asarray(mesh, np.float64)
@@ -177,7 +181,7 @@ class Field:
         self.eyes_c = tuple(p[v].mean(axis=0) for v in rig.eyes)
         # The identity look's eye similarity (datagen.identity_look), None without one: the eye
         # assembly then only translates.
-        self.eye_m = tuple(eye_matrix(look, float(np.sign(c[0])), scale) for c in self.eyes_c) if look else None
+        self.eye_m = tuple(eye_matrix(look, float(np.sign(c[0])), look_scale) for c in self.eyes_c) if look else None
         lv = {k: v * scale for k, v in params["levers"].items()}
         self.handles = _handles(p[rig.landmarks], self.eyes_c, lv, params["sag"] * scale)
         self.neck_y0 = rig.neck_top_y + NECK_MARGIN_CM
@@ -251,14 +255,17 @@ class Field:
 def deform(mesh: np.ndarray, rig: ProportionsRig, params: dict, look: dict | None = None) -> tuple[np.ndarray, dict]:
     """(deformed mesh (V, 3) float32, check record). A draw that fails the plausibility check
     is halved (at most MAX_HALVINGS times, then dropped) so the face never folds. `look`: the
-    identity look's eye levers (datagen.identity_look), halved with the rest."""
+    identity look's eye levers (datagen.identity_look): a draw that fails with them halves them
+    first (to 0), then the proportions (recorded as check.look_scale and check.scale)."""
     scale = 1.0
+    look_scales = LOOK_SCALES if look else (None,)
     for _ in range(MAX_HALVINGS + 1):
-        f = Field(rig, mesh, params, scale, look)
-        rec = f.check(mesh)
-        if rec["max_jacobian"] < MAX_JACOBIAN and \
-                rec["teeth_clearance_cm"] >= MIN_TEETH_CLEARANCE * rec["teeth_clearance_before_cm"]:
-            out = (np.asarray(mesh, np.float64) + f.displacements(mesh)).astype(np.float32)
-            return out, {**rec, "scale": scale}
+        for ls in look_scales:
+            f = Field(rig, mesh, params, scale, look if ls else None, ls or 1.0)
+            rec = f.check(mesh)
+            if rec["max_jacobian"] < MAX_JACOBIAN and \
+                    rec["teeth_clearance_cm"] >= MIN_TEETH_CLEARANCE * rec["teeth_clearance_before_cm"]:
+                out = (np.asarray(mesh, np.float64) + f.displacements(mesh)).astype(np.float32)
+                return out, {**rec, "scale": scale, **({"look_scale": ls} if look else {})}
         scale *= 0.5
     return np.asarray(mesh, np.float32).copy(), {**rec, "scale": 0.0}

@@ -94,11 +94,25 @@ def test_canthal_tilt_raises_the_outer_corners_on_both_sides(face_model):
     base = face_model.neutral.astype(np.float64)
     out, rec = deform(face_model.neutral, rig, zero, {"eye_size": 0.0, "canthal_tilt_deg": 5.0})
     out = out.astype(np.float64)
-    assert rec["scale"] == 1.0
+    assert rec["scale"] == 1.0 and rec["look_scale"] == 1.0
     for outer, inner in ((36, 39), (45, 42)):  # the outer corner rises against the inner one
         rise = (out[L[outer], 1] - out[L[inner], 1]) - (base[L[outer], 1] - base[L[inner], 1])
         width = np.linalg.norm(base[L[outer], :2] - base[L[inner], :2])
         assert rise == pytest.approx(width * np.sin(np.radians(5.0)), rel=0.1)
+
+
+def test_a_folding_eye_look_is_given_up_before_the_proportions(face_model, make_manifest):
+    """An eye similarity that would break the fold check is halved (to 0 at worst) while the
+    proportions' own draw keeps its full scale."""
+    from datagen.proportions import deform, make_rig
+
+    rig = make_rig(face_model.topology, face_model.neutral)
+    spec = plan_sample(make_manifest({"job": {"samples": 1}, "identity": {"count": 1}}), 0)
+    base = face_model.identity_mesh(spec.identity)
+    _, alone = deform(base, rig, spec.proportions)
+    out, rec = deform(base, rig, spec.proportions, {"eye_size": 0.4, "canthal_tilt_deg": 0.0})
+    assert alone["scale"] == 1.0 and rec["scale"] == 1.0
+    assert rec["look_scale"] < 1.0 and rec["max_jacobian"] < 0.5
 
 
 def test_brow_thickness_widens_the_rendered_brows(renders):
