@@ -214,26 +214,30 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
     alive = np.ones(len(d), bool)
     found: dict[int, np.ndarray] = {}
     labels = _labelled(renderer)
+    # Every layer casts all H x W rays, the finished ones with maxt = 0 (they end at once): to
+    # Dr.Jit a batch of another size is another kernel, and casting only the live rays built ~20
+    # kernels per sample (~0.1 s each), the live counts differing from sample to sample.
+    d32 = mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)])
     for _ in range(max_layers):
         idx = np.nonzero(alive)[0]
         if idx.size == 0:
             break
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[idx, k].astype(np.float32)) for k in range(3)]),
-                       mi.Vector3f(*[mi.Float(d[idx, k].astype(np.float32)) for k in range(3)]))
+        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]), d32)
+        ray.maxt = mi.Float(np.where(alive, np.inf, 0.0).astype(np.float32))
         si = renderer.scene.ray_intersect(ray)
         tri = si.shape.eval_attribute_1("face_tri_id", si)
         light = si.shape.is_emitter()
         on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
         dr.eval(si.t, tri, light, *on_label)
-        t = np.array(si.t, np.float64)
+        t = np.array(si.t, np.float64)[idx]
         hit = np.isfinite(t)
-        part_hit = hit & ~np.array(light, dtype=bool)  # light panels are passed through
+        part_hit = hit & ~np.array(light, dtype=bool)[idx]  # light panels are passed through
         for (_, pid, _), on in zip(labels, on_label):
-            on = np.array(on, dtype=bool) & hit  # labelled emitters (the set's window) are parts
+            on = np.array(on, dtype=bool)[idx] & hit  # labelled emitters (the set's window) are parts
             if on.any():
                 found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
             part_hit &= ~on
-        tri_id = np.rint(np.array(tri)).astype(np.int64)
+        tri_id = np.rint(np.array(tri)[idx]).astype(np.int64)
         for pid in np.unique(topo.tri_part[tri_id[part_hit]]):
             found.setdefault(int(pid), np.zeros(len(d), bool))[idx[part_hit][topo.tri_part[tri_id[part_hit]] == pid]] = True
         alive[idx[~hit]] = False
