@@ -49,6 +49,7 @@ import numpy as np
 
 from .io.shards import DatasetLayout, nonfinite_paths, sha256_file
 from .registry import FIRST_FREE_PART_ID
+from .render.jit_arrays import jit_array
 
 REPROJECTION_TOL_PX = 0.01
 DEPTH_TOL_CM = 1e-3
@@ -741,8 +742,8 @@ class _Caster:
         mi = self.mi
         mesh = mi.Mesh("validate", self.n_vertices, len(self.faces))
         p = mi.traverse(mesh)
-        p["faces"] = mi.UInt32(self.faces.astype(np.uint32).ravel())
-        p["vertex_positions"] = mi.Float(np.zeros(self.n_vertices * 3, np.float32))
+        p["faces"] = jit_array(mi.UInt32, self.faces.astype(np.uint32).ravel())
+        p["vertex_positions"] = jit_array(mi.Float, np.zeros(self.n_vertices * 3, np.float32))
         p.update()
         return mesh
 
@@ -750,8 +751,8 @@ class _Caster:
         mi = self.mi
         mesh = mi.Mesh(name, len(points), len(faces))
         p = mi.traverse(mesh)
-        p["faces"] = mi.UInt32(np.asarray(faces, np.uint32).ravel())
-        p["vertex_positions"] = mi.Float(np.asarray(points, np.float32).ravel())
+        p["faces"] = jit_array(mi.UInt32, np.asarray(faces, np.uint32).ravel())
+        p["vertex_positions"] = jit_array(mi.Float, np.asarray(points, np.float32).ravel())
         p.update()
         return mesh
 
@@ -794,21 +795,21 @@ class _Caster:
         mi = self.mi
         rects = [l for l in lights if l.get("type") == "area"]
         scene, params, labels = self._scene(shapes, rects)
-        params["head.vertex_positions"] = mi.Float(points.astype(np.float32).ravel())
+        params["head.vertex_positions"] = jit_array(mi.Float, points.astype(np.float32).ravel())
         for i, (_, _, _, pts, _) in enumerate(shapes["meshes"] if shapes else ()):
-            params[f"mesh{i}.vertex_positions"] = mi.Float(np.asarray(pts, np.float32).ravel())
+            params[f"mesh{i}.vertex_positions"] = jit_array(mi.Float, np.asarray(pts, np.float32).ravel())
         for i, (_, _, _, ctrl, radii) in enumerate(shapes["curves"] if shapes else ()):
             # The renderer writes x, y, z, radius per control point in float32 (hair.py); so does this.
             cp = np.concatenate([np.asarray(ctrl, np.float32), np.asarray(radii, np.float32)[..., None]], axis=-1)
-            params[f"curve{i}.control_points"] = mi.Float(cp.ravel())
+            params[f"curve{i}.control_points"] = jit_array(mi.Float, cp.ravel())
         for i, light in enumerate(rects):
             m = np.asarray(light["to_world"], np.float64) @ np.diag([light["width"] / 2, light["height"] / 2, 1.0, 1.0])
             params[f"rect{i}.to_world"] = mi.Transform4f(m)
         params.update()
         c = CameraSpec.from_dict(cam)
         o, d = pixel_rays(c, c.width, c.height)
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+        ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                       jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
         pi = scene.ray_intersect_preliminary(ray)
         shape_ids = {s.id(): s for s in scene.shapes()}
         on_head = pi.shape == mi.ShapePtr(shape_ids["head"])
@@ -847,8 +848,8 @@ class _Caster:
         import drjit as dr
 
         mi = self.mi
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                       mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+        ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                       jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
         pi = scene.ray_intersect_preliminary(ray)
         on = [pi.shape == mi.ShapePtr(shape_ids[key]) for key in curve_keys]
         dr.eval(pi.t, pi.prim_index, pi.prim_uv, *on)

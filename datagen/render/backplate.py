@@ -37,6 +37,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..errors import SampleAssetError
+from .jit_arrays import jit_array
 
 SUPERSAMPLE = 2  # plate pixels per film pixel along each axis
 MAX_DECODED_SIDE = 2048  # larger photos are area-averaged down once when decoded
@@ -203,8 +204,8 @@ def missed_pixels(renderer) -> np.ndarray:
 
     mi = renderer.mi
     o, d = pixel_rays(renderer.camera, renderer.width, renderer.height)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     hit = renderer.scene.ray_test(ray)
     dr.eval(hit)
     return ~np.array(hit, dtype=bool).reshape(renderer.height, renderer.width)

@@ -25,6 +25,7 @@ and confidence 0 (no NaN in files). Nothing is cast when no pixel centre is on a
 from __future__ import annotations
 
 import numpy as np
+from .jit_arrays import jit_array
 
 ORIENTATION_GRID = 4  # n x n sub-pixel positions per strand pixel for the confidence
 TANGENT_STEP_CM = 1e-4  # central difference along the unit tangent for the projection (float64)
@@ -79,8 +80,8 @@ def _first_hits(renderer, o: np.ndarray, d: np.ndarray, keys) -> dict:
     mi = renderer.mi
     import drjit as dr
 
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)
     by_id = {s.id(): s for s in renderer.scene.shapes()}
     on = {k: pi.shape == mi.ShapePtr(by_id[k]) for k in keys}

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..facemodel import FaceTopology
+from .jit_arrays import jit_array
 
 BACKGROUND_TRI = -1
 
@@ -61,8 +62,8 @@ def cast_ground_truth(renderer, topo: FaceTopology, keep_triangles: np.ndarray) 
 
     cam, w, h = renderer.camera, renderer.width, renderer.height
     o, d = pixel_rays(cam, w, h)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)
     si = pi.compute_surface_interaction(ray)
     # Only head meshes count: an area-light panel in front of the head is an occluder, not a
@@ -162,8 +163,8 @@ def landmark_visibility(renderer, points_world: np.ndarray, tol_cm: float = 0.01
     v = np.asarray(points_world, np.float64) - o
     dist = np.linalg.norm(v, axis=1)
     d = v / dist[:, None]
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.full(len(d), o[k], np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, np.full(len(d), o[k], np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)
     dr.eval(pi.t)
     t = np.array(pi.t, dtype=np.float64)
@@ -191,8 +192,8 @@ def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
                 o, d = pixel_rays(c, w, h)
             else:  # a distorted lens: the sub-pixel position itself, undistorted
                 o, d = pixel_rays(cam, w, h, offset=((sx + 0.5) / n, (sy + 0.5) / n))
-            ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                           mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+            ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                           jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
             hit = renderer.scene.ray_test(ray)
             dr.eval(hit)
             acc += np.array(hit, dtype=np.float32)
@@ -217,13 +218,13 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float
     # Every layer casts all H x W rays, the finished ones with maxt = 0 (they end at once): to
     # Dr.Jit a batch of another size is another kernel, and casting only the live rays built ~20
     # kernels per sample (~0.1 s each), the live counts differing from sample to sample.
-    d32 = mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)])
+    d32 = jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)])
     for _ in range(max_layers):
         idx = np.nonzero(alive)[0]
         if idx.size == 0:
             break
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]), d32)
-        ray.maxt = mi.Float(np.where(alive, np.inf, 0.0).astype(np.float32))
+        ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]), d32)
+        ray.maxt = jit_array(mi.Float, np.where(alive, np.inf, 0.0).astype(np.float32))
         si = renderer.scene.ray_intersect(ray)
         tri = si.shape.eval_attribute_1("face_tri_id", si)
         light = si.shape.is_emitter()
@@ -296,15 +297,15 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=(), hits: dict |
     gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
     gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
     o, d = film_rays(cam, gx, gy)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)  # what ray_intersect does, keeping prim_uv
     si = pi.compute_surface_interaction(ray)
     valid = si.is_valid() & ~si.shape.is_emitter()
     surface = si.is_valid()
     labels = _labelled(renderer)
     on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
-    given = mi.Bool(False)  # labelled shapes with their own colour: no BSDF call (most hair samples)
+    given = jit_array(mi.Bool, False)  # labelled shapes with their own colour: no BSDF call (most hair samples)
     for (_, _, rgb), on in zip(labels, on_label):
         if rgb is not None:
             given |= on

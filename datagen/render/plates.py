@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from .jit_arrays import jit_array
 
 PLATE_STAGE_TAG = 0x91A7E  # spawn key (STAGE_BACKGROUND, tag, index): apart from every sample's draw
 
@@ -28,10 +29,10 @@ def _room_scene(mi, rec: dict, n_boxes: int, width: int, height: int, rng) -> di
         "type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}})
     mesh = mi.Mesh("room", len(pos), len(faces), props=props, has_vertex_normals=False, has_vertex_texcoords=False)
     p = mi.traverse(mesh)
-    p["vertex_positions"] = mi.Float(pos.ravel())
-    p["faces"] = mi.UInt32(faces.ravel())
+    p["vertex_positions"] = jit_array(mi.Float, pos.ravel())
+    p["faces"] = jit_array(mi.UInt32, faces.ravel())
     p.update()
-    mesh.add_attribute("vertex_color", 3, mi.Float(col.ravel()))
+    mesh.add_attribute("vertex_color", 3, jit_array(mi.Float, col.ravel()))
     room, win = rec["room"], rec["window"]
     (x0, x1), (y0, y1), (z0, _) = room["x"], room["y"], room["z"]
     eye = np.array([rng.uniform(-40, 40), rng.uniform(-15, 20), rng.uniform(50, 110)])

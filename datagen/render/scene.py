@@ -23,6 +23,7 @@ from ..samplers import sampler_sample_count
 from ..sampling import render_chunk_seed
 from .contributors import FaceMeshContributor, LightsContributor, SceneContext
 from .mitsuba_env import mitsuba
+from .jit_arrays import jit_array
 
 # Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
 MAX_LANES = 1 << 22
@@ -192,7 +193,7 @@ class SceneRenderer:
         # Every per-sample value goes in as an opaque Dr.Jit variable: a Python scalar would be
         # baked into the kernel as a literal and cost a recompile (about 2 s) per sample.
         o = self.ctx.opaque
-        p["sensor.x_fov"] = o(mi.Float(math.degrees(2 * math.atan(cam.width / (2 * cam.fx)))))
+        p["sensor.x_fov"] = o(jit_array(mi.Float, math.degrees(2 * math.atan(cam.width / (2 * cam.fx)))))
         # Mitsuba's offsets are fractions of the film, positive towards its own +X (left) and
         # +Y (up): the opposite of OpenCV's pixel axes (checked against the pixel-centre rays).
         p["sensor.principal_point_offset_x"] = o(mi.Float(-(cam.cx - cam.width / 2) / cam.width))
@@ -273,11 +274,11 @@ class SceneRenderer:
         n = w * h * spp
         # An opaque seed: a literal one would be baked into the kernel and force a recompile
         # (about a second) for every sample.
-        seed_var = mi.UInt32(seed & 0xFFFFFFFF)
+        seed_var = jit_array(mi.UInt32, seed & 0xFFFFFFFF)
         dr.make_opaque(seed_var)
         sampler.seed(seed_var, n)
         idx = dr.arange(mi.UInt32, n) // spp
-        pos = mi.Vector2f(mi.Float(idx % w), mi.Float(idx // w)) + sampler.next_2d()
+        pos = jit_array(mi.Vector2f, jit_array(mi.Float, idx % w), jit_array(mi.Float, idx // w)) + sampler.next_2d()
         wavelength_sample = sampler.next_1d()
         ray, weight = self._primary_rays(sampler, pos, wavelength_sample, w * h, spp, first, total or spp)
         radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
@@ -326,13 +327,13 @@ class SceneRenderer:
         lane = dr.arange(mi.UInt32, pixels * spp)
         pix, g = lane // spp, first + lane % spp
         c = (pix + g) % 3
-        count = mi.Float((total - ((c + 3 - pix % 3) % 3) + 2) // 3)
+        count = jit_array(mi.Float, (total - ((c + 3 - pix % 3) % 3) + 2) // 3)
         wgt = mi.Float(float(total)) / count
         ch = self.camera.chromatic
-        red, blue = self.ctx.opaque(mi.Float64(ch["red_magnification"])), self.ctx.opaque(mi.Float64(ch["blue_magnification"]))
+        red, blue = self.ctx.opaque(jit_array(mi.Float64, ch["red_magnification"])), self.ctx.opaque(jit_array(mi.Float64, ch["blue_magnification"]))
         mag = dr.select(c == 0, red, dr.select(c == 2, blue, mi.Float64(1.0)))
         zero = mi.Float(0.0)
-        return mag, mi.Color3f(dr.select(c == 0, wgt, zero), dr.select(c == 1, wgt, zero), dr.select(c == 2, wgt, zero))
+        return mag, jit_array(mi.Color3f, dr.select(c == 0, wgt, zero), dr.select(c == 1, wgt, zero), dr.select(c == 2, wgt, zero))
 
     def _camera_rays(self, pos, aperture_sample=None, magnification=1.0):
         """datagen's own primary rays for lenses Mitsuba's sensors lack (distortion with a
@@ -351,8 +352,8 @@ class SceneRenderer:
         from .. import lens as lens_model
 
         cam, o64 = self.camera, (lambda v: self.ctx.opaque(mi.Float64(float(v))))
-        a_d = (mi.Float64(pos.x) - o64(cam.cx)) / (o64(cam.fx) * magnification)
-        b_d = (mi.Float64(pos.y) - o64(cam.cy)) / (o64(cam.fy) * magnification)
+        a_d = (jit_array(mi.Float64, pos.x) - o64(cam.cx)) / (o64(cam.fx) * magnification)
+        b_d = (jit_array(mi.Float64, pos.y) - o64(cam.cy)) / (o64(cam.fy) * magnification)
         x, y, z = a_d, b_d, mi.Float64(1.0)
         if cam.lens is not None and cam.lens["model"] == "brown_conrady":
             c = tuple(o64(v) for v in lens_model.coeffs(cam.lens))
@@ -367,17 +368,17 @@ class SceneRenderer:
                 t = dr.clip(t - (lens_model.kb_map(c, t) - rd) / lens_model.kb_slope(c, t), 0.0, math.pi / 2)
             s = dr.select(rd > 0, dr.sin(t) / dr.select(rd > 0, rd, 1.0), 0.0)
             x, y, z = a_d * s, b_d * s, dr.cos(t)
-        d = mi.Vector3f(mi.Float(x), mi.Float(y), mi.Float(z))
+        d = jit_array(mi.Vector3f, jit_array(mi.Float, x), jit_array(mi.Float, y), jit_array(mi.Float, z))
         o = mi.Vector3f(0.0)
         if cam.aperture is not None:
             a = cam.aperture
-            focus = d * (self.ctx.opaque(mi.Float(a["focus_distance_cm"])) / d.z)
+            focus = d * (self.ctx.opaque(jit_array(mi.Float, a["focus_distance_cm"])) / d.z)
             disk = mi.warp.square_to_uniform_disk_concentric(aperture_sample)
-            r = self.ctx.opaque(mi.Float(a["aperture_radius_cm"]))
-            o = mi.Vector3f(disk.x * r, disk.y * r, 0.0)
+            r = self.ctx.opaque(jit_array(mi.Float, a["aperture_radius_cm"]))
+            o = jit_array(mi.Vector3f, disk.x * r, disk.y * r, 0.0)
             d = focus - o
         to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
-        return mi.RayDifferential3f(mi.Ray3f(to_world @ mi.Point3f(o), dr.normalize(to_world @ d)))
+        return mi.RayDifferential3f(mi.Ray3f(to_world @ jit_array(mi.Point3f, o), dr.normalize(to_world @ d)))
     def render_pixels(self, pixels: np.ndarray, spp: int, seed: int) -> np.ndarray:
         """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
         (row-major), traced alone: extra samples where a few pixels are much noisier than the
@@ -401,11 +402,11 @@ class SceneRenderer:
             if spp not in self._pixel_samplers:
                 self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
             sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
-            seed_var = mi.UInt32(render_chunk_seed(seed, k) & 0xFFFFFFFF)
+            seed_var = jit_array(mi.UInt32, render_chunk_seed(seed, k) & 0xFFFFFFFF)
             dr.make_opaque(seed_var)
             sampler.seed(seed_var, n)
-            lane_px = mi.UInt32(np.repeat(px, spp).astype(np.uint32))
-            pos = mi.Vector2f(mi.Float(lane_px % w), mi.Float(lane_px // w)) + sampler.next_2d()
+            lane_px = jit_array(mi.UInt32, np.repeat(px, spp).astype(np.uint32))
+            pos = jit_array(mi.Vector2f, jit_array(mi.Float, lane_px % w), jit_array(mi.Float, lane_px // w)) + sampler.next_2d()
             wavelength_sample = sampler.next_1d()
             ray, weight = self._primary_rays(sampler, pos, wavelength_sample, len(px), spp, 0, spp)
             radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight

@@ -28,6 +28,7 @@ import numpy as np
 from ...registry import PartSpec
 from .base import PARK_Y_CM, SceneContext, SceneContributor
 from .lights import PARKED_RECTANGLE
+from ..jit_arrays import jit_array
 
 BACKGROUND_PART_ID = 87
 SET_PART_ID = 88
@@ -124,10 +125,10 @@ class BackgroundContributor(SceneContributor):
         mesh = mi.Mesh(SET_KEY, len(pos), len(faces), props=props, has_vertex_normals=False,
                        has_vertex_texcoords=False)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(pos.ravel())
-        p["faces"] = mi.UInt32(faces.ravel())
+        p["vertex_positions"] = jit_array(mi.Float, pos.ravel())
+        p["faces"] = jit_array(mi.UInt32, faces.ravel())
         p.update()
-        mesh.add_attribute("vertex_color", 3, mi.Float(col.ravel()))
+        mesh.add_attribute("vertex_color", 3, jit_array(mi.Float, col.ravel()))
         window = {"type": "rectangle", "to_world": mi.ScalarTransform4f(PARKED_RECTANGLE),
                   "bsdf": {"type": "diffuse", "reflectance": 0.0},
                   "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 0.0}}}
@@ -159,8 +160,8 @@ class BackgroundContributor(SceneContributor):
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
         pos, col = set_geometry(rec or PARKED, self.n_boxes)
         self._room_faces = room_face_count(rec) if rec is not None else 0
-        p[f"{SET_KEY}.vertex_positions"] = mi.Float(pos.ravel())
-        p[f"{SET_KEY}.vertex_color"] = mi.Float(col.ravel())
+        p[f"{SET_KEY}.vertex_positions"] = jit_array(mi.Float, pos.ravel())
+        p[f"{SET_KEY}.vertex_color"] = jit_array(mi.Float, col.ravel())
         if rec is not None:
             m = window_matrix(rec["window"])
         else:
@@ -170,7 +171,7 @@ class BackgroundContributor(SceneContributor):
         p[f"{WINDOW_KEY}.to_world"] = o(mi.Transform4f(m))
         ctx.update_shapes()
         on = rec is not None
-        p[f"{WINDOW_KEY}.emitter.radiance.value"] = o(mi.Color3f(*(rec["window"]["radiance_rgb"] if on else (0.0,) * 3)))
+        p[f"{WINDOW_KEY}.emitter.radiance.value"] = o(jit_array(mi.Color3f, *(rec["window"]["radiance_rgb"] if on else (0.0,) * 3)))
         p[f"{WINDOW_KEY}.emitter.sampling_weight"] = 1.0 if on else 0.0
 
     def _plate(self, spec, rec: dict) -> np.ndarray:

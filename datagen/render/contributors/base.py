@@ -28,6 +28,7 @@ import numpy as np
 from ...facemodel import FaceTopology
 from ...registry import face_model_part
 from ..materials import PART_MATERIALS, material_key, principled_dict
+from ..jit_arrays import jit_array
 
 
 @dataclass
@@ -166,13 +167,13 @@ class FaceMeshContributor(SceneContributor):
         mesh = mi.Mesh(g.key, len(g.pos_index), len(g.faces), props=props,
                        has_vertex_normals=True, has_vertex_texcoords=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(np.zeros(len(g.pos_index) * 3, np.float32))
-        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), len(g.pos_index)))
-        p["vertex_texcoords"] = mi.Float(g.texcoords.ravel())
-        p["faces"] = mi.UInt32(g.faces.ravel())
+        p["vertex_positions"] = jit_array(mi.Float, np.zeros(len(g.pos_index) * 3, np.float32))
+        p["vertex_normals"] = jit_array(mi.Float, np.tile(np.array([0, 0, 1], np.float32), len(g.pos_index)))
+        p["vertex_texcoords"] = jit_array(mi.Float, g.texcoords.ravel())
+        p["faces"] = jit_array(mi.UInt32, g.faces.ravel())
         p.update()
         # Global triangle id as a face attribute: exact in float32 below 2^24.
-        mesh.add_attribute("face_tri_id", 1, mi.Float(g.tri_ids.astype(np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, g.tri_ids.astype(np.float32)))
         self.add_attributes(mi, g, mesh)
         return mesh
 
@@ -187,5 +188,5 @@ class FaceMeshContributor(SceneContributor):
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         mi, p = ctx.mi, ctx.params
         for g in self.groups:
-            p[f"{g.key}.vertex_positions"] = mi.Float(head.points_world[g.pos_index].ravel())
-            p[f"{g.key}.vertex_normals"] = mi.Float(head.normals[g.pos_index].ravel())
+            p[f"{g.key}.vertex_positions"] = jit_array(mi.Float, head.points_world[g.pos_index].ravel())
+            p[f"{g.key}.vertex_normals"] = jit_array(mi.Float, head.normals[g.pos_index].ravel())

@@ -36,6 +36,7 @@ from ...body.names import GARMENT_PART_ID, TORSO_PART_ID
 from ...body.torso import neck_loop_size, torso_rows
 from ...registry import PartSpec
 from .base import PARK_Y_CM, SceneContext, SceneContributor, parked_points
+from ..jit_arrays import jit_array
 
 TORSO_KEY, GARMENT_KEY = "torso", "garment"
 BODY_ORDER = (1 << 28,)  # after the face meshes, before hair and the lights
@@ -113,14 +114,14 @@ class BodyContributor(SceneContributor):
         park = np.zeros((n_verts, 3), np.float32)
         park[:, 0] = np.linspace(0.0, 0.1, n_verts)
         park[:, 1] = PARK_Y_CM
-        p["vertex_positions"] = mi.Float(park.ravel())
-        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), n_verts))
+        p["vertex_positions"] = jit_array(mi.Float, park.ravel())
+        p["vertex_normals"] = jit_array(mi.Float, np.tile(np.array([0, 0, 1], np.float32), n_verts))
         if uv is not None:
-            p["vertex_texcoords"] = mi.Float(uv.ravel())
-        p["faces"] = mi.UInt32(faces.ravel())
+            p["vertex_texcoords"] = jit_array(mi.Float, uv.ravel())
+        p["faces"] = jit_array(mi.UInt32, faces.ravel())
         p.update()
         # No face-model triangle: the casts read -1 here (the label decides the part).
-        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(len(faces), -1.0, np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, np.full(len(faces), -1.0, np.float32)))
         return mesh
 
     def objects(self, mi) -> list:
@@ -131,12 +132,12 @@ class BodyContributor(SceneContributor):
         skin = mi.load_dict({"type": "principled", "base_color": {"type": "mesh_attribute", "name": "vertex_color"},
                              **TORSO_SKIN})
         torso = self._mesh(mi, TORSO_KEY, nv, grid_faces(self.n, self.rows), skin)
-        torso.add_attribute("vertex_color", 3, mi.Float(np.full(nv * 3, 0.5, np.float32)))
+        torso.add_attribute("vertex_color", 3, jit_array(mi.Float, np.full(nv * 3, 0.5, np.float32)))
         out = [(BODY_ORDER + (0,), TORSO_KEY, torso)]
         if self.clothing:
             ng = (self.n + 1) * GARMENT_ROWS
             tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "repeat",
-                   "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+                   "data": jit_array(mi.TensorXf, np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
             cloth = mi.load_dict({"type": "principled", "base_color": tex, **FABRIC})
             uv = np.zeros((ng, 2), np.float32)
             out.append((BODY_ORDER + (1,), GARMENT_KEY,
@@ -145,7 +146,7 @@ class BodyContributor(SceneContributor):
             nv, nf = slot_sizes(name)
             if name in TEXTURED_TRIMS:
                 tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "repeat",
-                       "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+                       "data": jit_array(mi.TensorXf, np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
                 bsdf = mi.load_dict({"type": "principled", "base_color": tex, **FABRIC})
             else:
                 look = BUTTON if name == "Buttons" else CORD
@@ -185,10 +186,10 @@ class BodyContributor(SceneContributor):
         median = np.median(edge, axis=0)
         w = np.clip(np.arange(self.rows) / SEAM_BLEND_ROWS, 0.0, 1.0)[None, :, None]
         self._colours = ((1 - w) * edge[:, None, :] + w * median[None, None, :]).astype(np.float32).reshape(-1, 3)
-        p[f"{TORSO_KEY}.vertex_color"] = mi.Float(self._colours.ravel())
+        p[f"{TORSO_KEY}.vertex_color"] = jit_array(mi.Float, self._colours.ravel())
         if self.clothing and body.garment is not None:
-            p[f"{GARMENT_KEY}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(body.fabric))
-            p[f"{GARMENT_KEY}.vertex_texcoords"] = mi.Float(body.garment_uv.ravel())
+            p[f"{GARMENT_KEY}.bsdf.base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(body.fabric))
+            p[f"{GARMENT_KEY}.vertex_texcoords"] = jit_array(mi.Float, body.garment_uv.ravel())
         self._set_trims(ctx, body)
 
     def _set_trims(self, ctx: SceneContext, body) -> None:
@@ -205,15 +206,15 @@ class BodyContributor(SceneContributor):
             pad = nf - len(trim.faces)
             filler = (n_used + np.arange(pad * 3) % max(nv - n_used, 3)).reshape(pad, 3) % nv
             faces = np.concatenate([trim.faces.astype(np.int64), filler]).astype(np.uint32)
-            p[f"{key}.faces"] = mi.UInt32(faces.ravel())
+            p[f"{key}.faces"] = jit_array(mi.UInt32, faces.ravel())
             if name in TEXTURED_TRIMS:
                 uv = np.zeros((nv, 2), np.float32)
                 uv[:n_used] = trim.uv
-                p[f"{key}.vertex_texcoords"] = mi.Float(uv.ravel())
+                p[f"{key}.vertex_texcoords"] = jit_array(mi.Float, uv.ravel())
                 tile = body.band_fabric if name == "Band" else body.fabric
-                p[f"{key}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(tile))
+                p[f"{key}.bsdf.base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(tile))
             else:
-                p[f"{key}.bsdf.base_color.value"] = ctx.opaque(mi.Color3f(*trim.rgb))
+                p[f"{key}.bsdf.base_color.value"] = ctx.opaque(jit_array(mi.Color3f, *trim.rgb))
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         from ...body.assets import posed_garment, posed_torso
@@ -225,20 +226,20 @@ class BodyContributor(SceneContributor):
         faces = b.torso_faces
         nrm = _normals(pts, faces).reshape(self.n, self.rows, 3)
         nrm[:, 0] = head.normals[b.loop]  # the neck's own normals at the seam: no shading step
-        p[f"{TORSO_KEY}.vertex_positions"] = mi.Float(pts.ravel())
-        p[f"{TORSO_KEY}.vertex_normals"] = mi.Float(nrm.ravel())
+        p[f"{TORSO_KEY}.vertex_positions"] = jit_array(mi.Float, pts.ravel())
+        p[f"{TORSO_KEY}.vertex_normals"] = jit_array(mi.Float, nrm.ravel())
         if not self.clothing:
             return
         if b.garment is None:
             park = np.zeros(((self.n + 1) * GARMENT_ROWS, 3), np.float32)
             park[:, 0] = np.linspace(0.0, 0.1, len(park))
             park[:, 1] = PARK_Y_CM
-            p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(park.ravel())
+            p[f"{GARMENT_KEY}.vertex_positions"] = jit_array(mi.Float, park.ravel())
             self._pose_trims(ctx, b, spec)
             return
         g = posed_garment(b, spec)
-        p[f"{GARMENT_KEY}.vertex_positions"] = mi.Float(g.ravel())
-        p[f"{GARMENT_KEY}.vertex_normals"] = mi.Float(_normals(g, b.garment_faces).ravel())
+        p[f"{GARMENT_KEY}.vertex_positions"] = jit_array(mi.Float, g.ravel())
+        p[f"{GARMENT_KEY}.vertex_normals"] = jit_array(mi.Float, _normals(g, b.garment_faces).ravel())
         self._pose_trims(ctx, b, spec)
 
     def _pose_trims(self, ctx: SceneContext, b, spec) -> None:
@@ -255,13 +256,13 @@ class BodyContributor(SceneContributor):
                 posed = posed_trim(b, trim, spec)
                 pts[:len(posed)] = posed
                 nrm[:len(posed)] = _normals(posed, trim.faces)
-            p[f"{key}.vertex_positions"] = mi.Float(pts.ravel())
-            p[f"{key}.vertex_normals"] = mi.Float(nrm.ravel())
+            p[f"{key}.vertex_positions"] = jit_array(mi.Float, pts.ravel())
+            p[f"{key}.vertex_normals"] = jit_array(mi.Float, nrm.ravel())
 
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         if self._colours is None:
             return
         mi, p = ctx.mi, ctx.params
         col = np.ones_like(self._colours) if on else self._colours
-        p[f"{TORSO_KEY}.vertex_color"] = mi.Float(col.ravel())
+        p[f"{TORSO_KEY}.vertex_color"] = jit_array(mi.Float, col.ravel())
         p[f"{TORSO_KEY}.bsdf.specular"] = 0.0 if on else TORSO_SKIN["specular"]

@@ -20,6 +20,7 @@ from ...accessories.names import EARRINGS_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor, parked_points
+from ..jit_arrays import jit_array
 
 EARRINGS_KEY = "earrings"
 EARRINGS_ORDER = (1 << 28, 4)  # after the face mask, before hair and the lights
@@ -42,11 +43,11 @@ class EarringsContributor(SceneContributor):
         props["bsdf"] = bsdf
         mesh = mi.Mesh(EARRINGS_KEY, nv, nf, props=props, has_vertex_normals=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(parked_points(nv).ravel())
-        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), nv))
-        p["faces"] = mi.UInt32(grid_faces().ravel())
+        p["vertex_positions"] = jit_array(mi.Float, parked_points(nv).ravel())
+        p["vertex_normals"] = jit_array(mi.Float, np.tile(np.array([0, 0, 1], np.float32), nv))
+        p["faces"] = jit_array(mi.UInt32, grid_faces().ravel())
         p.update()
-        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(nf, -1.0, np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, np.full(nf, -1.0, np.float32)))
         return [(EARRINGS_ORDER + (0,), EARRINGS_KEY, mesh)]
 
     def ground_truth_labels(self) -> list:
@@ -64,17 +65,17 @@ class EarringsContributor(SceneContributor):
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
         eta, k = METAL_ETA_K[e.params.metal]
         self.albedo = metal_f0(e.params.metal)
-        p[f"{EARRINGS_KEY}.bsdf.eta.value"] = o(mi.Color3f(*eta))
-        p[f"{EARRINGS_KEY}.bsdf.k.value"] = o(mi.Color3f(*k))
+        p[f"{EARRINGS_KEY}.bsdf.eta.value"] = o(jit_array(mi.Color3f, *eta))
+        p[f"{EARRINGS_KEY}.bsdf.k.value"] = o(jit_array(mi.Color3f, *k))
         p[f"{EARRINGS_KEY}.bsdf.alpha.value"] = o(mi.Float(float(e.params.roughness)))
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         mi, p = ctx.mi, ctx.params
         if self.earrings is None:
-            p[f"{EARRINGS_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
+            p[f"{EARRINGS_KEY}.vertex_positions"] = jit_array(mi.Float, parked_points(self.sizes[0]).ravel())
             return
         r = np.asarray(spec.head_rotation, np.float64)
-        p[f"{EARRINGS_KEY}.vertex_positions"] = mi.Float(
+        p[f"{EARRINGS_KEY}.vertex_positions"] = jit_array(mi.Float, 
             pose_points(self.earrings.points, r, spec.head_translation).ravel())
         n = np.einsum("vj,ij->vi", self.earrings.normals.astype(np.float64), r, optimize=False)
-        p[f"{EARRINGS_KEY}.vertex_normals"] = mi.Float(n.astype(np.float32).ravel())
+        p[f"{EARRINGS_KEY}.vertex_normals"] = jit_array(mi.Float, n.astype(np.float32).ravel())

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..materials import PART_MATERIALS, TEAR_FILM_BSDF, TEAR_FILM_MATERIAL, eyeball_colours, principled_dict
 from .base import FaceMeshContributor, SceneContext
+from ..jit_arrays import jit_array
 
 EYE_PARTS = ("eye_left", "eye_right", "lacrimal_fluid")
 DEFAULT_IRIS_RGB = (0.25, 0.13, 0.06)
@@ -57,13 +58,13 @@ class EyesContributor(FaceMeshContributor):
             r = self.tex_res
             return mi.load_dict({"type": "principled", **p, "base_color": {
                 "type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "clamp",
-                "data": mi.TensorXf(np.full((r, r, 3), 0.5, np.float32))}})
+                "data": jit_array(mi.TensorXf, np.full((r, r, 3), 0.5, np.float32))}})
         return super().group_bsdf(mi, g)
 
     def add_attributes(self, mi, g, mesh) -> None:
         if not self.textured and g in self._eyeballs():
             col = eyeball_colours(self.topology.eye_angle_deg[g.pos_index], DEFAULT_IRIS_RGB)
-            mesh.add_attribute("vertex_color", 3, mi.Float(col.ravel()))
+            mesh.add_attribute("vertex_color", 3, jit_array(mi.Float, col.ravel()))
 
     def set_identity(self, ctx: SceneContext, identity) -> None:
         if self.textured:
@@ -73,12 +74,12 @@ class EyesContributor(FaceMeshContributor):
             return
         for g in self._eyeballs():
             col = eyeball_colours(self.topology.eye_angle_deg[g.pos_index], identity.iris_rgb)
-            ctx.params[f"{g.key}.vertex_color"] = ctx.mi.Float(col.ravel())
+            ctx.params[f"{g.key}.vertex_color"] = jit_array(ctx.mi.Float, col.ravel())
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         super().set_sample(ctx, spec, head)
         for g in self._tear:
-            ctx.params[f"{g.key}.vertex_normals"] = ctx.mi.Float(self.meniscus_normals(g, head).ravel())
+            ctx.params[f"{g.key}.vertex_normals"] = jit_array(ctx.mi.Float, self.meniscus_normals(g, head).ravel())
         if not self.textured:
             return
         if spec is None or spec.pupil_mm is None:
@@ -88,7 +89,7 @@ class EyesContributor(FaceMeshContributor):
             return
         for g in self._eyeballs():
             tex = self._look.texture(SIDE[g.material], spec.pupil_mm)
-            ctx.params[f"{g.key}.bsdf.base_color.data"] = ctx.mi.TensorXf(tex)
+            ctx.params[f"{g.key}.bsdf.base_color.data"] = jit_array(ctx.mi.TensorXf, tex)
         self._shown = shown
 
     def meniscus_normals(self, g, head) -> np.ndarray:

@@ -16,6 +16,7 @@ from ...groom.facial import BEARD_K, BROW_K, FACE_HAIR_PART_IDS, FACE_HAIR_PRIMS
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor
 from .hair import FIBRE, HAIR_ORDER, curve_shape, parked_strand
+from ..jit_arrays import jit_array
 
 
 
@@ -86,4 +87,4 @@ class FaceHairContributor(SceneContributor):
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         for part in self.slots:
-            ctx.params[f"{part}.control_points"] = ctx.mi.Float(self.posed(part, head.points_world).ravel())
+            ctx.params[f"{part}.control_points"] = jit_array(ctx.mi.Float, self.posed(part, head.points_world).ravel())

@@ -24,6 +24,7 @@ from ...accessories.face_mask import TEXTURE_RES, grid_sizes
 from ...accessories.names import FACE_MASK_PART_ID, FACE_MASK_PRIM
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor, parked_points
+from ..jit_arrays import jit_array
 
 MASK_KEY = "face_mask"
 MASK_ORDER = (1 << 28, 3)  # after the glasses, before hair and the lights
@@ -44,18 +45,18 @@ class FaceMaskContributor(SceneContributor):
     def objects(self, mi) -> list:
         nv, nf = self.sizes
         tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "clamp",
-               "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+               "data": jit_array(mi.TensorXf, np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
         bsdf = mi.load_dict({"type": "twosided", "bsdf": {"type": "principled", "base_color": tex, **FABRIC}})
         props = mi.Properties()
         props["bsdf"] = bsdf
         mesh = mi.Mesh(MASK_KEY, nv, nf, props=props, has_vertex_normals=True, has_vertex_texcoords=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(parked_points(nv).ravel())
-        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), nv))
-        p["vertex_texcoords"] = mi.Float(np.zeros(nv * 2, np.float32))
-        p["faces"] = mi.UInt32((np.arange(nf * 3, dtype=np.uint32) % nv))
+        p["vertex_positions"] = jit_array(mi.Float, parked_points(nv).ravel())
+        p["vertex_normals"] = jit_array(mi.Float, np.tile(np.array([0, 0, 1], np.float32), nv))
+        p["vertex_texcoords"] = jit_array(mi.Float, np.zeros(nv * 2, np.float32))
+        p["faces"] = jit_array(mi.UInt32, (np.arange(nf * 3, dtype=np.uint32) % nv))
         p.update()
-        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(nf, -1.0, np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, np.full(nf, -1.0, np.float32)))
         return [(MASK_ORDER + (0,), MASK_KEY, mesh)]
 
     def bind(self, params) -> None:
@@ -73,7 +74,7 @@ class FaceMaskContributor(SceneContributor):
             raise ValueError("accessories are enabled but the identity carries none (GeometryStage builds them)")
         self.mask = acc.face_mask
         if self.mask is not None:
-            ctx.params[self._bsdf_prefix] = ctx.mi.TensorXf(np.ascontiguousarray(self.mask.texture))
+            ctx.params[self._bsdf_prefix] = jit_array(ctx.mi.TensorXf, np.ascontiguousarray(self.mask.texture))
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         from ...accessories.assets import posed_face_mask
@@ -82,16 +83,16 @@ class FaceMaskContributor(SceneContributor):
         mi, p = ctx.mi, ctx.params
         self._posed = {}
         if self.mask is None:
-            p[f"{MASK_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
+            p[f"{MASK_KEY}.vertex_positions"] = jit_array(mi.Float, parked_points(self.sizes[0]).ravel())
             return
         g = posed_face_mask(self.mask, spec, head.points_world)
         self._posed = {FACE_MASK_PRIM: g}
         if (len(g.points), len(g.faces)) != self.sizes:
             raise ValueError("face mask geometry does not fit the scene's slot")
-        p[f"{MASK_KEY}.faces"] = mi.UInt32(g.faces.ravel())
-        p[f"{MASK_KEY}.vertex_positions"] = mi.Float(g.points.ravel())
-        p[f"{MASK_KEY}.vertex_normals"] = mi.Float(vertex_normals(g.points, g.faces.astype(np.int64)).ravel())
-        p[f"{MASK_KEY}.vertex_texcoords"] = mi.Float(g.uv.ravel())
+        p[f"{MASK_KEY}.faces"] = jit_array(mi.UInt32, g.faces.ravel())
+        p[f"{MASK_KEY}.vertex_positions"] = jit_array(mi.Float, g.points.ravel())
+        p[f"{MASK_KEY}.vertex_normals"] = jit_array(mi.Float, vertex_normals(g.points, g.faces.astype(np.int64)).ravel())
+        p[f"{MASK_KEY}.vertex_texcoords"] = jit_array(mi.Float, g.uv.ravel())
 
     def posed_meshes(self) -> dict:
         return dict(self._posed)

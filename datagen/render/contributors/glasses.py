@@ -21,6 +21,7 @@ from ...accessories.names import GLASSES_FRAME_PART_ID, GLASSES_LENS_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor, parked_points
+from ..jit_arrays import jit_array
 
 FRAME_KEY, LENS_KEY = "glasses_frame", "glasses_lens"
 GLASSES_ORDER = (1 << 28, 2)  # after the body's meshes, before hair and the lights
@@ -43,11 +44,11 @@ class GlassesContributor(SceneContributor):
         props["bsdf"] = bsdf
         mesh = mi.Mesh(key, n_verts, n_faces, props=props, has_vertex_normals=False)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(parked_points(n_verts).ravel())
+        p["vertex_positions"] = jit_array(mi.Float, parked_points(n_verts).ravel())
         f = np.arange(n_faces * 3, dtype=np.uint32).reshape(-1, 3) % n_verts
-        p["faces"] = mi.UInt32(f.ravel())
+        p["faces"] = jit_array(mi.UInt32, f.ravel())
         p.update()
-        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(n_faces, -1.0, np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, np.full(n_faces, -1.0, np.float32)))
         return mesh
 
     def objects(self, mi) -> list:
@@ -76,11 +77,11 @@ class GlassesContributor(SceneContributor):
         fp, ff, lp, lf = self.sizes
         if (len(g.frame_points), len(g.frame_faces), len(g.lens_points), len(g.lens_faces)) != self.sizes:
             raise ValueError("glasses geometry does not fit the scene's slots")
-        p[f"{FRAME_KEY}.faces"] = mi.UInt32(g.frame_faces.ravel())
-        p[f"{LENS_KEY}.faces"] = mi.UInt32(g.lens_faces.ravel())
-        p[f"{FRAME_KEY}.bsdf.base_color.value"] = o(mi.Color3f(*map(float, g.params.frame_rgb)))
+        p[f"{FRAME_KEY}.faces"] = jit_array(mi.UInt32, g.frame_faces.ravel())
+        p[f"{LENS_KEY}.faces"] = jit_array(mi.UInt32, g.lens_faces.ravel())
+        p[f"{FRAME_KEY}.bsdf.base_color.value"] = o(jit_array(mi.Color3f, *map(float, g.params.frame_rgb)))
         p[f"{FRAME_KEY}.bsdf.roughness.value"] = o(mi.Float(float(g.params.frame_roughness)))
-        p[f"{LENS_KEY}.bsdf.specular_transmittance.value"] = o(mi.Color3f(*map(float, g.params.tint_rgb)))
+        p[f"{LENS_KEY}.bsdf.specular_transmittance.value"] = o(jit_array(mi.Color3f, *map(float, g.params.tint_rgb)))
 
     def posed(self, spec) -> tuple[np.ndarray, np.ndarray] | None:
         g = self.glasses
@@ -92,9 +93,9 @@ class GlassesContributor(SceneContributor):
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         mi, p = ctx.mi, ctx.params
         if self.glasses is None:
-            p[f"{FRAME_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
-            p[f"{LENS_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[2]).ravel())
+            p[f"{FRAME_KEY}.vertex_positions"] = jit_array(mi.Float, parked_points(self.sizes[0]).ravel())
+            p[f"{LENS_KEY}.vertex_positions"] = jit_array(mi.Float, parked_points(self.sizes[2]).ravel())
             return
         frame, lens = self.posed(spec)
-        p[f"{FRAME_KEY}.vertex_positions"] = mi.Float(frame.ravel())
-        p[f"{LENS_KEY}.vertex_positions"] = mi.Float(lens.ravel())
+        p[f"{FRAME_KEY}.vertex_positions"] = jit_array(mi.Float, frame.ravel())
+        p[f"{LENS_KEY}.vertex_positions"] = jit_array(mi.Float, lens.ravel())

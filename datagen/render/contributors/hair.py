@@ -23,6 +23,7 @@ from ...facemodel import pose_points
 from ...groom.groom import HAIR_PART_ID  # 64 = registry.FIRST_FREE_PART_ID, the first beyond the face model's
 from ...registry import PartSpec
 from .base import PARK_Y_CM, SceneContext, SceneContributor
+from ..jit_arrays import jit_array
 
 HAIR_KEY = "hair"
 # After every mesh, before the lights (LIGHTS_ORDER = (1 << 30,)).
@@ -115,4 +116,4 @@ class HairContributor(SceneContributor):
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         if spec is None:
             raise ValueError("hair follows the head's pose: set_geometry needs the sample's spec")
-        ctx.params[f"{HAIR_KEY}.control_points"] = ctx.mi.Float(self.posed(spec).ravel())
+        ctx.params[f"{HAIR_KEY}.control_points"] = jit_array(ctx.mi.Float, self.posed(spec).ravel())

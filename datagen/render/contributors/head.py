@@ -12,6 +12,7 @@ import numpy as np
 from ...wrinkles import WRINKLE_KINDS
 from ..materials import material_key
 from .base import FaceMeshContributor, SceneContext
+from ..jit_arrays import jit_array
 
 HEAD_PARTS = ("face", "head_neck", "eye_socket", "mouth_socket", "eyelashes")  # gums_tongue: teeth.py
 
@@ -32,7 +33,7 @@ class HeadContributor(FaceMeshContributor):
     def _texture(self, channels: int, value: float, raw: bool) -> dict:
         r = self.tex_res
         return {"type": "bitmap", "raw": raw, "filter_type": "bilinear", "wrap_mode": "clamp",
-                "data": self._mi.TensorXf(np.full((r, 2 * r, channels), value, np.float32))}
+                "data": jit_array(self._mi.TensorXf, np.full((r, 2 * r, channels), value, np.float32))}
 
     def _skin_bsdf(self) -> dict:
         def lobe(spec):
@@ -64,10 +65,10 @@ class HeadContributor(FaceMeshContributor):
         mp = identity.maps
         self._albedo = np.ascontiguousarray(mp.albedo, np.float32)
         for lobe in ("bsdf_0", "bsdf_1"):
-            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = mi.TensorXf(self._albedo)
-            p[f"{pre}.nested_bsdf.{lobe}.roughness.data"] = mi.TensorXf(np.ascontiguousarray(mp.roughness, np.float32)[..., None])
-        p[f"{pre}.nested_bsdf.weight.data"] = mi.TensorXf(np.ascontiguousarray(mp.specular, np.float32)[..., None])
-        p[f"{pre}.normalmap.data"] = mi.TensorXf(np.ascontiguousarray(mp.normal * 0.5 + 0.5, np.float32))
+            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = jit_array(mi.TensorXf, self._albedo)
+            p[f"{pre}.nested_bsdf.{lobe}.roughness.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(mp.roughness, np.float32)[..., None])
+        p[f"{pre}.nested_bsdf.weight.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(mp.specular, np.float32)[..., None])
+        p[f"{pre}.normalmap.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(mp.normal * 0.5 + 0.5, np.float32))
         self._wrinkles = getattr(identity, "wrinkles", None)
         self._normal_act = self._wrinkled = None
 
@@ -90,7 +91,7 @@ class HeadContributor(FaceMeshContributor):
         if key != self._normal_act:
             nm = w.normal_map(act) if key is not None else w.base_normal
             self._wrinkled = nm if key is not None else None
-            ctx.params[f"{self.prefix}.normalmap.data"] = ctx.mi.TensorXf(np.ascontiguousarray(nm * 0.5 + 0.5, np.float32))
+            ctx.params[f"{self.prefix}.normalmap.data"] = jit_array(ctx.mi.TensorXf, np.ascontiguousarray(nm * 0.5 + 0.5, np.float32))
             self._normal_act = key
             self._report = ({"wrinkles": time.perf_counter() - t0}, {"wrinkles": record})
         else:
@@ -112,5 +113,5 @@ class HeadContributor(FaceMeshContributor):
         r = self.tex_res
         albedo = np.ones((r, 2 * r, 3), np.float32) if on else self._albedo
         for lobe in ("bsdf_0", "bsdf_1"):
-            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = mi.TensorXf(albedo)
+            p[f"{pre}.nested_bsdf.{lobe}.base_color.data"] = jit_array(mi.TensorXf, albedo)
         p[f"{pre}.nested_bsdf.bsdf_1.specular"] = 0.0 if on else 1.0

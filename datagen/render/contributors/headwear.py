@@ -26,6 +26,7 @@ from ...accessories.names import HEADWEAR_PART_ID
 from ...facemodel import pose_points
 from ...registry import PartSpec
 from .base import SceneContext, SceneContributor, parked_points
+from ..jit_arrays import jit_array
 
 HEADWEAR_KEY = "headwear"
 HEADWEAR_ORDER = (1 << 28, 5)  # after the earrings, before hair and the lights
@@ -47,19 +48,19 @@ class HeadwearContributor(SceneContributor):
     def objects(self, mi) -> list:
         nv, nf = self.sizes
         tex = {"type": "bitmap", "raw": False, "filter_type": "bilinear", "wrap_mode": "repeat",
-               "data": mi.TensorXf(np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
+               "data": jit_array(mi.TensorXf, np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32))}
         bsdf = mi.load_dict({"type": "twosided", "bsdf": {"type": "principled", "base_color": tex,
                                                           "specular": SPECULAR, **FABRIC["beanie"]}})
         props = mi.Properties()
         props["bsdf"] = bsdf
         mesh = mi.Mesh(HEADWEAR_KEY, nv, nf, props=props, has_vertex_normals=True, has_vertex_texcoords=True)
         p = mi.traverse(mesh)
-        p["vertex_positions"] = mi.Float(parked_points(nv).ravel())
-        p["vertex_normals"] = mi.Float(np.tile(np.array([0, 0, 1], np.float32), nv))
-        p["vertex_texcoords"] = mi.Float(np.zeros(nv * 2, np.float32))
-        p["faces"] = mi.UInt32(grid_faces().ravel())
+        p["vertex_positions"] = jit_array(mi.Float, parked_points(nv).ravel())
+        p["vertex_normals"] = jit_array(mi.Float, np.tile(np.array([0, 0, 1], np.float32), nv))
+        p["vertex_texcoords"] = jit_array(mi.Float, np.zeros(nv * 2, np.float32))
+        p["faces"] = jit_array(mi.UInt32, grid_faces().ravel())
         p.update()
-        mesh.add_attribute("face_tri_id", 1, mi.Float(np.full(nf, -1.0, np.float32)))
+        mesh.add_attribute("face_tri_id", 1, jit_array(mi.Float, np.full(nf, -1.0, np.float32)))
         return [(HEADWEAR_ORDER + (0,), HEADWEAR_KEY, mesh)]
 
     def bind(self, params) -> None:
@@ -81,19 +82,19 @@ class HeadwearContributor(SceneContributor):
         if (len(h.points), len(h.faces)) != self.sizes:
             raise ValueError("headwear geometry does not fit the scene's slot")
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
-        p[self._prefix + "base_color.data"] = mi.TensorXf(np.ascontiguousarray(h.texture))
+        p[self._prefix + "base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(h.texture))
         for k, v in FABRIC[h.params.kind].items():
             p[self._prefix + f"{k}.value"] = o(mi.Float(float(v)))
-        p[f"{HEADWEAR_KEY}.vertex_texcoords"] = mi.Float(h.uv.ravel())
+        p[f"{HEADWEAR_KEY}.vertex_texcoords"] = jit_array(mi.Float, h.uv.ravel())
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         from ..scene import vertex_normals
 
         mi, p = ctx.mi, ctx.params
         if self.hat is None:
-            p[f"{HEADWEAR_KEY}.vertex_positions"] = mi.Float(parked_points(self.sizes[0]).ravel())
+            p[f"{HEADWEAR_KEY}.vertex_positions"] = jit_array(mi.Float, parked_points(self.sizes[0]).ravel())
             return
         pts = pose_points(self.hat.points, spec.head_rotation, spec.head_translation).astype(np.float32)
-        p[f"{HEADWEAR_KEY}.vertex_positions"] = mi.Float(pts.ravel())
-        p[f"{HEADWEAR_KEY}.vertex_normals"] = mi.Float(
+        p[f"{HEADWEAR_KEY}.vertex_positions"] = jit_array(mi.Float, pts.ravel())
+        p[f"{HEADWEAR_KEY}.vertex_normals"] = jit_array(mi.Float, 
             vertex_normals(pts, self.hat.faces.astype(np.int64)).astype(np.float32).ravel())

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..environment import environment_image
 from .base import SceneContext, SceneContributor
+from ..jit_arrays import jit_array
 
 PARKED_RECTANGLE = np.diag([0.05, 0.05, 1.0, 1.0]) @ np.array(
     [[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]]) + np.array(
@@ -50,7 +51,7 @@ class LightsContributor(SceneContributor):
         assert env["type"] == "environment"
         ew, eh = self.env_resolution
         img = environment_image(env, ew, eh)
-        p["env.data"] = mi.TensorXf(img)
+        p["env.data"] = jit_array(mi.TensorXf, img)
         p["env.to_world"] = o(mi.Transform4f(np.array(mi.ScalarTransform4f().rotate([0, 1, 0], float(env["rotation_deg"])).matrix)))
         points = [l for l in lights if l["type"] == "point"]
         areas = [l for l in lights if l["type"] == "area"]
@@ -58,9 +59,9 @@ class LightsContributor(SceneContributor):
             raise ValueError("more lights than the scene has slots")
         for k in range(self.n_point):
             on = k < len(points)
-            p[f"point{k}.intensity.value"] = o(mi.Color3f(*(points[k]["intensity_rgb"] if on else (0.0, 0.0, 0.0))))
+            p[f"point{k}.intensity.value"] = o(jit_array(mi.Color3f, *(points[k]["intensity_rgb"] if on else (0.0, 0.0, 0.0))))
             if on:
-                p[f"point{k}.position"] = o(mi.Point3f(*points[k]["position"]))
+                p[f"point{k}.position"] = o(jit_array(mi.Point3f, *points[k]["position"]))
             p[f"point{k}.sampling_weight"] = 1.0 if on else 0.0
         # Area-light rectangles are shapes: move them in an update of their own, before their
         # emitters change (updating both at once left the renders depending on where the
@@ -75,7 +76,7 @@ class LightsContributor(SceneContributor):
         ctx.update_shapes()
         for k in range(self.n_area):
             on = k < len(areas)
-            p[f"area{k}.emitter.radiance.value"] = o(mi.Color3f(*(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0))))
+            p[f"area{k}.emitter.radiance.value"] = o(jit_array(mi.Color3f, *(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0))))
             p[f"area{k}.emitter.sampling_weight"] = 1.0 if on else 0.0
         self.environment = img
         return img

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import FaceMeshContributor, SceneContext
+from ..jit_arrays import jit_array
 
 MOUTH_PARTS = ("teeth", "gums_tongue")
 # Before any identity is set (and for identities without a mouth look).
@@ -24,10 +25,10 @@ class TeethContributor(FaceMeshContributor):
         return np.tile(np.asarray(PLACEHOLDER_RGB[g.part], np.float32), (len(g.pos_index), 1))
 
     def add_attributes(self, mi, g, mesh) -> None:
-        mesh.add_attribute("vertex_color", 3, mi.Float(self._placeholder(g).ravel()))
+        mesh.add_attribute("vertex_color", 3, jit_array(mi.Float, self._placeholder(g).ravel()))
 
     def set_identity(self, ctx: SceneContext, identity) -> None:
         look = getattr(identity, "mouth", None)
         for g in self.groups:
             rgb = self._placeholder(g) if look is None or look.vertex_rgb is None else look.vertex_rgb[g.pos_index]
-            ctx.params[f"{g.key}.vertex_color"] = ctx.mi.Float(np.ascontiguousarray(rgb, np.float32).ravel())
+            ctx.params[f"{g.key}.vertex_color"] = jit_array(ctx.mi.Float, np.ascontiguousarray(rgb, np.float32).ravel())

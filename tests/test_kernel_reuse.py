@@ -1,0 +1,97 @@
+"""Dr.Jit kernels depend on the scene's content, not on where numpy put its arrays.
+
+Dr.Jit's LLVM backend maps numpy arrays without copying and compiles a different kernel for
+a buffer that is not aligned to its vector width (see datagen/render/jit_arrays.py). Before
+every conversion went through `jit_array`, re-rendering the very same sample recompiled the
+path tracer, the eye and irradiance kernels (~2.5 s each on a 2-core machine).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from datagen.render.jit_arrays import ALIGN, aligned, jit_array
+
+
+def _misaligned(values: np.ndarray, offset_bytes: int) -> np.ndarray:
+    raw = np.empty(values.nbytes + 2 * ALIGN, np.uint8)
+    start = (-raw.ctypes.data) % ALIGN + offset_bytes
+    out = raw[start:start + values.nbytes].view(values.dtype)
+    out[:] = values
+    return out
+
+
+def test_aligned_copies_only_what_needs_it():
+    v = np.arange(40, dtype=np.float32)
+    off = _misaligned(v, 4)
+    assert off.ctypes.data % ALIGN == 4
+    a = aligned(off)
+    assert a.ctypes.data % ALIGN == 0 and np.array_equal(a, v) and a.dtype == v.dtype
+    assert aligned(a) is a  # already aligned and contiguous: no copy
+    strided = np.arange(30, dtype=np.float64).reshape(10, 3)[:, 1]
+    s = aligned(strided)
+    assert s.flags.c_contiguous and s.ctypes.data % ALIGN == 0 and np.array_equal(s, strided)
+    grid = aligned(_misaligned(np.arange(24, dtype=np.float32), 12).reshape(2, 3, 4))
+    assert grid.shape == (2, 3, 4) and grid.ctypes.data % ALIGN == 0
+    assert aligned(np.zeros(0, np.float32)).size == 0
+
+
+def _gather_kernel_hash(mi, dr, source) -> str:
+    """Hash of the kernel that gathers Vector4f from `source` (a packet gather when aligned)."""
+    idx = mi.UInt32(np.arange(0, 64, 3, dtype=np.uint32))
+    dr.kernel_history()  # clear
+    g = dr.gather(mi.Vector4f, source, idx)
+    y = g.x + 2 * g.y + 3 * g.z + g.w
+    dr.eval(y)
+    (launch,) = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+    return launch["hash"]
+
+
+def test_numpy_addresses_no_longer_change_the_kernel():
+    from datagen.render.mitsuba_env import mitsuba
+
+    mi = mitsuba("cpu")
+    import drjit as dr
+
+    values = np.linspace(0.0, 1.0, 4 * 64, dtype=np.float32)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        raw = {off: _gather_kernel_hash(mi, dr, mi.Float(_misaligned(values, off))) for off in (0, 4)}
+        ours = {off: _gather_kernel_hash(mi, dr, jit_array(mi.Float, _misaligned(values, off))) for off in (0, 4, 16)}
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    # Why jit_array exists: Dr.Jit itself compiles another kernel for the misaligned buffer.
+    assert raw[0] != raw[4]
+    assert len(set(ours.values())) == 1 and ours[0] == raw[0]
+
+
+def test_re_rendering_a_sample_compiles_no_new_kernel(make_manifest):
+    """Render samples 0 and 1, then 0 again: the re-render launches only kernels compiled
+    before (hair, face strands, body and garment in the scene)."""
+    import drjit as dr
+
+    from datagen.pipeline import Worker
+    from datagen.sampling import plan_sample
+
+    m = make_manifest({"identity": {"count": 1}, "job": {"samples": 2},
+                       "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8,
+                                "lashes": {"enabled": True}, "brows": {"enabled": True}},
+                       "body": {"enabled": True}})
+    w = Worker(m, "/nonexistent-never-written")
+
+    def hashes(i: int) -> set[str]:
+        dr.kernel_history()  # clear
+        w.render(plan_sample(m, i), complete=False)
+        return {h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT}
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        first = hashes(0)  # also builds the identity (its textures evaluate in fused kernels)
+        second = hashes(1)
+        again = hashes(0)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        dr.kernel_history()
+    assert len(first) > 10
+    new = again - (first | second)
+    assert not new, f"{len(new)} of {len(again)} kernels of the re-render were new"
