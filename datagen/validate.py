@@ -243,6 +243,10 @@ class StagedShardValidator:
                 sr.errors.append(f"{type(exc).__name__}: {exc}")
             if sr.errors:
                 out[rec["index"]] = sr.errors
+        if self.caster is not None:
+            # The next shard's renders run in this process: a Mitsuba scene left alive here
+            # would join their virtual calls and recompile the path tracer (~15 s per shard).
+            self.caster.release()
         return out
 
     def quarantine_failures(self, staging: Path, index: dict) -> dict[int, list[str]]:
@@ -737,6 +741,13 @@ class _Caster:
         self.faces = topo.triangles[self.tri_ids]
         self.n_vertices = int(topo.triangles.max()) + 1
         self._scenes: dict = {}
+
+    def release(self) -> None:
+        """Free the cached scenes. Dr.Jit traces a virtual call over every live instance of
+        a Mitsuba type in the process, so these shapes change the renderer's kernels while
+        they exist; a scene is cheap to rebuild (once per shard), its kernels come back
+        from the cache."""
+        self._scenes.clear()
 
     def _head_mesh(self):
         mi = self.mi

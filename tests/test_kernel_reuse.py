@@ -95,3 +95,36 @@ def test_re_rendering_a_sample_compiles_no_new_kernel(make_manifest):
     assert len(first) > 10
     new = again - (first | second)
     assert not new, f"{len(new)} of {len(again)} kernels of the re-render were new"
+
+
+def test_a_job_s_second_shard_reuses_the_first_shard_s_render_kernels(make_manifest, tmp_path):
+    """Two shards of one identity, neutral and in the same studio: after shard 0 the driver's
+    validator has re-cast it with scenes of its own; while those lived, Dr.Jit traced them into
+    shard 1's virtual calls and recompiled every big kernel. None may be new in shard 1."""
+    import drjit as dr
+
+    from datagen.executors.local import run_job
+
+    m = make_manifest({"identity": {"count": 1}, "job": {"samples": 2, "shard_size": 1},
+                       "expression": {"preset_probability": 1.0, "presets": ["neutral"]},
+                       "lights": {"environment": {"sources": ["studio"]}},
+                       "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8},
+                       "body": {"enabled": True}})
+    per_shard = []
+
+    def on_shard(shard, index):
+        per_shard.append([h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT])
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        summary = run_job(m, tmp_path / "job", workers=1, on_shard=on_shard)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        dr.kernel_history()
+    assert summary.samples_ok == 2 and len(per_shard) == 2
+    big = lambda hs: {h["hash"]: h["operation_count"] for h in hs if h["operation_count"] > 3000}  # noqa: E731
+    first, second = big(per_shard[0]), big(per_shard[1])
+    assert len(first) >= 2  # the path tracer and the irradiance kernel at least
+    new = {k: v for k, v in second.items() if k not in first}
+    assert not new, f"shard 1 compiled {len(new)} big kernels shard 0 did not: ops {sorted(new.values())}"
