@@ -542,9 +542,9 @@ class BodySection:
 class ClothingSection:
     """A procedural garment over the torso (datagen.body.garment); needs [body]. Per identity:
     whether it wears one (`probability`), its kind from `kinds` (name = probability: the T-shirt,
-    or a collared shirt, hoodie or sweater, datagen.body.garment_kinds), the T-shirt's neckline from
-    `necklines` (name = probability), a T-shirt fabric from `fabrics` (the other kinds have their
-    own knit), a colour from the palette, stripes with `stripe_probability`."""
+    or a collared shirt, hoodie, sweater or open jacket over the T-shirt, datagen.body.garment_kinds),
+    the T-shirt's neckline from `necklines` (name = probability), a T-shirt fabric from `fabrics`
+    (the other kinds have their own knit; a jacket's shell its own denim, wool or leather), a colour from the palette, stripes with `stripe_probability`."""
 
     enabled: bool = False
     probability: float = field(default=1.0, metadata=_meta(min=0.0, max=1.0))

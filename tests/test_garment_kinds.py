@@ -1,4 +1,5 @@
-"""Garment kinds beyond the T-shirt (datagen.body.garment_kinds): collared shirt, hoodie, sweater.
+"""Garment kinds beyond the T-shirt (datagen.body.garment_kinds): collared shirt, hoodie, sweater,
+jacket (datagen.body.jacket).
 
 Real Mitsuba renders of the ICT head with its body, real EXR/USD files read back, the validator;
 the trims' geometry posed at the quickstart's head-pose extremes against the posed head and
@@ -22,7 +23,7 @@ from datagen.sampling import plan_sample
 REPO = Path(__file__).resolve().parent.parent
 # The last commit before garment kinds: its code writes what the defaults must still write.
 PRE_GARMENT_KINDS = "45e22f5"
-KINDS = ("collared_shirt", "hoodie", "sweater")
+KINDS = ("collared_shirt", "hoodie", "sweater", "jacket")
 ALL = {"tshirt": 0.25, "collared_shirt": 0.25, "hoodie": 0.25, "sweater": 0.25}
 MIXED_SEED = 30  # its 4 identities draw tshirt, sweater, hoodie, collared_shirt (test below checks)
 BODY = {"body": {"enabled": True}, "clothing": {"enabled": True}}
@@ -34,6 +35,7 @@ FRONTAL = {"camera": {"resolution": [64, 64], "distance_cm": [120.0, 120.0], "fo
 PASSES = ["beauty", "segmentation", "depth", "triangle_id", "barycentric", "mesh_triangle_id", "albedo", "normal",
           "part_masks"]
 GARMENT = 81
+JACKET_SEED = 2026  # the quickstart's: identity 0 draws a bomber jacket, identity 1 a blazer (tests check)
 
 
 def _with_kinds(kinds: dict, **over) -> dict:
@@ -42,7 +44,7 @@ def _with_kinds(kinds: dict, **over) -> dict:
 
 # ------------------------------------------------------------------------------------ manifest
 @pytest.mark.parametrize("kinds, field", [
-    ({"jacket": 1.0}, "clothing.kinds.jacket"),
+    ({"cardigan": 1.0}, "clothing.kinds.cardigan"),
     ({"hoodie": 1.5}, "clothing.kinds.hoodie"),
     ({"hoodie": -0.5, "sweater": 1.5}, "clothing.kinds.hoodie"),
     ({"hoodie": 0.5}, "clothing.kinds"),  # sums to 0.5
@@ -62,6 +64,7 @@ def test_bad_garment_kind_exits_2_in_the_cli(tmp_path, face_model_path):
                            "--no-progress"], capture_output=True, text=True,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
     assert proc.returncode == 2 and "clothing.kinds.cardigan" in proc.stderr, proc.stderr[-2000:]
+    assert all(k in proc.stderr for k in ("tshirt", "collared_shirt", "hoodie", "sweater", "jacket")), proc.stderr[-2000:]
 
 
 # ------------------------------------------------------------------------------------ geometry
@@ -89,7 +92,8 @@ def test_trims_stay_outside_the_neck_and_torso_at_the_quickstart_pose_extremes(m
     from datagen.facemodel import PART_ID
     from datagen.render.scene import vertex_normals
 
-    m = make_manifest(_with_kinds({kind: 1.0}, identity={"count": 2}))
+    seed = {"job": {"seed": JACKET_SEED}} if kind == "jacket" else {}  # both sub-styles
+    m = make_manifest(_with_kinds({kind: 1.0}, identity={"count": 2}, **seed))
     topo = face_model.topology
     skin_tris = topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
     for index in (0, 1):
@@ -192,6 +196,91 @@ def test_tshirts_in_a_mixed_manifest_draw_what_the_default_draws(make_manifest, 
         else:  # the same colour draw, the kind's own fabric
             assert a.garment.rgb == b.garment.rgb and a.garment.fabric != b.garment.fabric
     assert sorted(kinds) == sorted(ALL), kinds
+
+
+# ------------------------------------------------------------------------------------ jacket
+JACKET_VIEW = {"camera": {**FRONTAL["camera"], "resolution": [96, 96], "distance_cm": [160.0, 160.0],
+                          "fov_deg": [24.0, 24.0]}}
+
+
+@pytest.mark.parametrize("index, sub_style", [(0, "bomber"), (1, "blazer")])
+def test_jacket_renders_open_over_the_t_shirt(make_manifest, tmp_path, index, sub_style):
+    """A frontal render of each sub-style: the shell and its collar are garment pixels, and the
+    T-shirt under it (the garment body's triangles) shows in the front opening: inner pixels
+    have shell pixels to their left and right on their row; no inner pixel outside it."""
+    from datagen.pipeline import Worker
+    from datagen.render.contributors.body import trim_offsets
+
+    m = make_manifest(_with_kinds({"jacket": 1.0}, job={"samples": 2, "seed": JACKET_SEED}, identity={"count": 2},
+                                  render={"passes": PASSES}, **JACKET_VIEW))
+    w = Worker(m, str(tmp_path))
+    spec = plan_sample(m, index)
+    body = w.geometry.identity(spec).body
+    assert body.style.kind == "jacket" and body.style.jacket_style == sub_style
+    assert [t.name for t in body.trims] == ["Jacket", "JacketCollar"]
+    p = w.render(spec, complete=False).passes
+    garment = p["segmentation"] == GARMENT
+    assert np.array_equal(p["visible"]["garment"] > 0.5, garment)
+    tri = p["mesh_triangle_id"].astype(np.int64)
+    first = trim_offsets(body)
+    inner = garment & (tri < len(body.garment_faces))
+    shell = garment & (tri >= first["Jacket"]) & (tri < first["JacketCollar"])
+    collar = garment & (tri >= first["JacketCollar"])
+    assert shell.sum() > 400 and collar.sum() > 15 and inner.sum() > 40, (shell.sum(), collar.sum(), inner.sum())
+    cols = np.arange(garment.shape[1])
+    flanked = [shell[r, :c].any() and shell[r, c + 1:].any() for r, c in zip(*np.nonzero(inner))]
+    assert np.mean(flanked) > 0.97, np.mean(flanked)
+    # The opening is at the front: the inner layer's columns straddle the body's middle.
+    mid = cols[garment.any(axis=0)].mean()
+    assert abs(np.nonzero(inner)[1].mean() - mid) < 6
+    assert np.all(p["depth"][garment] > 0) and np.all(p["triangle_id"][garment] == -1)
+    assert p["albedo"][shell].max() > 0
+
+
+def test_jacket_leaves_the_t_shirt_under_it_as_drawn(make_manifest, face_model):
+    """The inner layer is the identity's T-shirt: the same draws, fabric tile and mesh as with the
+    default kinds (the jacket's own draws come from the kinds' stream, after every other kind's)."""
+    jacket = make_manifest(_with_kinds({"jacket": 1.0}, job={"seed": JACKET_SEED, "samples": 2}, identity={"count": 2}))
+    plain = make_manifest({**BODY, **FRONTAL, "job": {"seed": JACKET_SEED, "samples": 2}, "identity": {"count": 2}})
+    for i in (0, 1):
+        _, a = _identity_body(jacket, face_model, i)
+        _, b = _identity_body(plain, face_model, i)
+        assert a.record()["garment"] == b.record()["garment"] and np.array_equal(a.fabric, b.fabric)
+        assert np.array_equal(a.garment_points, b.garment_points) and a.style.kind == "jacket"
+        assert a.jacket_fabric is not None and not np.array_equal(a.jacket_fabric, a.fabric)
+
+
+def test_jacket_job_validates_with_its_prims_in_the_usd(make_manifest, tmp_path):
+    """A two-identity jacket job (bomber, blazer): validate re-casts every label and re-projects
+    every mesh_triangle_id, the USD holds the shell and collar prims numbered after the T-shirt."""
+    import json
+
+    from datagen.executors.local import run_job
+    from datagen.io.usd import read_indexed_meshes
+    from datagen.validate import validate_dataset
+
+    m = make_manifest(_with_kinds({"jacket": 1.0}, job={"seed": JACKET_SEED, "samples": 2, "shard_size": 1},
+                                  identity={"count": 2}, render={"passes": PASSES}, **JACKET_VIEW))
+    root = tmp_path / "jk"
+    run_job(m, root, workers=1)
+    rep = validate_dataset(root)
+    assert rep.ok, rep.summary()
+    assert all(s.checks["segmentation_rederived_mismatch_fraction"] <= 0.002 for s in rep.samples)
+    assert sum(s.checks.get("mesh_triangle_pixels", 0) for s in rep.samples) > 0
+    styles = set()
+    for index_path in sorted(root.glob("shards/*/index.json")):
+        for rec in json.loads(index_path.read_text())["samples"]:
+            kind = rec["body"]["garment_kind"]
+            assert kind["kind"] == "jacket"
+            styles.add(kind["jacket_style"])
+            prims = read_indexed_meshes(index_path.parent / rec["files"]["usd"]["path"])[GARMENT]
+            assert [p for p, _, _, _ in prims] == ["/World/Body/Garment", "/World/Body/GarmentJacket",
+                                                   "/World/Body/GarmentJacketCollar"]
+            sizes = [len(faces) for _, _, _, faces in prims]
+            assert [f for _, f, _, _ in prims] == list(np.cumsum([0] + sizes[:-1]))
+    assert styles == {"bomber", "blazer"}
+    legend = json.loads((root / "dataset.json").read_text())["legend"]["mesh_triangle_id"]["prims"]
+    assert legend["garment"] == ["/World/Body/Garment", "/World/Body/GarmentJacket", "/World/Body/GarmentJacketCollar"]
 
 
 # ------------------------------------------------------------------------------------ jobs

@@ -5,7 +5,7 @@ For each resolution, a Worker per configuration renders `--samples` samples of t
 accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity), "face_mask" (a mask on every identity, no
 body, no glasses), "earrings" (a pair on every identity, no body, no glasses), "headwear" (a beanie or
 cap on every identity, no body, no glasses; the hair under it trimmed), and one per garment kind
-("collared_shirt", "hoodie", "sweater": torso and that garment on every identity, no glasses).
+("collared_shirt", "hoodie", "sweater", "jacket": torso and that garment on every identity, no glasses).
 The first sample is cold (scene build, kernels, identity maps) and left out; the warm ones give
 the mean seconds of the render stage and of each step, the body's own hook time (posing and
 normals), and the share of pixels the new parts cover.
@@ -32,7 +32,8 @@ MASK_CONFIGS["earrings"] = (False, False, False)  # earrings on every identity (
 MASK_CONFIGS["headwear"] = (False, False, False)  # a hat on every identity (own line: merges)
 # A garment kind on every identity (torso + garment; clothing.kinds = {kind = 1}): what its trims add
 # over "torso+garment" (the T-shirt).
-KIND_CONFIGS = {"collared_shirt": (True, True, False), "hoodie": (True, True, False), "sweater": (True, True, False)}
+KIND_CONFIGS = {"collared_shirt": (True, True, False), "hoodie": (True, True, False), "sweater": (True, True, False),
+                "jacket": (True, True, False)}
 
 
 def add_parser(sub) -> None:

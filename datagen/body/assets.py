@@ -10,13 +10,14 @@ and the head's pose (torso.pose_body).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import numpy as np
 
 from ..sampling import STAGE_BODY, STAGE_GARMENT, STAGE_GARMENT_EXTRA, stage_rng
 from .garment import PALETTE, GarmentParams, fabric_texture, garment_grid
 from .shapes import neck_profile, neck_rings
 from .garment_kinds import GarmentStyle, Trim, band_texture, build_trims, kind_texture, sample_style, styled_params
+from .jacket import jacket_texture
 from .torso import BodyParams, TorsoFrame, grid_faces, neck_loop_ids, pose_body, surface, torso_frame, torso_rows
 
 # The ICT neutral's neck cut: half-width and depth (cm) the manifest's widths refer to.
@@ -42,6 +43,8 @@ class BodyAssets:
     style: GarmentStyle | None = None
     trims: tuple[Trim, ...] = ()
     band_fabric: np.ndarray | None = None
+    # A jacket's shell tile (its collar and lapels too; a bomber's rib collar takes band_fabric).
+    jacket_fabric: np.ndarray | None = None
 
     def record(self) -> dict:
         out = {"torso": self.params.to_dict(), "garment": self.garment.to_dict() if self.garment else None}
@@ -94,7 +97,7 @@ def make_body(m, identity_index: int, mesh: np.ndarray, topology, loop_ids=None)
     frame = torso_frame(params, lp, p[inner])
     rows = torso_rows()
     faces = grid_faces(len(loop), len(rows))
-    g = gp = gt = guv = gf = fab = style = band = None
+    g = gp = gt = guv = gf = fab = style = band = shell = None
     trims = ()
     if m.clothing.enabled:
         g, rng = sample_garment(m.clothing, m.job.seed, identity_index)
@@ -109,10 +112,15 @@ def make_body(m, identity_index: int, mesh: np.ndarray, topology, loop_ids=None)
                 trims = tuple(build_trims(frame, g, style, neck))
                 band = band_texture(g) if style.kind == "sweater" else None
             gp, gt, guv, gf = garment_grid(frame, g)
-            fab = fabric_texture(g, rng) if style is None else kind_texture(g, style, extra)
+            if style is not None and style.kind == "jacket":  # the T-shirt under it as drawn
+                fab, shell = fabric_texture(g, rng), jacket_texture(style, extra)
+                if style.jacket_style == "bomber":
+                    band = band_texture(replace(g, rgb=style.jacket_rgb))
+            else:
+                fab = fabric_texture(g, rng) if style is None else kind_texture(g, style, extra)
     return BodyAssets(params=params, loop=loop, frame=frame, rows=rows, torso_faces=faces, garment=g,
                       garment_points=gp, garment_t=gt, garment_uv=guv, garment_faces=gf, fabric=fab,
-                      style=style, trims=trims, band_fabric=band)
+                      style=style, trims=trims, band_fabric=band, jacket_fabric=shell)
 
 
 def posed_torso(body: BodyAssets, spec, head_points_world: np.ndarray) -> np.ndarray:

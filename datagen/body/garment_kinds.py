@@ -1,4 +1,5 @@
-"""Garment kinds beyond the T-shirt: a collared shirt, a hoodie (hood down) and a crew sweater.
+"""Garment kinds beyond the T-shirt: a collared shirt, a hoodie (hood down), a crew sweater and an
+open jacket over the T-shirt (its shell, collar and lapels: jacket.py).
 
 Each kind is the T-shirt's offset body (garment.garment_grid, its fabric tile and colour draws)
 plus trims of its own, closed meshes with real thickness over the torso (shapes.py), all of them
@@ -11,6 +12,8 @@ part `garment`:
                   shoulders and upper back around the base of the neck, tapering into the
                   neckline at the front; optional drawstrings hanging down the chest.
   sweater         a thick chunky knit (cable columns) body and a thick ribbed neck band.
+  jacket          the T-shirt as it is (the inner layer) under an open shell, a bomber's rib
+                  collar or a blazer's collar and lapels; denim, wool or leather (jacket.py).
 
 Every trim point is built at a torso point (fractional column s, parameter t) pushed out along
 the torso's normal by more than the garment's own thickness, and carries that t: it is posed with
@@ -26,13 +29,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import shapes
+from . import jacket, shapes
 from .garment import GarmentParams, TEXTURE_RES, TILE_CM, neckline_t
 from .names import TRIM_ORDER  # noqa: F401  (re-exported: the trims' numbering order)
 from .torso import TorsoFrame
 
 # Trim slots (one scene mesh each, fixed size; names = USD prims /World/Body/Garment<Name>).
-TRIMS = {"collared_shirt": ("Yoke", "Collar", "Buttons"), "hoodie": ("Yoke", "Hood", "Cords"), "sweater": ("Yoke", "Band")}
+TRIMS = {"collared_shirt": ("Yoke", "Collar", "Buttons"), "hoodie": ("Yoke", "Hood", "Cords"), "sweater": ("Yoke", "Band"),
+         "jacket": ("Jacket", "JacketCollar")}
 KIND_FABRIC = {"collared_shirt": "pique", "hoodie": "fleece", "sweater": "cable"}
 COLLAR_U, COLLAR_V = 72, 14  # around the neck, across the profile (stand, fold, fall)
 PLACKET_U, PLACKET_V = 4, 8
@@ -61,9 +65,24 @@ class GarmentStyle:
     cord_length_cm: float = 0.0
     band_width_cm: float = 0.0
     knit_phase: float = 0.0
+    # The jacket's (jacket.sample_jacket): sub-style, shell fabric and colour, the opening's shape.
+    jacket_style: str = ""
+    jacket_fabric: str = ""
+    jacket_colour: str = ""
+    jacket_rgb: tuple = ()
+    top_deg: float = 0.0
+    opening_deg: float = 0.0
+    break_cm: float = 0.0
+    gap_cm: float = 0.0
+    collar_height_cm: float = 0.0
+    lapel_width_cm: float = 0.0
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in dataclasses.asdict(self).items() if v not in (0.0, 0, "", False) or k == "kind"}
+        out = {k: v for k, v in dataclasses.asdict(self).items()
+               if (v != () if isinstance(v, tuple) else v not in (0.0, 0, "", False)) or k == "kind"}
+        if "jacket_rgb" in out:
+            out["jacket_rgb"] = [float(c) for c in out["jacket_rgb"]]
+        return out
 
 
 def sample_style(section, rng: np.random.Generator) -> GarmentStyle | None:
@@ -78,6 +97,8 @@ def sample_style(section, rng: np.random.Generator) -> GarmentStyle | None:
         return GarmentStyle(kind, extra_thickness_cm=0.05, collar_width_cm=3.6 + 1.0 * u[0],
                             collar_tip_cm=6.0 + 1.5 * u[1], buttons=2 + int(u[2] < 0.5),
                             button_colour=sorted(BUTTON_COLOURS)[int(u[3] * len(BUTTON_COLOURS))])
+    if kind == "jacket":
+        return GarmentStyle(kind, extra_thickness_cm=0.0, **jacket.sample_jacket(u, rng))
     if kind == "hoodie":
         return GarmentStyle(kind, extra_thickness_cm=0.35 + 0.3 * u[0], hood_size_cm=2.2 + 0.9 * u[1],
                             drawstrings=bool(u[2] < 0.7), cord_length_cm=13.0 + 7.0 * u[3], knit_phase=u[4])
@@ -85,7 +106,10 @@ def sample_style(section, rng: np.random.Generator) -> GarmentStyle | None:
 
 
 def styled_params(g: GarmentParams, style: GarmentStyle) -> GarmentParams:
-    """The T-shirt draws adapted to the kind: its fabric, thicker knits, a round neckline."""
+    """The T-shirt draws adapted to the kind: its fabric, thicker knits, a round neckline (under a
+    jacket the T-shirt is worn as drawn)."""
+    if style.kind == "jacket":
+        return g
     drop = g.neck_drop * (0.5 if style.kind == "collared_shirt" else 1.0)
     return dataclasses.replace(g, neckline="crew", fabric=KIND_FABRIC[style.kind], neck_drop=drop,
                                thickness_cm=g.thickness_cm + style.extra_thickness_cm,
@@ -112,6 +136,13 @@ def slot_sizes(name: str) -> tuple[int, int]:
         return _slab_size(BAND_U, BAND_V, closed_u=True)
     if name == "Yoke":
         return _slab_size(YOKE_U, YOKE_V, closed_u=True)
+    if name == "Jacket":
+        return _slab_size(jacket.JACKET_U, jacket.JACKET_V)
+    if name == "JacketCollar":  # the larger of the bomber's rib collar and the blazer's collar + 2 lapels
+        lapel = _slab_size(jacket.LAPEL_L, jacket.LAPEL_W)
+        blazer = _add(_add(_slab_size(jacket.JCOLLAR_U, jacket.BLAZER_COLLAR_V), lapel), lapel)
+        bomber = _slab_size(jacket.JCOLLAR_U, jacket.JCOLLAR_V)
+        return max(blazer[0], bomber[0]), max(blazer[1], bomber[1])
     rings = {"Buttons": (MAX_BUTTONS, 2, BUTTON_RING), "Hood": (1, HOOD_U, HOOD_RING), "Cords": (2, CORD_L, CORD_RING)}
     k, n_l, n_r = rings[name]
     return k * (n_l * n_r + 2), k * 2 * n_l * n_r  # shapes.tube: sides, closing seam and two caps
@@ -142,6 +173,10 @@ def build_trims(frame: TorsoFrame, g: GarmentParams, style: GarmentStyle, neck: 
     body = _Body(frame, neck, t0)
     if style.kind == "collared_shirt":
         return [_yoke(body, lift, g, 0.0), _collar(body, lift, g, style), _buttons(frame, t0, lift, style)]
+    if style.kind == "jacket":
+        rgb = style.jacket_rgb
+        collar = jacket.blazer_collar if style.jacket_style == "blazer" else jacket.bomber_collar
+        return [_trim("Jacket", jacket.shell(body, g, style), rgb), _trim("JacketCollar", collar(body, g, style), rgb)]
     if style.kind == "hoodie":
         out = [_yoke(body, lift, g, -1.2), _hood(body, lift, g, style)]
         if style.drawstrings:
@@ -186,6 +221,11 @@ class _Body:
         sn = _sheet_normals(mid, nrm)
         pts, faces, _ = shapes.slab(mid, sn, thickness, closed_u=closed_u)
         return pts, np.tile(t.ravel(), 2), faces, np.tile(_uv(mid), (2, 1))
+
+
+def _trim(name, built, rgb) -> Trim:
+    pts, tt, faces, uv = built
+    return Trim(name, pts.astype(np.float32), tt, faces.astype(np.uint32), uv.astype(np.float32), tuple(rgb))
 
 
 def _sheet(frame, s, t, h):

@@ -32,6 +32,7 @@ import numpy as np
 
 from ...body.garment import GARMENT_ROWS, TEXTURE_RES
 from ...body.garment_kinds import TRIM_ORDER, TRIMS, slot_sizes
+from ...body.jacket import look as jacket_look
 from ...body.names import GARMENT_PART_ID, TORSO_PART_ID
 from ...body.torso import neck_loop_size, torso_rows
 from ...registry import PartSpec
@@ -45,7 +46,8 @@ FABRIC = {"roughness": 0.85, "specular": 0.2, "sheen": 0.7, "sheen_tint": 0.4}
 SEAM_BLEND_ROWS = 5  # rows over which the torso's colour goes from the neck's edge to its median
 # The trims' materials: fabric trims take a tile (the garment's, or the band's rib); buttons are
 # a smooth plastic, drawstrings a woven cord.
-TEXTURED_TRIMS = ("Yoke", "Collar", "Hood", "Band")
+TEXTURED_TRIMS = ("Yoke", "Collar", "Hood", "Band", "Jacket", "JacketCollar")
+JACKET_TRIMS = ("Jacket", "JacketCollar")  # their BSDF scalars per identity (the jacket's fabric)
 BUTTON = {"roughness": 0.3, "specular": 0.5}
 CORD = {"roughness": 0.8, "specular": 0.2, "sheen": 0.5, "sheen_tint": 0.4}
 
@@ -211,9 +213,20 @@ class BodyContributor(SceneContributor):
                 uv[:n_used] = trim.uv
                 p[f"{key}.vertex_texcoords"] = mi.Float(uv.ravel())
                 tile = body.band_fabric if name == "Band" else body.fabric
+                if name in JACKET_TRIMS:
+                    bomber = name == "JacketCollar" and body.style.jacket_style == "bomber"
+                    tile = body.band_fabric if bomber else body.jacket_fabric
+                    self._set_look(ctx, key, jacket_look(body.style, name))
                 p[f"{key}.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(tile))
             else:
                 p[f"{key}.bsdf.base_color.value"] = ctx.opaque(mi.Color3f(*trim.rgb))
+
+    @staticmethod
+    def _set_look(ctx: SceneContext, key: str, look: dict) -> None:
+        mi, p = ctx.mi, ctx.params
+        for name, value in look.items():
+            field = f"{key}.bsdf.{name}" if name == "specular" else f"{key}.bsdf.{name}.value"
+            p[field] = ctx.opaque(mi.Float(value))
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         from ...body.assets import posed_garment, posed_torso
