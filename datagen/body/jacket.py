@@ -44,7 +44,7 @@ JACKET_PALETTE = {
     "denim": {"indigo": (0.025, 0.045, 0.12), "mid_blue": (0.07, 0.12, 0.24), "black_denim": (0.03, 0.03, 0.035)},
     "wool": {"charcoal": (0.04, 0.04, 0.045), "navy": (0.015, 0.02, 0.06), "camel": (0.30, 0.19, 0.09),
              "olive": (0.07, 0.08, 0.03), "burgundy": (0.12, 0.02, 0.03), "grey": (0.14, 0.14, 0.14)},
-    "leather": {"black": (0.015, 0.014, 0.014), "dark_brown": (0.05, 0.025, 0.012), "cognac": (0.13, 0.045, 0.015)},
+    "leather": {"black": (0.015, 0.014, 0.014), "dark_brown": (0.05, 0.025, 0.012), "cognac": (0.09, 0.032, 0.011)},
 }
 JACKET_LOOK = {"denim": {"roughness": 0.8, "specular": 0.25, "sheen": 0.35, "sheen_tint": 0.3},
                "wool": {"roughness": 0.9, "specular": 0.15, "sheen": 0.8, "sheen_tint": 0.5},
@@ -213,14 +213,16 @@ def jacket_texture(style, rng: np.random.Generator) -> np.ndarray:
         twill = 0.5 + 0.5 * np.cos(2 * np.pi * (x + 0.5 * y) / period)  # steep 2/1 diagonal
         slub = rng.uniform(-1.0, 1.0, size=r)[x.astype(int)]  # uneven warp yarns: vertical streaks
         ecru = np.array([0.55, 0.52, 0.45], np.float32)
-        weft = 0.22 * (1.0 - twill) ** 2  # the ecru weft shows between the indigo floats
-        out = rgb * (0.85 + 0.15 * twill + 0.08 * slub)[..., None] * (1 - weft[..., None]) + ecru * weft[..., None] * 0.35
+        # The ecru weft shows between the indigo floats; low contrast: the ~1.4 mm lines are finer
+        # than a portrait's pixels and the bitmap has no mip levels (stronger lines alias into moire).
+        weft = 0.08 * (1.0 - twill) ** 2
+        out = rgb * (0.93 + 0.06 * twill + 0.06 * slub)[..., None] * (1 - weft[..., None]) + ecru * weft[..., None] * 0.35
         return np.clip(out, 0.0, 1.0).astype(np.float32)
     if style.jacket_fabric == "wool":
         period = r / 64.0
         twill = 0.5 + 0.5 * np.cos(2 * np.pi * (x + y) / period)
         cells = rng.uniform(-1.0, 1.0, size=(64, 64))[(y / r * 64).astype(int) % 64, (x / r * 64).astype(int) % 64]
-        shade = 0.88 + 0.07 * twill + 0.07 * cells
+        shade = 0.9 + 0.04 * twill + 0.06 * cells
         return np.clip(rgb * shade[..., None], 0.0, 1.0).astype(np.float32)
     # Leather: a faint pebble grain (cells) over soft blotches (whole periods: the tile wraps).
     cells = rng.uniform(-1.0, 1.0, size=(48, 48))[(y / r * 48).astype(int) % 48, (x / r * 48).astype(int) % 48]
