@@ -128,7 +128,10 @@ def bomber_collar(body, g, style):
     theta = th0 + u * (2 * np.pi - 2 * th0)
     front = np.clip(np.cos(theta), 0.0, 1.0)
     base = body.base_q(theta)
-    top = base + style.collar_height_cm * (1.0 - 0.3 * front)  # a little lower at the front ends
+    # A little lower at the front, its top corners rounded into the ends (not cut square).
+    end = np.clip(np.minimum(u, 1.0 - u) / 0.08, 0.0, 1.0)
+    corner = 0.45 + 0.55 * np.sqrt(1.0 - (1.0 - end) ** 2)
+    top = base + style.collar_height_cm * (1.0 - 0.3 * front) * corner
     q = top - v * (top - (base - 1.0))
     # Close to the neck at the top edge, out over the shell's top at the bottom, rounded at the top.
     h = 0.32 + (outer - 0.1) * v ** 1.5 + 0.25 * np.sin(np.pi * np.clip(v * 1.1, 0, 1)) ** 0.5
