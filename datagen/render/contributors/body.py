@@ -23,7 +23,9 @@ drawstrings, neck band), parked when the identity's garment has no such trim. Pe
 faces (padded with faces over parked vertices), texture coordinates and tile; per sample posed
 with the garment's own pose blend. Each is labelled `garment` and is a `mesh_triangle_keys`
 shape numbered after the garment body (`mesh_triangle_offsets`), in TRIM_ORDER, as the writer's
-/World/Body/Garment<Trim> prims carry them (datagen:meshTriangleIdFirst).
+/World/Body/Garment<Trim> prims carry them (datagen:meshTriangleIdFirst). The jacket's shell
+and collar (datagen.body.jacket) also take their BSDF scalars (roughness, specular, sheen) per
+identity from the jacket's fabric, as opaque values (no kernel rebuild between identities).
 """
 
 from __future__ import annotations
