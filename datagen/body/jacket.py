@@ -143,11 +143,10 @@ def blazer_collar(body, g, style):
     outer = shell_lift(g, style) + 0.5 * SHELL_CM[style.jacket_fabric]
     cp, ct, cf, cuv = _fold_collar(body, outer + LAPEL_CM, style)
     parts = [(cp, ct, cf, cuv)] + [_lapel(body, outer, style, side) for side in (1.0, -1.0)]
-    pts, ts, faces, uvs, n = [], [], [], [], 0
-    for p, t, f, uv in parts:
-        pts.append(p), ts.append(t), faces.append(f + n), uvs.append(uv)
-        n += len(p)
-    return np.concatenate(pts), np.concatenate(ts), np.concatenate(faces).astype(np.uint32), np.concatenate(uvs)
+    firsts = np.cumsum([0] + [len(p) for p, _, _, _ in parts[:-1]])  # each part's first vertex
+    return (np.concatenate([p for p, _, _, _ in parts]), np.concatenate([t for _, t, _, _ in parts]),
+            np.concatenate([f + k for (_, _, f, _), k in zip(parts, firsts)]).astype(np.uint32),
+            np.concatenate([uv for _, _, _, uv in parts]))
 
 
 def _fold_collar(body, lift, style):
