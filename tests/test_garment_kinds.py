@@ -281,6 +281,8 @@ def test_jacket_job_validates_with_its_prims_in_the_usd(make_manifest, tmp_path)
     assert styles == {"bomber", "blazer"}
     legend = json.loads((root / "dataset.json").read_text())["legend"]["mesh_triangle_id"]["prims"]
     assert legend["garment"] == ["/World/Body/Garment", "/World/Body/GarmentJacket", "/World/Body/GarmentJacketCollar"]
+    run_job(m, tmp_path / "jk2", workers=2)  # the same bytes with two workers
+    assert _tree_hashes(tmp_path / "jk2") == _tree_hashes(root)
 
 
 # ------------------------------------------------------------------------------------ jobs
