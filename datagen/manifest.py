@@ -292,6 +292,13 @@ class RenderSection:
     subsurface: bool = True
     # Scale of the diffusion profile (1.0 = the published skin profile, in mm).
     subsurface_scale: float = field(default=1.0, metadata=_meta(min=0.0, max=100.0))
+    # Light through thin tissue (ears, nostrils, eyelids lit from behind; render/translucency.py):
+    # skin pixels whose tissue behind them is thin get the transmitted direct light. `scale`
+    # multiplies it (1 = the diffusion transmittance of published skin coefficients);
+    # `samples`: (direction into the tissue, light sample) pairs per thin pixel.
+    translucency: bool = False
+    translucency_scale: float = field(default=1.0, metadata=_meta(min=0.0, max=100.0))
+    translucency_samples: int = field(default=16, metadata=_meta(min=1, max=4096))
     denoise: bool = False
     # The denoiser's albedo/normal guides averaged over this n x n grid of sub-pixel positions
     # (render/passes.denoise_guides): strands thinner than a pixel then guide it by their coverage.

@@ -88,6 +88,8 @@ STAGE_PROPORTIONS = 15
 STAGE_WRINKLES = 27
 #   IDENTITY_LOOK     eye size and canthal tilt, brow thickness and arch (datagen.identity_look)
 STAGE_IDENTITY_LOOK = 36
+#   TRANSLUCENCY      (by sample index) the thin-tissue term's directions and light samples
+STAGE_TRANSLUCENCY = 37
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.

@@ -235,6 +235,25 @@ class RenderStage:
         t["eyes"] = time.perf_counter() - t0
         return out.reshape(beauty.shape).astype(np.float32)
 
+    def _skin_pixels(self, gt) -> np.ndarray:
+        """(H, W) bool: pixels of the skin parts (face, head and neck, contributors' skin: torso)."""
+        skin_ids = [PART_ID["face"], PART_ID["head_neck"],
+                    *(i for c in self.contributors for i in getattr(c, "skin_part_ids", ()))]
+        return np.isin(gt["segmentation"], skin_ids)
+
+    def _translucency(self, spec, gt, beauty, t) -> np.ndarray:
+        """Add the light that crosses thin tissue (render/translucency.py) on the skin pixels."""
+        from ..render.translucency import translucency_radiance
+        from ..sampling import STAGE_TRANSLUCENCY, stage_seed
+
+        t0 = time.perf_counter()
+        m = self.m.render
+        seed = stage_seed(spec.seeds["job"], STAGE_TRANSLUCENCY, spec.index)
+        add = translucency_radiance(self.renderer, gt, self._skin_pixels(gt), seed, m.translucency_samples,
+                                    m.translucency_scale, stats=t)
+        t["translucency"] = time.perf_counter() - t0
+        return (beauty + add).astype(np.float32)
+
     def _guide_normals(self, nrm, gt, head):
         """The normal guide with the contributors' per-sample shading detail (expression wrinkles)."""
         for c in self.contributors:
@@ -273,6 +292,8 @@ class RenderStage:
             beauty = apply_subsurface(beauty, irr, gt["albedo"], skin.astype(np.float32), px_per_mm,
                                       m.render.subsurface_scale)
             t["subsurface"] = time.perf_counter() - t0
+        if m.render.translucency and m.render.translucency_scale > 0:
+            beauty = self._translucency(spec, gt, beauty, t)
         if m.render.denoise:
             from ..render.denoise import denoise
 
