@@ -8,7 +8,9 @@ render/translucency.py cites (Jensen et al. 2001, skin1: sigma_s', sigma_a per m
 phase function with the reduced scattering, by similarity), and path traces it with `volpath`
 on a crop around the ear (same camera, same light, same posed mesh).
 
-    python scripts/translucency_figure.py docs/translucency.png [--res 256 --spp 16 --ref-spp 256]
+    python scripts/translucency_figure.py docs/translucency.png [--res 256 --spp 36 --ref-spp 1024]
+
+Rows: the views in VIEWS; columns: today | translucency on | reference, one exposure per row.
 """
 
 from __future__ import annotations
@@ -101,46 +103,69 @@ def _write_obj(pts, faces) -> str:
     return path
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--res", type=int, default=256)
-    ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--ref-spp", type=int, default=256)
-    ap.add_argument("--scale", type=float, default=1.0, help="render.translucency_scale")
-    a = ap.parse_args()
-    imgs, ear, timing = {}, None, {}
+# head yaw, light azimuth, elevation; "front_lit" (the light beside the camera) is for timings.
+VIEWS = {"ear_turned": (-50.0, 130.0, 15.0), "three_quarter": (-30.0, 150.0, 20.0), "front_lit": (-30.0, 0.0, 15.0)}
+FIGURE_VIEWS = ("ear_turned", "three_quarter")
+
+
+def render_view(view: str, a) -> tuple[list, np.ndarray]:
+    """Crops today | translucency | reference around the ear, and the crop's ear mask; prints the numbers."""
+    yaw, az, el = VIEWS[view]
+    imgs, timing = {}, {}
     for on in (False, True):
-        m = backlit_manifest(a.res, a.spp, on, a.scale)
+        m = backlit_manifest(a.res, a.spp, on, a.scale, yaw, az, el)
         w = Worker(m, tempfile.mkdtemp())
         spec = plan_sample(m, 0)
         rs = w.render(spec, complete=False)
         imgs[on] = rs.passes["beauty"][..., :3]
         ear = ear_pixels(w, rs)
-        timing[on] = {k: v for k, v in rs.timings.items() if k.startswith("translucency") or k == "render"}
+        timing[on] = {k: round(v, 3) for k, v in rs.timings.items() if k.startswith("translucency") or k == "render"}
     rows, cols = np.nonzero(ear)
     pad = 4
     box = (max(0, rows.min() - pad), min(a.res, rows.max() + pad + 1), max(0, cols.min() - pad), min(a.res, cols.max() + pad + 1))
-    t0 = time.perf_counter()
-    ref = reference(w, spec, box, a.ref_spp)
-    t_ref = time.perf_counter() - t0
-    r0, r1, c0, c1 = box
-    crops = [imgs[False][r0:r1, c0:c1], imgs[True][r0:r1, c0:c1], ref]
+    r0, r1, c0, c1 = (int(v) for v in box)
+    crops = [imgs[False][r0:r1, c0:c1], imgs[True][r0:r1, c0:c1]]
     e = ear[r0:r1, c0:c1]
-    print(f"ear pixels {int(e.sum())}, crop {box}, reference {a.ref_spp} spp in {t_ref:.1f} s; timings {timing}")
-    means = []
+    print(f"[{view}] head yaw {yaw}, light azimuth {az}, elevation {el}; ear pixels {int(e.sum())}, crop rows {r0}:{r1} cols {c0}:{c1}; "
+          f"timings off {timing[False]}, on {timing[True]}")
+    if a.ref_spp <= 0:
+        return crops, e
+    t0 = time.perf_counter()
+    ref = reference(w, spec, (r0, r1, c0, c1), a.ref_spp)
+    print(f"[{view}] reference {a.ref_spp} spp in {time.perf_counter() - t0:.1f} s")
+    crops.append(ref)
+    rm = ref[e].mean(axis=0)
     for name, c in zip(("today", "translucency", "reference"), crops):
         mu = c[e].mean(axis=0)
-        means.append(mu)
         err = np.abs(c[e] - ref[e]).mean() / max(1e-9, ref[e].mean())
-        print(f"{name:13s} ear mean rgb {mu.round(5).tolist()}  added to today {(mu - means[0]).round(5).tolist()}  r/g {mu[0] / max(1e-9, mu[1]):.2f}  "
-              f"mean abs error vs reference (relative) {err:.2f}")
+        print(f"[{view}] {name:13s} ear mean rgb {mu.round(5).tolist()}  r/g {mu[0] / max(1e-9, mu[1]):.2f}  "
+              f"mean colour error vs reference {(np.abs(mu - rm) / rm).round(2).tolist()}  per-pixel mean abs error (relative) {err:.2f}")
+    return crops, e
+
+
+def row(crops, e, height: int = 240) -> np.ndarray:
     exposure = 0.5 / max(1e-9, float(np.percentile(np.concatenate([c[e] for c in crops]), 95)))
-    scale = max(1, 256 // max(r1 - r0, c1 - c0))
+    k = max(1, height // crops[0].shape[0])
     tiles = [np.kron((srgb_encode(np.clip(c * exposure, 0, None)).clip(0, 1) * 255).astype(np.uint8),
-                     np.ones((scale, scale, 1), np.uint8)) for c in crops]
+                     np.ones((k, k, 1), np.uint8)) for c in crops]
     gap = np.full((tiles[0].shape[0], 6, 3), 255, np.uint8)
-    write_png(a.out, np.concatenate([tiles[0], gap, tiles[1], gap, tiles[2]], axis=1))
+    return np.concatenate([x for t in tiles for x in (t, gap)][:-1], axis=1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=36)
+    ap.add_argument("--ref-spp", type=int, default=1024, help="0: no reference (timings only)")
+    ap.add_argument("--scale", type=float, default=1.0, help="render.translucency_scale")
+    ap.add_argument("--views", default=",".join(FIGURE_VIEWS))
+    a = ap.parse_args()
+    rows = [row(*render_view(v, a)) for v in a.views.split(",")]
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    sheet = np.concatenate([x for r in rows for x in (r, np.full((6, width, 3), 255, np.uint8))][:-1], axis=0)
+    write_png(a.out, sheet)
 
 
 if __name__ == "__main__":
