@@ -34,8 +34,9 @@ sigma_tr = (0.27, 0.73, 1.47) /mm: red crosses a 3 mm slab with ~44 %, green ~11
 
 Cheap where the tissue is thick: seven probe rays per skin pixel first (-n and six 60 degrees
 off it; -n alone missed the top of an ear, whose tissue joins the head behind it), and only
-pixels where one of them leaves the tissue within MAX_THICKNESS_CM (slab transmittance 1e-3 in
-red) get the sampled directions and the light samples.
+pixels where one of them leaves the tissue on its far side (exit normal against n) within
+MAX_THICKNESS_CM (slab transmittance 1e-3 in red) get the sampled directions and the light
+samples.
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def _pad(a: np.ndarray, size: int) -> np.ndarray:
 def _cast(renderer, o: np.ndarray, d: np.ndarray, light_u: np.ndarray | None):
     """Exit distances (N,) (inf: no exit) of rays o + t d from inside the tissue and, with light_u
     (N, 2), the direct irradiance (N, 3) at the exit point from outside (one emitter sample) and
-    the exit surface's outward normal (N, 3)."""
+    the exit surface's outward normal (N, 3) (without light_u: distances and normals only)."""
     mi = renderer.mi
     import drjit as dr
 
@@ -104,12 +105,13 @@ def _cast(renderer, o: np.ndarray, d: np.ndarray, light_u: np.ndarray | None):
         ray = mi.Ray3f(mi.Point3f(f(ob, 0), f(ob, 1), f(ob, 2)), mi.Vector3f(f(db, 0), f(db, 1), f(db, 2)))
         si = renderer.scene.ray_intersect(ray)
         hit = si.is_valid() & ~si.shape.is_emitter()
+        si.n = dr.select(dr.dot(si.n, ray.d) < 0, -si.n, si.n)  # the exit side's outward normal
         if light_u is None:
-            dr.eval(hit, si.t)
+            dr.eval(hit, si.t, si.n)
             t = np.where(np.array(hit, bool), np.array(si.t, np.float64), np.inf)
             dist[sl] = t[:m]
+            n_exit[sl] = np.stack([np.array(si.n[k], np.float64) for k in range(3)], axis=1)[:m]
             continue
-        si.n = dr.select(dr.dot(si.n, ray.d) < 0, -si.n, si.n)  # the exit side's outward normal
         ub = _pad(light_u[sl], BATCH)
         ds, w = renderer.scene.sample_emitter_direction(si, mi.Point2f(f(ub, 0), f(ub, 1)), True)
         e = w * dr.maximum(0.0, dr.dot(si.n, ds.d))
@@ -142,7 +144,8 @@ def translucency_radiance(renderer, gt: dict, skin: np.ndarray, seed: int, sampl
     inside = p - START_INSIDE_CM * n
     thin = np.zeros(len(idx), bool)
     for u in PROBES:  # -n and a ring tilted 60 degrees: tissue attached behind (an ear's top) is thick along -n only
-        thin |= _cast(renderer, inside, _cosine_directions(-n, np.broadcast_to(u, (len(idx), 2))), None)[0] < MAX_THICKNESS_CM
+        d, _, nq = _cast(renderer, inside, _cosine_directions(-n, np.broadcast_to(u, (len(idx), 2))), None)
+        thin |= (d < MAX_THICKNESS_CM) & (np.sum(nq * n, axis=1) < 0)  # through to the far side
     stats["translucency_thin_pixels"] = int(thin.sum())
     if not thin.any():  # thick everywhere (most views of a face): no light samples at all
         return out.reshape(h, w, 3)
