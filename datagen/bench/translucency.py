@@ -66,8 +66,9 @@ def run(args) -> int:
             f = bench_config(_manifest(base, res, args.samples, on), args.samples)
             figures[f"{res}_{'on' if on else 'off'}"] = f
             mean = lambda k: statistics.fmean(f[k]) if f[k] else 0.0  # noqa: E731
-            print(f"{res}x{res} translucency {'on ' if on else 'off'}: render stage {mean('render_s'):.2f} s/sample, "
-                  f"term {mean('translucency_s'):.3f} s, thin pixels {mean('thin_pixels'):.0f} of {mean('skin_pixels'):.0f} skin "
+            term = (f"term {mean('translucency_s'):.3f} s, thin pixels {mean('thin_pixels'):.0f} of {mean('skin_pixels'):.0f} skin"
+                    if on else "term not run")
+            print(f"{res}x{res} translucency {'on ' if on else 'off'}: render stage {mean('render_s'):.2f} s/sample, {term} "
                   f"(warm mean of {len(f['render_s'])})")
     if args.json:
         with open(args.json, "w") as fh:
