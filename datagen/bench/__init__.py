@@ -25,3 +25,4 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.landmarks", fromlist=["add_parser"]).add_parser(sub)  # datagen bench landmarks
     __import__("datagen.bench.mesh_ids", fromlist=["add_parser"]).add_parser(sub)  # datagen bench mesh-ids
     __import__("datagen.bench.wrinkles", fromlist=["add_parser"]).add_parser(sub)  # datagen bench wrinkles
+    __import__("datagen.bench.kernels", fromlist=["add_parser"]).add_parser(sub)  # datagen bench kernels
