@@ -128,3 +128,18 @@ def test_a_job_s_second_shard_reuses_the_first_shard_s_render_kernels(make_manif
     assert len(first) >= 2  # the path tracer and the irradiance kernel at least
     new = {k: v for k, v in second.items() if k not in first}
     assert not new, f"shard 1 compiled {len(new)} big kernels shard 0 did not: ops {sorted(new.values())}"
+
+
+def test_every_numpy_conversion_in_datagen_goes_through_jit_array():
+    """A Mitsuba array type called on an expression (not a Python number) outside jit_arrays.py
+    would bring back address-dependent kernels for whatever part it builds."""
+    import re
+    from pathlib import Path
+
+    types = "Float|UInt32|Int32|TensorXf|Vector3f|Point3f|Color3f|Float64|Vector2f|Point2f|Bool|Mask"
+    call = re.compile(r"(?<![\w.])(?:ctx\.|self\.|self\._)?mi\.(?:" + types + r")\((?!float\(|int\(|[-\d.]|\))")
+    root = Path(__file__).resolve().parent.parent / "datagen"
+    found = [f"{p.relative_to(root)}:{n}: {line.strip()}"
+             for p in sorted(root.rglob("*.py")) if p.name != "jit_arrays.py"
+             for n, line in enumerate(p.read_text().splitlines(), 1) if call.search(line)]
+    assert not found, "use jit_array(mi.X, value) (datagen/render/jit_arrays.py):\n" + "\n".join(found[:20])
