@@ -180,7 +180,10 @@ def hair_memory_bytes(m) -> int:
     """Memory the scalp groom's strand slots hold in a worker (0 without hair)."""
     if not m.hair.enabled:
         return 0
-    return int(m.hair.strands[1]) * int(m.hair.points_per_strand) * HAIR_BYTES_PER_CONTROL_POINT
+    from .groom.groom import lod_points, lod_slots, pixel_footprint_cm
+
+    f = pixel_footprint_cm(m.camera)  # the slots the job's level of detail keeps
+    return lod_slots(m.hair, f) * lod_points(m.hair, f) * HAIR_BYTES_PER_CONTROL_POINT
 
 
 def _available_memory() -> int | None:

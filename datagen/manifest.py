@@ -463,6 +463,18 @@ class HairSection:
     # footprint (camera resolution, fov and distance mid-ranges), never beyond the coverage of a real
     # head (groom.REAL_HAIR_COUNT hairs of groom.REAL_HAIR_RADIUS_CM); 0 keeps radius_cm as drawn.
     min_width_px: float = field(default=0.4, metadata=_meta(min=0.0, max=4.0))
+    # Strand-count level of detail (datagen.groom.lod_strand_count): where the strands stay narrower
+    # than lod_width_px at the job's nominal footprint (min_width_px's cap binds: coarse
+    # footprints), a fixed subset of them is traced (the identity's own order, STAGE_HAIR_LOD), each
+    # widened so the summed width, the hair's coverage, stays; a coarser job traces a subset of a
+    # finer one's groom. The default equals min_width_px, so a footprint where min_width_px is
+    # reached keeps every strand (the quickstart's 256^2).
+    lod: bool = True
+    lod_width_px: float = field(default=0.4, metadata=_meta(min=0.05, max=4.0))
+    # Control points by footprint (datagen.groom.lod_points): where the job's longest strand would
+    # have segments under lod_segment_px pixels, the strands are refitted with fewer control points
+    # (segments of about lod_segment_px); 0 keeps points_per_strand.
+    lod_segment_px: float = field(default=0.5, metadata=_meta(min=0.0, max=8.0))
     # Hair that reaches the ears is tucked behind them (datagen.groom.tuck_behind_ears): strands
     # that would hug the side of the head over the ear cut its helix into a point.
     tuck_behind_ears: bool = True

@@ -88,6 +88,9 @@ STAGE_PROPORTIONS = 15
 STAGE_WRINKLES = 27
 #   IDENTITY_LOOK     eye size and canthal tilt, brow thickness and arch (datagen.identity_look)
 STAGE_IDENTITY_LOOK = 36
+#   HAIR_LOD          the order in which the strand-count level of detail drops an identity's strands
+#                     (datagen.groom.lod_strand_count; a permutation, so coarser jobs keep a subset)
+STAGE_HAIR_LOD = 41
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.

@@ -12,6 +12,13 @@ Each row also reads the speckle of the rendered (denoised) beauty: speckle_fract
 mean over the configuration's samples; `--guide-grid 1,4` compares the denoiser's pixel-centre
 guides with the sub-pixel-averaged ones (render.denoise_guide_grid), `--first-sample 4` starts at
 the quickstart's long-haired identity.
+
+`--lod off,on` runs each configuration with the hair level of detail (hair.lod) off and on
+(`--lod-width-px` sets hair.lod_width_px for the "on" rows; `--style medium` fixes the style
+family): each row gives the strands and control points traced, and an "on" row its look against
+the "off" row of the same samples (lod_vs_full): the hair region's pixel-centre coverage, the
+side band's background-through share (side_hair_band), the mean linear colour of the hair region
+and the PSNR of the beauty over it.
 """
 
 from __future__ import annotations
@@ -106,6 +113,11 @@ def add_parser(sub) -> None:
     p.add_argument("--guide-grid", default="0", help="comma-separated render.denoise_guide_grid values per "
                    "configuration (0: the manifest's; 1: pixel-centre guides)")
     p.add_argument("--first-sample", type=int, default=0, help="index of the first sample rendered")
+    p.add_argument("--lod", default="manifest", help="comma-separated hair.lod settings per configuration: "
+                   "manifest, off, on")
+    p.add_argument("--lod-width-px", type=float, default=0.0, help="hair.lod_width_px of the 'on' rows "
+                   "(0: the manifest's)")
+    p.add_argument("--style", default="", help="fix hair.styles to this family (e.g. medium; '': the manifest's)")
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
@@ -126,19 +138,68 @@ def face_hair(hair, face: str):
         facial=dataclasses.replace(hair.facial, enabled=on["beard"], style_probabilities={"beard": 1.0}))
 
 
+def lod_hair(hair, lod: str, width_px: float = 0.0, style: str = ""):
+    """The hair section with hair.lod set ("manifest", "off", "on") and the style family fixed."""
+    if lod not in ("manifest", "off", "on"):
+        raise ValueError(f"--lod: {lod!r} is not one of manifest, off, on")
+    if lod != "manifest":
+        hair = dataclasses.replace(hair, lod=lod == "on")
+    if lod == "on" and width_px > 0:
+        hair = dataclasses.replace(hair, lod_width_px=width_px)
+    return dataclasses.replace(hair, styles=[style]) if style else hair
+
+
+def hair_region(*segmentations, hair_part: int = 64):
+    """(H, W) bool: the union of the images' scalp hair pixels, closed over 5 px (the gaps between strands)."""
+    import numpy as np
+    from scipy.ndimage import binary_closing
+
+    hair = np.zeros(np.shape(segmentations[0]), bool)
+    for s in segmentations:
+        hair |= np.asarray(s) == hair_part
+    return binary_closing(hair, structure=np.ones((5, 5), bool)) | hair
+
+
+def lod_vs_full(lod_passes: list, full_passes: list) -> dict:
+    """The LOD's look against the full groom over the same samples (means over samples): pixel-centre
+    coverage of the hair region, background-through share of the side band, mean linear RGB of the
+    hair region and the beauty's PSNR over it (peak: the full render's 99.9th percentile there)."""
+    import numpy as np
+
+    out = {"coverage_full": [], "coverage_lod": [], "through_full": [], "through_lod": [],
+           "colour_rel_diff": [], "psnr_db": []}
+    for a, b in zip(lod_passes, full_passes):
+        region = hair_region(a["segmentation"], b["segmentation"])
+        if region.sum() < 50:
+            continue
+        out["coverage_lod"].append(float((a["segmentation"][region] == 64).mean()))
+        out["coverage_full"].append(float((b["segmentation"][region] == 64).mean()))
+        out["through_lod"].append(background_through(a["segmentation"])[0])
+        out["through_full"].append(background_through(b["segmentation"])[0])
+        if "beauty" in a and "beauty" in b:
+            ca, cb = np.asarray(a["beauty"])[region][:, :3], np.asarray(b["beauty"])[region][:, :3]
+            ma, mb = ca.mean(0), cb.mean(0)
+            out["colour_rel_diff"].append(float(np.abs(ma - mb).max() / max(mb.max(), 1e-9)))
+            peak = float(np.percentile(cb, 99.9))
+            mse = float(((ca - cb) ** 2).mean())
+            out["psnr_db"].append(float(10 * np.log10(peak ** 2 / max(mse, 1e-20))))
+    return {k: (statistics.mean(v) if v else None) for k, v in out.items()}
+
+
 def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "manifest", guide_grid: int = 0,
-              first: int = 0) -> dict:
+              first: int = 0, lod: str = "manifest", lod_width_px: float = 0.0, style: str = "") -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
     hair = face_hair(dataclasses.replace(manifest.hair, enabled=strands > 0, strands=[max(strands, 1)] * 2), face)
+    hair = lod_hair(hair, lod, lod_width_px, style)
     render = dataclasses.replace(manifest.render, spp=spp or manifest.render.spp,
                                  denoise_guide_grid=guide_grid or manifest.render.denoise_guide_grid)
     m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
                             job=dataclasses.replace(manifest.job, samples=max(first + n, manifest.job.samples)),
                             projection=dataclasses.replace(manifest.projection, enabled=False),
                             render=render, hair=hair)
-    per, stages, share, groom_s, speck = [], [], [], [], []
+    per, stages, share, groom_s, speck, traced, kept = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
         for i in range(n):
@@ -150,6 +211,9 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
             rs = w.render(spec, complete=False)
             per.append(time.perf_counter() - t0)
             stages.append(rs.timings)
+            g = getattr(w.geometry.identity(spec), "groom", None)
+            traced.append((g.n_strands, g.points.shape[1]) if g is not None else (0, 0))
+            kept.append({k: rs.passes[k] for k in ("segmentation", "beauty") if k in rs.passes})
             seg = rs.passes.get("segmentation")
             if seg is not None:
                 share.append(float((seg >= 64).mean()))
@@ -180,6 +244,10 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
     warm = stages[1:] or stages
     keys = sorted({k for s in warm for k in s})
     return {"resolution": res, "strands": strands, "face": face, "spp": m.render.spp, "samples": n,
+            "lod": bool(getattr(m.hair, "lod", False)) if strands > 0 else None,
+            "lod_width_px": float(getattr(m.hair, "lod_width_px", 0.0)), "styles": list(m.hair.styles),
+            "strands_traced_mean": statistics.mean(t[0] for t in traced),
+            "points_per_strand": traced[-1][1], "_passes": kept,
             "warm_render_stage_mean_s": statistics.mean(per[1:] or per),
             "warm_step_mean_s": {k: statistics.mean(s.get(k, 0.0) for s in warm) for k in keys},
             "hair_pixel_share": statistics.mean(share[1:] or share) if share else None,
@@ -196,10 +264,19 @@ def run(args) -> int:
     rows = []
     print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}")
     for res in [int(x) for x in args.resolutions.split(",")]:
-        base = None
-        for strands, face, grid in [(int(x), f, int(g)) for x in args.strands.split(",") for f in args.face.split(",")
-                                    for g in args.guide_grid.split(",")]:
-            r = bench_one(m, res, strands, args.samples, args.spp, face, grid, args.first_sample)
+        base, full = None, {}
+        for strands, face, grid, lod in [(int(x), f, int(g), lo) for x in args.strands.split(",")
+                                         for f in args.face.split(",") for g in args.guide_grid.split(",")
+                                         for lo in args.lod.split(",")]:
+            if strands == 0 and lod != args.lod.split(",")[0]:
+                continue  # no hair: the LOD changes nothing
+            r = bench_one(m, res, strands, args.samples, args.spp, face, grid, args.first_sample, lod,
+                          args.lod_width_px, args.style)
+            passes = r.pop("_passes")
+            if r["lod"] is False:
+                full[(strands, face, grid)] = passes
+            elif r["lod"] and (strands, face, grid) in full:
+                r["lod_vs_full"] = lod_vs_full(passes, full[(strands, face, grid)])
             if strands == 0 and base is None:
                 base = r["warm_render_stage_mean_s"]
             r["added_vs_no_hair_s"] = None if base is None else r["warm_render_stage_mean_s"] - base
@@ -210,6 +287,13 @@ def run(args) -> int:
             if r["speckle_fraction"] is not None:
                 share += f"  speckle {r['speckle_fraction']:.3f} (guides {r['denoise_guide_grid']}x{r['denoise_guide_grid']})"
             b = r["min_of_3_s"]
+            if r["lod"] is not None:
+                share += f"  lod {'on' if r['lod'] else 'off'}: {r['strands_traced_mean']:.0f} strands x {r['points_per_strand']} points"
+            v = r.get("lod_vs_full")
+            if v and v["coverage_lod"] is not None:
+                share += (f" (vs full: coverage {v['coverage_lod']:.3f}/{v['coverage_full']:.3f}, background through "
+                          f"{v['through_lod']:.3f}/{v['through_full']:.3f}, colour {v['colour_rel_diff'] or 0:.3f}, "
+                          f"PSNR {v['psnr_db'] or 0:.1f} dB)")
             print(f"{res:5d}^2 {strands:6d} strands face {face:8s} spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
                   f"{added} (update {st.get('scene_update', 0):.3f}, gt {st.get('ground_truth', 0):.3f}, "
                   f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}){share}; fastest of 3: "

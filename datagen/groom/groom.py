@@ -304,6 +304,120 @@ def lod_radius_cm(radius_cm: float, strands_full: int, min_width_px: float, foot
     return float(max(radius_cm, min(0.5 * min_width_px * footprint_cm, cap)))
 
 
+def lod_strand_count(n: int, radius_cm: float, footprint_cm: float, width_px: float) -> tuple[int, float]:
+    """(strands traced, their radius) for n strands of radius_cm (after min_width_px and its cap) at
+    the job's footprint: strands narrower than width_px pixels are thinned to n * (their width /
+    width_px) strands of width_px each, so the summed width (the hair's coverage: for strands
+    placed at random, 1 - exp(-summed width per area)) stays. Wide enough: all n, as drawn."""
+    if n <= 0 or footprint_cm <= 0 or width_px <= 0:
+        return n, float(radius_cm)
+    keep = 2.0 * radius_cm / (width_px * footprint_cm)
+    if keep >= 1.0 - 1e-6:
+        return n, float(radius_cm)
+    kept = max(1, int(np.ceil(n * keep)))
+    return kept, float(radius_cm * n / kept)
+
+
+def lod_slots(section, footprint_cm: float) -> int:
+    """Strand slots a job's scene needs: the most strands any identity traces after the
+    strand-count LOD (n * r is largest at the upper strand count and radius; see lod_radius_cm)."""
+    full = int(section.strands[1])
+    if not getattr(section, "lod", False) or footprint_cm <= 0:
+        return full
+    r = lod_radius_cm(section.radius_cm[1], full, section.min_width_px, footprint_cm)
+    kept, _ = lod_strand_count(full, r, footprint_cm, section.lod_width_px)
+    return min(full, kept + 1)  # + 1: the ceil of a smaller n * r never exceeds it; float slack
+
+
+def longest_strand_cm(section) -> float:
+    """The longest strand a job can grow: its length range within the longest allowed style."""
+    return float(min(section.length_cm[1], max(families.STYLES[s]["length_cm"][1] for s in section.styles)))
+
+
+def _max_step(length: float, k: int) -> float:
+    s = _arc_lengths(length, k - 1)  # the walked points (the root is repeated once)
+    return float(np.diff(s).max())
+
+
+def lod_points(section, footprint_cm: float) -> int:
+    """Control points per strand for a job (the scene's k): points_per_strand, or fewer where even
+    the job's longest strand has segments under lod_segment_px pixels (curls lengthen the control
+    polygon: its steps are scaled by the steepest helix the textures allow), down to the fewest
+    whose longest segment stays within lod_segment_px pixels (6 at least)."""
+    k = int(section.points_per_strand)
+    seg = float(getattr(section, "lod_segment_px", 0.0)) * footprint_cm
+    if not getattr(section, "lod", False) or seg <= 0:
+        return k
+    curl = max(np.hypot(1.0, 2 * np.pi * families.TEXTURES[t]["radius_cm"][1] / families.TEXTURES[t]["pitch_cm"][0])
+               for t in section.textures)
+    length = longest_strand_cm(section) * curl
+    if _max_step(length, k) > seg:
+        return k
+    fewer = k
+    while fewer > 6 and _max_step(length, fewer - 1) <= seg:
+        fewer -= 1
+    return fewer
+
+
+def _bspline_basis(k: int, u: np.ndarray) -> np.ndarray:
+    """(M, k) uniform cubic B-spline weights of k control points at curve parameters u in [0, 1]."""
+    segs = k - 3
+    x = np.clip(u, 0.0, 1.0) * segs
+    j = np.minimum(x.astype(np.int64), segs - 1)
+    t = x - j
+    w = np.stack([(1 - t) ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3], 1) / 6.0
+    out = np.zeros((len(u), k))
+    for c in range(4):
+        out[np.arange(len(u)), j + c] = w[:, c]
+    return out
+
+
+def refit_matrix(k: int, fewer: int, samples_per_segment: int = 8) -> np.ndarray:
+    """(fewer, k) matrix T: T @ P are `fewer` control points whose B-spline is the least-squares fit
+    of P's B-spline (over a dense set of curve parameters), with the root repeated as in make_groom."""
+    u = np.linspace(0.0, 1.0, samples_per_segment * (k - 3) + 1)
+    a = _bspline_basis(k, u)
+    b = _bspline_basis(fewer, u)
+    root = np.zeros((1, k))
+    root[0, 0] = 1.0
+    rest = np.linalg.pinv(b[:, 2:]) @ (a - (b[:, :2].sum(1, keepdims=True) @ root))
+    return np.concatenate([root, root, rest])
+
+
+def refit_error_cm(points: np.ndarray, fewer_points: np.ndarray, samples_per_segment: int = 8) -> np.ndarray:
+    """(N,) largest distance between the two B-splines at matching curve parameters."""
+    k, f = points.shape[1], fewer_points.shape[1]
+    u = np.linspace(0.0, 1.0, samples_per_segment * (k - 3) + 1)
+    a = np.einsum("mk,nkc->nmc", _bspline_basis(k, u), points)
+    b = np.einsum("mk,nkc->nmc", _bspline_basis(f, u), fewer_points)
+    return np.linalg.norm(a - b, axis=-1).max(axis=1)
+
+
+def _apply_lod(section, job_seed: int, identity_index: int, pts: np.ndarray, radius_root: float,
+               footprint_cm: float, p: dict):
+    """(points, root radius) after the strand-count and control-point LOD (params gain what it did;
+    nothing when it does nothing, so a groom the LOD keeps whole is the same bytes as without it)."""
+    from ..sampling import STAGE_HAIR_LOD
+
+    n, k = pts.shape[:2]
+    kept, radius = lod_strand_count(n, radius_root, footprint_cm, section.lod_width_px)
+    kept = min(kept, lod_slots(section, footprint_cm))
+    if kept < n:
+        order = stage_rng(job_seed, STAGE_HAIR_LOD, identity_index).permutation(n)
+        pts = pts[np.sort(order[:kept])]  # a prefix of one fixed order: a coarser job keeps a subset
+        radius = float(radius_root * n / kept)
+        p["lod_strands"] = kept
+        p["lod_radius_cm"] = radius
+    fewer = lod_points(section, footprint_cm)
+    if fewer < k:
+        refit = np.einsum("fk,nkc->nfc", refit_matrix(k, fewer), np.asarray(pts, np.float64))
+        err = refit_error_cm(pts, refit)
+        p["lod_points"] = fewer
+        p["lod_refit_max_px"] = float(err.max() / footprint_cm) if len(err) else 0.0
+        pts = refit
+    return pts, radius
+
+
 def _sample_roots(rng, scalp: Scalp, mesh: np.ndarray, density: np.ndarray, n: int):
     """n points on the scalp by area x density: (triangle index into scalp.triangles, barycentrics)."""
     tri = scalp.triangles
@@ -383,6 +497,7 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
     p["scalp_share"] = share
     melanin = (p["eumelanin"], p["pheomelanin"])
     if n == 0:
+        k = lod_points(section, footprint_cm) if getattr(section, "lod", False) else k
         return Groom(identity_index, np.zeros((0, k, 3), np.float32), np.zeros((0, k), np.float32),
                      *melanin, 0, p)
     col = HeadCollider(mesh, tri)
@@ -449,7 +564,13 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
     gap = lift[:, None] * _smoothstep(0.0, 1.0, s)[None, :]
     pts = col.push_out(child.reshape(-1, 3), gap.reshape(-1)).reshape(n, walk, 3)
     pts = np.concatenate([pts[:, :1], pts], axis=1)  # the repeated root
-    r = p["radius_lod_cm"] * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
+    r_root = p["radius_lod_cm"]
+    if getattr(section, "lod", False):
+        pts, r_root = _apply_lod(section, job_seed, identity_index, pts, r_root, footprint_cm, p)
+        if pts.shape[1] < k:  # a refit moves points: back outside the head (the roots stay)
+            pts[:, 2:] = col.push_out(pts[:, 2:].reshape(-1, 3), np.zeros(pts[:, 2:, 0].size)).reshape(pts[:, 2:].shape)
+        n, k = pts.shape[:2]
+    r = r_root * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
     radius = np.broadcast_to(r, (n, k))
     return Groom(identity_index, pts.astype(np.float32), np.ascontiguousarray(radius, np.float32),
                  *melanin, g, p)

@@ -47,7 +47,9 @@ def build_contributors(m, topology) -> list[SceneContributor]:
         if m.accessories.headwear_probability > 0:  # default 0: nothing added, nothing costs
             found.append(HeadwearContributor())
     if m.hair.enabled:
-        found.append(HairContributor(m.hair))
+        from ...groom.groom import pixel_footprint_cm
+
+        found.append(HairContributor(m.hair, pixel_footprint_cm(m.camera)))
         face_hair = FaceHairContributor(m.hair)
         if face_hair.active():
             found.append(face_hair)

@@ -1,7 +1,8 @@
 """Scalp hair: the identity's groom (datagen.groom) as one Mitsuba `bsplinecurve` shape with the
 `hair` BSDF (Chiang et al. 2016 fibre scattering, coloured by melanin).
 
-Fixed slots: the shape holds hair.strands[1] strands of hair.points_per_strand control points,
+Fixed slots: the shape holds hair.strands[1] strands of hair.points_per_strand control points (fewer
+under the job's level of detail: groom.lod_slots, groom.lod_points),
 however many the identity grows, so changing identity never rebuilds the scene. Strands an
 identity lacks are parked 1 km below the head (a 1.5 cm segment of radius 1 um, blocking nothing
 the camera sees). Per identity the groom's model-space control points, radii and melanin are
@@ -62,9 +63,12 @@ class HairContributor(SceneContributor):
     parts = (PartSpec(name="hair", id=HAIR_PART_ID, usd_prim="/World/Hair"),)
     strand_part_ids = (HAIR_PART_ID,)  # sub-pixel strands: the denoiser's guides are averaged around them
 
-    def __init__(self, section):
-        self.slots = int(section.strands[1])
-        self.k = int(section.points_per_strand)
+    def __init__(self, section, footprint_cm: float = 0.0):
+        from ...groom.groom import lod_points, lod_slots
+
+        # The job's level of detail sets the slots (strands traced, control points) once per job.
+        self.slots = lod_slots(section, footprint_cm)
+        self.k = lod_points(section, footprint_cm)
         self._parked = np.broadcast_to(parked_strand(self.k), (self.slots, self.k, 4)).copy()
         self._model = self._parked.copy()  # (slots, k, 4): model-space x, y, z and radius
         self._n = 0  # strands of the current identity
