@@ -2,7 +2,7 @@
 
 One row per (sample, resolution): full groom (hair.lod off) | LOD at the default width (0.4 px) |
 LOD at 0.8 px | each one's crop of the hair beside the face (the row's image scaled to 256 px, the
-crop 2x nearest). Quickstart manifest, neural completion off; one exposure per row (the full
+crop 3x nearest). Quickstart manifest, neural completion off; one exposure per row (the full
 render's), so the columns differ only by the hair. Each panel's title line is printed (strands
 traced) in the order drawn.
 
@@ -43,19 +43,17 @@ def upscale(img: np.ndarray, size: int) -> np.ndarray:
 
 
 def side_crop(img: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """The half-size window around the hair pixels' centroid on the side with more hair, 2x."""
+    """A third-size window on the hair hanging beside the face (side_hair_band of the full
+    render's segmentation, else the hair pixels), 3x nearest."""
+    from datagen.bench.hair import side_hair_band
+
     h = img.shape[0]
-    ys, xs = np.nonzero(seg == 64)
-    c = h // 2
-    if len(xs):
-        left = (xs < c).sum() >= (xs >= c).sum()
-        sel = xs < c if left else xs >= c
-        cy, cx = int(np.median(ys[sel])), int(np.median(xs[sel]))
-    else:
-        cy = cx = c
-    s = h // 2
+    band = side_hair_band(seg)
+    ys, xs = np.nonzero(band if band.sum() > 20 else seg == 64)
+    cy, cx = (int(np.median(ys)), int(np.median(xs))) if len(xs) else (h // 2, h // 2)
+    s = h // 3
     y0, x0 = int(np.clip(cy - s // 2, 0, h - s)), int(np.clip(cx - s // 2, 0, h - s))
-    return np.kron(img[y0:y0 + s, x0:x0 + s], np.ones((2, 2, 1), np.uint8))
+    return np.kron(img[y0:y0 + s, x0:x0 + s], np.ones((3, 3, 1), np.uint8))
 
 
 def main() -> None:
@@ -80,7 +78,8 @@ def main() -> None:
                 img = to_uint8(to_display(b, exposure))
                 print(f"sample {index} {res}^2 {name}: {n} strands", flush=True)
                 full.append(upscale(img, PANEL))
-                crops.append(upscale(side_crop(img, seg0), PANEL))
+                crop = side_crop(img, seg0)
+                crops.append(upscale(np.pad(crop, ((0, res - crop.shape[0]), (0, res - crop.shape[1]), (0, 0))), PANEL))
             rows.append(np.concatenate(full + crops, axis=1))
     write_png(a.out, np.concatenate(rows, axis=0))
 

@@ -127,3 +127,13 @@ def test_written_groom_is_the_lod_one_and_validates(make_manifest, tmp_path):
     assert len(counts) == g.n_strands and pts.tobytes() == g.points.reshape(-1, 3).tobytes()
     report = validate_dataset(root)
     assert report.ok, str(report)[-2000:]
+
+
+@pytest.mark.parametrize("name,value", [("lod_width_px", 0.0), ("lod_width_px", 5.0), ("lod_segment_px", -1.0),
+                                        ("lod", "yes")])
+def test_bad_lod_fields_name_field_value_and_what_is_allowed(make_manifest, name, value):
+    from datagen.errors import ManifestError
+
+    with pytest.raises(ManifestError) as err:
+        make_manifest({"hair": {"enabled": True, name: value}})
+    assert err.value.path == f"hair.{name}" and str(value) in str(err.value) and "allowed" in str(err.value)

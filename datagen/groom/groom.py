@@ -27,6 +27,12 @@ Model space (cm, +Y up, the face looks along +Z). The steps:
 5. Every control point is pushed out of the head: `head_clearance` >= 0 for all of them (the
    signed distance along the normal of the nearest head sample point: vertices and triangle
    centroids of the skin parts of the identity's neutral mesh).
+6. Level of detail (hair.lod, per job: the job's nominal pixel footprint): where the strands stay
+   narrower than hair.lod_width_px (the width floor's real-head cap binds), a prefix of a fixed
+   per-identity order is kept, each strand widened so the summed width stays (lod_strand_count);
+   where even the job's longest strand has segments under hair.lod_segment_px, strands are
+   refitted with fewer control points (lod_points, refit_matrix). A groom the LOD keeps whole
+   is the same bytes as without it.
 
 Strands are cubic B-splines with K control points; the root is repeated (the curve starts a
 sixth of the first, short segment off the root, never below it). Control points are spaced
