@@ -36,7 +36,13 @@ print(int((resident_mb() - r0) * 2**20))
 
 
 def test_estimate_bounds_the_memory_a_real_groom_scene_holds(make_manifest):
-    m = make_manifest({"hair": {"enabled": True, "strands": [10000, 30000], "points_per_strand": 16}})
+    from datagen.groom.groom import lod_slots, pixel_footprint_cm
+
+    # Every slot (hair.lod off): the level of detail would thin them at this footprint (below).
+    m = make_manifest({"hair": {"enabled": True, "strands": [10000, 30000], "points_per_strand": 16, "lod": False}})
+    lod = make_manifest({"hair": {"enabled": True, "strands": [10000, 30000], "points_per_strand": 16}})
+    slots = lod_slots(lod.hair, pixel_footprint_cm(lod.camera))
+    assert slots < 30000 and hair_memory_bytes(lod) == hair_memory_bytes(m) * slots // 30000
     proc = subprocess.run([sys.executable, "-c", _MEASURE, "30000", "16"], cwd=REPO, capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
