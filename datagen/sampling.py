@@ -52,6 +52,9 @@ STAGE_SENSOR = 25
 STAGE_CALIBRATION = 26
 # Lashes, brows and facial hair of an identity (datagen.groom.facial), by identity index and sub-draw.
 STAGE_FACIAL_HAIR = 14
+# The order in which the hair's strand-count level of detail drops an identity's strands
+# (datagen.groom.lod_strand_count), by identity index: a permutation, so coarser jobs keep a subset.
+STAGE_HAIR_LOD = 41
 # The identity's upper body (datagen.body: shoulders, chest, neck length), by identity index.
 STAGE_BODY = 20
 # The identity's garment (neckline, fabric, palette, print), by identity index.
@@ -88,9 +91,6 @@ STAGE_PROPORTIONS = 15
 STAGE_WRINKLES = 27
 #   IDENTITY_LOOK     eye size and canthal tilt, brow thickness and arch (datagen.identity_look)
 STAGE_IDENTITY_LOOK = 36
-#   HAIR_LOD          the order in which the strand-count level of detail drops an identity's strands
-#                     (datagen.groom.lod_strand_count; a permutation, so coarser jobs keep a subset)
-STAGE_HAIR_LOD = 41
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.
