@@ -52,6 +52,9 @@ STAGE_SENSOR = 25
 STAGE_CALIBRATION = 26
 # Lashes, brows and facial hair of an identity (datagen.groom.facial), by identity index and sub-draw.
 STAGE_FACIAL_HAIR = 14
+# The order in which the hair's strand-count level of detail drops an identity's strands
+# (datagen.groom.lod_strand_count), by identity index: a permutation, so coarser jobs keep a subset.
+STAGE_HAIR_LOD = 41
 # The identity's upper body (datagen.body: shoulders, chest, neck length), by identity index.
 STAGE_BODY = 20
 # The identity's garment (neckline, fabric, palette, print), by identity index.
