@@ -8,7 +8,12 @@ path tracer, the eye and irradiance kernels (~2.5 s each on a 2-core machine).
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
+from conftest import _merge
 
 from datagen.render.jit_arrays import ALIGN, aligned, jit_array
 
@@ -65,66 +70,73 @@ def test_numpy_addresses_no_longer_change_the_kernel():
     assert len(set(ours.values())) == 1 and ours[0] == raw[0]
 
 
-def test_re_rendering_a_sample_compiles_no_new_kernel(make_manifest):
+# The two checks below run in a fresh interpreter: Mitsuba objects that earlier tests left for
+# the garbage collector would join the virtual calls while they live and leave them when
+# collected, which says nothing about the job's own kernels.
+_RE_RENDER = """
+import json, sys
+import drjit as dr
+from datagen.manifest import parse_manifest
+from datagen.pipeline import Worker
+from datagen.sampling import plan_sample
+m = parse_manifest(json.loads(sys.argv[1]))
+w = Worker(m, "/nonexistent-never-written")
+def hashes(i):
+    dr.kernel_history()
+    w.render(plan_sample(m, i), complete=False)
+    return sorted({h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT})
+dr.set_flag(dr.JitFlag.KernelHistory, True)
+print(json.dumps([hashes(0), hashes(1), hashes(0)]))
+"""
+
+_TWO_SHARDS = """
+import json, sys
+import drjit as dr
+from datagen.executors.local import run_job
+from datagen.manifest import parse_manifest
+m = parse_manifest(json.loads(sys.argv[1]))
+per_shard = []
+def on_shard(shard, index):
+    per_shard.append({h["hash"]: h["operation_count"] for h in dr.kernel_history()
+                      if h["type"] == dr.KernelType.JIT and h["operation_count"] > 3000})
+dr.set_flag(dr.JitFlag.KernelHistory, True)
+dr.kernel_history()
+summary = run_job(m, sys.argv[2], workers=1, on_shard=on_shard)
+print(json.dumps({"ok": summary.samples_ok, "big": per_shard}))
+"""
+
+
+def _fresh_process(code: str, *args: str):
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_re_rendering_a_sample_compiles_no_new_kernel(tiny_manifest_dict):
     """Render samples 0 and 1, then 0 again: the re-render launches only kernels compiled
     before (hair, face strands, body and garment in the scene)."""
-    import drjit as dr
-
-    from datagen.pipeline import Worker
-    from datagen.sampling import plan_sample
-
-    m = make_manifest({"identity": {"count": 1}, "job": {"samples": 2},
-                       "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8,
-                                "lashes": {"enabled": True}, "brows": {"enabled": True}},
-                       "body": {"enabled": True}})
-    w = Worker(m, "/nonexistent-never-written")
-
-    def hashes(i: int) -> set[str]:
-        dr.kernel_history()  # clear
-        w.render(plan_sample(m, i), complete=False)
-        return {h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT}
-
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        first = hashes(0)  # also builds the identity (its textures evaluate in fused kernels)
-        second = hashes(1)
-        again = hashes(0)
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-        dr.kernel_history()
-    assert len(first) > 10
+    m = _merge(tiny_manifest_dict, {"identity": {"count": 1}, "job": {"samples": 2},
+                                    "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8,
+                                             "lashes": {"enabled": True}, "brows": {"enabled": True}},
+                                    "body": {"enabled": True}})
+    first, second, again = map(set, _fresh_process(_RE_RENDER, json.dumps(m)))
+    assert len(first) > 10  # the first render also builds the identity (textures in fused kernels)
     new = again - (first | second)
     assert not new, f"{len(new)} of {len(again)} kernels of the re-render were new"
 
 
-def test_a_job_s_second_shard_reuses_the_first_shard_s_render_kernels(make_manifest, tmp_path):
+def test_a_job_s_second_shard_reuses_the_first_shard_s_render_kernels(tiny_manifest_dict, tmp_path):
     """Two shards of one identity, neutral and in the same studio: after shard 0 the driver's
     validator has re-cast it with scenes of its own; while those lived, Dr.Jit traced them into
     shard 1's virtual calls and recompiled every big kernel. None may be new in shard 1."""
-    import drjit as dr
-
-    from datagen.executors.local import run_job
-
-    m = make_manifest({"identity": {"count": 1}, "job": {"samples": 2, "shard_size": 1},
-                       "expression": {"preset_probability": 1.0, "presets": ["neutral"]},
-                       "lights": {"environment": {"sources": ["studio"]}},
-                       "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8},
-                       "body": {"enabled": True}})
-    per_shard = []
-
-    def on_shard(shard, index):
-        per_shard.append([h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT])
-
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        summary = run_job(m, tmp_path / "job", workers=1, on_shard=on_shard)
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-        dr.kernel_history()
-    assert summary.samples_ok == 2 and len(per_shard) == 2
-    big = lambda hs: {h["hash"]: h["operation_count"] for h in hs if h["operation_count"] > 3000}  # noqa: E731
-    first, second = big(per_shard[0]), big(per_shard[1])
+    m = _merge(tiny_manifest_dict, {"identity": {"count": 1}, "job": {"samples": 2, "shard_size": 1},
+                                    "expression": {"preset_probability": 1.0, "presets": ["neutral"]},
+                                    "lights": {"environment": {"sources": ["studio"]}},
+                                    "hair": {"enabled": True, "strands": [300, 400], "points_per_strand": 8},
+                                    "body": {"enabled": True}})
+    out = _fresh_process(_TWO_SHARDS, json.dumps(m), str(tmp_path / "job"))
+    assert out["ok"] == 2 and len(out["big"]) == 2
+    first, second = out["big"]
     assert len(first) >= 2  # the path tracer and the irradiance kernel at least
     new = {k: v for k, v in second.items() if k not in first}
     assert not new, f"shard 1 compiled {len(new)} big kernels shard 0 did not: ops {sorted(new.values())}"
