@@ -155,3 +155,17 @@ def test_every_numpy_conversion_in_datagen_goes_through_jit_array():
              for p in sorted(root.rglob("*.py")) if p.name != "jit_arrays.py"
              for n, line in enumerate(p.read_text().splitlines(), 1) if call.search(line)]
     assert not found, "use jit_array(mi.X, value) (datagen/render/jit_arrays.py):\n" + "\n".join(found[:20])
+
+
+def test_bench_kernels_reports_each_shard(tiny_manifest_dict, tmp_path):
+    """`datagen bench kernels` on a two-shard job: a row per shard, from the kernel history."""
+    m = _merge(tiny_manifest_dict, {"identity": {"count": 1}, "job": {"samples": 2, "shard_size": 1}})
+    (tmp_path / "m.json").write_text(json.dumps(m))
+    proc = subprocess.run([sys.executable, "-m", "datagen", "bench", "kernels", str(tmp_path / "m.json"),
+                           "--json", str(tmp_path / "k.json")], capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads((tmp_path / "k.json").read_text())
+    assert [r["shard"] for r in rows["shards"]] == [0, 1]
+    assert all(r["launches"] > 0 for r in rows["shards"])
+    assert rows["total"]["launches"] == sum(r["launches"] for r in rows["shards"])
+    assert "shard 1:" in proc.stdout and "job:" in proc.stdout

@@ -66,7 +66,7 @@ def run(args) -> int:
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         try:
             dr.kernel_history()
-            run_job(m, out, workers=1)
+            run_job(m, out, workers=1, on_shard=on_shard)
         finally:
             dr.set_flag(dr.JitFlag.KernelHistory, False)
             dr.kernel_history()
