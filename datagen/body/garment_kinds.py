@@ -293,23 +293,8 @@ def _collar(body: _Body, lift, g, style) -> Trim:
     width = np.maximum(style.collar_width_cm + (style.collar_tip_cm - style.collar_width_cm) * front ** 1.5,
                        q_fold - q_base + 1.0)
     q_edge = q_fold - width
-    rho = 0.3  # fold radius (cm)
-
-    def h_stand(q):  # from the yoke's offset at its base to close to the neck at the fold
-        return 0.18 + (lift - 0.18) * np.clip((q_fold - q) / np.maximum(q_fold - q_base, 0.1), 0.0, 1.0)
-
-    w_stand = np.clip(v / stand_end, 0.0, 1.0)
-    q = q_base + (q_fold - q_base) * w_stand
-    h = h_stand(q)
-    phi = np.pi * np.clip((v - stand_end) / (fold_end - stand_end), 0.0, 1.0)
-    in_fold = (v > stand_end) & (v <= fold_end)
-    q = np.where(in_fold, q_fold + rho * np.sin(phi), q)
-    h = np.where(in_fold, 0.18 + rho * (1 - np.cos(phi)), h)
-    in_fall = v > fold_end
-    q = np.where(in_fall, q_fold + (q_edge - q_fold) * fall_v, q)
-    h_top = 0.18 + 2 * rho
-    h_fall = h_top + (lift + 0.3 - h_top) * fall_v ** 0.8
-    h = np.where(in_fall, np.maximum(h_fall, np.where(q > q_base, h_stand(q), lift) + 0.25), h)
+    q, h = shapes.fold_over_profile(v, q_base, q_fold, q_edge, lift, stand_end, fold_end,
+                             base_h=0.18, fall_lift=0.3, fall_power=0.8)  # base: the yoke's offset
     cp, ct, cf, cuv = body.slab(theta, q, h, 0.16)
     pp, pt, pf, puv = _placket(body.frame, body.t0, lift)
     pts = np.concatenate([cp, pp])

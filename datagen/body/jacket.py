@@ -163,22 +163,8 @@ def _fold_collar(body, lift, style):
     q_base = body.base_q(theta) - 0.8  # inside the shell's top edge
     q_fold = q_base + 3.2 - 1.0 * front ** 2
     q_edge = q_fold - np.maximum(style.collar_width_cm + 1.0 * front, q_fold - q_base + 1.2)
-    rho = 0.3
-
-    def h_stand(q):  # from the shell at the stand's base to close to the neck at the fold
-        return 0.2 + (lift - 0.2) * np.clip((q_fold - q) / np.maximum(q_fold - q_base, 0.1), 0.0, 1.0)
-
-    q = q_base + (q_fold - q_base) * np.clip(v / stand_end, 0.0, 1.0)
-    h = h_stand(q)
-    phi = np.pi * np.clip((v - stand_end) / (fold_end - stand_end), 0.0, 1.0)
-    in_fold = (v > stand_end) & (v <= fold_end)
-    q = np.where(in_fold, q_fold + rho * np.sin(phi), q)
-    h = np.where(in_fold, 0.2 + rho * (1 - np.cos(phi)), h)
-    in_fall = v > fold_end
-    q = np.where(in_fall, q_fold + (q_edge - q_fold) * fall_v, q)
-    h_top = 0.2 + 2 * rho
-    h_fall = h_top + (lift + 0.25 - h_top) * fall_v ** 0.7
-    h = np.where(in_fall, np.maximum(h_fall, np.where(q > q_base, h_stand(q), lift) + 0.25), h)
+    q, h = shapes.fold_over_profile(v, q_base, q_fold, q_edge, lift, stand_end, fold_end,
+                             base_h=0.2, fall_lift=0.25, fall_power=0.7)  # base: on the shell
     return body.slab(theta, q, h, 0.2)
 
 

@@ -317,3 +317,28 @@ def neck_level(prof: NeckProfile, theta: np.ndarray, margin_cm: float) -> np.nda
         level[k] = arc[j - 1] + np.clip(w, 0.0, 1.0) * (arc[j] - arc[j - 1])
     theta = np.mod(np.asarray(theta, np.float64), 2 * np.pi)
     return np.interp(theta, np.r_[prof.theta, 2 * np.pi], np.r_[level, level[0]])
+
+
+def fold_over_profile(v, q_base, q_fold, q_edge, lift, stand_end, fold_end, *, base_h, fall_lift, fall_power,
+                      rho=0.3):
+    """(q, h) of a fold-over collar over its profile coordinate v in [0, 1] (arrays broadcast):
+    the stand (v up to stand_end) rises from q_base to the fold at q_fold, from base_h off the
+    garment to `lift` (close to the neck); the fold (to fold_end) is a half turn of radius rho
+    outwards; the fall comes back down to q_edge, lying over the stand and never inside it.
+    Used by the collared shirt and the blazer's collar."""
+    fall_v = np.clip((v - fold_end) / (1 - fold_end), 0.0, 1.0)
+
+    def h_stand(q):
+        return base_h + (lift - base_h) * np.clip((q_fold - q) / np.maximum(q_fold - q_base, 0.1), 0.0, 1.0)
+
+    q = q_base + (q_fold - q_base) * np.clip(v / stand_end, 0.0, 1.0)
+    h = h_stand(q)
+    phi = np.pi * np.clip((v - stand_end) / (fold_end - stand_end), 0.0, 1.0)
+    in_fold = (v > stand_end) & (v <= fold_end)
+    q = np.where(in_fold, q_fold + rho * np.sin(phi), q)
+    h = np.where(in_fold, base_h + rho * (1 - np.cos(phi)), h)
+    in_fall = v > fold_end
+    q = np.where(in_fall, q_fold + (q_edge - q_fold) * fall_v, q)
+    h_top = base_h + 2 * rho
+    h_fall = h_top + (lift + fall_lift - h_top) * fall_v ** fall_power
+    return q, np.where(in_fall, np.maximum(h_fall, np.where(q > q_base, h_stand(q), lift) + 0.25), h)
