@@ -32,9 +32,17 @@ BROW_LEVERS = ("brow_thickness", "brow_arch_cm")
 BROW_ARCH_PROFILE = (0.45, 0.9, 1.0, 0.55, 0.1)
 
 
-def draw(rng: np.random.Generator, section) -> dict:
-    """One identity's look (a plain record, values in the levers' units). Fixed draw order."""
-    z = np.clip(rng.standard_normal(len(LEVERS)), -section.max_sigma, section.max_sigma)
+def draw(rng: np.random.Generator, section, sex_axis: float | None = None, coupling: float = 0.0) -> dict:
+    """One identity's look (a plain record, values in the levers' units). Fixed draw order.
+    sex_axis, coupling: identity.sex_coupling (datagen.sex_coupling) re-mixes the brow
+    thickness's z with the structure axis (masculine: thicker), before the clip."""
+    from .sex_coupling import BROW_LOADING, level
+
+    z = rng.standard_normal(len(LEVERS))
+    if coupling and sex_axis is not None:
+        i = LEVERS.index("brow_thickness")
+        z[i] = level(float(z[i]), coupling, sex_axis, BROW_LOADING)
+    z = np.clip(z, -section.max_sigma, section.max_sigma)
     sig = {name: float(getattr(section, name)) for name in LEVERS}
     out = {name: float(zk * sig[name]) for name, zk in zip(LEVERS, z)}
     out["brow_thickness"] = float(math.exp(out["brow_thickness"]))  # a scale: 1 = today's brows

@@ -27,14 +27,19 @@ def _smoothstep(a, b, x):
     return t * t * (3 - 2 * t)
 
 
-def draw_makeup(rng: np.random.Generator, section) -> dict:
+def draw_makeup(rng: np.random.Generator, section, sex_axis: float | None = None, coupling: float = 0.0) -> dict:
     """{layer: {"shade": name, "opacity": a}} of the layers this identity wears (maybe none).
-    Fixed draw order (lipstick, blush, eyeliner; each: worn?, shade, opacity) whatever is worn."""
+    Fixed draw order (lipstick, blush, eyeliner; each: worn?, shade, opacity) whatever is worn.
+    sex_axis, coupling: identity.sex_coupling (datagen.sex_coupling) moves each layer's
+    probability's logit towards the feminine side; the draws stay the same."""
+    from .sex_coupling import MAKEUP_MASCULINITY, probability, shift
+
+    shifted = shift(coupling, sex_axis)
     out = {}
     for layer, shades in (("lipstick", section.lipstick_shades), ("blush", section.blush_shades),
                           ("eyeliner", section.eyeliner_shades)):
         u, k, a = rng.random(), rng.random(), rng.random()
-        if u < getattr(section, layer) and shades:
+        if u < probability(getattr(section, layer), shifted, MAKEUP_MASCULINITY) and shades:
             lo, hi = {"lipstick": (0.55, 0.9), "blush": (0.15, 0.4), "eyeliner": (0.7, 0.95)}[layer]
             out[layer] = {"shade": shades[int(k * len(shades)) % len(shades)], "opacity": float(lo + (hi - lo) * a)}
     return out

@@ -129,6 +129,10 @@ class IdentitySection:
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
     proportions: ProportionsSection = field(default_factory=ProportionsSection)
     look: LookSection = field(default_factory=LookSection)
+    # How strongly the identity's hair, brows and makeup follow its proportions' sex-correlated
+    # structure axis (datagen.sex_coupling): 0 = independent draws, 1 = strongly coupled (beards
+    # and short hair mostly on the masculine side; nothing forbidden). Needs identity.proportions.
+    sex_coupling: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
 
 
 @dataclass(frozen=True)

@@ -90,6 +90,9 @@ STAGE_WRINKLES = 27
 STAGE_IDENTITY_LOOK = 36
 #   TRANSLUCENCY      (by sample index) the thin-tissue term's directions and light samples
 STAGE_TRANSLUCENCY = 37
+#   SEX_COUPLING      (by identity index) where the scalp style's integer draw falls inside its
+#                     cell, read only with identity.sex_coupling on (datagen.sex_coupling)
+STAGE_SEX_COUPLING = 45
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.
@@ -247,7 +250,17 @@ def sample_look(m: Manifest, identity_index: int) -> dict | None:
         return None
     from .identity_look import draw
 
-    return draw(stage_rng(m.job.seed, STAGE_IDENTITY_LOOK, identity_index), m.identity.look)
+    return draw(stage_rng(m.job.seed, STAGE_IDENTITY_LOOK, identity_index), m.identity.look,
+                sample_sex_axis(m, identity_index), m.identity.sex_coupling)
+
+
+def sample_sex_axis(m: Manifest, identity_index: int) -> float | None:
+    """The identity's structure axis (datagen.proportions' sex_axis, masculine +) when
+    identity.sex_coupling reads it, else None (no coupling: nothing is drawn)."""
+    if not m.identity.sex_coupling:
+        return None
+    p = sample_proportions(m, identity_index)
+    return None if p is None else float(p["sex_axis"])
 
 
 def sample_appearance(m: Manifest, identity_index: int) -> dict:
@@ -701,7 +714,7 @@ def sample_makeup(m: Manifest, identity_index: int) -> dict | None:
     from .makeup import draw_makeup
 
     rng = np.random.default_rng(np.random.SeedSequence(m.job.seed, spawn_key=(STAGE_SKIN_DETAIL, identity_index, MAKEUP)))
-    return draw_makeup(rng, m.makeup)
+    return draw_makeup(rng, m.makeup, sample_sex_axis(m, identity_index), m.identity.sex_coupling)
 
 
 def skin_tone_group(melanin: float) -> str:

@@ -157,18 +157,18 @@ def _components(tris: np.ndarray, n_vertices: int) -> list[np.ndarray]:
     return [verts[lab[verts] == k] for k in np.unique(lab[verts])]
 
 
-def _weighted(rng, table: dict) -> str:
-    names = list(table)
-    p = np.array([table[n] for n in names], np.float64)
-    return names[int(np.searchsorted(np.cumsum(p / p.sum()), rng.uniform(), side="right").clip(0, len(names) - 1))]
-
-
-def draw_facial_params(section, job_seed: int, identity_index: int) -> dict:
+def draw_facial_params(section, job_seed: int, identity_index: int, sex_axis: float | None = None,
+                       coupling: float = 0.0) -> dict:
     """The identity's facial-hair draws (JSON-ready), before any geometry: the appearance maps
-    need the style (stubble lives in the albedo) and whether brows are strands."""
+    need the style (stubble lives in the albedo) and whether brows are strands. sex_axis,
+    coupling: the identity's structure axis and `identity.sex_coupling` (datagen.sex_coupling),
+    which tilt the style's weights towards beards on the masculine side, from the same draw."""
+    from ..sex_coupling import FACIAL_STYLE_MASCULINITY, pick, shift
+
     rng = _rng(job_seed, identity_index, _SUB_PARAMS)
     u = rng.uniform(size=8)
-    style = _weighted(rng, section.facial.style_probabilities) if section.facial.enabled else "none"
+    style = (pick(section.facial.style_probabilities, rng.uniform(), shift(coupling, sex_axis),
+                  FACIAL_STYLE_MASCULINITY) if section.facial.enabled else "none")
     lo, hi = BEARD_SHADOW[style]
     return {"facial_style": style, "beard_shadow": float(lo + (hi - lo) * u[0]),
             "beard_length_cm": float(section.facial.length_cm[0] + (section.facial.length_cm[1] - section.facial.length_cm[0]) * u[1]),

@@ -114,22 +114,43 @@ def _choice(rng, names: list):
     return names[int(rng.integers(len(names)))]
 
 
-def _weighted(rng, table: dict) -> str:
-    names = list(table)
-    p = np.array([table[n] for n in names], np.float64)
-    return names[int(np.searchsorted(np.cumsum(p / p.sum()), rng.uniform(), side="right").clip(0, len(names) - 1))]
+def _length_range(section, style: str) -> tuple[float, float]:
+    st = families.STYLES[style]
+    return max(st["length_cm"][0], section.length_cm[0]), min(st["length_cm"][1], section.length_cm[1])
 
 
-def draw_params(section, rng: np.random.Generator) -> dict:
-    """The identity's groom parameters, drawn in a fixed order (JSON-ready)."""
-    style = _choice(rng, list(section.styles))
+def draw_params(section, rng: np.random.Generator, sex_axis: float | None = None, coupling: float = 0.0,
+                refine_u: float = 0.5) -> dict:
+    """The identity's groom parameters, drawn in a fixed order (JSON-ready).
+
+    With coupling (datagen.sex_coupling) the style, the length within it and the baldness
+    pattern lean with the identity's structure axis: the same draws read through tilted weights.
+    The style's draw is an integer (uniform over section.styles); refine_u (a uniform of its own
+    stream, sampling.STAGE_SEX_COUPLING) places it inside its cell, u = (k + refine_u) / n, so the
+    tilted inverse CDF reads one continuous uniform whose untilted reading is k."""
+    from ..sex_coupling import LENGTH_MASCULINITY, PATTERN_MASCULINITY, SCALP_STYLE_MASCULINITY, pick, shift, warp_uniform
+
+    a = shift(coupling, sex_axis)
+    styles = list(section.styles)
+    k = int(rng.integers(len(styles)))
+    drawn = styles[k]
+    style = pick(dict.fromkeys(styles, 1.0), (k + refine_u) / len(styles), a, SCALP_STYLE_MASCULINITY) if a else drawn
     texture = _choice(rng, list(section.textures))
-    st, tx = families.STYLES[style], families.TEXTURES[texture]
-    lo = max(st["length_cm"][0], section.length_cm[0])
-    hi = min(st["length_cm"][1], section.length_cm[1])
-    length = float(rng.uniform(lo, hi)) if hi > lo else float(lo)
-    pattern = _weighted(rng, section.pattern_probabilities)
-    colour = _weighted(rng, section.colour_probabilities)
+    tx = families.TEXTURES[texture]
+    st = families.STYLES[style]
+    lo, hi = _length_range(section, style)
+    dlo, dhi = _length_range(section, drawn)
+    # The length's draw is made when the *drawn* style has a range, so the later draws never
+    # shift with the tilt; the coupled style reads it (warped towards its short end when masculine).
+    v = float(rng.uniform(dlo, dhi)) if dhi > dlo else None
+    if v is None or not hi > lo:
+        length = float(lo)
+    elif a:
+        length = float(lo + (hi - lo) * warp_uniform((v - dlo) / (dhi - dlo), a, LENGTH_MASCULINITY))
+    else:
+        length = v
+    pattern = pick(section.pattern_probabilities, rng.uniform(), a, PATTERN_MASCULINITY)
+    colour = pick(section.colour_probabilities, rng.uniform())
     c = families.COLOURS[colour]
     u = rng.uniform(size=16)  # one block of draws, whatever the choices above
 
@@ -363,11 +384,18 @@ def _walk_guides(col: HeadCollider, roots, normals, comb, p: dict, k: int) -> np
 
 
 def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.ndarray, topology,
-               neutral: np.ndarray, scalp: Scalp | None = None, footprint_cm: float = 0.0) -> Groom:
+               neutral: np.ndarray, scalp: Scalp | None = None, footprint_cm: float = 0.0,
+               sex_axis: float | None = None, coupling: float = 0.0) -> Groom:
     """The identity's groom (see the module docstring); footprint_cm: the job's pixel footprint
-    (pixel_footprint_cm), which sets the strand width's level of detail (0: the drawn radius)."""
+    (pixel_footprint_cm), which sets the strand width's level of detail (0: the drawn radius);
+    sex_axis, coupling: the identity's structure axis and identity.sex_coupling (draw_params)."""
     rng = stage_rng(job_seed, STAGE_HAIR, identity_index)
-    p = draw_params(section, rng)
+    refine = 0.5
+    if coupling and sex_axis is not None:
+        from ..sampling import STAGE_SEX_COUPLING
+
+        refine = float(stage_rng(job_seed, STAGE_SEX_COUPLING, identity_index).uniform())
+    p = draw_params(section, rng, sex_axis, coupling, refine)
     p["radius_lod_cm"] = lod_radius_cm(p["radius_cm"], p["strands_full"], getattr(section, "min_width_px", 0.0),
                                        footprint_cm)
     k = int(section.points_per_strand)

@@ -101,8 +101,16 @@ class GeometryStage:
 
         from ..identity_look import brow_params
 
-        return {**draw_facial_params(self.m.hair, self.m.job.seed, spec.identity_index),
+        return {**draw_facial_params(self.m.hair, self.m.job.seed, spec.identity_index, *self.sex_coupling(spec)),
                 **brow_params(getattr(spec, "look", None))}
+
+    def sex_coupling(self, spec) -> tuple:
+        """(sex axis, coupling) the groom reads (datagen.sex_coupling): the proportions' axis
+        as a plain value, (None, 0.0) without coupling or without proportions."""
+        c = float(self.m.identity.sex_coupling)
+        if not c or spec.proportions is None:
+            return None, 0.0
+        return float(spec.proportions["sex_axis"]), c
 
     def appearance(self, spec, facial) -> AppearanceParams:
         """The sample's skin parameters; strands take over what they replace (a faint tint of
@@ -151,8 +159,10 @@ class GeometryStage:
 
         if self._scalp is None:
             self._scalp = Scalp(self.model.topology, self.model.neutral)
+        sex_axis, coupling = self.sex_coupling(spec)
         g = make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
-                       self.model.neutral, scalp=self._scalp, footprint_cm=pixel_footprint_cm(self.m.camera))
+                       self.model.neutral, scalp=self._scalp, footprint_cm=pixel_footprint_cm(self.m.camera),
+                       sex_axis=sex_axis, coupling=coupling)
         h = self.m.hair
         if not (h.lashes.enabled or h.brows.enabled or h.facial.enabled):
             return g
