@@ -304,6 +304,10 @@ class RenderSection:
     # (render/passes.denoise_guides): strands thinner than a pixel then guide it by their coverage.
     # 1: the pixel-centre ground-truth passes, which turn sub-pixel strands into specks.
     denoise_guide_grid: int = field(default=4, metadata=_meta(min=1, max=16))
+    # n x n sub-pixel positions of the `alpha` pass on the pixels within 1 px of a strand (hair,
+    # brows, lashes, beard) or of a silhouette/part edge (render/passes.coverage_alpha); every
+    # other pixel keeps the 4 x 4 grid. 8: 64 positions. 4 or less: the 4 x 4 grid everywhere.
+    alpha_edge_grid: int = field(default=8, metadata=_meta(min=1, max=32))
     # Bit-identical renders whatever the thread or worker count (box filter, no film splatting).
     deterministic: bool = True
     device: str = field(default="auto", metadata=_meta(choices=("auto", "cpu", "cuda")))

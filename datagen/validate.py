@@ -62,6 +62,9 @@ ORIENTATION_MIN_SINE = 0.02  # strands within ~1.1 deg of the viewing ray: direc
 ORIENTATION_CONF_TOL = 1e-3  # confidence vs the USD re-cast's, per strand pixel
 ORIENTATION_CONF_BUDGET = 0.01  # fraction of strand pixels a grazing sub-sample may change (quickstart: <= 0.15 %)
 ORIENTATION_CONF_GRAZE_MAX = 2 / 17 + 1e-3  # at most two grazing sub-samples (1/17 each) in one pixel
+ALPHA_TOL = 1e-6  # strand-pixel alpha vs the USD re-cast's (both are counts over the same grid)
+ALPHA_BUDGET = 0.02  # fraction of strand pixels a grazing sub-sample may change
+ALPHA_GRAZE_SUBSAMPLES = 3  # and by at most this many sub-samples in one pixel
 
 
 @dataclass
@@ -446,6 +449,9 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
             _check_labels(sr, layers, legend, topo, cast, cfw)
             if "hair_orientation" in layers:
                 _check_hair_orientation(sr, layers, cast, usd_path, wfc[:3, 3], shapes["curves"], cam)
+            if "alpha" in layers and shapes["curves"] and "curve_rays" in cast:
+                _check_strand_alpha(sr, layers["alpha"], layers["segmentation"], cast, shapes["curves"], cam,
+                                    int(manifest["render"].get("alpha_edge_grid", 0)))
     if "skin_mask" in layers:
         kept = layers["skin_mask"] > 0.5
         hair = np.zeros_like(kept) if whole else _hair_pixels(sr, layers, legend, kept, mask_usd)
@@ -587,6 +593,40 @@ def _curve_angles(hits: dict, usd_path, curves) -> np.ndarray:
         pts, tan = bspline_point_tangent(cp, hits["u"][sel])
         a[sel] = projected_angle(lambda q: usd_io.project_points(usd_path, q), pts, tan)
     return a
+
+
+def _check_strand_alpha(sr, alpha, seg, cast, curves, cam: dict, edge_grid: int) -> None:
+    """The alpha of strand pixels (the centre on a curve) re-derived from the USD: the fraction
+    of the edge_grid x edge_grid sub-pixel cell centres (render/passes.coverage_alpha) whose
+    ray, cast through the USD camera into the stage's scene (head, labelled meshes, curves,
+    area-light panels), meets anything. A sub-sample grazing a strand can meet it in one cast
+    and miss it in the other (float rounding of the rays): such pixels are counted against
+    ALPHA_BUDGET, and none may differ by more than ALPHA_GRAZE_SUBSAMPLES sub-samples. Every
+    alpha lies in [0, 1]."""
+    from .render.passes import ALPHA_GRID, film_rays, in_fixed_batches, sub_pixel_grid
+    from .sampling import CameraSpec
+
+    if np.any((alpha < 0) | (alpha > 1)):
+        sr.errors.append("alpha: values outside [0, 1]")
+    n = edge_grid if edge_grid > ALPHA_GRID else ALPHA_GRID
+    strand = np.isin(seg, sorted({c[2] for c in curves}))
+    px = np.flatnonzero(strand.reshape(-1))
+    if not px.size:
+        return
+    c = CameraSpec.from_dict(cam)
+    o, d = film_rays(c, *sub_pixel_grid(px, c.width, n))
+    hit = in_fixed_batches(lambda oo, dd: cast["curve_rays"](oo, dd)["hit"], o, d)
+    usd = hit.reshape(n * n, px.size).mean(axis=0)
+    diff = np.abs(alpha.reshape(-1)[px].astype(np.float64) - usd)
+    off = diff > ALPHA_TOL
+    sr.checks["alpha_strand_checked_pixels"] = int(px.size)
+    sr.checks["alpha_strand_grid"] = int(n)
+    sr.checks["alpha_strand_differing_fraction"] = float(off.mean())
+    sr.checks["alpha_strand_max_err"] = float(diff.max())
+    sr.checks["alpha_strand_mean"] = float(usd.mean())
+    if off.mean() > ALPHA_BUDGET or diff.max() > ALPHA_GRAZE_SUBSAMPLES / (n * n) + ALPHA_TOL:
+        sr.errors.append(f"alpha: strand-pixel coverage differs from the USD re-cast's ({n}x{n} grid) on "
+                         f"{off.mean():.2%} of strand pixels (budget {ALPHA_BUDGET:.0%}), by up to {diff.max():.3g}")
 
 
 def _check_hair_orientation_confidence(sr, conf, pixels, cast, usd_path, curves, cam: dict) -> None:
@@ -869,4 +909,4 @@ class _Caster:
         for i, mask in enumerate(on):
             curve[np.array(mask, bool) & hit] = i
         return {"curve": curve, "segment": np.array(pi.prim_index).astype(np.int64),
-                "u": np.array(pi.prim_uv[0], np.float64)}
+                "u": np.array(pi.prim_uv[0], np.float64), "hit": hit}

@@ -15,6 +15,7 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.completion", fromlist=["add_parser"]).add_parser(sub)  # datagen bench completion
     __import__("datagen.bench.hair", fromlist=["add_parser"]).add_parser(sub)  # datagen bench hair
     __import__("datagen.bench.orientation", fromlist=["add_parser"]).add_parser(sub)  # datagen bench orientation
+    __import__("datagen.bench.alpha", fromlist=["add_parser"]).add_parser(sub)  # datagen bench alpha
     __import__("datagen.bench.hair_sides", fromlist=["add_parser"]).add_parser(sub)  # datagen bench hair-sides
     __import__("datagen.bench.portrait", fromlist=["add_parser"]).add_parser(sub)  # datagen bench portrait
     __import__("datagen.bench.camera", fromlist=["add_parser"]).add_parser(sub)  # datagen bench camera

@@ -23,7 +23,7 @@ TRIANGLE_LAYERS = ("triangle_id", "mesh_triangle_id")
 # layer -> (channel suffixes, dtype, description)
 LAYERS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "beauty": (("R", "G", "B"), "float32", "linear Rec.709 radiance of the skin render (scene-referred, HDR)"),
-    "alpha": (("A",), "float32", "coverage of any rendered part over a fixed 4x4 sub-pixel grid"),
+    "alpha": (("A",), "float32", "coverage of any rendered part over a fixed 4x4 sub-pixel grid; 8x8 (render.alpha_edge_grid) within 1 px of a strand or a silhouette/part edge"),
     "skin_mask": (("Y",), "float32", "1 where the composite keeps the render (kept skin region visible at the pixel centre)"),
     "segmentation": (("id",), "uint32", "part id at the pixel centre (legend in dataset.json), 0 background "
                      "(87 where a backplate is seen)"),

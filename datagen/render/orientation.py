@@ -131,7 +131,7 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
     rounding of the ray directions (numpy's matmul over other batches): a sub-sample grazing a
     strand's edge can hit it in one and miss it in the other (about 1 pixel in 500 then differs
     by 1/17 in confidence; the angle is the centre's, the same in both)."""
-    from .passes import _labelled, film_rays, pixel_rays
+    from .passes import _labelled, film_rays, pixel_rays, sub_pixel_grid
 
     cam, w, h = renderer.camera, renderer.width, renderer.height
     out = np.zeros((h * w, 2), np.float32)
@@ -149,10 +149,7 @@ def hair_orientation(renderer, gt: dict, strand_parts, n: int = ORIENTATION_GRID
                                         shapes)
     grid = _grid_subset(grid_hits, px, n, keys)
     if grid is None:  # the n x n grid, position-major (as denoise_guides lays it out)
-        f = (np.arange(n) + 0.5) / n
-        gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
-        gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
-        grid = _first_hits(renderer, *film_rays(cam, gx, gy), keys)
+        grid = _first_hits(renderer, *film_rays(cam, *sub_pixel_grid(px, w, n)), keys)
     grid_hit, grid_a = _strand_angles(renderer, grid, shapes)
 
     # The centre first, then the grid: 1 + n^2 samples per pixel.

@@ -173,14 +173,103 @@ def landmark_visibility(renderer, points_world: np.ndarray, tol_cm: float = 0.01
     return (t >= dist - tol_cm) & in_frame
 
 
-def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
+ALPHA_GRID = 4  # n x n sub-pixel positions of the alpha on every pixel
+ALPHA_EDGE_GRID = 8  # render.alpha_edge_grid's default: 64 positions near strands and edges
+ALPHA_EDGE_REACH = 1  # px around a strand pixel or a change of part/hit between pixel centres
+COVERAGE_BATCH_RAYS = 1 << 17  # rays per ray_test launch on the edge pixels (fixed: one kernel)
+
+
+def sub_pixel_grid(px: np.ndarray, width: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Film positions (n * n * len(px),) of the n x n cell centres of pixels px (flat indices),
+    position-major (sample k of pixel j at k * len(px) + j), row by row within a pixel."""
+    f = (np.arange(n) + 0.5) / n
+    gx = ((px % width)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
+    gy = ((px // width)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
+    return gx, gy
+
+
+def in_fixed_batches(cast, o: np.ndarray, d: np.ndarray, batch: int = COVERAGE_BATCH_RAYS) -> np.ndarray:
+    """cast(o, d) -> (N,) array over rays (o, d) (N, 3), launched `batch` rays at a time, the
+    last batch padded with copies of its first ray: to Dr.Jit a batch of another size is
+    another kernel, and the edge pixels' count differs from sample to sample."""
+    out = []
+    for s in range(0, len(d), batch):
+        oo, dd = o[s:s + batch], d[s:s + batch]
+        k = len(dd)
+        if k < batch:
+            oo = np.concatenate([oo, np.broadcast_to(oo[:1], (batch - k, 3))])
+            dd = np.concatenate([dd, np.broadcast_to(dd[:1], (batch - k, 3))])
+        out.append(np.asarray(cast(oo, dd))[:k])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def strand_line_pixels(renderer, strand_parts) -> np.ndarray:
+    """(H, W) bool: the pixels the projected centre lines of the strand parts' curves cross
+    (each B-spline segment sampled at most 0.5 px apart, by its control polygon's projected
+    length). A strand thinner than the sub-pixel grid can slip between every grid position of
+    every pixel it crosses; its own centre line cannot."""
+    from .orientation import bspline_point_tangent
+
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    out = np.zeros(h * w, bool)
+    for shape, pid, _ in _labelled(renderer):
+        if int(pid) not in strand_parts:
+            continue
+        p = renderer.mi.traverse(shape)
+        if "control_points" not in p.keys():
+            continue
+        cp = np.array(p["control_points"], np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+        first = np.array(p["segment_indices"], np.int64)
+        if not first.size:
+            continue
+        seg = cp[first[:, None] + np.arange(4)]  # (S, 4, 3)
+        xy, z = cam.project(seg.reshape(-1, 3))
+        xy, z = xy.reshape(-1, 4, 2), z.reshape(-1, 4)
+        front = np.all(z > 0, axis=1)
+        poly = np.where(front, np.linalg.norm(np.diff(xy, axis=1), axis=2).sum(axis=1), 0.0)
+        m = np.where(front, np.clip(np.ceil(2 * np.nan_to_num(poly, posinf=0.0)) + 1, 2, 512), 0).astype(np.int64)
+        which = np.repeat(np.arange(len(seg)), m)
+        start = np.repeat(np.cumsum(m) - m, m)
+        u = (np.arange(which.size) - start) / np.maximum(np.repeat(m, m) - 1, 1)
+        c, _ = bspline_point_tangent(seg[which], u)
+        q, zq = cam.project(c)
+        ok = (zq > 0) & np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+        out[q[ok, 1].astype(np.int64) * w + q[ok, 0].astype(np.int64)] = True
+    return out.reshape(h, w)
+
+
+def edge_pixels(renderer, gt: dict, strand_parts, alpha: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels whose alpha the edge grid refines: within ALPHA_EDGE_REACH px of
+    a strand -- a pixel centre on a strand part or a pixel its projected centre line crosses
+    (strand_line_pixels) -- or of a change of part or hit between pixel centres (guide_pixels),
+    or of a pixel the base grid found partly covered."""
+    from scipy.ndimage import binary_dilation
+
+    seeds = strand_line_pixels(renderer, [int(i) for i in strand_parts]) | ((alpha > 0) & (alpha < 1))
+    return guide_pixels(gt, strand_parts, reach=ALPHA_EDGE_REACH) | binary_dilation(seeds, iterations=ALPHA_EDGE_REACH)
+
+
+def _ray_test(renderer, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    mi = renderer.mi
+    import drjit as dr
+
+    ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
+                   jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
+    hit = renderer.scene.ray_test(ray)
+    dr.eval(hit)
+    return np.array(hit, dtype=bool)
+
+
+def coverage_alpha(renderer, n: int = ALPHA_GRID, gt: dict | None = None, strand_parts=(),
+                   edge_grid: int = 0) -> np.ndarray:
     """(H, W) fraction of an n x n grid of sub-pixel positions that hit any rendered part.
 
-    The grid is fixed (cell centres), so the alpha is deterministic and exact for that grid."""
-    mi = renderer.mi
+    With gt (cast_ground_truth's passes) and edge_grid > n: on edge_pixels (strands -- hair,
+    brows, lashes, beard -- and silhouettes, 1 px around), the fraction of an edge_grid x
+    edge_grid grid instead (8 x 8 = 64 by default: a 0.1-px strand crossing a pixel covers
+    ~0.1 of it, which 16 positions read as 0 or 1/16 .. 2/16). Both grids are fixed (cell
+    centres), so the alpha is deterministic and exact for its grid."""
     import dataclasses
-
-    import drjit as dr
 
     cam, w, h = renderer.camera, renderer.width, renderer.height
     acc = np.zeros(h * w, np.float32)
@@ -192,12 +281,16 @@ def coverage_alpha(renderer, n: int = 4) -> np.ndarray:
                 o, d = pixel_rays(c, w, h)
             else:  # a distorted lens: the sub-pixel position itself, undistorted
                 o, d = pixel_rays(cam, w, h, offset=((sx + 0.5) / n, (sy + 0.5) / n))
-            ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
-                           jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
-            hit = renderer.scene.ray_test(ray)
-            dr.eval(hit)
-            acc += np.array(hit, dtype=np.float32)
-    return (acc / (n * n)).reshape(h, w)
+            acc += _ray_test(renderer, o, d).astype(np.float32)
+    alpha = acc / (n * n)
+    if gt is None or edge_grid <= n:
+        return alpha.reshape(h, w)
+    px = np.flatnonzero(edge_pixels(renderer, gt, strand_parts, alpha.reshape(h, w)))
+    if px.size:
+        o, d = film_rays(cam, *sub_pixel_grid(px, w, edge_grid))
+        hit = in_fixed_batches(lambda oo, dd: _ray_test(renderer, oo, dd), o, d)
+        alpha[px] = hit.reshape(edge_grid * edge_grid, px.size).mean(axis=0, dtype=np.float64).astype(np.float32)
+    return alpha.reshape(h, w)
 
 
 def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float = 1e-3) -> dict[int, np.ndarray]:
@@ -293,10 +386,7 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=(), hits: dict |
     if n <= 1 or px.size == 0:
         return alb.reshape(h, w, 3), nrm.reshape(h, w, 3)
     # Film positions of the grid in the guided pixels only, position-major; rays as pixel_rays makes them.
-    f = (np.arange(n) + 0.5) / n
-    gx = ((px % w)[None, None, :] + f[None, :, None]).repeat(n, axis=0).ravel()
-    gy = ((px // w)[None, None, :] + f[:, None, None]).repeat(n, axis=1).ravel()
-    o, d = film_rays(cam, gx, gy)
+    o, d = film_rays(cam, *sub_pixel_grid(px, w, n))
     ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]),
                    jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)]))
     pi = renderer.scene.ray_intersect_preliminary(ray)  # what ray_intersect does, keeping prim_uv

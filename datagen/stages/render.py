@@ -164,7 +164,10 @@ class RenderStage:
             if "background" in ids:  # a plate lies behind every pixel of its sample
                 passes["amodal"]["background"] = np.full(gt["hit"].shape, float(plate), np.float32)
         if "alpha" in m.render.passes:
-            passes["alpha"] = coverage_alpha(r)
+            t0 = time.perf_counter()
+            passes["alpha"] = coverage_alpha(r, gt=gt, strand_parts=self.strand_part_ids,
+                                             edge_grid=m.render.alpha_edge_grid)
+            t["alpha"] = time.perf_counter() - t0
         grid_hits = {} if "hair_orientation" in m.render.passes else None
         if "beauty" in m.render.passes:
             passes["beauty"] = self._beauty(spec, head, gt, t, apply_subsurface, grid_hits)
