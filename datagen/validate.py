@@ -596,14 +596,18 @@ def _curve_angles(hits: dict, usd_path, curves) -> np.ndarray:
 
 
 def _check_strand_alpha(sr, alpha, seg, cast, curves, cam: dict, edge_grid: int) -> None:
-    """The alpha of strand pixels (the centre on a curve) re-derived from the USD: the fraction
-    of the edge_grid x edge_grid sub-pixel cell centres (render/passes.coverage_alpha) whose
-    ray, cast through the USD camera into the stage's scene (head, labelled meshes, curves,
-    area-light panels), meets anything. A sub-sample grazing a strand can meet it in one cast
-    and miss it in the other (float rounding of the rays): such pixels are counted against
-    ALPHA_BUDGET, and none may differ by more than ALPHA_GRAZE_SUBSAMPLES sub-samples. Every
-    alpha lies in [0, 1]."""
-    from .render.passes import ALPHA_GRID, film_rays, in_fixed_batches, sub_pixel_grid
+    """The alpha of strand pixels (the centre on a curve) re-derived from the USD, as
+    render/passes.coverage_alpha makes it: the fraction of the edge_grid x edge_grid sub-pixel
+    cell centres whose ray, cast through the USD camera into the stage's scene (head, labelled
+    meshes, curves, area-light panels), meets anything -- or 1 where the pixel and its 8
+    neighbours meet something at their centres and at all 4 x 4 positions (the renderer
+    refines only pixels near a possible gap). A sub-sample grazing a strand can meet it in one
+    cast and miss it in the other (float rounding of the rays): such pixels are counted
+    against ALPHA_BUDGET, and none may differ by more than ALPHA_GRAZE_SUBSAMPLES sub-samples.
+    Every alpha lies in [0, 1]."""
+    from scipy.ndimage import binary_dilation
+
+    from .render.passes import ALPHA_EDGE_REACH, ALPHA_GRID, film_rays, in_fixed_batches, sub_pixel_grid
     from .sampling import CameraSpec
 
     if np.any((alpha < 0) | (alpha > 1)):
@@ -614,16 +618,26 @@ def _check_strand_alpha(sr, alpha, seg, cast, curves, cam: dict, edge_grid: int)
     if not px.size:
         return
     c = CameraSpec.from_dict(cam)
-    o, d = film_rays(c, *sub_pixel_grid(px, c.width, n))
-    hit = in_fixed_batches(lambda oo, dd: cast["curve_rays"](oo, dd)["hit"], o, d)
-    usd = hit.reshape(n * n, px.size).mean(axis=0)
+
+    def covered(pixels, grid):
+        o, d = film_rays(c, *sub_pixel_grid(pixels, c.width, grid))
+        hit = in_fixed_batches(lambda oo, dd: cast["curve_rays"](oo, dd)["hit"], o, d)
+        return hit.reshape(grid * grid, pixels.size).mean(axis=0)
+
+    usd = covered(px, n)
+    if n > ALPHA_GRID:  # which strand pixels the renderer refined (passes.edge_pixels' gap test)
+        near = np.flatnonzero(binary_dilation(strand, iterations=ALPHA_EDGE_REACH).reshape(-1))
+        gap = np.zeros(strand.size, bool)
+        gap[near] = (covered(near, ALPHA_GRID) < 1) | (covered(near, 1) < 1)
+        refined = binary_dilation(gap.reshape(strand.shape), iterations=ALPHA_EDGE_REACH).reshape(-1)[px]
+        usd = np.where(refined, usd, 1.0)
+        sr.checks["alpha_strand_refined_pixels"] = int(refined.sum())
     diff = np.abs(alpha.reshape(-1)[px].astype(np.float64) - usd)
     off = diff > ALPHA_TOL
     sr.checks["alpha_strand_checked_pixels"] = int(px.size)
     sr.checks["alpha_strand_grid"] = int(n)
     sr.checks["alpha_strand_differing_fraction"] = float(off.mean())
     sr.checks["alpha_strand_max_err"] = float(diff.max())
-    sr.checks["alpha_strand_mean"] = float(usd.mean())
     if off.mean() > ALPHA_BUDGET or diff.max() > ALPHA_GRAZE_SUBSAMPLES / (n * n) + ALPHA_TOL:
         sr.errors.append(f"alpha: strand-pixel coverage differs from the USD re-cast's ({n}x{n} grid) on "
                          f"{off.mean():.2%} of strand pixels (budget {ALPHA_BUDGET:.0%}), by up to {diff.max():.3g}")

@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
     p.add_argument("--samples", default="4,5", help="comma-separated sample indices (hair in view)")
     p.add_argument("--reference-grid", type=int, default=32, help="n of the n x n reference grid")
     p.add_argument("--json", help="write the rows here as JSON")
+    p.add_argument("--figure", help="write a PNG of the first resolution's samples here: alpha with 16 | 64 on "
+                   "edges | the reference, and 8 x |64 - reference|, each with a 4x crop of the most fractional "
+                   "strand region")
     p.set_defaults(func=run)
 
 
@@ -46,14 +49,35 @@ def _errors(a: np.ndarray, ref: np.ndarray, on: np.ndarray) -> dict:
     return {"mean": float(d.mean()) if d.size else 0.0, "max": float(d.max()) if d.size else 0.0}
 
 
-def bench_resolution(manifest, res: int, samples: list[int], ref_grid: int) -> list[dict]:
+def figure_row(a16: np.ndarray, a64: np.ndarray, ref: np.ndarray, strand: np.ndarray, crop: int = 48,
+               zoom: int = 4) -> np.ndarray:
+    """(2 rows: whole images, crops) uint8 grey panel of one sample (module docstring)."""
+    h, w = ref.shape
+    frac = (((ref > 0) & (ref < 1)) & strand).astype(np.float64)
+    c = np.cumsum(np.cumsum(np.pad(frac, ((1, 0), (1, 0))), 0), 1)  # summed-area table
+    k = min(crop, h, w)
+    box = c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]
+    y, x = np.unravel_index(int(np.argmax(box)), box.shape)
+    panels = [a16, a64, ref, np.clip(8 * np.abs(a64 - ref), 0, 1)]
+    whole = np.concatenate([np.pad(p, ((0, 0), (0, 4)), constant_values=0.5) for p in panels], axis=1)
+    crops = [np.kron(p[y:y + k, x:x + k], np.ones((zoom, zoom))) for p in panels]
+    crops = np.concatenate([np.pad(p, ((0, 0), (0, 4 + w - k * zoom if w > k * zoom else 4)), constant_values=0.5)
+                            for p in crops], axis=1)
+    width = max(whole.shape[1], crops.shape[1])
+    rows = [np.pad(r, ((0, 4), (0, width - r.shape[1])), constant_values=0.5) for r in (whole, crops)]
+    return np.round(np.clip(np.concatenate(rows, axis=0), 0, 1) * 255).astype(np.uint8)
+
+
+def bench_resolution(manifest, res: int, samples: list[int], ref_grid: int, figure: list | None = None) -> list[dict]:
     from ..pipeline import Worker
     from ..render.passes import ALPHA_EDGE_GRID, cast_ground_truth, coverage_alpha, edge_pixels
     from ..sampling import plan_sample
 
     m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
                             job=dataclasses.replace(manifest.job, samples=max(max(samples) + 1, manifest.job.samples)),
-                            projection=dataclasses.replace(manifest.projection, enabled=False))
+                            projection=dataclasses.replace(manifest.projection, enabled=False),
+                            # the scene is what is measured: 1 spp, no denoiser for the beauty it also renders
+                            render=dataclasses.replace(manifest.render, spp=1, denoise=False))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
@@ -68,6 +92,8 @@ def bench_resolution(manifest, res: int, samples: list[int], ref_grid: int) -> l
             t_edge, edge = _best_of(3, lambda: edge_pixels(r, gt, strands, a16))
             ref = coverage_alpha(r, gt=gt, strand_parts=strands, edge_grid=ref_grid)
             strand = np.isin(gt["segmentation"], strands)
+            if figure is not None:
+                figure.append(figure_row(a16, a64, ref, strand))
             rows.append({"resolution": res, "sample": k, "strand_pixels": int(strand.sum()),
                          "edge_pixels": int(edge.sum()), "alpha_16_s": t16, "alpha_64_edges_s": t64,
                          "edge_selection_s": t_edge, "added_s": t64 - t16,
@@ -84,9 +110,9 @@ def run(args) -> int:
     samples = [int(x) for x in args.samples.split(",")]
     print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}, "
           f"reference {args.reference_grid}x{args.reference_grid}")
-    rows = []
-    for res in [int(x) for x in args.resolutions.split(",")]:
-        for row in bench_resolution(m, res, samples, args.reference_grid):
+    rows, fig = [], []
+    for i, res in enumerate(int(x) for x in args.resolutions.split(",")):
+        for row in bench_resolution(m, res, samples, args.reference_grid, fig if args.figure and i == 0 else None):
             rows.append(row)
             print(f"{res}^2 sample {row['sample']}: {row['strand_pixels']} strand px, {row['edge_pixels']} edge px; "
                   f"alpha 16: {row['alpha_16_s']:.3f} s, with 64 on edges: {row['alpha_64_edges_s']:.3f} s "
@@ -99,6 +125,13 @@ def run(args) -> int:
         sel = [r for r in rows if r["resolution"] == res]
         print(f"{res}^2 mean over {len(sel)} samples: +{statistics.mean(r['added_s'] for r in sel):.3f} s per sample "
               f"for the 64-position edges")
+    if args.figure and fig:
+        from ..display import write_png
+
+        width = max(f.shape[1] for f in fig)
+        img = np.concatenate([np.pad(f, ((0, 0), (0, width - f.shape[1])), constant_values=128) for f in fig], axis=0)
+        write_png(args.figure, np.repeat(img[..., None], 3, axis=2))
+        print(f"figure: {args.figure}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

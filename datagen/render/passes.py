@@ -203,13 +203,25 @@ def in_fixed_batches(cast, o: np.ndarray, d: np.ndarray, batch: int = COVERAGE_B
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def strand_line_pixels(renderer, strand_parts) -> np.ndarray:
+def _any_in_boxes(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) whether any pixel of `mask` (H, W) lies in the boxes [lo, hi] (N, 2) (x, y; pixels,
+    inclusive), by a summed-area table."""
+    h, w = mask.shape
+    sat = np.pad(np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1), ((1, 0), (1, 0)))
+    x0 = np.clip(np.floor(lo[:, 0]).astype(np.int64), 0, w)
+    y0 = np.clip(np.floor(lo[:, 1]).astype(np.int64), 0, h)
+    x1 = np.clip(np.floor(hi[:, 0]).astype(np.int64) + 1, 0, w)
+    y1 = np.clip(np.floor(hi[:, 1]).astype(np.int64) + 1, 0, h)
+    return (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) > 0
+
+
+def strand_line_pixels(renderer, strand_parts, within: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: the pixels the projected centre lines of the strand parts' curves cross
     (each B-spline segment sampled at most 0.5 px apart, by its control polygon's projected
-    length). A strand thinner than the sub-pixel grid can slip between every grid position of
-    every pixel it crosses; its own centre line cannot."""
-    from .orientation import bspline_point_tangent
-
+    length), occluded or not. A strand thinner than the sub-pixel grid can slip between every
+    grid position of every pixel it crosses; its own centre line cannot. within (H, W) bool:
+    only segments whose control points' box (+1 px) meets it are sampled (a segment lies in
+    their convex hull)."""
     cam, w, h = renderer.camera, renderer.width, renderer.height
     out = np.zeros(h * w, bool)
     for shape, pid, _ in _labelled(renderer):
@@ -225,13 +237,24 @@ def strand_line_pixels(renderer, strand_parts) -> np.ndarray:
         seg = cp[first[:, None] + np.arange(4)]  # (S, 4, 3)
         xy, z = cam.project(seg.reshape(-1, 3))
         xy, z = xy.reshape(-1, 4, 2), z.reshape(-1, 4)
-        front = np.all(z > 0, axis=1)
-        poly = np.where(front, np.linalg.norm(np.diff(xy, axis=1), axis=2).sum(axis=1), 0.0)
-        m = np.where(front, np.clip(np.ceil(2 * np.nan_to_num(poly, posinf=0.0)) + 1, 2, 512), 0).astype(np.int64)
+        lo, hi = xy.min(axis=1) - 1, xy.max(axis=1) + 1
+        keep = np.all(z > 0, axis=1) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        keep &= (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
+        if within is not None:
+            keep[keep] = _any_in_boxes(within, lo[keep], hi[keep])
+        seg, xy = seg[keep], xy[keep]
+        if not len(seg):
+            continue
+        poly = np.linalg.norm(np.diff(xy, axis=1), axis=2).sum(axis=1)
+        m = np.clip(np.ceil(2 * poly) + 1, 2, 512).astype(np.int64)
         which = np.repeat(np.arange(len(seg)), m)
         start = np.repeat(np.cumsum(m) - m, m)
         u = (np.arange(which.size) - start) / np.maximum(np.repeat(m, m) - 1, 1)
-        c, _ = bspline_point_tangent(seg[which], u)
+        # The uniform cubic B-spline basis at u, in float32 (a pixel is ~1e4 of its ulp here).
+        u = u.astype(np.float32)[:, None]
+        b = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3],
+                           axis=1) / 6
+        c = np.einsum("nk,nkc->nc", b, seg.astype(np.float32)[which])
         q, zq = cam.project(c)
         ok = (zq > 0) & np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
         out[q[ok, 1].astype(np.int64) * w + q[ok, 0].astype(np.int64)] = True
@@ -239,14 +262,19 @@ def strand_line_pixels(renderer, strand_parts) -> np.ndarray:
 
 
 def edge_pixels(renderer, gt: dict, strand_parts, alpha: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the pixels whose alpha the edge grid refines: within ALPHA_EDGE_REACH px of
-    a strand -- a pixel centre on a strand part or a pixel its projected centre line crosses
-    (strand_line_pixels) -- or of a change of part or hit between pixel centres (guide_pixels),
-    or of a pixel the base grid found partly covered."""
+    """(H, W) bool: the pixels whose alpha the edge grid refines. Only a pixel that may be
+    partly uncovered can change: one within ALPHA_EDGE_REACH px of a pixel whose centre or
+    any 4 x 4 position meets nothing (inside the head, under brows and lashes over skin, the
+    4 x 4 grid's 1 stands). Of those, the ones within ALPHA_EDGE_REACH px of a strand -- a
+    pixel centre on a strand part or a pixel its projected centre line crosses
+    (strand_line_pixels) -- of a change of part or hit between pixel centres (guide_pixels),
+    or of a pixel the 4 x 4 grid found partly covered."""
     from scipy.ndimage import binary_dilation
 
-    seeds = strand_line_pixels(renderer, [int(i) for i in strand_parts]) | ((alpha > 0) & (alpha < 1))
-    return guide_pixels(gt, strand_parts, reach=ALPHA_EDGE_REACH) | binary_dilation(seeds, iterations=ALPHA_EDGE_REACH)
+    r = ALPHA_EDGE_REACH
+    open_ = binary_dilation((alpha < 1) | ~gt["hit"], iterations=r)
+    seeds = strand_line_pixels(renderer, [int(i) for i in strand_parts], within=open_) | ((alpha > 0) & (alpha < 1))
+    return open_ & (guide_pixels(gt, strand_parts, reach=r) | binary_dilation(seeds, iterations=r))
 
 
 def _ray_test(renderer, o: np.ndarray, d: np.ndarray) -> np.ndarray:
