@@ -10,18 +10,14 @@ glasses are drawn for half the identities so they show. Usage:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> None:
@@ -31,22 +27,14 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--distance", type=float, nargs=2, default=[105.0, 120.0])
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=a.samples), identity=dataclasses.replace(q.identity, count=a.samples),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2, distance_cm=list(a.distance)),
-        projection=dataclasses.replace(q.projection, enabled=False),
-        accessories=dataclasses.replace(q.accessories, glasses_probability=0.5))
-    off = dataclasses.replace(q, body=dataclasses.replace(q.body, enabled=False),
-                              clothing=dataclasses.replace(q.clothing, enabled=False),
-                              accessories=dataclasses.replace(q.accessories, enabled=False))
+    q = figure_manifest(a.samples, a.resolution, distance_cm=a.distance, accessories={"glasses_probability": 0.5})
+    off = figure_manifest(a.samples, a.resolution, distance_cm=a.distance, body={"enabled": False},
+                          clothing={"enabled": False}, accessories={"glasses_probability": 0.5, "enabled": False})
     rows = []
     for m in (off, q):
         w = Worker(m, tempfile.mkdtemp())
         for i in range(a.samples):
-            rs = w.render(plan_sample(m, i), complete=False)
-            b = rs.passes["beauty"]
-            rows.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+            rows.append(beauty_tile(w.render(plan_sample(m, i), complete=False).passes))
     write_png(a.out, contact_sheet(rows, columns=a.samples))
     print(f"wrote {a.out}: top = before (no body), bottom = with body, garment, glasses; "
           f"{a.samples} samples at {a.resolution}², camera {a.distance} cm")

@@ -11,20 +11,16 @@ the earring's pixels, or the image centre when hair hides it) enlarged 4x. Usage
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from datagen.accessories.names import EARRINGS_PART_ID
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> None:
@@ -35,19 +31,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--yaw", type=float, default=70.0)
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=a.samples, seed=a.seed),
-        identity=dataclasses.replace(q.identity, count=a.samples),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2),
-        projection=dataclasses.replace(q.projection, enabled=False))
+    q = figure_manifest(a.samples, a.resolution, seed=a.seed)
     tops, crops = [], []
     for i in range(a.samples):
         yaw = a.yaw if i % 2 == 0 else -a.yaw
-        m = dataclasses.replace(
-            q, head_pose=dataclasses.replace(q.head_pose, yaw_deg=[yaw - 5.0, yaw + 5.0]),
-            accessories=dataclasses.replace(q.accessories, enabled=True, earring_probability=1.0,
-                                            earring_kinds=["stud"] if i % 2 == 0 else ["hoop"]))
+        m = with_section(with_section(q, "head_pose", yaw_deg=[yaw - 5.0, yaw + 5.0]), "accessories",
+                         enabled=True, earring_probability=1.0, earring_kinds=["stud"] if i % 2 == 0 else ["hoop"])
         w = Worker(m, tempfile.mkdtemp())
         spec = plan_sample(m, i)
         t0 = time.perf_counter()
@@ -56,8 +45,7 @@ def main() -> None:
         on = rs.passes["segmentation"] == EARRINGS_PART_ID
         print(f"sample {i}: {time.perf_counter() - t0:.2f} s, head yaw {spec.head_euler_deg[0]:+.0f}, "
               f"{e.params.kind} {e.params.metal} ({int(on.sum())} earring pixels)", flush=True)
-        b = rs.passes["beauty"]
-        img = to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"])))
+        img = beauty_tile(rs.passes)
         tops.append(img)
         h = a.resolution // 8
         ys, xs = np.nonzero(on)

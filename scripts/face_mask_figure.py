@@ -9,19 +9,15 @@ stage off) twice in one process: top row without masks, bottom row with a mask o
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> None:
@@ -31,13 +27,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--seed", type=int, default=2026)
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=a.samples, seed=a.seed),
-        identity=dataclasses.replace(q.identity, count=a.samples),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2),
-        projection=dataclasses.replace(q.projection, enabled=False))
-    on = dataclasses.replace(q, accessories=dataclasses.replace(q.accessories, enabled=True, face_mask_probability=1.0))
+    q = figure_manifest(a.samples, a.resolution, seed=a.seed)
+    on = with_section(q, "accessories", enabled=True, face_mask_probability=1.0)
     rows = []
     for label, m in (("without", q), ("with", on)):
         w = Worker(m, tempfile.mkdtemp())
@@ -49,8 +40,7 @@ def main() -> None:
             mask = getattr(acc, "face_mask", None) if acc is not None else None
             print(f"{label} mask, sample {i}: {time.perf_counter() - t0:.2f} s, head yaw {spec.head_euler_deg[0]:+.0f}, expression {spec.expression_preset}, "
                   f"mask {mask.params.kind + ' ' + mask.params.colour if mask else '-'}", flush=True)
-            b = rs.passes["beauty"]
-            rows.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+            rows.append(beauty_tile(rs.passes))
     write_png(a.out, contact_sheet(rows, columns=a.samples))
     print(f"wrote {a.out}: top = without masks, bottom = with; {a.samples} samples at {a.resolution}²")
 

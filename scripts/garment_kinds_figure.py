@@ -10,18 +10,15 @@ and chest are in frame, as scripts/body_contact_sheet.py does. Usage:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
-REPO = Path(__file__).resolve().parent.parent
 KINDS = ("tshirt", "collared_shirt", "hoodie", "sweater")
 
 
@@ -33,21 +30,14 @@ def main() -> None:
     ap.add_argument("--distance", type=float, nargs=2, default=[140.0, 150.0])
     ap.add_argument("--kinds", default=",".join(KINDS))
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=a.samples), identity=dataclasses.replace(q.identity, count=a.samples),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2, distance_cm=list(a.distance)),
-        projection=dataclasses.replace(q.projection, enabled=False),
-        accessories=dataclasses.replace(q.accessories, enabled=False))
+    q = figure_manifest(a.samples, a.resolution, distance_cm=a.distance, accessories={"enabled": False})
     kinds = a.kinds.split(",")
     tiles = []
     for kind in kinds:
-        m = dataclasses.replace(q, clothing=dataclasses.replace(q.clothing, kinds={kind: 1.0}))
+        m = with_section(q, "clothing", kinds={kind: 1.0})
         w = Worker(m, tempfile.mkdtemp())
         for i in range(a.samples):
-            rs = w.render(plan_sample(m, i), complete=False)
-            b = rs.passes["beauty"]
-            tiles.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+            tiles.append(beauty_tile(w.render(plan_sample(m, i), complete=False).passes))
         print(f"{kind}: {a.samples} samples", flush=True)
     write_png(a.out, contact_sheet(tiles, columns=a.samples))
     print(f"wrote {a.out}: rows = {kinds}; {a.samples} quickstart samples at {a.resolution}², camera {a.distance} cm")

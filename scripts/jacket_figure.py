@@ -11,18 +11,14 @@ and chest are in frame, as scripts/garment_kinds_figure.py does. Usage:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> None:
@@ -32,24 +28,17 @@ def main() -> None:
     ap.add_argument("--identities", type=int, nargs="+", default=[0, 1, 5, 7])
     ap.add_argument("--distance", type=float, nargs=2, default=[140.0, 150.0])
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
     n = max(a.identities) + 1
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=n), identity=dataclasses.replace(q.identity, count=n),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2, distance_cm=list(a.distance)),
-        projection=dataclasses.replace(q.projection, enabled=False),
-        accessories=dataclasses.replace(q.accessories, enabled=False))
+    q = figure_manifest(n, a.resolution, distance_cm=a.distance, accessories={"enabled": False})
     index = {plan_sample(q, i).identity_index: i for i in range(n)}  # a sample of each identity
     rows = []
     for kind in ("tshirt", "jacket"):
-        m = dataclasses.replace(q, clothing=dataclasses.replace(q.clothing, kinds={kind: 1.0}))
+        m = with_section(q, "clothing", kinds={kind: 1.0})
         w = Worker(m, tempfile.mkdtemp())
         tiles = []
         for ident in a.identities:
             spec = plan_sample(m, index[ident])
-            rs = w.render(spec, complete=False)
-            b = rs.passes["beauty"]
-            tiles.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+            tiles.append(beauty_tile(w.render(spec, complete=False).passes))
             style = w.geometry.identity(spec).body.style
             print(f"{kind} identity {ident}: {style.to_dict() if style else 'tshirt'}", flush=True)
         rows.append(tiles)

@@ -78,6 +78,50 @@ def make_manifest(tiny_manifest_dict):
     return make
 
 
+@pytest.fixture
+def cli_refuses(tmp_path, face_model_path):
+    """cli_refuses(toml_sections, field) -> stderr: `datagen run` on the face model plus these
+    TOML lines exits 2, names the field, prints no traceback and writes no dataset."""
+    import subprocess
+    import sys
+
+    def check(toml_sections: str, field: str) -> str:
+        toml = tmp_path / "refused.toml"
+        toml.write_text(f'[face_model]\npath = "{face_model_path}"\n{toml_sections}')
+        out = tmp_path / "refused_out"
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+        r = subprocess.run([sys.executable, "-m", "datagen", "run", str(toml), "--out", str(out), "--no-progress"],
+                           capture_output=True, text=True, env=env)
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert field in r.stderr, r.stderr[-2000:]
+        assert "Traceback" not in r.stderr, r.stderr[-2000:]
+        assert not (out / "dataset.json").exists()
+        return r.stderr
+
+    return check
+
+
+@pytest.fixture
+def cli_in_process(tmp_path):
+    """cli_in_process(manifest_dict) -> (exit status, stderr) of `datagen run` in this process
+    (cheaper than a subprocess when many bad values are tried)."""
+    import contextlib
+    import io
+    import json
+
+    from datagen.cli import main
+
+    def run(manifest: dict) -> tuple[int, str]:
+        p = tmp_path / "m.json"
+        p.write_text(json.dumps(manifest))
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            rc = main(["run", str(p), "--out", str(tmp_path / "out"), "--no-progress"])
+        return rc, err.getvalue()
+
+    return run
+
+
 @pytest.fixture(scope="session")
 def tiny_manifest(make_manifest):
     return make_manifest()

@@ -8,8 +8,6 @@ that folds the frame is refused naming the field."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -174,14 +172,9 @@ def test_a_folding_lens_is_refused_naming_the_field(lens, fov, field, make_manif
     assert exc.value.path == field, str(exc.value)
 
 
-def test_the_cli_exits_2_on_a_folding_lens(tmp_path, face_model_path):
-    mf = tmp_path / "m.toml"
-    mf.write_text(f'[face_model]\npath = "{face_model_path}"\n[camera.lens]\nmodel = "brown_conrady"\n'
-                  'k1 = [-3.0, -2.0]\n')
-    r = subprocess.run([sys.executable, "-m", "datagen.cli", "run", str(mf), "--out", str(tmp_path / "o"),
-                        "--no-progress"], capture_output=True, text=True)
-    assert r.returncode == 2, r.stderr[-2000:]
-    assert "camera.lens.k1" in r.stderr and "folds" in r.stderr, r.stderr[-2000:]
+def test_the_cli_exits_2_on_a_folding_lens(cli_refuses):
+    err = cli_refuses('[camera.lens]\nmodel = "brown_conrady"\nk1 = [-3.0, -2.0]\n', "camera.lens.k1")
+    assert "folds" in err, err[-2000:]
 
 
 def test_the_focus_plane_is_sharpest_at_the_recorded_distance(make_manifest, tmp_path):

@@ -37,18 +37,8 @@ def test_bad_mask_fields_name_the_field(make_manifest, over, field):
     assert e.value.path == field
 
 
-def test_bad_probability_exits_2_naming_the_field(tmp_path, face_model_path):
-    import subprocess
-    import sys
-
-    toml = tmp_path / "m.toml"
-    toml.write_text(f'[face_model]\npath = "{face_model_path}"\n[accessories]\nenabled = true\n'
-                    'face_mask_probability = 2.0\n')
-    r = subprocess.run([sys.executable, "-m", "datagen", "run", str(toml), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2, r.stderr
-    assert "accessories.face_mask_probability" in r.stderr + r.stdout
-    assert not (tmp_path / "o" / "dataset.json").exists()
+def test_bad_probability_exits_2_naming_the_field(cli_refuses):
+    cli_refuses("[accessories]\nenabled = true\nface_mask_probability = 2.0\n", "accessories.face_mask_probability")
 
 
 @pytest.fixture(scope="module")

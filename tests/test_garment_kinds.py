@@ -56,15 +56,10 @@ def test_bad_garment_kinds_name_the_field(make_manifest, kinds, field):
     assert e.value.path == field
 
 
-def test_bad_garment_kind_exits_2_in_the_cli(tmp_path, face_model_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text(f'[face_model]\npath = "{face_model_path}"\n[body]\nenabled = true\n'
-                   '[clothing]\nenabled = true\nkinds = {cardigan = 1.0}\n')
-    proc = subprocess.run([sys.executable, "-m", "datagen.cli", "run", str(bad), "--out", str(tmp_path / "o"),
-                           "--no-progress"], capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert proc.returncode == 2 and "clothing.kinds.cardigan" in proc.stderr, proc.stderr[-2000:]
-    assert all(k in proc.stderr for k in ("tshirt", "collared_shirt", "hoodie", "sweater", "jacket")), proc.stderr[-2000:]
+def test_bad_garment_kind_exits_2_in_the_cli(cli_refuses):
+    err = cli_refuses("[body]\nenabled = true\n[clothing]\nenabled = true\nkinds = {cardigan = 1.0}\n",
+                      "clothing.kinds.cardigan")
+    assert all(k in err for k in ("tshirt", "collared_shirt", "hoodie", "sweater", "jacket")), err[-2000:]
 
 
 # ------------------------------------------------------------------------------------ geometry

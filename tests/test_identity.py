@@ -5,7 +5,6 @@ trained on real people tells apart while it recognises each across views."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 
@@ -17,24 +16,10 @@ from datagen.appearance import FITZPATRICK_MELANIN
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _cli(tmp_path, manifest: dict) -> tuple[int, str]:
-    import contextlib
-    import io
-
-    from datagen.cli import main
-
-    p = tmp_path / "m.json"
-    p.write_text(json.dumps(manifest))
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err):
-        rc = main(["run", str(p), "--out", str(tmp_path / "out"), "--no-progress"])
-    return rc, err.getvalue()
-
-
 @pytest.mark.parametrize("field,value", [("spread", 3.5), ("leading_spread", 3.2), ("max_sigma", 4.5),
                                          ("max_sigma", 0.1), ("spread", -0.5), ("leading_modes", 101)])
-def test_implausible_identity_spreads_exit_2_naming_the_field(tmp_path, field, value):
-    rc, err = _cli(tmp_path, {"job": {"samples": 1}, "identity": {"count": 1, field: value}})
+def test_implausible_identity_spreads_exit_2_naming_the_field(cli_in_process, field, value):
+    rc, err = cli_in_process({"job": {"samples": 1}, "identity": {"count": 1, field: value}})
     assert rc == 2
     assert f"identity.{field}" in err and str(value) in err
 

@@ -5,26 +5,11 @@ plausibility bounds."""
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
 
 from datagen.facemodel import PART_ID
-
-
-def _cli(tmp_path, manifest: dict) -> tuple[int, str]:
-    import contextlib
-    import io
-
-    from datagen.cli import main
-
-    p = tmp_path / "m.json"
-    p.write_text(json.dumps(manifest))
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err):
-        rc = main(["run", str(p), "--out", str(tmp_path / "out"), "--no-progress"])
-    return rc, err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +122,7 @@ def test_the_geometry_stage_builds_every_asset_on_the_proportioned_mesh(face_mod
 
 @pytest.mark.parametrize("field,value", [("spread", 2.5), ("spread", -0.1), ("max_sigma", 3.5),
                                          ("max_sigma", 0.2), ("structure", 1.5), ("age_sag", 2.0)])
-def test_implausible_proportion_spreads_exit_2_naming_the_field(tmp_path, field, value):
-    rc, err = _cli(tmp_path, {"job": {"samples": 1}, "identity": {"count": 1, "proportions": {field: value}}})
+def test_implausible_proportion_spreads_exit_2_naming_the_field(cli_in_process, field, value):
+    rc, err = cli_in_process({"job": {"samples": 1}, "identity": {"count": 1, "proportions": {field: value}}})
     assert rc == 2
     assert f"identity.proportions.{field}" in err and str(value) in err

@@ -15,7 +15,6 @@ run twice for warm figures.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import platform
 import statistics
@@ -23,18 +22,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from .spine import DEFAULT_MANIFEST
+from .common import add_common_arguments, bench_manifest, resolutions
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("backgrounds", help="added per-sample cost of backplates and the procedural set")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
+    add_common_arguments(p)
     p.add_argument("--kinds", default="off,backplate,set")
-    p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
     p.add_argument("--spp", type=int, default=0, help="override render.spp (0: the manifest's)")
     p.add_argument("--no-hair", action="store_true", help="switch hair off (isolates the background's cost)")
-    p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
 
@@ -42,15 +38,9 @@ def bench_one(manifest, res: int, kind: str, n: int, spp: int, plate_dir: str, h
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    bg = manifest.background
-    if kind != "off":
-        bg = dataclasses.replace(bg, kinds={kind: 1.0}, backplate_dir=plate_dir)
-    m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
-                            job=dataclasses.replace(manifest.job, samples=max(n, manifest.job.samples)),
-                            projection=dataclasses.replace(manifest.projection, enabled=False),
-                            render=dataclasses.replace(manifest.render, spp=spp or manifest.render.spp),
-                            hair=dataclasses.replace(manifest.hair, enabled=manifest.hair.enabled and hair),
-                            background=bg)
+    m = bench_manifest(manifest, res, n, render={"spp": spp or manifest.render.spp},
+                       hair={"enabled": manifest.hair.enabled and hair},
+                       background={} if kind == "off" else {"kinds": {kind: 1.0}, "backplate_dir": plate_dir})
     per, stages, contrib = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
@@ -103,7 +93,7 @@ def run(args) -> int:
         kinds = args.kinds.split(",")
         if "backplate" in kinds:
             render_plates(plates, count=2, width=640, height=480, spp=16)
-        for res in [int(x) for x in args.resolutions.split(",")]:
+        for res in resolutions(args):
             base = None
             for kind in kinds:
                 r = bench_one(m, res, kind, args.samples, args.spp, plates, not args.no_hair)

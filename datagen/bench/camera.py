@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .spine import DEFAULT_MANIFEST
+from .common import add_common_arguments, bench_manifest, resolutions
 
 BROWN = {"model": "brown_conrady", "k1": -0.3, "k2": 0.1, "p1": 0.002, "p2": -0.002, "k3": 0.0}
 FISHEYE = {"model": "kannala_brandt", "k1": 0.02, "k2": -0.005, "k3": 0.001, "k4": 0.0}
@@ -29,11 +29,9 @@ FISHEYE = {"model": "kannala_brandt", "k1": 0.02, "k2": -0.005, "k3": 0.001, "k4
 
 def add_parser(sub) -> None:
     p = sub.add_parser("camera", help="per-sample cost of lens distortion, depth of field and the sensor pipeline")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
+    add_common_arguments(p, samples=None)
     p.add_argument("--spp", type=int, default=4, help="override render.spp (0: the manifest's)")
     p.add_argument("--repeat", type=int, default=2, help="timings per row (the fastest is reported)")
-    p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
 
@@ -54,11 +52,8 @@ def bench_resolution(manifest, res: int, spp: int, repeat: int) -> list[dict]:
     from ..sampling import STAGE_SENSOR, plan_sample, stage_rng, thin_lens
     from ..stages.sensor import draw_sensor
 
-    m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
-                            projection=dataclasses.replace(manifest.projection, enabled=False),
-                            hair=dataclasses.replace(manifest.hair, enabled=False),
-                            render=dataclasses.replace(manifest.render, spp=spp or manifest.render.spp,
-                                                       subsurface=False, denoise=False))
+    m = bench_manifest(manifest, res, hair={"enabled": False},
+                       render={"spp": spp or manifest.render.spp, "subsurface": False, "denoise": False})
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)
@@ -115,7 +110,7 @@ def run(args) -> int:
     rows = []
     print(f"# {platform.machine()}, Python {platform.python_version()}, manifest {args.manifest}, "
           f"fastest of {args.repeat}")
-    for res in [int(x) for x in args.resolutions.split(",")]:
+    for res in resolutions(args):
         for row in bench_resolution(m, res, args.spp, args.repeat):
             rows.append(row)
             extra = (f" beauty {row['beauty_s']:.3f} s, gt cast {row['gt_cast_s']:.3f} s (spp {row['spp']})"

@@ -23,27 +23,18 @@ import time
 
 import numpy as np
 
-from .spine import DEFAULT_MANIFEST
+from .common import add_common_arguments, bench_manifest, resolutions
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("face-detail", help="cost of the textured eyes, extra eye samples, mouth and makeup; iris noise")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
-    p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
+    add_common_arguments(p)
     p.add_argument("--configs", default="base,textured,full", help="comma-separated: base, textured, full")
-    p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
 
 def _manifest(base, res: int, n: int, **eyes):
-    m = base
-    return dataclasses.replace(
-        m, camera=dataclasses.replace(m.camera, resolution=[res, res]),
-        job=dataclasses.replace(m.job, samples=max(n, m.job.samples)),
-        projection=dataclasses.replace(m.projection, enabled=False),
-        hair=dataclasses.replace(m.hair, enabled=False),
-        eyes=dataclasses.replace(m.eyes, **eyes))
+    return bench_manifest(base, res, n, hair={"enabled": False}, eyes=eyes)
 
 
 def _eye_mask(rs):
@@ -127,7 +118,7 @@ def run(args) -> int:
 
     base = load_manifest(args.manifest)
     figures = {"machine": platform.processor() or platform.machine(), "manifest": args.manifest, "results": []}
-    for res in [int(r) for r in args.resolutions.split(",")]:
+    for res in resolutions(args):
         for name, eyes in (("base", {"textured": False, "extra_spp": 0}), ("textured", {"textured": True, "extra_spp": 0}),
                            ("full", {"textured": True})):
             if name not in args.configs.split(","):

@@ -16,15 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "manifests" / "quickstart.toml"
+from .common import DEFAULT_MANIFEST, add_common_arguments, resolutions  # noqa: F401  (DEFAULT_MANIFEST: other benches import it here)
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("spine", help="cold/warm per-sample time of render + ground truth + write")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
-    p.add_argument("--samples", type=int, default=5, help="samples per resolution (first is cold)")
-    p.add_argument("--json", help="write the figures here as JSON")
+    add_common_arguments(p, samples=5)
     p.set_defaults(func=run)
 
 
@@ -80,7 +77,7 @@ def run(args) -> int:
 
     m = load_manifest(args.manifest)
     results = {"machine": _machine(), "manifest": str(args.manifest), "runs": []}
-    for res in [int(x) for x in args.resolutions.split(",")]:
+    for res in resolutions(args):
         r = bench_resolution(m, res, args.samples)
         results["runs"].append(r)
         print(f"{res}x{res}: cold {r['cold_first_sample_s']:.2f} s, warm {r['warm_mean_s']:.2f} s/sample "

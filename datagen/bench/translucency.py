@@ -9,32 +9,22 @@ one ray each); off, the term costs nothing (no ray, no draw).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import statistics
 import tempfile
 import time
 
-from .spine import DEFAULT_MANIFEST
+from .common import add_common_arguments, bench_manifest, resolutions
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("translucency", help="cost of the thin-tissue translucency term per sample")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
-    p.add_argument("--samples", type=int, default=3, help="samples per configuration (first is cold)")
-    p.add_argument("--json", help="write the figures here as JSON")
+    add_common_arguments(p)
     p.set_defaults(func=run)
 
 
 def _manifest(base, res: int, n: int, on: bool):
-    m = base
-    return dataclasses.replace(
-        m, camera=dataclasses.replace(m.camera, resolution=[res, res]),
-        job=dataclasses.replace(m.job, samples=max(n, m.job.samples)),
-        projection=dataclasses.replace(m.projection, enabled=False),
-        hair=dataclasses.replace(m.hair, enabled=False),
-        render=dataclasses.replace(m.render, translucency=on))
+    return bench_manifest(base, res, n, hair={"enabled": False}, render={"translucency": on})
 
 
 def bench_config(m, n: int) -> dict:
@@ -61,7 +51,7 @@ def run(args) -> int:
 
     base = load_manifest(args.manifest)
     figures = {}
-    for res in (int(r) for r in args.resolutions.split(",")):
+    for res in resolutions(args):
         for on in (False, True):
             f = bench_config(_manifest(base, res, args.samples, on), args.samples)
             figures[f"{res}_{'on' if on else 'off'}"] = f

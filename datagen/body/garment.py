@@ -125,9 +125,16 @@ def fabric_texture(g: GarmentParams, rng: np.random.Generator) -> np.ndarray:
     cells = rng.uniform(-1.0, 1.0, size=(32, 32))
     noise = cells[(y / period).astype(int) % 32, (x / period).astype(int) % 32]
     shade = 0.82 + 0.18 * h + 0.05 * noise
+    return dyed(g, shade)
+
+
+def dyed(g: GarmentParams, shade: np.ndarray) -> np.ndarray:
+    """The garment's colour (and stripe print) times a (TEXTURE_RES, TEXTURE_RES) weave shade."""
+    r = shade.shape[0]
     base = np.broadcast_to(np.asarray(g.rgb, np.float32), (r, r, 3))
     if g.stripes:
         # A print repeating every stripe_period_cm; the tile must hold whole periods.
+        y = (np.arange(r) + 0.5)[:, None]  # texel rows: stripes run across the tile
         per = TILE_CM / max(1, round(TILE_CM / g.stripe_period_cm))
         band = ((y / r * TILE_CM) % per) < 0.45 * per
         base = np.where(band[..., None], np.asarray(g.stripe_rgb, np.float32), base)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import jacket, shapes
-from .garment import GarmentParams, TEXTURE_RES, TILE_CM, neckline_t
+from .garment import GarmentParams, TEXTURE_RES, TILE_CM, dyed, neckline_t
 from .names import TRIM_ORDER  # noqa: F401  (re-exported: the trims' numbering order)
 from .torso import TorsoFrame
 
@@ -433,12 +433,7 @@ def kind_texture(g: GarmentParams, style: GarmentStyle, rng: np.random.Generator
         shade = 0.86 + 0.08 * h + 0.08 * melange
     else:
         shade = _cable(x / r, y / r)
-    base = np.broadcast_to(np.asarray(g.rgb, np.float32), (r, r, 3))
-    if g.stripes:
-        per = TILE_CM / max(1, round(TILE_CM / g.stripe_period_cm))
-        band = ((y / r * TILE_CM) % per) < 0.45 * per
-        base = np.where(band[..., None], np.asarray(g.stripe_rgb, np.float32), base)
-    return np.clip(base * shade[..., None], 0.0, 1.0).astype(np.float32)
+    return dyed(g, shade)
 
 
 def _cable(x: np.ndarray, y: np.ndarray) -> np.ndarray:

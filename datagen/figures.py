@@ -1,0 +1,47 @@
+"""What the docs figures (scripts/*_figure.py) share: the manifest they render and the tile they show.
+
+A figure shows one part on a few quickstart people: one identity per sample (so every tile is
+another person), at a square resolution, with neural completion off (the figures are about the
+render). Tiles are the beauty pass, exposed on the skin as the contact sheet is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .display import meter_exposure, to_display, to_uint8
+from .manifest import load_manifest
+
+QUICKSTART = Path(__file__).resolve().parents[1] / "manifests" / "quickstart.toml"
+
+
+def figure_manifest(samples: int, resolution: int, *, seed: int | None = None,
+                    distance_cm: list[float] | None = None, **sections):
+    """The quickstart with `samples` samples of as many identities at resolution², completion off.
+
+    Each keyword names a manifest section and maps to the fields to replace in it, e.g.
+    ``accessories={"enabled": False}``.
+    """
+    q = load_manifest(QUICKSTART)
+    job = {"samples": samples} if seed is None else {"samples": samples, "seed": seed}
+    camera = {"resolution": [resolution] * 2}
+    if distance_cm is not None:
+        camera["distance_cm"] = list(distance_cm)
+    changes = {"job": job, "identity": {"count": samples}, "camera": camera, "projection": {"enabled": False},
+               **sections}
+    return dataclasses.replace(q, **{name: dataclasses.replace(getattr(q, name), **fields)
+                                     for name, fields in changes.items()})
+
+
+def with_section(m, name: str, **fields):
+    """`m` with fields of one section replaced."""
+    return dataclasses.replace(m, **{name: dataclasses.replace(getattr(m, name), **fields)})
+
+
+def beauty_tile(passes: dict) -> np.ndarray:
+    """(H, W, 3) uint8: the beauty pass, displayed at the skin's exposure."""
+    b = passes["beauty"]
+    return to_uint8(to_display(b, meter_exposure(b, passes.get("skin_mask"))))
