@@ -355,6 +355,15 @@ class ProjectionSection:
     grouping: str = field(default="style_vector", metadata=_meta(choices=("style_vector", "w_index")))
     iterations: int = field(default=200, metadata=_meta(min=0, max=100_000))
     lr: float = field(default=0.1, metadata=_meta(min=1e-6, max=100.0))
+    # Step-size schedule over each solve's step budget (issue 20): "constant" = lr throughout;
+    # "cosine" = linear warm-up over lr_warmup steps, then cosine from lr down to lr * lr_final
+    # at the last step; "step" = lr, then lr * lr_final for the last third. Adam's betas.
+    lr_schedule: str = field(default="constant", metadata=_meta(choices=("constant", "cosine", "step")))
+    lr_warmup: int = field(default=0, metadata=_meta(min=0, max=100_000))
+    lr_final: float = field(default=0.01, metadata=_meta(min=0.0, max=1.0))
+    adam_beta1: float = field(default=0.9, metadata=_meta(min=0.0, max=0.9999))
+    adam_beta2: float = field(default=0.999, metadata=_meta(min=0.0, max=0.99999))
+    adam_eps: float = field(default=1e-8, metadata=_meta(min=1e-12, max=1.0))
     # Where the solve starts: "basis_mean" (zero logits, the basis centroid) or "encoder" (the
     # prediction of the generator's encoder, `datagen prior encoder train`; `encoder` names the
     # file, empty = the one cached for the generator's fingerprint; missing -> error).

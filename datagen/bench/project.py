@@ -24,6 +24,12 @@ full projection energy of one frame with the anchor off (λ_rend·d(I, P; M) + �
 run of ``--lever-iters`` steps gives the whole curve (no learning-rate schedule: the first k
 steps of a long run are a k-step run); figures are E(k) / E_base(lever-iters) per sample,
 averaged, so 1.05 is "within 5 % of the reference energy".
+
+Levers with a step-size schedule (``lr_schedule`` "cosine"/"step") stretch it over the solve's
+budget, so a k-step solve is not the first k steps of a longer one: they run once per reported
+budget k > 0 and E(k) is the fp32 energy of that k-step solve's final image (k generator
+forward+backward passes, plus the final forward every solve makes; the first k steps of the
+constant-rate curve cost the same). ``--budget-levers`` adds the measured combinations.
 """
 
 from __future__ import annotations
@@ -60,6 +66,10 @@ def add_parser(sub) -> None:
     p.add_argument("--only-levers", action="store_true", help="run the levers table only")
     p.add_argument("--lever-iters", type=int, default=200, help="reference iteration count of the levers table")
     p.add_argument("--lever-checkpoints", default="0,5,10,20,50,100", help="iterations the levers table reports")
+    p.add_argument("--no-budget-levers", action="store_true",
+                   help="levers table without the scheduled (budget-stretched) combinations")
+    p.add_argument("--lever-names", default="",
+                   help="comma-separated substrings: run only the levers whose name contains one (the basis mean always runs)")
     p.add_argument("--encoder", default=None,
                    help="logit encoder for the encoder lever (default: the one cached for the generator)")
     p.set_defaults(func=run)
@@ -287,6 +297,11 @@ def levers_table(args, G, samples, tens, gpath) -> dict:
     levers["early stop 1e-3/10"] = replace(base, early_stop_tol=1e-3, early_stop_patience=10)
     levers["bf16 autocast"] = replace(base, bf16=True)
     levers["lr 0.3 (3x)"] = replace(base, lr=0.3)
+    if not getattr(args, "no_budget_levers", False):
+        levers.update(budget_levers(base, enc))
+    if getattr(args, "lever_names", ""):
+        keep = [w.strip() for w in args.lever_names.split(",") if w.strip()]
+        levers = {k: o for i, (k, o) in enumerate(levers.items()) if i == 0 or any(w in k for w in keep)}
     rows: dict = {}
     print(f"\n## levers: E(k) / E_basis_mean({n_it}) (fallback energy, anchor off, one frame, N={args.basis}, "
           f"{args.spl}/layer, {args.grouping}); encoder: {epath if enc is not None else 'none (skipped: ' + str(epath) + ')'}")
@@ -299,6 +314,21 @@ def levers_table(args, G, samples, tens, gpath) -> dict:
         b = SeededBasis(G, args.basis, seed=1000 + int(s["identity"] or 0), psi=args.psi,
                         segments_per_layer=args.spl, grouping=slot[args.grouping])
         for name, o in levers.items():
+            if o.lr_schedule != "constant":  # one solve per budget (see the module docstring)
+                curve, steps, per_step = [], 0, []
+                for m in marks:
+                    r = project(G, target, k.float(), b, replace(o, iterations=m), valid=v.float(),
+                                noise_seed=int(s["index"]))
+                    curve.append(_final_energy(r, target, k, v))
+                    steps += r.iterations_run.get("total", 0)
+                    per_step.append(r.timings.get("per_step_s", float("nan")))
+                full = np.interp(np.arange(n_it + 1), marks, curve)  # only the marks are measured
+                curves[name].append(list(full))
+                meta[name]["steps"].append(steps)
+                meta[name]["per_step_s"].append(float(np.nanmean(per_step)))
+                meta[name]["init_s"].append(r.timings.get("init_s", 0.0))
+                meta[name]["marks_only"] = True
+                continue
             r = project(G, target, k.float(), b, o, valid=v.float(), noise_seed=int(s["index"]))
             e = [x["total"] for x in r.losses]
             if o.bf16:  # the curve is bf16-evaluated; the final fit is re-measured in fp32
@@ -326,8 +356,10 @@ def _lever_rows(levers, curves, meta, marks, n_it, title) -> dict:
     rows = {}
     for name in levers:
         arr = np.array(curves[name])  # (samples, n_it + 1)
-        rel = [float(np.mean(arr[:, min(m, n_it - 1)] / ref)) for m in marks]
-        first20 = next((m for m in range(n_it) if np.mean(arr[:, m] / ref) <= 1.05), None)
+        scheduled = meta[name].get("marks_only", False)  # E(k) of a k-step solve, at the marks only
+        rel = [float(np.mean(arr[:, m if scheduled else min(m, n_it - 1)] / ref)) for m in marks]
+        first20 = next((m for m in (marks if scheduled else range(n_it))
+                        if np.mean(arr[:, m] / ref) <= 1.05), None)
         row = {"relative_energy": dict(zip(map(str, marks), rel)), "iterations_to_5pct": first20,
                "steps_mean": float(np.mean(meta[name]["steps"])),
                "per_step_s": float(np.nanmean(meta[name]["per_step_s"])),
@@ -341,6 +373,17 @@ def _lever_rows(levers, curves, meta, marks, n_it, title) -> dict:
               + (f"  fp32/bf16 final {row['final_fp32_over_bf16']:.3f}" if "final_fp32_over_bf16" in row else ""),
               flush=True)
     return rows
+
+
+def budget_levers(base, enc) -> dict:
+    """The scheduled combinations measured for issue 20 (see README "Measured")."""
+    from dataclasses import replace
+
+    fast = replace(base, lr=0.5, lr_schedule="cosine", lr_final=0.01, adam_beta1=0.5)
+    out = {"cosine lr 0.5, β1 0.5": fast}
+    if enc is not None:
+        out["cosine + encoder"] = replace(fast, initialiser="encoder", encoder=enc)
+    return out
 
 
 def _final_energy(r, target, k, v) -> float:

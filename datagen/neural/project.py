@@ -46,6 +46,10 @@ Initialiser (issue 20): ``initialiser='encoder'`` with ``encoder`` (a
 targets, maps it through the affines to x and fits the basis' logits to it
 (``encoder.fit_logits``, scaled by ``encoder_soften``); the anchor solve starts from the same
 prediction (C = 1 fit). ``init_logits`` given wins. ``bf16``: autocast of the generator's passes.
+
+Step-size schedule (issue 20): ``lr_schedule`` "cosine" or "step" stretches the step size over
+each solve's own budget (:func:`lr_at`; the anchor solve's too), with Adam's ``adam_beta1``,
+``adam_beta2`` and ``adam_eps``; "constant" with the defaults is today's solve, unchanged.
 The perceptual distance's target features Φ(M·I) are computed once per window.
 
 Early stopping (option): with ``early_stop_tol`` set, a window stops when the best energy
@@ -54,6 +58,7 @@ improved by less than ``early_stop_tol`` (relative) over the last ``early_stop_p
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -103,6 +108,15 @@ class ProjectionOptions:
     # E(20) = 2.52x E_base(200) unscaled, 2.05x at 0.25, 2.07x from the basis mean)
     encoder_soften: float = 0.25
     reuse_target_features: bool = True  # Φ(M·I) once per window (same values; False: per step, as before)
+    # Step-size schedule over each solve's own step budget (see lr_at): "constant" (today's),
+    # "cosine" (linear warm-up over lr_warmup steps, then cosine from lr to lr * lr_final at the
+    # last step), "step" (lr, then lr * lr_final for the last third). Adam's betas.
+    lr_schedule: str = _SECTION.lr_schedule
+    lr_warmup: int = _SECTION.lr_warmup
+    lr_final: float = _SECTION.lr_final
+    adam_beta1: float = _SECTION.adam_beta1
+    adam_beta2: float = _SECTION.adam_beta2
+    adam_eps: float = _SECTION.adam_eps
 
     def __post_init__(self):
         object.__setattr__(self, "lambdas", Lambdas.from_any(self.lambdas))
@@ -112,7 +126,9 @@ class ProjectionOptions:
         base = dict(iterations=pr.iterations, lr=pr.lr, lambdas=Lambdas.from_section(pr),
                     energy="vgg" if pr.vgg16 else "fallback", vgg=pr.vgg16 or None,
                     initialiser=pr.initialiser, bf16=pr.bf16,
-                    early_stop_tol=pr.early_stop_tol or None, early_stop_patience=pr.early_stop_patience)
+                    early_stop_tol=pr.early_stop_tol or None, early_stop_patience=pr.early_stop_patience,
+                    lr_schedule=pr.lr_schedule, lr_warmup=pr.lr_warmup, lr_final=pr.lr_final,
+                    adam_beta1=pr.adam_beta1, adam_beta2=pr.adam_beta2, adam_eps=pr.adam_eps)
         return cls(**{**base, **overrides})
 
 
@@ -133,6 +149,25 @@ class ProjectionResult:
     energy: str = ""
     noise_mode: str = ""
     info: dict = field(default_factory=dict)
+
+
+LR_SCHEDULES = ("constant", "cosine", "step")
+
+
+def lr_at(o: ProjectionOptions, step: int, steps: int) -> float:
+    """The step size of update ``step`` (0-based) of a solve of ``steps`` updates. The schedule
+    is stretched over the solve's own budget, so the last update of a 20-step solve runs at
+    lr * lr_final as the last of a 200-step one does: a k-step solve is not the first k steps
+    of a longer one."""
+    if o.lr_schedule == "constant" or steps <= 1:
+        return o.lr
+    if o.lr_schedule == "step":
+        return o.lr * (o.lr_final if step >= steps - max(1, steps // 3) else 1.0)
+    warm = min(int(o.lr_warmup), steps - 1)
+    if step < warm:
+        return o.lr * (step + 1) / (warm + 1)
+    t = (step - warm) / max(steps - 1 - warm, 1)  # 0 at the first post-warm-up update, 1 at the last
+    return o.lr * (o.lr_final + (1 - o.lr_final) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
 def _recenter_(p: torch.Tensor) -> None:
@@ -236,7 +271,8 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
             if wi > 0 and warm_start:
                 L[idx] = L[windows[wi - 1][-1]].clone()
             p = L[idx].clone().requires_grad_(True)
-            opt = torch.optim.Adam([p], lr=lr)
+            opt = torch.optim.Adam([p], lr=lr_at(o, 0, steps), betas=(o.adam_beta1, o.adam_beta2),
+                                   eps=o.adam_eps)
             I, M, Mt = targets[idx], keep[idx], inpaint[idx]
             S = soft[idx] if soft is not None else None
             fa = None
@@ -255,6 +291,8 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
             best_hist: list[float] = []
             n = 0
             for step in range(steps):
+                for g in opt.param_groups:
+                    g["lr"] = lr_at(o, step, steps)
                 opt.zero_grad(set_to_none=True)
                 P, x = render(b, p)
                 if x_bar_fixed is not None:
@@ -299,6 +337,8 @@ def project(G, targets: torch.Tensor, masks: torch.Tensor, basis: SeededBasis,
     elif soft is not None:
         anchor_reason = "skipped: frames carry background targets"
     use_anchor = not anchor_reason
+    if o.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {o.lr_schedule!r}")
     if o.initialiser not in ("basis_mean", "encoder"):
         raise ValueError(f"initialiser must be 'basis_mean' or 'encoder', got {o.initialiser!r}")
     x_enc = None
