@@ -93,6 +93,19 @@ class ProportionsSection:
 
 
 @dataclass(frozen=True)
+class AgeingSection:
+    """What the proportions' age (identity.proportions) shows beyond sag and wrinkle depth
+    (datagen.ageing): `age_spots` scales the count of sun spots on the face (x 40 expected at the
+    oldest, none below age 0.35; 0 = none); `greying` how strongly the age tilts the hair colour
+    draw towards grey and white (0 = independent of age). Needs identity.proportions on (without
+    it there is no age and nothing is drawn)."""
+
+    enabled: bool = False
+    age_spots: float = field(default=1.0, metadata=_meta(min=0.0, max=3.0))
+    greying: float = field(default=1.0, metadata=_meta(min=0.0, max=2.0))
+
+
+@dataclass(frozen=True)
 class LookSection:
     """Per-identity look levers a face recogniser reads (datagen.identity_look): eye size and
     canthal tilt (a similarity of each eye assembly inside the proportions' rigid eye blend, so
@@ -129,6 +142,7 @@ class IdentitySection:
     splits: dict = field(default_factory=dict, metadata=_meta(kind="splits"))
     proportions: ProportionsSection = field(default_factory=ProportionsSection)
     look: LookSection = field(default_factory=LookSection)
+    ageing: AgeingSection = field(default_factory=AgeingSection)
     # How strongly the identity's hair, brows and makeup follow its proportions' sex-correlated
     # structure axis (datagen.sex_coupling): 0 = independent draws, 1 = strongly coupled (beards
     # and short hair mostly on the masculine side; nothing forbidden). Needs identity.proportions.

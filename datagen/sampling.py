@@ -96,6 +96,8 @@ STAGE_TRANSLUCENCY = 37
 #   SEX_COUPLING      (by identity index) where the scalp style's integer draw falls inside its
 #                     cell, read only with identity.sex_coupling on (datagen.sex_coupling)
 STAGE_SEX_COUPLING = 45
+#   AGEING            by identity index: the age spots' count and placement seed (datagen.ageing)
+STAGE_AGEING = 38
 # Iris base colours (linear Rec.709 stroma albedo), drawn once per identity. An iris is darker
 # than the skin around it (a brown one reflects ~5-15 % of red light); the first palette was about
 # 1.6x brighter and read as glowing amber under a skin-metered exposure.
@@ -157,6 +159,7 @@ class SampleSpec:
     background: dict | None = None  # datagen.backgrounds record; None: the default environment
     proportions: dict | None = None  # datagen.proportions draw (per identity), with identity.proportions
     look: dict | None = None  # datagen.identity_look draw (per identity), with identity.look
+    ageing: dict | None = None  # datagen.ageing draw (per identity), with identity.ageing
 
     def record(self) -> dict:
         """JSON-ready parameters of this sample (what the shard index stores)."""
@@ -181,6 +184,7 @@ class SampleSpec:
             **({"background": self.background} if self.background is not None else {}),
             **({"proportions": self.proportions} if self.proportions is not None else {}),
             **({"look": self.look} if self.look is not None else {}),
+            **({"ageing": self.ageing} if self.ageing is not None else {}),
         }
 
 
@@ -255,6 +259,19 @@ def sample_look(m: Manifest, identity_index: int) -> dict | None:
 
     return draw(stage_rng(m.job.seed, STAGE_IDENTITY_LOOK, identity_index), m.identity.look,
                 sample_sex_axis(m, identity_index), m.identity.sex_coupling)
+
+
+def sample_ageing(m: Manifest, identity_index: int) -> dict | None:
+    """The identity's ageing record (datagen.ageing) when identity.ageing is on and the
+    proportions draw an age, else None (nothing is drawn)."""
+    if not m.identity.ageing.enabled:
+        return None
+    p = sample_proportions(m, identity_index)
+    if p is None:
+        return None
+    from .ageing import draw_ageing
+
+    return draw_ageing(stage_rng(m.job.seed, STAGE_AGEING, identity_index), p["age"], m.identity.ageing)
 
 
 def sample_sex_axis(m: Manifest, identity_index: int) -> float | None:
@@ -529,7 +546,7 @@ def _spec(m: Manifest, index, ident, expression, preset, euler, trans, camera, l
         appearance=sample_appearance(m, ident), seeds=seeds, iris=sample_iris(m, ident),
         split=split_assignment(m)[ident], sequence=sequence, background=background,
         pupil_mm=sample_pupil(m, index, lights, euler, trans, sequence), makeup=sample_makeup(m, ident),
-        proportions=sample_proportions(m, ident), look=sample_look(m, ident),
+        proportions=sample_proportions(m, ident), look=sample_look(m, ident), ageing=sample_ageing(m, ident),
     )
 
 

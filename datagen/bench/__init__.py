@@ -28,3 +28,4 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.wrinkles", fromlist=["add_parser"]).add_parser(sub)  # datagen bench wrinkles
     __import__("datagen.bench.translucency", fromlist=["add_parser"]).add_parser(sub)  # datagen bench translucency
     __import__("datagen.bench.kernels", fromlist=["add_parser"]).add_parser(sub)  # datagen bench kernels
+    __import__("datagen.bench.ageing", fromlist=["add_parser"]).add_parser(sub)  # datagen bench ageing

@@ -126,14 +126,15 @@ def _length_range(section, style: str) -> tuple[float, float]:
 
 
 def draw_params(section, rng: np.random.Generator, sex_axis: float | None = None, coupling: float = 0.0,
-                refine_u: float = 0.5) -> dict:
+                refine_u: float = 0.5, ageing: dict | None = None) -> dict:
     """The identity's groom parameters, drawn in a fixed order (JSON-ready).
 
     With coupling (datagen.sex_coupling) the style, the length within it and the baldness
     pattern lean with the identity's structure axis: the same draws read through tilted weights.
     The style's draw is an integer (uniform over section.styles); refine_u (a uniform of its own
     stream, sampling.STAGE_SEX_COUPLING) places it inside its cell, u = (k + refine_u) / n, so the
-    tilted inverse CDF reads one continuous uniform whose untilted reading is k."""
+    tilted inverse CDF reads one continuous uniform whose untilted reading is k. ageing (the
+    identity's datagen.ageing record) greys the drawn colour with the age (datagen.ageing.aged_colour)."""
     from ..sex_coupling import LENGTH_MASCULINITY, PATTERN_MASCULINITY, SCALP_STYLE_MASCULINITY, pick, shift, warp_uniform
 
     a = shift(coupling, sex_axis)
@@ -157,6 +158,10 @@ def draw_params(section, rng: np.random.Generator, sex_axis: float | None = None
         length = v
     pattern = pick(section.pattern_probabilities, rng.uniform(), a, PATTERN_MASCULINITY)
     colour = pick(section.colour_probabilities, rng.uniform())
+    if ageing:
+        from ..ageing import aged_colour
+
+        colour = aged_colour(colour, section.colour_probabilities, ageing)
     c = families.COLOURS[colour]
     u = rng.uniform(size=16)  # one block of draws, whatever the choices above
 
@@ -505,17 +510,18 @@ def _walk_guides(col: HeadCollider, roots, normals, comb, p: dict, k: int) -> np
 
 def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.ndarray, topology,
                neutral: np.ndarray, scalp: Scalp | None = None, footprint_cm: float = 0.0,
-               sex_axis: float | None = None, coupling: float = 0.0) -> Groom:
+               sex_axis: float | None = None, coupling: float = 0.0, ageing: dict | None = None) -> Groom:
     """The identity's groom (see the module docstring); footprint_cm: the job's pixel footprint
     (pixel_footprint_cm), which sets the strand width's level of detail (0: the drawn radius);
-    sex_axis, coupling: the identity's structure axis and identity.sex_coupling (draw_params)."""
+    sex_axis, coupling: the identity's structure axis and identity.sex_coupling (draw_params);
+    ageing: the identity's datagen.ageing record (greying, draw_params)."""
     rng = stage_rng(job_seed, STAGE_HAIR, identity_index)
     refine = 0.5
     if coupling and sex_axis is not None:
         from ..sampling import STAGE_SEX_COUPLING
 
         refine = float(stage_rng(job_seed, STAGE_SEX_COUPLING, identity_index).uniform())
-    p = draw_params(section, rng, sex_axis, coupling, refine)
+    p = draw_params(section, rng, sex_axis, coupling, refine, ageing)
     p["radius_lod_cm"] = lod_radius_cm(p["radius_cm"], p["strands_full"], getattr(section, "min_width_px", 0.0),
                                        footprint_cm)
     k = int(section.points_per_strand)

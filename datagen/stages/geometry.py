@@ -44,6 +44,11 @@ class GeometryStage:
         atlas = self._atlas.with_vertices(mesh)
         maps = make_appearance_maps(self.appearance(spec, facial), atlas,
                                     seed=stage_seed(self.m.job.seed, STAGE_APPEARANCE, spec.identity_index))
+        ageing = getattr(spec, "ageing", None)
+        if ageing:
+            from ..ageing import paint_age_spots
+
+            maps = paint_age_spots(maps, atlas, ageing)  # under the makeup: blush covers them
         if spec.makeup:
             from ..makeup import apply_makeup
 
@@ -162,7 +167,8 @@ class GeometryStage:
         sex_axis, coupling = self.sex_coupling(spec)
         g = make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
                        self.model.neutral, scalp=self._scalp, footprint_cm=pixel_footprint_cm(self.m.camera),
-                       sex_axis=sex_axis, coupling=coupling)
+                       sex_axis=sex_axis, coupling=coupling,
+                       ageing=getattr(spec, "ageing", None))
         h = self.m.hair
         if not (h.lashes.enabled or h.brows.enabled or h.facial.enabled):
             return g
