@@ -215,13 +215,153 @@ def _any_in_boxes(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarra
     return (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) > 0
 
 
+STRAND_LINE_BATCH = 1 << 18  # centre-line sample points per batch: bounds the memory (~60 MB)
+STRAND_PIECE_SAMPLES = 32  # sample points (~16 px of centre line) per piece whose hull is tested against `within`
+PIECE_MARGIN_PX = 1.01  # 1 px of reach, and room for float32 rounding of the sample points (~1e-4 px)
+
+
+def _bspline_basis(u: np.ndarray) -> np.ndarray:
+    """(N, 4) uniform cubic B-spline basis at u (N, 1)."""
+    return np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3],
+                          axis=1) / 6
+
+
+def _box(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (N, 2) of points xy (N, 4, 2); min/max along a 4-long axis written out (numpy's
+    reductions along short axes are several times slower; NaN propagates alike)."""
+    lo = np.minimum(np.minimum(xy[:, 0], xy[:, 1]), np.minimum(xy[:, 2], xy[:, 3]))
+    hi = np.maximum(np.maximum(xy[:, 0], xy[:, 1]), np.maximum(xy[:, 2], xy[:, 3]))
+    return lo, hi
+
+
+def _window_box(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (P - 3, C) over each 4 consecutive rows xy[i:i + 4] of xy (P, C): the box of
+    every segment a point starts, from each point once."""
+    lo = np.minimum(np.minimum(xy[:-3], xy[1:-2]), np.minimum(xy[2:-1], xy[3:]))
+    hi = np.maximum(np.maximum(xy[:-3], xy[1:-2]), np.maximum(xy[2:-1], xy[3:]))
+    return lo, hi
+
+
+PROJECT_RECHECK_PX = 1e-4  # fast projection vs CameraSpec.project: ~1e-12 px apart; closer to a pixel edge: recheck
+
+
+def _fast_project(cam, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CameraSpec.project of a pinhole, by einsum: equal to ~1e-12 px (another summation
+    order), and several times faster than its matmul (OpenBLAS threads on a loaded machine)."""
+    cw = np.asarray(cam.camera_from_world, np.float64)
+    pc = np.einsum("nk,jk->nj", np.asarray(points, np.float64), cw[:3, :3]) + cw[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = np.stack([cam.fx * pc[:, 0] / pc[:, 2] + cam.cx, cam.fy * pc[:, 1] / pc[:, 2] + cam.cy], axis=1)
+    return xy, pc[:, 2]
+
+
+def _frame_pixels(cam, w: int, h: int, c: np.ndarray) -> np.ndarray:
+    """Flat indices of the pixels that points c (N, 3) project into (points behind the camera
+    or outside the frame: none), exactly as CameraSpec.project places them: from the fast
+    projection, with the points closer than PROJECT_RECHECK_PX to a pixel edge, or nearer
+    than 1 cm to the camera plane, projected again by CameraSpec.project."""
+    if cam.lens is not None:
+        q, zq = cam.project(c)
+    else:
+        q, zq = _fast_project(cam, c)
+        with np.errstate(invalid="ignore"):
+            frac = np.abs(q - np.rint(q))
+            again = ~np.all(np.isfinite(q), axis=1) | (zq < 1.0) | np.any(frac < PROJECT_RECHECK_PX, axis=1)
+        if again.any():
+            q[again], zq[again] = cam.project(c[again])
+    with np.errstate(invalid="ignore"):
+        ok = (zq > 0) & np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+    return q[ok, 1].astype(np.int64) * w + q[ok, 0].astype(np.int64)
+
+
+def _near_segments(cam, w: int, h: int, cp: np.ndarray, first: np.ndarray, within) -> np.ndarray:
+    """(S,) bool, a superset of the segments that _line_pixels keeps, from the fast projection
+    (tested with 1e-6 px to spare); the exact test follows on these only."""
+    if cam.lens is not None:
+        return np.ones(len(first), bool)
+    xy, z = _fast_project(cam, cp)
+    lo, hi = (b[first] for b in _window_box(xy))
+    lo, hi = lo - 1 - 1e-6, hi + 1 + 1e-6
+    keep = (_window_box(z[:, None])[0][first, 0] > -1e-6) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+    keep &= (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
+    if within is not None:
+        keep[keep] = _any_in_boxes(within, lo[keep], hi[keep])
+    return keep
+
+
+def _bezier_hull(seg: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 4, 3) Bezier control points of B-spline segments seg (N, 4, 3) restricted to u in
+    [a, b] (N,): the blossom of the basis at (a, a, a), (a, a, b), (a, b, b), (b, b, b). The
+    restricted curve lies in their convex hull."""
+    out = []
+    for x, y, z in ((a, a, a), (a, a, b), (a, b, b), (b, b, b)):
+        e1, e2, e3 = (x + y + z) / 3, (x * y + y * z + z * x) / 3, x * y * z
+        w = np.stack([1 - 3 * e1 + 3 * e2 - e3, 3 * e3 - 6 * e2 + 4, -3 * e3 + 3 * e2 + 3 * e1 + 1, e3], axis=1) / 6
+        out.append(np.einsum("nk,nkc->nc", w, seg))
+    return np.stack(out, axis=1)
+
+
+def _line_pixels(cam, w: int, h: int, cp: np.ndarray, first: np.ndarray, within: np.ndarray | None) -> np.ndarray:
+    """(H * W,) bool: strand_line_pixels of one curve shape, control points cp (P, 3) float32,
+    segment i on cp[first[i]:first[i] + 4]."""
+    out = np.zeros(h * w, bool)
+    if not first.size:
+        return out
+    first = first[_near_segments(cam, w, h, cp, first, within)]
+    idx = first[:, None] + np.arange(4)
+    xy, z = cam.project(cp[idx.ravel()].astype(np.float64))
+    xy, z = xy.reshape(-1, 4, 2), z.reshape(-1, 4)
+    lo, hi = _box(xy)
+    lo, hi = lo - 1, hi + 1
+    keep = (z[:, 0] > 0) & (z[:, 1] > 0) & (z[:, 2] > 0) & (z[:, 3] > 0) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+    keep &= (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
+    if within is not None:
+        keep[keep] = _any_in_boxes(within, lo[keep], hi[keep])
+    idx, xy = idx[keep], xy[keep]
+    if not len(idx):
+        return out
+    poly = np.linalg.norm(np.diff(xy, axis=1), axis=2).sum(axis=1)
+    m = np.clip(np.ceil(2 * poly) + 1, 2, 512).astype(np.int64)
+    # Pieces of STRAND_PIECE_SAMPLES consecutive sample points (segment, first sample, count).
+    L = STRAND_PIECE_SAMPLES
+    n_pieces = -(-m // L)
+    piece_seg = np.repeat(np.arange(len(idx)), n_pieces)
+    i0 = (np.arange(piece_seg.size) - np.repeat(np.cumsum(n_pieces) - n_pieces, n_pieces)) * L
+    count = np.minimum(m[piece_seg] - i0, L)
+    if within is not None and cam.lens is None:
+        # Only pieces whose hull's box (+1 px) meets `within` can put a point next to it. A pinhole
+        # maps the hull of points in front of it onto the hull of their images (not so a lens).
+        den = (m[piece_seg] - 1).astype(np.float64)
+        hull = _bezier_hull(cp[idx[piece_seg]].astype(np.float64), i0 / den, (i0 + count - 1) / den)
+        hxy, _ = _fast_project(cam, hull.reshape(-1, 3))  # a margin of 0.01 px: the fast projection will do
+        hlo, hhi = _box(hxy.reshape(-1, 4, 2))
+        near = _any_in_boxes(within, hlo - PIECE_MARGIN_PX, hhi + PIECE_MARGIN_PX)
+        piece_seg, i0, count = piece_seg[near], i0[near], count[near]
+    cp32 = cp.astype(np.float32)
+    ends = np.cumsum(count)
+    s = 0
+    while s < len(count):
+        # The pieces of one batch: at most STRAND_LINE_BATCH points (a piece is never split).
+        e = max(int(np.searchsorted(ends, (ends[s - 1] if s else 0) + STRAND_LINE_BATCH, side="right")), s + 1)
+        c_n = count[s:e]
+        which = np.repeat(piece_seg[s:e], c_n)
+        i = np.repeat(i0[s:e], c_n) + np.arange(which.size) - np.repeat(np.cumsum(c_n) - c_n, c_n)
+        # The uniform cubic B-spline basis at u, in float32 (a pixel is ~1e4 of its ulp here).
+        u = (i / np.maximum(m[which] - 1, 1)).astype(np.float32)[:, None]
+        c = np.einsum("nk,nkc->nc", _bspline_basis(u), cp32[idx[which]])
+        out[_frame_pixels(cam, w, h, c)] = True
+        s = e
+    return out
+
+
 def strand_line_pixels(renderer, strand_parts, within: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: the pixels the projected centre lines of the strand parts' curves cross
     (each B-spline segment sampled at most 0.5 px apart, by its control polygon's projected
     length), occluded or not. A strand thinner than the sub-pixel grid can slip between every
     grid position of every pixel it crosses; its own centre line cannot. within (H, W) bool:
-    only segments whose control points' box (+1 px) meets it are sampled (a segment lies in
-    their convex hull)."""
+    exact only on the pixels within 1 px of it (all edge_pixels needs): only segments whose
+    control points' box (+1 px) meets it are sampled (a segment lies in their convex hull),
+    and with a pinhole camera only the pieces of those whose hull does too."""
     cam, w, h = renderer.camera, renderer.width, renderer.height
     out = np.zeros(h * w, bool)
     for shape, pid, _ in _labelled(renderer):
@@ -230,34 +370,8 @@ def strand_line_pixels(renderer, strand_parts, within: np.ndarray | None = None)
         p = renderer.mi.traverse(shape)
         if "control_points" not in p.keys():
             continue
-        cp = np.array(p["control_points"], np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
-        first = np.array(p["segment_indices"], np.int64)
-        if not first.size:
-            continue
-        seg = cp[first[:, None] + np.arange(4)]  # (S, 4, 3)
-        xy, z = cam.project(seg.reshape(-1, 3))
-        xy, z = xy.reshape(-1, 4, 2), z.reshape(-1, 4)
-        lo, hi = xy.min(axis=1) - 1, xy.max(axis=1) + 1
-        keep = np.all(z > 0, axis=1) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
-        keep &= (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
-        if within is not None:
-            keep[keep] = _any_in_boxes(within, lo[keep], hi[keep])
-        seg, xy = seg[keep], xy[keep]
-        if not len(seg):
-            continue
-        poly = np.linalg.norm(np.diff(xy, axis=1), axis=2).sum(axis=1)
-        m = np.clip(np.ceil(2 * poly) + 1, 2, 512).astype(np.int64)
-        which = np.repeat(np.arange(len(seg)), m)
-        start = np.repeat(np.cumsum(m) - m, m)
-        u = (np.arange(which.size) - start) / np.maximum(np.repeat(m, m) - 1, 1)
-        # The uniform cubic B-spline basis at u, in float32 (a pixel is ~1e4 of its ulp here).
-        u = u.astype(np.float32)[:, None]
-        b = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3],
-                           axis=1) / 6
-        c = np.einsum("nk,nkc->nc", b, seg.astype(np.float32)[which])
-        q, zq = cam.project(c)
-        ok = (zq > 0) & np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
-        out[q[ok, 1].astype(np.int64) * w + q[ok, 0].astype(np.int64)] = True
+        cp = np.array(p["control_points"], np.float32).reshape(-1, 4)[:, :3]
+        out |= _line_pixels(cam, w, h, cp, np.array(p["segment_indices"], np.int64), within)
     return out.reshape(h, w)
 
 
