@@ -624,14 +624,19 @@ def _check_strand_alpha(sr, alpha, seg, cast, curves, cam: dict, edge_grid: int)
         hit = in_fixed_batches(lambda oo, dd: cast["curve_rays"](oo, dd)["hit"], o, d)
         return hit.reshape(grid * grid, pixels.size).mean(axis=0)
 
-    usd = covered(px, n)
     if n > ALPHA_GRID:  # which strand pixels the renderer refined (passes.edge_pixels' gap test)
         near = np.flatnonzero(binary_dilation(strand, iterations=ALPHA_EDGE_REACH).reshape(-1))
         gap = np.zeros(strand.size, bool)
         gap[near] = (covered(near, ALPHA_GRID) < 1) | (covered(near, 1) < 1)
         refined = binary_dilation(gap.reshape(strand.shape), iterations=ALPHA_EDGE_REACH).reshape(-1)[px]
-        usd = np.where(refined, usd, 1.0)
+        # The edge grid is cast on the refined pixels only (the rest are 1 either way): under
+        # long hair most strand pixels are covered all around.
+        usd = np.ones(px.size)
+        if refined.any():
+            usd[refined] = covered(px[refined], n)
         sr.checks["alpha_strand_refined_pixels"] = int(refined.sum())
+    else:
+        usd = covered(px, n)
     diff = np.abs(alpha.reshape(-1)[px].astype(np.float64) - usd)
     off = diff > ALPHA_TOL
     sr.checks["alpha_strand_checked_pixels"] = int(px.size)
