@@ -122,6 +122,55 @@ def cli_in_process(tmp_path):
     return run
 
 
+# The hair ground-truth tests' scene (test_hair_alpha, test_hair_orientation): one frontal
+# sample of long straight black hair with brows and lashes, the face model's rendered parts.
+HAIR_SCENE_PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth", "gums_tongue",
+                    "eyelashes"]
+
+
+def hair_scene(strands: int, resolution: int, passes, camera: dict | None = None, **render) -> dict:
+    """Manifest sections (for make_manifest) of that scene: `strands` scalp strands, a square
+    `resolution`, 22 deg fov at 75 cm (the hair beside the face in frame), the denoiser off
+    unless `render` says otherwise; `camera` entries override the camera's."""
+    return {"job": {"samples": 1}, "identity": {"count": 1},
+            "hair": {"enabled": True, "strands": [strands, strands], "guides": 32, "points_per_strand": 8,
+                     "styles": ["long"], "textures": ["straight"], "colour_probabilities": {"black": 1.0},
+                     "brows": {"enabled": True}, "lashes": {"enabled": True}},
+            "camera": {"resolution": [resolution, resolution], "fov_deg": [22.0, 22.0], "distance_cm": [75.0, 75.0],
+                       "yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0], **(camera or {})},
+            "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0],
+                          "translation_cm": [0.0, 0.0]},
+            "render": {"parts": HAIR_SCENE_PARTS, "passes": list(passes), "denoise": False, **render}}
+
+
+def first_sample_exr(root: Path):
+    """(shard dir, its index, EXR path, layers, header) of the first sample of a dataset."""
+    import json
+
+    from datagen.io.exr import read_exr
+
+    sdir = Path(root) / "shards" / "000000000000"
+    index = json.loads((sdir / "index.json").read_text())
+    path = sdir / index["samples"][0]["files"]["exr"]["path"]
+    layers, header = read_exr(path)
+    return sdir, index, path, layers, header
+
+
+def rewrite_first_sample_exr(root: Path, layers: dict) -> None:
+    """Write `layers` as the first sample's EXR (its header kept) and record the new file's
+    hash and size in the shard index, so only the layers' content is wrong to the validator."""
+    import json
+
+    from datagen.io.exr import write_exr
+    from datagen.io.shards import sha256_file
+
+    sdir, index, path, _, header = first_sample_exr(root)
+    write_exr(path, layers, header)
+    f = index["samples"][0]["files"]["exr"]
+    f["sha256"], f["bytes"] = sha256_file(path), path.stat().st_size
+    (sdir / "index.json").write_text(json.dumps(index))
+
+
 @pytest.fixture(scope="session")
 def tiny_manifest(make_manifest):
     return make_manifest()

@@ -6,12 +6,12 @@ re-derives from the USD curves."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import types
 
 import numpy as np
 import pytest
+from conftest import first_sample_exr, hair_scene, rewrite_first_sample_exr
 
 W = 64  # px; the strand lies at Z cm in front of a camera with fx = W: 1 px = Z / W cm there
 Z = 100.0
@@ -72,22 +72,10 @@ def test_a_tenth_pixel_strand_sums_to_its_width_times_its_length():
     assert np.array_equal(a, coverage_alpha(r, gt=_gt(r), strand_parts=[64], edge_grid=8))  # deterministic
 
 
-PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth", "gums_tongue", "eyelashes"]
-HAIR = {"enabled": True, "strands": [2000, 2000], "guides": 32, "points_per_strand": 8, "styles": ["long"],
-        "textures": ["straight"], "colour_probabilities": {"black": 1.0}, "brows": {"enabled": True},
-        "lashes": {"enabled": True}}
-CAMERA = {"resolution": [64, 64], "fov_deg": [22.0, 22.0], "distance_cm": [75.0, 75.0], "yaw_deg": [0.0, 0.0],
-          "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]}
-POSE = {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0], "translation_cm": [0.0, 0.0]}
-PASSES = ["alpha", "segmentation", "depth"]
-
-
 def _run(make_manifest, root):
     from datagen.executors.local import run_job
 
-    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR, "camera": CAMERA,
-                       "head_pose": POSE, "render": {"parts": PARTS, "passes": PASSES, "denoise": False}})
-    run_job(m, root, workers=1)
+    run_job(make_manifest(hair_scene(2000, 64, ["alpha", "segmentation", "depth"])), root, workers=1)
     return root
 
 
@@ -96,18 +84,8 @@ def job(make_manifest, tmp_path_factory):
     return _run(make_manifest, tmp_path_factory.mktemp("alpha") / "d")
 
 
-def _exr(root):
-    from datagen.io.exr import read_exr
-
-    sdir = root / "shards" / "000000000000"
-    index = json.loads((sdir / "index.json").read_text())
-    path = sdir / index["samples"][0]["files"]["exr"]["path"]
-    layers, header = read_exr(path)
-    return sdir, index, path, layers, header
-
-
 def test_strand_pixels_carry_a_64_position_coverage(job):
-    _, _, _, layers, _ = _exr(job)
+    _, _, _, layers, _ = first_sample_exr(job)
     a, seg = layers["alpha"], layers["segmentation"]
     assert np.all((a >= 0) & (a <= 1))
     strand = np.isin(seg, [64, 65, 66])
@@ -121,8 +99,8 @@ def test_strand_pixels_carry_a_64_position_coverage(job):
 
 
 def test_alpha_is_deterministic(job, make_manifest, tmp_path):
-    a = _exr(job)[3]["alpha"]
-    b = _exr(_run(make_manifest, tmp_path / "again"))[3]["alpha"]
+    a = first_sample_exr(job)[3]["alpha"]
+    b = first_sample_exr(_run(make_manifest, tmp_path / "again"))[3]["alpha"]
     assert np.array_equal(a, b)
 
 
@@ -138,13 +116,11 @@ def test_validator_rederives_the_strand_alpha_from_the_usd_curves(job):
 
 @pytest.mark.parametrize("case", ["out_of_range", "coarse"])
 def test_validator_fails_a_corrupted_alpha(job, tmp_path, case):
-    from datagen.io.exr import write_exr
-    from datagen.io.shards import sha256_file
     from datagen.validate import validate_dataset
 
     d = tmp_path / case
     shutil.copytree(job, d)
-    sdir, index, path, layers, header = _exr(d)
+    layers = first_sample_exr(d)[3]
     a = layers["alpha"].copy()
     strand = np.isin(layers["segmentation"], [64, 65, 66])
     if case == "out_of_range":
@@ -152,10 +128,7 @@ def test_validator_fails_a_corrupted_alpha(job, tmp_path, case):
     else:  # the strand pixels' coverage rounded to the 4 x 4 grid's sixteenths
         a[strand] = np.round(a[strand] * 16) / 16
     layers["alpha"] = a.astype(np.float32)
-    write_exr(path, layers, header)
-    f = index["samples"][0]["files"]["exr"]
-    f["sha256"], f["bytes"] = sha256_file(path), path.stat().st_size
-    (sdir / "index.json").write_text(json.dumps(index))
+    rewrite_first_sample_exr(d, layers)
     rep = validate_dataset(d)
     errs = " ".join(e for s in rep.samples for e in s.errors)
     assert not rep.ok and "alpha" in errs, errs

@@ -10,41 +10,23 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import first_sample_exr, hair_scene, rewrite_first_sample_exr
 
-PARTS = ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth", "gums_tongue", "eyelashes"]
-HAIR = {"enabled": True, "strands": [3000, 3000], "guides": 32, "points_per_strand": 8, "styles": ["long"],
-        "textures": ["straight"], "colour_probabilities": {"black": 1.0}, "brows": {"enabled": True},
-        "lashes": {"enabled": True}}
-# Frontal, a little further out than a portrait so the hair hanging beside the face is in frame.
-CAMERA = {"resolution": [80, 80], "fov_deg": [22.0, 22.0], "distance_cm": [75.0, 75.0], "yaw_deg": [0.0, 0.0],
-          "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]}
-POSE = {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0], "translation_cm": [0.0, 0.0]}
 PASSES = ["segmentation", "depth", "skin_mask", "hair_orientation"]
+STRANDS, RESOLUTION = 3000, 80  # a little further out than a portrait: the hair beside the face in frame
 
 
 @pytest.fixture(scope="module")
 def job(make_manifest, tmp_path_factory):
     from datagen.executors.local import run_job
 
-    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR, "camera": CAMERA,
-                       "head_pose": POSE, "render": {"parts": PARTS, "passes": PASSES, "denoise": False}})
     root = tmp_path_factory.mktemp("orient") / "d"
-    run_job(m, root, workers=1)
+    run_job(make_manifest(hair_scene(STRANDS, RESOLUTION, PASSES)), root, workers=1)
     return root
 
 
-def _exr(root):
-    from datagen.io.exr import read_exr
-
-    sdir = root / "shards" / "000000000000"
-    index = json.loads((sdir / "index.json").read_text())
-    path = sdir / index["samples"][0]["files"]["exr"]["path"]
-    layers, header = read_exr(path)
-    return sdir, index, path, layers, header
-
-
 def test_orientation_layer_is_defined_on_strands_and_zero_elsewhere(job):
-    _, _, _, layers, _ = _exr(job)
+    _, _, _, layers, _ = first_sample_exr(job)
     a, c = layers["hair_orientation"][..., 0], layers["hair_orientation"][..., 1]
     seg = layers["segmentation"]
     strand = np.isin(seg, [64, 65, 66, 67])
@@ -86,13 +68,11 @@ def test_validator_rederives_the_angle_from_the_usd_curves(job):
 
 @pytest.mark.parametrize("case", ["rotated", "off_strand", "confidence", "confidence_value"])
 def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
-    from datagen.io.exr import write_exr
-    from datagen.io.shards import sha256_file
     from datagen.validate import validate_dataset
 
     d = tmp_path / case
     shutil.copytree(job, d)
-    sdir, index, path, layers, header = _exr(d)
+    layers = first_sample_exr(d)[3]
     o = layers["hair_orientation"].copy()
     seg = layers["segmentation"]
     hair = np.flatnonzero(seg.reshape(-1) == 64)
@@ -106,10 +86,7 @@ def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
     else:  # in range but wrong on one hair pixel in ten: coherent hair reads as crossing strands
         flat[hair[::10], 1] = (0.5 * flat[hair[::10], 1]).astype(np.float32)
     layers["hair_orientation"] = o
-    write_exr(path, layers, header)
-    f = index["samples"][0]["files"]["exr"]
-    f["sha256"], f["bytes"] = sha256_file(path), path.stat().st_size
-    (sdir / "index.json").write_text(json.dumps(index))
+    rewrite_first_sample_exr(d, layers)
     rep = validate_dataset(d)
     errs = " ".join(e for s in rep.samples for e in s.errors)
     assert not rep.ok and "hair_orientation" in errs, errs
@@ -125,8 +102,7 @@ def test_reusing_the_denoiser_guides_grid_matches_its_own_cast(make_manifest):
     from datagen.render.passes import cast_ground_truth
     from datagen.sampling import plan_sample
 
-    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR, "camera": CAMERA,
-                       "head_pose": POSE, "render": {"parts": PARTS, "passes": ["beauty", *PASSES], "denoise": True}})
+    m = make_manifest(hair_scene(STRANDS, RESOLUTION, ["beauty", *PASSES], denoise=True))
     w = Worker(m, tempfile.mkdtemp())
     rs = w.render(plan_sample(m, 0), complete=False)
     stage = w.render_stage
@@ -146,9 +122,7 @@ def test_orientation_through_a_distorted_lens_validates(make_manifest, tmp_path)
     from datagen.validate import ORIENTATION_TOL_RAD, validate_dataset
 
     lens = {"model": "brown_conrady", "k1": [-0.4, -0.4], "k2": [0.1, 0.1]}
-    m = make_manifest({"job": {"samples": 1}, "identity": {"count": 1}, "hair": HAIR,
-                       "camera": {**CAMERA, "lens": lens}, "head_pose": POSE,
-                       "render": {"parts": PARTS, "passes": PASSES, "denoise": False}})
+    m = make_manifest(hair_scene(STRANDS, RESOLUTION, PASSES, camera={"lens": lens}))
     run_job(m, tmp_path / "d", workers=1)
     rec = json.loads(next((tmp_path / "d" / "shards").glob("*/index.json")).read_text())["samples"][0]
     assert rec["params"]["camera"]["lens"]["k1"] == -0.4  # the sample was drawn with the lens
