@@ -5,7 +5,9 @@ scene of each, times render/passes.coverage_alpha with the 4 x 4 grid alone (16 
 pixel, the alpha before render.alpha_edge_grid) and with the 8 x 8 edge grid (64 positions on
 the pixels within 1 px of a strand or edge; the fastest of 3), and reads both against a
 32 x 32 edge grid (1024 positions) as the reference: mean and max |alpha - reference| on the
-strand pixels (centre on hair, brows, lashes, beard) and on all refined (edge) pixels.
+strand pixels (centre on hair, brows, lashes, beard) and on all refined (edge) pixels. Also the
+time of the edge-pixel selection and of its strand centre lines alone, and the Python heap's
+peak (tracemalloc) during the 8 x 8 coverage_alpha.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import platform
 import statistics
 import tempfile
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -44,6 +47,16 @@ def _best_of(n: int, fn):
     return best, out
 
 
+def _peak_mb(fn) -> float:
+    """Peak of the Python heap (numpy arrays included) while fn() runs, MB."""
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+
+
 def _errors(a: np.ndarray, ref: np.ndarray, on: np.ndarray) -> dict:
     d = np.abs(a[on].astype(np.float64) - ref[on])
     return {"mean": float(d.mean()) if d.size else 0.0, "max": float(d.max()) if d.size else 0.0}
@@ -69,8 +82,10 @@ def figure_row(a16: np.ndarray, a64: np.ndarray, ref: np.ndarray, strand: np.nda
 
 
 def bench_resolution(manifest, res: int, samples: list[int], ref_grid: int, figure: list | None = None) -> list[dict]:
+    from scipy.ndimage import binary_dilation
+
     from ..pipeline import Worker
-    from ..render.passes import ALPHA_EDGE_GRID, cast_ground_truth, coverage_alpha, edge_pixels
+    from ..render.passes import ALPHA_EDGE_GRID, cast_ground_truth, coverage_alpha, edge_pixels, strand_line_pixels
     from ..sampling import plan_sample
 
     m = dataclasses.replace(manifest, camera=dataclasses.replace(manifest.camera, resolution=[res, res]),
@@ -90,13 +105,17 @@ def bench_resolution(manifest, res: int, samples: list[int], ref_grid: int, figu
             t16, a16 = _best_of(3, lambda: coverage_alpha(r))
             t64, a64 = _best_of(3, lambda: coverage_alpha(r, gt=gt, strand_parts=strands, edge_grid=ALPHA_EDGE_GRID))
             t_edge, edge = _best_of(3, lambda: edge_pixels(r, gt, strands, a16))
+            open_ = binary_dilation((a16 < 1) | ~gt["hit"], iterations=1)  # as edge_pixels gives it
+            t_line, _ = _best_of(3, lambda: strand_line_pixels(r, strands, within=open_))
+            peak = _peak_mb(lambda: coverage_alpha(r, gt=gt, strand_parts=strands, edge_grid=ALPHA_EDGE_GRID))
             ref = coverage_alpha(r, gt=gt, strand_parts=strands, edge_grid=ref_grid)
             strand = np.isin(gt["segmentation"], strands)
             if figure is not None:
                 figure.append(figure_row(a16, a64, ref, strand))
             rows.append({"resolution": res, "sample": k, "strand_pixels": int(strand.sum()),
                          "edge_pixels": int(edge.sum()), "alpha_16_s": t16, "alpha_64_edges_s": t64,
-                         "edge_selection_s": t_edge, "added_s": t64 - t16,
+                         "edge_selection_s": t_edge, "strand_lines_s": t_line, "alpha_64_peak_mb": peak,
+                         "added_s": t64 - t16,
                          "strand_err_16": _errors(a16, ref, strand), "strand_err_64": _errors(a64, ref, strand),
                          "edge_err_16": _errors(a16, ref, edge), "edge_err_64": _errors(a64, ref, edge),
                          "strand_fractional_share_64": float(((a64 > 0) & (a64 < 1))[strand].mean()) if strand.any() else 0.0})
@@ -116,7 +135,8 @@ def run(args) -> int:
             rows.append(row)
             print(f"{res}^2 sample {row['sample']}: {row['strand_pixels']} strand px, {row['edge_pixels']} edge px; "
                   f"alpha 16: {row['alpha_16_s']:.3f} s, with 64 on edges: {row['alpha_64_edges_s']:.3f} s "
-                  f"(+{row['added_s']:.3f} s, selection {row['edge_selection_s']:.3f} s); strand |err| vs "
+                  f"(+{row['added_s']:.3f} s, selection {row['edge_selection_s']:.3f} s, of it strand lines "
+                  f"{row['strand_lines_s']:.3f} s; heap peak {row['alpha_64_peak_mb']:.0f} MB); strand |err| vs "
                   f"{args.reference_grid}^2: 16 mean {row['strand_err_16']['mean']:.4f} max {row['strand_err_16']['max']:.4f}, "
                   f"64 mean {row['strand_err_64']['mean']:.4f} max {row['strand_err_64']['max']:.4f}; edge px: "
                   f"16 mean {row['edge_err_16']['mean']:.4f} max {row['edge_err_16']['max']:.4f}, "
