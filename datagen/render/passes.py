@@ -282,10 +282,12 @@ def _near_segments(cam, w: int, h: int, cp: np.ndarray, first: np.ndarray, withi
     xy, z = _fast_project(cam, cp)
     lo, hi = (b[first] for b in _window_box(xy))
     lo, hi = lo - 1 - 1e-6, hi + 1 + 1e-6
-    keep = (_window_box(z[:, None])[0][first, 0] > -1e-6) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
-    keep &= (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
+    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)  # not finite (a point near z = 0): kept
+    keep = (_window_box(z[:, None])[0][first, 0] > -1e-6)
+    keep &= ~finite | ((hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h))
     if within is not None:
-        keep[keep] = _any_in_boxes(within, lo[keep], hi[keep])
+        test = keep & finite
+        keep[test] = _any_in_boxes(within, lo[test], hi[test])
     return keep
 
 
@@ -335,7 +337,8 @@ def _line_pixels(cam, w: int, h: int, cp: np.ndarray, first: np.ndarray, within:
         hull = _bezier_hull(cp[idx[piece_seg]].astype(np.float64), i0 / den, (i0 + count - 1) / den)
         hxy, _ = _fast_project(cam, hull.reshape(-1, 3))  # a margin of 0.01 px: the fast projection will do
         hlo, hhi = _box(hxy.reshape(-1, 4, 2))
-        near = _any_in_boxes(within, hlo - PIECE_MARGIN_PX, hhi + PIECE_MARGIN_PX)
+        near = ~np.all(np.isfinite(hlo) & np.isfinite(hhi), axis=1)  # kept
+        near[~near] = _any_in_boxes(within, hlo[~near] - PIECE_MARGIN_PX, hhi[~near] + PIECE_MARGIN_PX)
         piece_seg, i0, count = piece_seg[near], i0[near], count[near]
     cp32 = cp.astype(np.float32)
     ends = np.cumsum(count)
