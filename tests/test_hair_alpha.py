@@ -72,6 +72,28 @@ def test_a_tenth_pixel_strand_sums_to_its_width_times_its_length():
     assert np.array_equal(a, coverage_alpha(r, gt=_gt(r), strand_parts=[64], edge_grid=8))  # deterministic
 
 
+def test_strand_lines_sampled_near_a_gap_are_those_of_every_segment():
+    """strand_line_pixels(within=...) samples only the pieces of centre line whose hull comes
+    near `within`; on the pixels within 1 px of it (all edge_pixels reads) it equals sampling
+    every segment, and it adds nothing elsewhere."""
+    from scipy.ndimage import binary_dilation
+
+    from datagen.render.passes import strand_line_pixels
+
+    r, _ = _single_strand(0.1)
+    every = strand_line_pixels(r, [64])
+    within = np.zeros((W, W), bool)
+    within[:, : W // 3] = True  # a band at the strand's left end, and one pixel on its path
+    cols = np.flatnonzero(every.any(axis=0))
+    within[np.flatnonzero(every[:, cols[-5]])[0], cols[-5]] = True
+    near = strand_line_pixels(r, [64], within=within)
+    reach = binary_dilation(within, iterations=1)
+    assert every.sum() > 50
+    assert np.array_equal(near & reach, every & reach)
+    assert not np.any(near & ~every)
+    assert (near & ~reach).sum() < 0.5 * (every & ~reach).sum()  # the far pieces were not sampled
+
+
 def _run(make_manifest, root):
     from datagen.executors.local import run_job
 
