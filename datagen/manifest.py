@@ -493,6 +493,9 @@ class HairSection:
     # Hair that reaches the ears is tucked behind them (datagen.groom.tuck_behind_ears): strands
     # that would hug the side of the head over the ear cut its helix into a point.
     tuck_behind_ears: bool = True
+    # Long hair rests on the shoulders, back and garment (datagen.groom.drape) when [body] is on:
+    # strands that reach the torso, the garment or a trim are pushed out and fall along it.
+    drape_on_body: bool = True
     pattern_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_PATTERN_PROBABILITIES),
                                         metadata=_meta(kind="hair_patterns"))
     colour_probabilities: dict = field(default_factory=lambda: dict(hair_families.DEFAULT_COLOUR_PROBABILITIES),

@@ -26,7 +26,9 @@ Model space (cm, +Y up, the face looks along +Z). The steps:
    (tuck_behind_ears).
 5. Every control point is pushed out of the head: `head_clearance` >= 0 for all of them (the
    signed distance along the normal of the nearest head sample point: vertices and triangle
-   centroids of the skin parts of the identity's neutral mesh).
+   centroids of the skin parts of the identity's neutral mesh). With hair.drape_on_body the
+   collider of steps 3-5 is the head and the identity's torso, garment and trims (drape.py):
+   long hair rests on the shoulders and falls over them.
 6. Level of detail (hair.lod, per job: the job's nominal pixel footprint): where the strands stay
    narrower than hair.lod_width_px (the width floor's real-head cap binds), a prefix of a fixed
    per-identity order is kept, each strand widened so the summed width stays (lod_strand_count);
@@ -505,10 +507,11 @@ def _walk_guides(col: HeadCollider, roots, normals, comb, p: dict, k: int) -> np
 
 def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.ndarray, topology,
                neutral: np.ndarray, scalp: Scalp | None = None, footprint_cm: float = 0.0,
-               sex_axis: float | None = None, coupling: float = 0.0) -> Groom:
+               sex_axis: float | None = None, coupling: float = 0.0, body=None) -> Groom:
     """The identity's groom (see the module docstring); footprint_cm: the job's pixel footprint
     (pixel_footprint_cm), which sets the strand width's level of detail (0: the drawn radius);
-    sex_axis, coupling: the identity's structure axis and identity.sex_coupling (draw_params)."""
+    sex_axis, coupling: the identity's structure axis and identity.sex_coupling (draw_params);
+    body: the identity's BodyAssets to drape the hair on (datagen.groom.drape), None: the head alone."""
     rng = stage_rng(job_seed, STAGE_HAIR, identity_index)
     refine = 0.5
     if coupling and sex_axis is not None:
@@ -535,6 +538,10 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
         return Groom(identity_index, np.zeros((0, k, 3), np.float32), np.zeros((0, k), np.float32),
                      *melanin, 0, p)
     col = HeadCollider(mesh, tri)
+    if body is not None:  # hair rests on the shoulders, back and garment (drape.py)
+        from .drape import BodyCollider
+
+        col = BodyCollider(col, body)
     t_idx, bary = _sample_roots(rng, scalp, mesh, dens, n)
     corners = tri[t_idx]
     roots = np.einsum("ij,ijk->ik", bary, mesh[corners])
@@ -598,12 +605,20 @@ def make_groom(section, job_seed: int, identity_index: int, identity_mesh: np.nd
     gap = lift[:, None] * _smoothstep(0.0, 1.0, s)[None, :]
     pts = col.push_out(child.reshape(-1, 3), gap.reshape(-1)).reshape(n, walk, 3)
     pts = np.concatenate([pts[:, :1], pts], axis=1)  # the repeated root
+    if body is not None:  # hooks where neighbouring points left the body along different normals
+        from .drape import relax
+
+        pts = relax(pts, col, np.concatenate([gap[:, :1], gap], axis=1))
     r_root = p["radius_lod_cm"]
     if getattr(section, "lod", False):
         pts, r_root = _apply_lod(section, job_seed, identity_index, pts, r_root, footprint_cm, p)
         if pts.shape[1] < k:  # a refit moves points: back outside the head (the roots stay)
             pts[:, 2:] = col.push_out(pts[:, 2:].reshape(-1, 3), np.zeros(pts[:, 2:, 0].size)).reshape(pts[:, 2:].shape)
         n, k = pts.shape[:2]
+    if body is not None:  # the rendered curve, not only its control points, off the body
+        from .drape import push_curves_out
+
+        pts = push_curves_out(pts, col)
     r = r_root * (1.0 - TIP_TAPER * (np.arange(k) / (k - 1)) ** 3)
     radius = np.broadcast_to(r, (n, k))
     return Groom(identity_index, pts.astype(np.float32), np.ascontiguousarray(radius, np.float32),

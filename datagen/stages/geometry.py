@@ -48,10 +48,15 @@ class GeometryStage:
             from ..makeup import apply_makeup
 
             maps = apply_makeup(maps, atlas, spec.makeup)
-        groom = self.hair_under_headwear(self.groom(spec, mesh, facial), accessories, mesh)
+        body = self.body(spec, mesh)
+        groom = self.groom(spec, mesh, facial, body)
+        draped = groom
+        groom = self.hair_under_headwear(groom, accessories, mesh)
+        if groom is not draped:  # hair re-pressed under a hat: back out of the body
+            groom = self.settle_on_body(groom, body, mesh)
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=groom,
-                                        body=self.body(spec, mesh), accessories=accessories,
+                                        body=body, accessories=accessories,
                                         eyes=self.eyes(spec), mouth=self.mouth(spec), proportions=proportions,
                                         wrinkles=self.wrinkles(spec, atlas, maps, proportions))
         self.identity_builds += 1
@@ -151,8 +156,21 @@ class GeometryStage:
                                                            spawn_key=(STAGE_SKIN_DETAIL, spec.identity_index, MOUTH_LOOK)))
         return make_mouth_look(rng, spec.appearance.get("melanin", 0.1), self._mouth_geo)
 
-    def groom(self, spec, mesh, facial=None):
-        """The identity's hair (datagen.groom), or None when the manifest has no hair."""
+    def drape_body(self, body):
+        """The body the groom drapes on (hair.drape_on_body, datagen.groom.drape), or None."""
+        return body if body is not None and self.m.hair.drape_on_body else None
+
+    def settle_on_body(self, groom, body, mesh):
+        if groom is None or self.drape_body(body) is None:
+            return groom
+        from ..groom.drape import BodyCollider, settle
+        from ..groom.groom import HeadCollider, _skin_triangles
+
+        return settle(groom, BodyCollider(HeadCollider(mesh, _skin_triangles(self.model.topology)), body))
+
+    def groom(self, spec, mesh, facial=None, body=None):
+        """The identity's hair (datagen.groom), or None when the manifest has no hair; draped on
+        the identity's body with hair.drape_on_body."""
         if not self.m.hair.enabled:
             return None
         from ..groom.groom import Scalp, make_groom, pixel_footprint_cm
@@ -162,7 +180,7 @@ class GeometryStage:
         sex_axis, coupling = self.sex_coupling(spec)
         g = make_groom(self.m.hair, self.m.job.seed, spec.identity_index, mesh, self.model.topology,
                        self.model.neutral, scalp=self._scalp, footprint_cm=pixel_footprint_cm(self.m.camera),
-                       sex_axis=sex_axis, coupling=coupling)
+                       sex_axis=sex_axis, coupling=coupling, body=self.drape_body(body))
         h = self.m.hair
         if not (h.lashes.enabled or h.brows.enabled or h.facial.enabled):
             return g
