@@ -243,7 +243,7 @@ def relax(points: np.ndarray, col: BodyCollider, gap: np.ndarray, rounds: int = 
     return pts
 
 
-def push_curves_out(points: np.ndarray, col: BodyCollider, samples_per_segment: int = 4,
+def push_curves_out(points: np.ndarray, col: BodyCollider, samples_per_segment: int = 3,
                     rounds: int = CURVE_ROUNDS) -> np.ndarray:
     """(N, K, 3) control points whose B-splines clear the body, not only their control points: a
     cubic B-spline cuts the corners of its control polygon, so a strand over a convex part (the
@@ -258,8 +258,11 @@ def push_curves_out(points: np.ndarray, col: BodyCollider, samples_per_segment: 
     if n == 0 or k < 4:
         return pts
     basis = _bspline_basis(k, np.linspace(0.0, 1.0, samples_per_segment * (k - 3) + 1))  # (M, K)
-    active = np.arange(n)
+    d, _, i = col.nearest(pts[:, 2:].reshape(-1, 3))  # strands that never come near the body are left
+    active = np.nonzero(((d < RELAX_REACH_CM) & col.on_body[i]).reshape(n, -1).any(axis=1))[0]
     for _ in range(rounds):
+        if not len(active):
+            break
         curve = np.einsum("mk,nkc->nmc", basis, pts[active])
         d, nrm, i = col.nearest(curve.reshape(-1, 3))
         need = (d < 0.5 * PUSH_MARGIN_CM) & col.on_body[i]
