@@ -117,21 +117,6 @@ class _Cloud:
         n = self.normals[i]
         return np.einsum("ij,ij->i", q - self.points[i], n) - self.offset[i], n
 
-    def push_out(self, q: np.ndarray, gap: np.ndarray) -> np.ndarray:
-        """HeadCollider.push_out, over-relaxed: in a crease (a trim on the garment, the hood roll
-        against the neck) the nearest sample swaps between two faces whose normals disagree, and a
-        plain push zig-zags between them; pushing a growing share further gets the point out."""
-        q = np.array(q, np.float64)
-        idx = np.arange(len(q))
-        for it in range(PUSH_ROUNDS):
-            d, n = self.clearance(q[idx])
-            bad = d < gap[idx] + 0.5 * PUSH_MARGIN_CM
-            if not bad.any():
-                break
-            idx, d, n = idx[bad], d[bad], n[bad]
-            q[idx] += ((gap[idx] - d) * (1.0 + 0.25 * it) + PUSH_MARGIN_CM * (1 + it))[:, None] * n
-        return q
-
 
 def _signed_volume(points: np.ndarray, faces: np.ndarray) -> float:
     """A closed mesh's volume, > 0 when its faces are counter-clockwise from outside."""
