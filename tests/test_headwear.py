@@ -238,3 +238,60 @@ def test_off_is_the_same_bytes_as_the_field_absent(make_manifest, tmp_path):
     w = Worker(zero, str(tmp_path / "w"))
     assert not any(c.name == "headwear" for c in w.render_stage.contributors)
     assert "headwear" not in w.registry.parts
+
+
+@pytest.mark.parametrize("kind, style", [("beanie", "short"), ("cap", "short"), ("beanie", "long"), ("cap", "long")])
+def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style):
+    """No tuft stands out under the hat's band: the groom the renderer draws (the identity's, after
+    tuck_hair) has no point of its B-spline within 2 cm below the rim standing more than the
+    band's clearance (TUCK_BAND_CM, + TUCK_FLARE per cm below, + 1 mm) off the skin (HeadCollider's
+    signed distance), and no point of it above the rim outside the crown's shell (under it is
+    checked by test_hat_pixels_are_labelled...). The same groom without the hat does have hair
+    standing out there (the test can fail)."""
+    from datagen.accessories.headwear import TUCK_BAND_CM, TUCK_FLARE, _t_of, hidden
+    from datagen.groom.groom import HeadCollider, _skin_triangles, make_groom
+    from datagen.pipeline import Worker
+
+    over = {"accessories": {**ON["accessories"], "headwear_kinds": [kind]},
+            "hair": {**HAIR, "styles": [style], "strands": [3000, 3000]}, "job": {"samples": 2},
+            "identity": {"count": 2}, "camera": {"resolution": [64, 64]}}
+    m = make_manifest(over)
+    w = Worker(m, str(tmp_path / "w"))
+    standing_before = 0
+    for i in range(2):
+        spec = plan_sample(m, i)
+        ident = w.geometry.identity(spec)
+        h, g = ident.accessories.headwear, ident.groom
+        col = HeadCollider(ident.mesh, _skin_triangles(w.model.topology))
+
+        rim_az = np.arctan2(h.rim_dirs[:, 0], h.rim_dirs[:, 2])
+        order = np.argsort(rim_az)
+
+        def below_rim(points):  # arc length below the rim (cm) from C; negative above it
+            _, _, r = _t_of(h, points)
+            az = np.arctan2(points[:, 0] - h.centre[0], points[:, 2] - h.centre[2])
+            rim_el = np.arcsin(np.clip(np.interp(az, rim_az[order], h.rim_dirs[order, 1], period=2 * np.pi), -1, 1))
+            el = np.arcsin(np.clip((points[:, 1] - h.centre[1]) / r, -1, 1))
+            return (rim_el - el) * r
+
+        c = g.points.astype(np.float64)
+        u = np.array([0.0, 0.25, 0.5, 0.75])[:, None]
+        basis = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3],
+                               1) / 6.0
+        spans = np.stack([c[:, j:j + 4] for j in range(c.shape[1] - 3)], 1)
+        curve = np.einsum("uk,nskj->nsuj", basis, spans).reshape(-1, 3)
+        delta = below_rim(curve)
+        near = (delta > 0.0) & (delta < 2.0)
+        assert near.sum() > 20, (kind, style, i, int(near.sum()))  # there is hair at the band to check
+        d, _ = col.clearance(curve[near])
+        limit = TUCK_BAND_CM + TUCK_FLARE * delta[near] + 0.1
+        assert (d <= limit).all(), (kind, style, i, int((d > limit).sum()), float(d.max()))
+        # Above the rim: nothing outside the hidden volume within 6 cm of the crown (it is all under the hat).
+        assert not hidden(h, c.reshape(-1, 3)).any()
+        full = make_groom(m.hair, m.job.seed, spec.identity_index, ident.mesh, w.model.topology, w.model.neutral)
+        fp = full.points.reshape(-1, 3).astype(np.float64)
+        fd = below_rim(fp)
+        fnear = (fd > 0.0) & (fd < 2.0)
+        if fnear.any():
+            standing_before += int((col.clearance(fp[fnear])[0] > TUCK_BAND_CM + TUCK_FLARE * fd[fnear] + 0.1).sum())
+    assert standing_before > 0, (kind, style)

@@ -58,30 +58,38 @@ N_ROWS = 26  # crown rows: inner rim, outer rim, cuff/body rows up to the pole
 N_BU, N_BV = 33, 12  # brim: across (left to right), around its cross-section (top, edge, bottom)
 N_KU, N_KV = 12, 6  # button: longitudes, pole to pole
 GAP_CM = 0.08  # the rim's inner edge off the skin
-RIM_FRONT_CM = {"beanie": (1.4, 2.2), "cap": (2.0, 2.8)}  # above the brows' mean height
-RIM_BACK_CM = {"beanie": (2.8, 3.8), "cap": (1.8, 2.6)}  # below the brows' mean height, at the back
+RIM_FRONT_CM = {"beanie": (0.6, 1.2), "cap": (1.6, 2.3)}  # above the brows' mean height (a beanie's cuff
+# covers most of the forehead, as worn; the cap's band sits a little higher)
+RIM_BACK_CM = {"beanie": (3.6, 4.6), "cap": (1.8, 2.6)}  # below the brows' mean height, at the back
 EASE_CM = {"beanie": (0.8, 1.1), "cap": (0.5, 0.75)}  # compressed hair + fabric over the skin
-CUFF_T = 0.16  # the beanie's cuff: the first CUFF_T of t (rim to pole)
-CUFF_EXTRA_CM = 0.3
-SLOUCH_CM = (0.0, 0.6)  # the beanie's extra height at the crown
+CUFF_T = 0.24  # the beanie's cuff: the first CUFF_T of t (rim to pole)
+CUFF_EXTRA_CM = 0.4  # the folded cuff's two extra layers
+CUFF_ROLL_CM = 0.18  # the fold's rounded top stands out a little more (a ridge that casts a shadow line)
+SLOUCH_CM = (0.6, 1.5)  # the beanie's extra height at the crown (knit stands off the compressed hair)
 PANELS = 6
-CAP_CROWN_RISE_CM = 0.2
-SEAM_DEPTH_CM = 0.06
+CAP_CROWN_RISE_CM = 0.45  # the structured panels stand off the head between band and button
+SEAM_DEPTH_CM = 0.16  # seams pressed in between the panels
+PANEL_PUFF_CM = 0.15  # each panel bulges between its seams (six lobes, not a smooth helmet)
 BRIM_HALF_ANGLE_DEG = 68.0
 BRIM_DEPTH_CM = (6.2, 7.4)
-BRIM_THICK_CM = 0.25
+BRIM_THICK_CM = 0.5  # a visor's board and its fabric (thinner reads as a paper edge at 256²)
 BRIM_BASE_DROP_CM = 0.8
 BRIM_SPLAY = 0.35  # how much the visor's sides open outward (0: straight forward)
 BRIM_TILT_DEG = (8.0, 16.0)  # down from horizontal
 BRIM_BEND_CM = (0.6, 1.4)  # the sides bent down by this much
 BUTTON_RADIUS_CM = 0.55
+BRIM_TOP_V = (0.9, 0.945)  # the visor's top in the texture, base to edge
+BRIM_UNDER_V = (0.95, 0.995)  # its underside, base to edge
+BRIM_TOP_SHADE = 0.7  # the visor's top a little darker: its grazing sheen reads lighter than the crown
+BRIM_UNDER_SHADE = 0.6  # the underside's lining
 HAIR_SQUEEZE_CM = 6.0
-TUCK_BLEND_CM = 6.0
+TUCK_BLEND_CM = 9.0  # pressed in full down to half of this below the rim (short side hair lies flat), then fading
 TUCK_FLARE = 0.1  # how fast tucked hair may leave the skin below the rim (cm per cm of strand)
-MIN_EMERGING_CM = 2.0  # shorter tails under the rim are hidden (short hair stays under the hat)
-TUCK_INSET_CM = 0.25  # pressed hair stands at most the ease less this off the skin at the rim
+MIN_EMERGING_CM = 3.5  # shorter tails under the rim are hidden (short hair stays under the hat)
+TUCK_INSET_CM = 0.25  # pressed hair stands at most the ease less this off the skin at the rim ...
+TUCK_BAND_CM = 0.3  # ... and at most this: the band presses hair flat (no tufts at the temples)
 TEXTURE_RES = 512
-EAR_CLEARANCE_CM = {"beanie": 0.3, "cap": 1.1}  # the rim passes this far above the ears' top
+EAR_CLEARANCE_CM = {"beanie": 0.15, "cap": 1.1}  # the rim passes this far above the ears' top
 RIM_AZIMUTHS = np.linspace(-np.pi, np.pi, N_U, endpoint=False) + np.pi / N_U
 # Linear-RGB palettes (knit yarns, cap cotton twill).
 PALETTE = {"beanie": {"black": (0.025, 0.025, 0.028), "charcoal": (0.06, 0.06, 0.065), "navy": (0.02, 0.03, 0.09),
@@ -232,11 +240,14 @@ def _crown_offsets(params: HeadwearParams, t: np.ndarray, az: np.ndarray) -> np.
     off = np.full((len(az), len(t)), params.ease_cm)
     if params.kind == "beanie":
         cuff = 1.0 / (1.0 + np.exp((t - CUFF_T) / 0.012))  # a rounded step at the cuff's top
-        off = off + CUFF_EXTRA_CM * cuff[None, :] + params.slouch_cm * np.clip((t - 0.4) / 0.6, 0, 1)[None, :] ** 2
+        roll = np.exp(-0.5 * ((t - (CUFF_T - 0.03)) / 0.025) ** 2)  # the fold's rounded top, just under the step
+        off = off + CUFF_EXTRA_CM * cuff[None, :] + CUFF_ROLL_CM * roll[None, :] \
+            + params.slouch_cm * np.clip((t - 0.35) / 0.65, 0, 1)[None, :] ** 1.5
     else:
         phase = (az[:, None] * PANELS / (2 * np.pi)) % 1.0
-        seam = np.exp(-0.5 * ((np.minimum(phase, 1 - phase)) / 0.035) ** 2)
-        off = off - SEAM_DEPTH_CM * seam * np.clip(t / 0.1, 0, 1)[None, :] * np.clip((1 - t) / 0.1, 0, 1)[None, :]
+        seam = np.exp(-0.5 * ((np.minimum(phase, 1 - phase)) / 0.05) ** 2)
+        inner = np.clip(t / 0.1, 0, 1)[None, :] * np.clip((1 - t) / 0.1, 0, 1)[None, :]  # none at the band, the button
+        off = off - SEAM_DEPTH_CM * seam * inner + PANEL_PUFF_CM * np.sin(np.pi * phase) * inner
         off = off + CAP_CROWN_RISE_CM * np.sin(np.pi * np.clip(t, 0, 1))[None, :]  # the panels stand a little off
     return off
 
@@ -314,8 +325,9 @@ def _brim(params: HeadwearParams, shell: np.ndarray, az: np.ndarray) -> tuple[np
     bottom = top - (th * taper[None, :])[..., None] * up
     top = top + 0.02 * up
     loop = np.concatenate([top, bottom[:, ::-1]], axis=1)  # (N_BU, N_BV, 3)
-    uvv = np.concatenate([v, v[::-1]])
-    uv = np.stack(np.meshgrid((a + half) / (2 * half), 0.9 + 0.1 * uvv, indexing="ij"), -1)
+    uvv = np.concatenate([BRIM_TOP_V[0] + (BRIM_TOP_V[1] - BRIM_TOP_V[0]) * v,
+                          BRIM_UNDER_V[0] + (BRIM_UNDER_V[1] - BRIM_UNDER_V[0]) * v[::-1]])
+    uv = np.stack(np.meshgrid((a + half) / (2 * half), uvv, indexing="ij"), -1)
     return loop.reshape(-1, 3), uv.reshape(-1, 2)
 
 
@@ -346,16 +358,25 @@ def headwear_texture(params: HeadwearParams, rng: np.random.Generator) -> np.nda
         rib = 0.72 + 0.28 * np.sin(np.pi * np.clip(col / 0.66, 0, 1)) * (col < 0.66)  # knit wale, purl valley
         rows = ((y / 0.88) * 90.0) % 1.0
         stitch = 0.9 + 0.1 * np.abs(np.sin(np.pi * (rows + 0.5 * np.abs(2 * col - 1))))
-        shade = rib * stitch
-        cuff_line = np.exp(-0.5 * ((y - CUFF_T * 0.88) / 0.004) ** 2)  # the fold's shadowed crease
-        shade = shade * (1 - 0.3 * cuff_line)
+        cuff = y < CUFF_T * 0.88
+        shade = np.where(cuff, 0.55 + 0.45 * (rib - 0.72) / 0.28, rib) * stitch  # the cuff's ribs stretched open
+        cuff_line = np.exp(-0.5 * ((y - CUFF_T * 0.88) / 0.006) ** 2)  # the fold's shadowed crease
+        shade = shade * (1 - 0.45 * cuff_line)
     else:
         twill = 0.88 + 0.12 * np.sin(2 * np.pi * (x * 220 + y * 220))
         phase = (x * PANELS) % 1.0
-        seam = np.exp(-0.5 * ((np.minimum(phase, 1 - phase)) / 0.006) ** 2) * (y < 0.89)
+        dist = np.minimum(phase, 1 - phase)
+        seam = np.exp(-0.5 * (dist / 0.008) ** 2) * (y < 0.89)
         stitches = 0.8 + 0.2 * (np.sin(2 * np.pi * y * 160) > 0)
-        shade = twill * (1 - 0.35 * seam * stitches)
-        shade = np.where(y > 0.9, twill * (1 - 0.2 * np.exp(-0.5 * (((y - 0.9) / 0.1 - 0.97) / 0.01) ** 2)), shade)
+        topstitch = np.exp(-0.5 * ((dist - 0.03) / 0.004) ** 2) * (y < 0.89) * stitches  # rows beside each seam
+        shade = twill * (1 - 0.55 * seam * stitches) * (1 - 0.25 * topstitch)
+        top = (y > 0.9) & (y < 0.9475)
+        under = y >= 0.9475
+        s = np.where(top, (y - BRIM_TOP_V[0]) / (BRIM_TOP_V[1] - BRIM_TOP_V[0]),
+                     (y - BRIM_UNDER_V[0]) / (BRIM_UNDER_V[1] - BRIM_UNDER_V[0]))  # base (0) to edge (1)
+        rows = sum(np.exp(-0.5 * ((s - c) / 0.012) ** 2) for c in (0.62, 0.72, 0.82, 0.92))  # the visor's stitch rows
+        brim = twill * (1 - 0.25 * rows * stitches) * np.where(top, BRIM_TOP_SHADE, BRIM_UNDER_SHADE)
+        shade = np.where(y > 0.9, brim, shade)
     return np.clip(base[None, None, :] * (shade * noise)[..., None], 0.0, 1.0).astype(np.float32)
 
 
@@ -452,6 +473,9 @@ def _resample(poly: np.ndarray, rad: np.ndarray, k: int) -> tuple[np.ndarray, np
 
 
 TUCK_PASSES = 4
+PRESS_PASSES = 3  # the press repeated: moving a point changes its nearest skin vertex and that vertex's normal
+PRESS_DROP_CM = 0.15  # a pressed point that lands under the hat goes this much lower per step ...
+PRESS_DROP_STEPS = 24  # ... at most this many steps (long hair stands up to ~3 cm off the temple)
 TRIM_PAD_CM = 0.01  # trimmed against the volume grown by this: float32 storage keeps points outside
 
 
@@ -474,7 +498,8 @@ def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
             break
     if not touched_any:
         return groom
-    pts = _press(h, pts, col)
+    for _ in range(PRESS_PASSES):  # the skin's distance is to the nearest vertex: one press lands it only near
+        pts = _press(h, pts, col)
     still = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(pts.shape[:2]).any(axis=1)
     pts, rad = pts[~still], rad[~still]
     kept_untouched = int((~hidden(h, np.asarray(groom.points, np.float64).reshape(-1, 3), TRIM_PAD_CM)
@@ -531,12 +556,22 @@ def _press(h: Headwear, p: np.ndarray, col) -> np.ndarray:
     f = np.clip((delta - 0.5 * TUCK_BLEND_CM) / (0.5 * TUCK_BLEND_CM), 0.0, 1.0)
     w = 1.0 - f * f * (3 - 2 * f)  # full press down to half the blend, then fading out
     d, n = col.clearance(flat)
-    allowed = max(h.params.ease_cm - TUCK_INSET_CM, 0.1) + TUCK_FLARE * delta
+    allowed = min(max(h.params.ease_cm - TUCK_INSET_CM, 0.1), TUCK_BAND_CM) + TUCK_FLARE * delta
     excess = np.maximum(d - allowed, 0.0) * w * (t <= 0)
     moved = excess > 1e-6
     if not moved.any():
         return p
     q = flat.copy()
     q[moved] = col.push_out(flat[moved] - excess[moved, None] * n[moved], np.full(int(moved.sum()), 0.02))
-    q = np.where(hidden(h, q, TRIM_PAD_CM)[:, None], flat, q)
+    # Pressed in along the normal, a point just under the rim rises in elevation and can land in the
+    # hidden volume: it is pressed lower instead (in steps down the head), not left standing out.
+    bad = np.nonzero(moved & hidden(h, q, TRIM_PAD_CM))[0]
+    for _ in range(PRESS_DROP_STEPS):
+        if not len(bad):
+            break
+        lower = col.push_out(q[bad] - [0.0, PRESS_DROP_CM, 0.0], np.full(len(bad), 0.02))
+        ok = ~hidden(h, lower, TRIM_PAD_CM)
+        q[bad] = lower
+        bad = bad[~ok]
+    q[bad] = flat[bad]  # still under the hat (rare): kept where it was
     return q.reshape(p.shape)
