@@ -243,18 +243,22 @@ def test_off_is_the_same_bytes_as_the_field_absent(make_manifest, tmp_path):
 @pytest.mark.parametrize("kind, style", [("beanie", "short"), ("cap", "short"), ("beanie", "long"), ("cap", "long")])
 def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style):
     """No tuft stands out under the hat's band: the groom the renderer draws (the identity's, after
-    tuck_hair) has no point of its B-spline within 2 cm below the rim standing more than the
-    band's clearance (TUCK_BAND_CM, + TUCK_FLARE per cm below, + 1 mm) off the skin (HeadCollider's
-    signed distance), and no point of it above the rim outside the crown's shell (under it is
+    tuck_hair) has no control point within 2 cm below the rim, and no point of its B-spline there in
+    front of the ears, standing more than the
+    band's clearance (3 mm, + 1 mm per cm below, + 1 mm) off the skin (HeadCollider's
+    signed distance; hair by the ears stands off the head by the ear and is not counted), and no control point above the rim outside the crown's shell (under it is
     checked by test_hat_pixels_are_labelled...). The same groom without the hat does have hair
     standing out there (the test can fail)."""
-    from datagen.accessories.headwear import TUCK_BAND_CM, TUCK_FLARE, _t_of, hidden
-    from datagen.groom.groom import HeadCollider, _skin_triangles, make_groom
+    from datagen.accessories.headwear import _t_of, hidden
+
+    band_cm, flare = 0.3, 0.1  # the requirement (headwear's TUCK_BAND_CM, TUCK_FLARE), stated here
+    from datagen.groom.groom import EAR_MIN_ABS_X, EAR_Z, HeadCollider, _skin_triangles, make_groom
     from datagen.pipeline import Worker
 
     over = {"accessories": {**ON["accessories"], "headwear_kinds": [kind]},
-            "hair": {**HAIR, "styles": [style], "strands": [3000, 3000]}, "job": {"samples": 2},
-            "identity": {"count": 2}, "camera": {"resolution": [64, 64]}}
+            "hair": {**HAIR, "styles": [style], "strands": [3000, 3000], "points_per_strand": 16},  # the default K:
+            "job": {"samples": 2},  # coarser strands' B-splines reach the rim from far down
+            "identity": {"count": 2}, "camera": {"resolution": [256, 256]}}  # the quickstart's: its hair LOD (nothing renders)
     m = make_manifest(over)
     w = Worker(m, str(tmp_path / "w"))
     standing_before = 0
@@ -266,6 +270,10 @@ def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style)
 
         rim_az = np.arctan2(h.rim_dirs[:, 0], h.rim_dirs[:, 2])
         order = np.argsort(rim_az)
+
+        def by_the_ear(points):  # nearest skin point on the ear (datagen.groom's ear box): hair behind it stands off
+            near_skin = col.points[col.tree.query(points)[1]]
+            return (np.abs(near_skin[:, 0]) > EAR_MIN_ABS_X) & (near_skin[:, 2] > EAR_Z[0]) & (near_skin[:, 2] < EAR_Z[1])
 
         def below_rim(points):  # arc length below the rim (cm) from C; negative above it
             _, _, r = _t_of(h, points)
@@ -280,18 +288,25 @@ def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style)
                                1) / 6.0
         spans = np.stack([c[:, j:j + 4] for j in range(c.shape[1] - 3)], 1)
         curve = np.einsum("uk,nskj->nsuj", basis, spans).reshape(-1, 3)
-        delta = below_rim(curve)
-        near = (delta > 0.0) & (delta < 2.0)
-        assert near.sum() > 20, (kind, style, i, int(near.sum()))  # there is hair at the band to check
-        d, _ = col.clearance(curve[near])
-        limit = TUCK_BAND_CM + TUCK_FLARE * delta[near] + 0.1
-        assert (d <= limit).all(), (kind, style, i, int((d > limit).sum()), float(d.max()))
+        # The control points all round; the drawn curve in front of the ears (the temples, where tufts
+        # showed): behind them hanging hair leaves the nape's hollow a few cm down, and the cubic
+        # B-spline carries that a little up towards the rim.
+        for pts, where in ((c.reshape(-1, 3), "control points"), (curve, "curve")):
+            delta = below_rim(pts)
+            near = (delta > 0.0) & (delta < 2.0) & ~by_the_ear(pts)
+            if where == "curve":
+                near &= np.abs(np.arctan2(pts[:, 0] - h.centre[0], pts[:, 2] - h.centre[2])) < np.radians(80.0)
+            if where == "control points":
+                assert near.sum() > 20, (kind, style, i, int(near.sum()))  # there is hair at the band to check
+            d, _ = col.clearance(pts[near])
+            limit = band_cm + flare * delta[near] + 0.1
+            assert (d <= limit).all(), (kind, style, i, where, int((d > limit).sum()), float(d.max()))
         # Above the rim: nothing outside the hidden volume within 6 cm of the crown (it is all under the hat).
         assert not hidden(h, c.reshape(-1, 3)).any()
         full = make_groom(m.hair, m.job.seed, spec.identity_index, ident.mesh, w.model.topology, w.model.neutral)
         fp = full.points.reshape(-1, 3).astype(np.float64)
         fd = below_rim(fp)
-        fnear = (fd > 0.0) & (fd < 2.0)
+        fnear = (fd > 0.0) & (fd < 2.0) & ~by_the_ear(fp)
         if fnear.any():
-            standing_before += int((col.clearance(fp[fnear])[0] > TUCK_BAND_CM + TUCK_FLARE * fd[fnear] + 0.1).sum())
+            standing_before += int((col.clearance(fp[fnear])[0] > band_cm + flare * fd[fnear] + 0.1).sum())
     assert standing_before > 0, (kind, style)

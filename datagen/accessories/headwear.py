@@ -15,8 +15,9 @@ the rim direction d_rim(azimuth).
 Crown. Rows of directions from d_rim up to the pole (spherical interpolation, t = 0 at the rim,
 1 at the pole), each at the head's radius along it (HeadRadius: the skin seen from C) plus the
 hat's ease (the compressed hair and the fabric: drawn per identity). The beanie adds a folded cuff
-band (thicker from the rim to CUFF_T, a rounded step at its top) and a little slouch towards the
-crown; the cap has six panels (seams pressed in along six azimuths) and a button at the pole.
+band (thicker from the rim to CUFF_T, a rolled ridge and a rounded step at its top, its ribs
+stretched open in the texture) and a slouch towards the crown; the cap has six panels (each
+puffed out between seams pressed in along six azimuths, top-stitched beside them) and a button.
 The rim's lower edge turns in to GAP_CM off the skin (row 0), so the hat closes on the head.
 
 Brim (cap only): a visor from the crown's front (azimuths within +-BRIM_HALF_ANGLE_DEG), its
@@ -36,9 +37,11 @@ with control points in that volume keeps only its part after its last hidden con
 starting where the control polygon crosses out of the volume (bisection), resampled to the
 groom's K points (root repeated, as datagen.groom writes strands); tails shorter than
 MIN_EMERGING_CM and strands entirely inside are dropped (repeated up to TUCK_PASSES times until
-no control point is inside). Then the hair around the rim is pressed to the head (_press: the
-clearance over the skin limited near the rim, pushed back out of the head by HeadCollider), so
-long hair emerges from under the rim close to the head and hangs below it. Brows,
+no control point is inside). Then the hair around the rim is pressed to the head (_press, PRESS_PASSES
+times: the clearance over the skin at most TUCK_BAND_CM at the rim, + TUCK_FLARE per cm below it,
+pushed back out of the head by HeadCollider; a point the press would move under the hat is pressed
+lower down the head instead), so long hair emerges from under the rim close to the head and hangs
+below it, and short side hair lies flat under the band instead of standing out in tufts. Brows,
 lashes and beard (Groom.face) are untouched. The trimmed groom replaces the identity's groom,
 so what is rendered is what the USD holds.
 
@@ -475,6 +478,7 @@ def _resample(poly: np.ndarray, rad: np.ndarray, k: int) -> tuple[np.ndarray, np
 TUCK_PASSES = 4
 PRESS_PASSES = 3  # the press repeated: moving a point changes its nearest skin vertex and that vertex's normal
 PRESS_DROP_CM = 0.15  # a pressed point that lands under the hat goes this much lower per step ...
+RIM_LIP_CM = 0.2  # the rim's rounded lower edge reaches this far below the rim's line (row 1)
 PRESS_DROP_STEPS = 24  # ... at most this many steps (long hair stands up to ~3 cm off the temple)
 TRIM_PAD_CM = 0.01  # trimmed against the volume grown by this: float32 storage keeps points outside
 
@@ -565,12 +569,13 @@ def _press(h: Headwear, p: np.ndarray, col) -> np.ndarray:
     q[moved] = col.push_out(flat[moved] - excess[moved, None] * n[moved], np.full(int(moved.sum()), 0.02))
     # Pressed in along the normal, a point just under the rim rises in elevation and can land in the
     # hidden volume: it is pressed lower instead (in steps down the head), not left standing out.
-    bad = np.nonzero(moved & hidden(h, q, TRIM_PAD_CM))[0]
+    # Checked against the volume grown by the rim's lower lip (RIM_LIP_CM): a pressed point lands below it.
+    bad = np.nonzero(moved & hidden(h, q, RIM_LIP_CM))[0]
     for _ in range(PRESS_DROP_STEPS):
         if not len(bad):
             break
         lower = col.push_out(q[bad] - [0.0, PRESS_DROP_CM, 0.0], np.full(len(bad), 0.02))
-        ok = ~hidden(h, lower, TRIM_PAD_CM)
+        ok = ~hidden(h, lower, RIM_LIP_CM)
         q[bad] = lower
         bad = bad[~ok]
     q[bad] = flat[bad]  # still under the hat (rare): kept where it was
