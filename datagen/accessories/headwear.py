@@ -502,7 +502,11 @@ def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
             break
     if not touched_any:
         return groom
+    before = pts
     for _ in range(PRESS_PASSES):  # the skin's distance is to the nearest vertex: one press lands it only near
+        pts = _press(h, pts, col)
+    pts, rad = _respace_pressed(before, pts, rad)
+    for _ in range(PRESS_PASSES):  # the respaced points back on the band (they moved a little along the strand)
         pts = _press(h, pts, col)
     still = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(pts.shape[:2]).any(axis=1)
     pts, rad = pts[~still], rad[~still]
@@ -511,6 +515,21 @@ def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
     params = {**groom.params, "under_headwear": {"hidden_strands": int(n0 - len(pts)),
                                                  "emerging_strands": int(len(pts) - kept_untouched)}}
     return dataclasses.replace(groom, points=pts.astype(np.float32), radius=rad.astype(np.float32), params=params)
+
+
+def _respace_pressed(before: np.ndarray, pts: np.ndarray, rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Strands the press moved, resampled along their length (the groom's spacing, root kept and
+    repeated): pressing can pile control points up on the same bit of skin, and a cubic segment
+    between nearly coincident points has a tangent float32 storage cannot pin down (the
+    validator's hair_orientation re-derivation)."""
+    moved = np.nonzero((np.abs(pts - before) > 1e-9).any(axis=(1, 2)))[0]
+    if not len(moved):
+        return pts, rad
+    k = pts.shape[1]
+    new_p, new_r = _resample(pts[moved, 1:], rad[moved, 1:], k)
+    pts, rad = pts.copy(), rad.copy()
+    pts[moved], rad[moved] = new_p, new_r
+    return pts, rad
 
 
 def _trim_once(h: Headwear, pts: np.ndarray, rad: np.ndarray, col) -> tuple[np.ndarray, np.ndarray, bool]:
