@@ -508,6 +508,7 @@ def tuck_hair(groom, h: Headwear, mesh: np.ndarray, triangles: np.ndarray):
     pts, rad = _respace_pressed(before, pts, rad)
     for _ in range(PRESS_PASSES):  # the respaced points back on the band (they moved a little along the strand)
         pts = _press(h, pts, col)
+    pts = _unkink(h, pts, col)
     still = hidden(h, pts.reshape(-1, 3), TRIM_PAD_CM).reshape(pts.shape[:2]).any(axis=1)
     pts, rad = pts[~still], rad[~still]
     kept_untouched = int((~hidden(h, np.asarray(groom.points, np.float64).reshape(-1, 3), TRIM_PAD_CM)
@@ -530,6 +531,42 @@ def _respace_pressed(before: np.ndarray, pts: np.ndarray, rad: np.ndarray) -> tu
     pts, rad = pts.copy(), rad.copy()
     pts[moved], rad[moved] = new_p, new_r
     return pts, rad
+
+
+UNKINK_PASSES = 4
+
+
+def _band_limit(h: Headwear, q: np.ndarray) -> np.ndarray:
+    """(M,) how far off the skin points q may stand and keep the press's bound (_press's allowed
+    clearance where it presses in full; no bound above the rim or below the blend)."""
+    az, t, r = _t_of(h, q)
+    az_rim = _azimuth(h.rim_dirs)
+    order = np.argsort(az_rim)
+    el_rim = np.interp(az, az_rim[order], np.arcsin(np.clip(h.rim_dirs[order, 1], -1, 1)), period=2 * np.pi)
+    el = np.arcsin(np.clip((q[:, 1] - h.centre[1]) / np.maximum(r, 1e-9), -1, 1))
+    delta = np.maximum(el_rim - el, 0.0) * r
+    allowed = min(max(h.params.ease_cm - TUCK_INSET_CM, 0.1), TUCK_BAND_CM) + TUCK_FLARE * delta
+    return np.where((t <= 0) & (delta < 0.5 * TUCK_BLEND_CM), allowed, np.inf)
+
+
+def _unkink(h: Headwear, pts: np.ndarray, col) -> np.ndarray:
+    """Control points where a strand turns back on itself (over 90 degrees: the press folded it)
+    moved to the midpoint of their neighbours, pushed out of the head, up to UNKINK_PASSES times;
+    a cubic B-spline through a fold has a cusp whose tangent the validator cannot re-derive."""
+    pts = pts.copy()
+    for _ in range(UNKINK_PASSES):
+        d = np.diff(pts[:, 1:], axis=1)
+        d = d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+        s, j = np.nonzero((d[:, 1:] * d[:, :-1]).sum(-1) < 0.0)  # a fold at pts[s, j + 2]
+        if not len(s):
+            break
+        mid = 0.5 * (pts[s, j + 1] + pts[s, j + 3])
+        mid = col.push_out(mid, np.full(len(s), 0.02))
+        ok = ~hidden(h, mid, RIM_LIP_CM) & (col.clearance(mid)[0] <= _band_limit(h, mid) + 0.05)  # the press (about) holds
+        if not ok.any():
+            break
+        pts[s[ok], j[ok] + 2] = mid[ok]
+    return pts
 
 
 def _trim_once(h: Headwear, pts: np.ndarray, rad: np.ndarray, col) -> tuple[np.ndarray, np.ndarray, bool]:
