@@ -27,6 +27,9 @@ from .jit_arrays import jit_array
 
 # Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
 MAX_LANES = 1 << 22
+# The skin-only irradiance pass traces 1/8 of the frame per launch: a face's skin (a quarter
+# to a half of a portrait) in 2-4 launches of one compiled kernel.
+IRRADIANCE_LAUNCH_SHARE = 8
 # Mitsuba's camera looks along +Z with +X left and +Y up: OpenCV's frame turned 180° about Z.
 CV_TO_MITSUBA_CAMERA = np.diag([-1.0, -1.0, 1.0, 1.0])
 
@@ -379,29 +382,41 @@ class SceneRenderer:
             d = focus - o
         to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
         return mi.RayDifferential3f(mi.Ray3f(to_world @ jit_array(mi.Point3f, o), dr.normalize(to_world @ d)))
-    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int) -> np.ndarray:
+    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int, launch_share: int = 64,
+                      stratified: bool = False) -> np.ndarray:
         """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
         (row-major), traced alone: extra samples where a few pixels are much noisier than the
-        rest (the eyes). An independent sampler (any count), its own seed, a fixed lane order
-        and per-pixel sums in numpy: bit-identical at any thread count, like the beauty."""
+        rest (the eyes), or a pass only some pixels read (the skin's irradiance). An independent
+        sampler (any count), its own seed, a fixed lane order and per-pixel sums in numpy:
+        bit-identical at any thread count, like the beauty. `launch_share`: each launch traces
+        1/launch_share of the frame (few pixels: the eyes; large sets: fewer, larger launches).
+        `stratified`: the beauty's sampler (render.sampler, spp as it accepts them) instead of
+        the independent one (when it takes spp as given), so a pass keeps the full-frame
+        render's stratification."""
         mi = self.mi
         import drjit as dr
 
         pixels = np.asarray(pixels, np.int64)
         w, h = self.width, self.height
         # The wavefront size is part of the compiled kernel: every launch traces a fixed number
-        # of pixels (1/64 of the frame, at least 256; the last pixel repeated as padding), so one
-        # kernel per scene serves every sample instead of a compile per pixel count.
-        per = max(1, min(max(256, (w * h) // 64), MAX_LANES // max(1, spp)))
+        # of pixels (1/launch_share of the frame, at least 256; the last pixel repeated as
+        # padding), so one kernel per scene serves every sample instead of a compile per count.
+        per = max(1, min(max(256, (w * h) // launch_share), MAX_LANES // max(1, spp)))
         out = np.zeros((len(pixels), 3), np.float64)
         for k, start in enumerate(range(0, len(pixels), per)):
             px = pixels[start:start + per]
             m = len(px)
             px = np.concatenate([px, np.full(per - m, px[-1])])
             n = len(px) * spp
-            if spp not in self._pixel_samplers:
-                self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
-            sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
+            if stratified and sampler_sample_count(self.sampler, spp) == spp:
+                # the beauty's sampler, lanes laid out as _trace_chunk lays them (pixel-major)
+                sampler = (self._sampler or self.scene.sensors()[0].sampler()).fork()
+                sampler.set_sample_count(spp)
+                sampler.set_samples_per_wavefront(spp)
+            else:
+                if spp not in self._pixel_samplers:
+                    self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
+                sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
             seed_var = jit_array(mi.UInt32, render_chunk_seed(seed, k) & 0xFFFFFFFF)
             dr.make_opaque(seed_var)
             sampler.seed(seed_var, n)
@@ -433,14 +448,26 @@ class SceneRenderer:
             raise ValueError("a backplate needs render.deterministic (per-sample miss test)")
         return self._render_without_film(int(spp), int(seed), plate)
 
-    def render_diffuse_irradiance(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs."""
+    def render_diffuse_irradiance(self, spp: int, seed: int, pixels: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs.
+
+        `pixels` (flat row-major indices, e.g. the skin's): trace only those (render_pixels,
+        IRRADIANCE_LAUNCH_SHARE of the frame per launch), the rest stay 0. The blur reads the
+        irradiance only inside the skin mask, so the other pixels (hair, background) were
+        wasted work; with hair they cost several times the skin's own paths."""
         self.stats.irradiance_renders += 1
         for c in self.contributors:
             c.set_irradiance_mode(self.ctx, True)
         self.params.update()
         try:
-            return self._render(spp, seed)
+            if pixels is None:
+                return self._render(spp, seed)
+            out = np.zeros((self.height * self.width, 3), np.float32)
+            pixels = np.asarray(pixels, np.int64)
+            if len(pixels):
+                out[pixels] = self.render_pixels(pixels, spp, seed, launch_share=IRRADIANCE_LAUNCH_SHARE,
+                                                 stratified=True)
+            return out.reshape(self.height, self.width, 3)
         finally:
             for c in self.contributors:
                 c.set_irradiance_mode(self.ctx, False)

@@ -289,7 +289,9 @@ class RenderStage:
             skin_ids = [PART_ID["face"], PART_ID["head_neck"],
                         *(i for c in self.contributors for i in getattr(c, "skin_part_ids", ()))]
             skin = np.isin(gt["segmentation"], skin_ids)
-            irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), spec.seeds["irradiance"])
+            # Only the skin pixels: the blur reads the irradiance inside the skin mask alone.
+            irr = r.render_diffuse_irradiance(max(4, m.render.spp // 4), spec.seeds["irradiance"],
+                                              pixels=np.flatnonzero(skin))
             zs = gt["depth"][skin]
             px_per_mm = spec.camera.fx / (10.0 * float(np.median(zs))) if zs.size else 0.0
             beauty = apply_subsurface(beauty, irr, gt["albedo"], skin.astype(np.float32), px_per_mm,
