@@ -27,9 +27,6 @@ from .jit_arrays import jit_array
 
 # Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
 MAX_LANES = 1 << 22
-# The skin-only irradiance pass traces 1/8 of the frame per launch: a face's skin (a quarter
-# to a half of a portrait) in 2-4 launches of one compiled kernel.
-IRRADIANCE_LAUNCH_SHARE = 8
 # Mitsuba's camera looks along +Z with +X left and +Y up: OpenCV's frame turned 180° about Z.
 CV_TO_MITSUBA_CAMERA = np.diag([-1.0, -1.0, 1.0, 1.0])
 
@@ -383,7 +380,7 @@ class SceneRenderer:
         to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
         return mi.RayDifferential3f(mi.Ray3f(to_world @ jit_array(mi.Point3f, o), dr.normalize(to_world @ d)))
     def render_pixels(self, pixels: np.ndarray, spp: int, seed: int, launch_share: int = 64,
-                      stratified: bool = False) -> np.ndarray:
+                      stratified: bool = False, idle_padding: bool = False) -> np.ndarray:
         """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
         (row-major), traced alone: extra samples where a few pixels are much noisier than the
         rest (the eyes), or a pass only some pixels read (the skin's irradiance). An independent
@@ -392,7 +389,8 @@ class SceneRenderer:
         1/launch_share of the frame (few pixels: the eyes; large sets: fewer, larger launches).
         `stratified`: the beauty's sampler (render.sampler, spp as it accepts them) instead of
         the independent one (when it takes spp as given), so a pass keeps the full-frame
-        render's stratification."""
+        render's stratification. `idle_padding`: the padding lanes are inactive in the
+        integrator (no ray traced), so one frame-sized launch costs only its real pixels."""
         mi = self.mi
         import drjit as dr
 
@@ -424,7 +422,12 @@ class SceneRenderer:
             pos = jit_array(mi.Vector2f, jit_array(mi.Float, lane_px % w), jit_array(mi.Float, lane_px // w)) + sampler.next_2d()
             wavelength_sample = sampler.next_1d()
             ray, weight = self._primary_rays(sampler, pos, wavelength_sample, len(px), spp, 0, spp)
-            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+            active = True
+            if idle_padding:  # lanes past the real pixels: masked off (an opaque count: no recompile)
+                real = jit_array(mi.UInt32, m * spp)
+                dr.make_opaque(real)
+                active = dr.arange(mi.UInt32, n) < real
+            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, active)[0] * weight
             dr.eval(radiance)
             rgb = np.stack([np.array(radiance[c]) for c in range(3)], axis=-1).astype(np.float64)
             out[start:start + m] = rgb.reshape(len(px), spp, 3)[:m].mean(axis=1)
@@ -451,8 +454,8 @@ class SceneRenderer:
     def render_diffuse_irradiance(self, spp: int, seed: int, pixels: np.ndarray | None = None) -> np.ndarray:
         """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs.
 
-        `pixels` (flat row-major indices, e.g. the skin's): trace only those (render_pixels,
-        IRRADIANCE_LAUNCH_SHARE of the frame per launch), the rest stay 0. The blur reads the
+        `pixels` (flat row-major indices, e.g. the skin's): trace only those (render_pixels in
+        one frame-sized launch whose unused lanes are inactive), the rest stay 0. The blur reads the
         irradiance only inside the skin mask, so the other pixels (hair, background) were
         wasted work; with hair they cost several times the skin's own paths."""
         self.stats.irradiance_renders += 1
@@ -465,8 +468,8 @@ class SceneRenderer:
             out = np.zeros((self.height * self.width, 3), np.float32)
             pixels = np.asarray(pixels, np.int64)
             if len(pixels):
-                out[pixels] = self.render_pixels(pixels, spp, seed, launch_share=IRRADIANCE_LAUNCH_SHARE,
-                                                 stratified=True)
+                out[pixels] = self.render_pixels(pixels, spp, seed, launch_share=1, stratified=True,
+                                                 idle_padding=True)
             return out.reshape(self.height, self.width, 3)
         finally:
             for c in self.contributors:
