@@ -379,29 +379,42 @@ class SceneRenderer:
             d = focus - o
         to_world = self.ctx.opaque(mi.Transform4f(np.asarray(cam.world_from_camera, np.float64)))
         return mi.RayDifferential3f(mi.Ray3f(to_world @ jit_array(mi.Point3f, o), dr.normalize(to_world @ d)))
-    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int) -> np.ndarray:
+    def render_pixels(self, pixels: np.ndarray, spp: int, seed: int, launch_share: int = 64,
+                      stratified: bool = False, idle_padding: bool = False) -> np.ndarray:
         """(N, 3) mean radiance of `spp` more samples in each of the given flat pixel indices
         (row-major), traced alone: extra samples where a few pixels are much noisier than the
-        rest (the eyes). An independent sampler (any count), its own seed, a fixed lane order
-        and per-pixel sums in numpy: bit-identical at any thread count, like the beauty."""
+        rest (the eyes), or a pass only some pixels read (the skin's irradiance). An independent
+        sampler (any count), its own seed, a fixed lane order and per-pixel sums in numpy:
+        bit-identical at any thread count, like the beauty. `launch_share`: each launch traces
+        1/launch_share of the frame (few pixels: the eyes; large sets: fewer, larger launches).
+        `stratified`: the beauty's sampler (render.sampler, spp as it accepts them) instead of
+        the independent one (when it takes spp as given), so a pass keeps the full-frame
+        render's stratification. `idle_padding`: the padding lanes are inactive in the
+        integrator (no ray traced), so one frame-sized launch costs only its real pixels."""
         mi = self.mi
         import drjit as dr
 
         pixels = np.asarray(pixels, np.int64)
         w, h = self.width, self.height
         # The wavefront size is part of the compiled kernel: every launch traces a fixed number
-        # of pixels (1/64 of the frame, at least 256; the last pixel repeated as padding), so one
-        # kernel per scene serves every sample instead of a compile per pixel count.
-        per = max(1, min(max(256, (w * h) // 64), MAX_LANES // max(1, spp)))
+        # of pixels (1/launch_share of the frame, at least 256; the last pixel repeated as
+        # padding), so one kernel per scene serves every sample instead of a compile per count.
+        per = max(1, min(max(256, (w * h) // launch_share), MAX_LANES // max(1, spp)))
         out = np.zeros((len(pixels), 3), np.float64)
         for k, start in enumerate(range(0, len(pixels), per)):
             px = pixels[start:start + per]
             m = len(px)
             px = np.concatenate([px, np.full(per - m, px[-1])])
             n = len(px) * spp
-            if spp not in self._pixel_samplers:
-                self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
-            sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
+            if stratified and sampler_sample_count(self.sampler, spp) == spp:
+                # the beauty's sampler, lanes laid out as _trace_chunk lays them (pixel-major)
+                sampler = (self._sampler or self.scene.sensors()[0].sampler()).fork()
+                sampler.set_sample_count(spp)
+                sampler.set_samples_per_wavefront(spp)
+            else:
+                if spp not in self._pixel_samplers:
+                    self._pixel_samplers[spp] = self.mi.load_dict({"type": "independent", "sample_count": spp})
+                sampler = self._pixel_samplers[spp].fork()  # a fresh fork each time: one kernel per size
             seed_var = jit_array(mi.UInt32, render_chunk_seed(seed, k) & 0xFFFFFFFF)
             dr.make_opaque(seed_var)
             sampler.seed(seed_var, n)
@@ -409,7 +422,12 @@ class SceneRenderer:
             pos = jit_array(mi.Vector2f, jit_array(mi.Float, lane_px % w), jit_array(mi.Float, lane_px // w)) + sampler.next_2d()
             wavelength_sample = sampler.next_1d()
             ray, weight = self._primary_rays(sampler, pos, wavelength_sample, len(px), spp, 0, spp)
-            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, True)[0] * weight
+            active = True
+            if idle_padding:  # lanes past the real pixels: masked off (an opaque count: no recompile)
+                real = jit_array(mi.UInt32, m * spp)
+                dr.make_opaque(real)
+                active = dr.arange(mi.UInt32, n) < real
+            radiance = self.scene.integrator().sample(self.scene, sampler, ray, None, active)[0] * weight
             dr.eval(radiance)
             rgb = np.stack([np.array(radiance[c]) for c in range(3)], axis=-1).astype(np.float64)
             out[start:start + m] = rgb.reshape(len(px), spp, 3)[:m].mean(axis=1)
@@ -433,14 +451,26 @@ class SceneRenderer:
             raise ValueError("a backplate needs render.deterministic (per-sample miss test)")
         return self._render_without_film(int(spp), int(seed), plate)
 
-    def render_diffuse_irradiance(self, spp: int, seed: int) -> np.ndarray:
-        """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs."""
+    def render_diffuse_irradiance(self, spp: int, seed: int, pixels: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) the skin lit with albedo 1 and no specular: what subsurface diffusion blurs.
+
+        `pixels` (flat row-major indices, e.g. the skin's): trace only those (render_pixels in
+        one frame-sized launch whose unused lanes are inactive), the rest stay 0. The blur reads the
+        irradiance only inside the skin mask, so the other pixels (hair, background) were
+        wasted work; with hair they cost several times the skin's own paths."""
         self.stats.irradiance_renders += 1
         for c in self.contributors:
             c.set_irradiance_mode(self.ctx, True)
         self.params.update()
         try:
-            return self._render(spp, seed)
+            if pixels is None:
+                return self._render(spp, seed)
+            out = np.zeros((self.height * self.width, 3), np.float32)
+            pixels = np.asarray(pixels, np.int64)
+            if len(pixels):
+                out[pixels] = self.render_pixels(pixels, spp, seed, launch_share=1, stratified=True,
+                                                 idle_padding=True)
+            return out.reshape(self.height, self.width, 3)
         finally:
             for c in self.contributors:
                 c.set_irradiance_mode(self.ctx, False)
