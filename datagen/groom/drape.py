@@ -113,7 +113,7 @@ class _Cloud:
         self.tree = cKDTree(points)
 
     def clearance(self, q):
-        _, i = self.tree.query(q)
+        _, i = self.tree.query(q, workers=-1)  # exact nearest: the same answer on any core count
         n = self.normals[i]
         return np.einsum("ij,ij->i", q - self.points[i], n) - self.offset[i], n
 
@@ -164,7 +164,7 @@ class BodyCollider(HeadCollider):
             for b, other in enumerate(parts):
                 if a != b and len(part.points):
                     d, _ = other.clearance(part.points)
-                    visible &= d + other.offset[other.tree.query(part.points)[1]] > -HIDDEN_TOLERANCE_CM
+                    visible &= d + other.offset[other.tree.query(part.points, workers=-1)[1]] > -HIDDEN_TOLERANCE_CM
             keep_p.append(part.points[visible]), keep_n.append(part.normals[visible]), keep_o.append(part.offset[visible])
             if a == 0:
                 self._visible0 = visible
@@ -179,7 +179,7 @@ class BodyCollider(HeadCollider):
     def nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(signed clearance, normal, sample index) of points q."""
         q = np.asarray(q, np.float64)
-        _, i = self.tree.query(q)
+        _, i = self.tree.query(q, workers=-1)  # exact nearest: the same answer on any core count
         n = self.normals[i]
         return np.einsum("ij,ij->i", q - self.points[i], n) - self.offset[i], n, i
 
