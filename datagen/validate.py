@@ -58,6 +58,12 @@ LANDMARK_DEPTH_SLACK_CM = 0.05  # plus the depth spread of the 4 pixel centres a
 LANDMARK_SURFACE_SPREAD_CM = 1.0  # wider spread = a depth edge (silhouette): not comparable
 MASK_MISMATCH_TOL = 0.002  # fraction of pixels (float ties on silhouettes)
 ORIENTATION_TOL_RAD = 1e-3  # strand angle at the pixel centre vs the USD curves' (mod pi)
+# Strand pixels whose angle may differ by more (at least one per sample): where two strands cross
+# at the pixel centre within DEPTH_TOL_CM (hair draped onto the body lies in layers), the re-cast
+# into the USD curves (head-space float32 points under the head transform) may meet the other one
+# first. The quickstart had one such pixel per few thousand (0.021 rad); a wrong transform or
+# corrupted angles move far more than this share.
+ORIENTATION_OUTLIER_BUDGET = 0.001
 ORIENTATION_MIN_SINE = 0.02  # strands within ~1.1 deg of the viewing ray: direction not compared
 ORIENTATION_CONF_TOL = 1e-3  # confidence vs the USD re-cast's, per strand pixel
 ORIENTATION_CONF_BUDGET = 0.01  # fraction of strand pixels a grazing sub-sample may change (quickstart: <= 0.15 %)
@@ -569,9 +575,12 @@ def _check_hair_orientation(sr, layers, cast, usd_path, eye, curves, cam: dict) 
     sr.checks["hair_orientation_foreshortened_pixels"] = int((~ok).sum())
     sr.checks["hair_orientation_max_err_rad"] = float(d.max()) if d.size else 0.0
     sr.checks["hair_orientation_median_err_rad"] = float(np.median(d)) if d.size else 0.0
-    if d.size and d.max() > ORIENTATION_TOL_RAD:
-        sr.errors.append(f"hair_orientation: {int(np.sum(d > ORIENTATION_TOL_RAD))} strand pixels differ from the "
-                         f"USD curves' projected tangent by up to {d.max():.4g} rad")
+    bad = int(np.sum(d > ORIENTATION_TOL_RAD))
+    sr.checks["hair_orientation_outlier_pixels"] = bad
+    if bad > max(1, int(ORIENTATION_OUTLIER_BUDGET * d.size)):
+        sr.errors.append(f"hair_orientation: {bad} strand pixels differ from the USD curves' projected tangent "
+                         f"by up to {d.max():.4g} rad (budget {max(1, int(ORIENTATION_OUTLIER_BUDGET * d.size))} "
+                         f"of {d.size} checked pixels)")
     if "curve_rays" in cast:
         _check_hair_orientation_confidence(sr, conf, strand & (curve >= 0), cast, usd_path, curves, cam)
 

@@ -66,6 +66,25 @@ def test_validator_rederives_the_angle_from_the_usd_curves(job):
     assert s["hair_orientation_confidence_median_err"] < 1e-4
 
 
+def test_one_outlier_pixel_is_budgeted_and_counted(job, tmp_path):
+    """A single strand pixel off (two strands crossing at one depth: the re-cast may meet the
+    other) is within ORIENTATION_OUTLIER_BUDGET and counted; "rotated" below shows many are not."""
+    from datagen.validate import validate_dataset
+
+    d = tmp_path / "one"
+    shutil.copytree(job, d)
+    layers = first_sample_exr(d)[3]
+    o = layers["hair_orientation"].copy()
+    hair = np.flatnonzero(layers["segmentation"].reshape(-1) == 64)
+    flat = o.reshape(-1, 2)
+    flat[hair[len(hair) // 2], 0] = np.mod(flat[hair[len(hair) // 2], 0] + 0.5, np.pi).astype(np.float32)
+    layers["hair_orientation"] = o
+    rewrite_first_sample_exr(d, layers)
+    rep = validate_dataset(d)
+    assert rep.ok, [e for s in rep.samples for e in s.errors]
+    assert rep.samples[0].checks["hair_orientation_outlier_pixels"] == 1
+
+
 @pytest.mark.parametrize("case", ["rotated", "off_strand", "confidence", "confidence_value"])
 def test_validator_fails_a_corrupted_orientation(job, tmp_path, case):
     from datagen.validate import validate_dataset
