@@ -9,20 +9,16 @@ identity (accessories.headwear_probability = 1), even columns a beanie, odd colu
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from datagen.accessories.names import HEADWEAR_PART_ID
-from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import contact_sheet, write_png
+from datagen.figures import beauty_tile, figure_manifest, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> None:
@@ -32,17 +28,11 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--seed", type=int, default=2026)
     a = ap.parse_args()
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    q = dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=a.samples, seed=a.seed),
-        identity=dataclasses.replace(q.identity, count=a.samples),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2),
-        projection=dataclasses.replace(q.projection, enabled=False))
+    q = figure_manifest(a.samples, a.resolution, seed=a.seed)
     top, bottom = [], []
     for i in range(a.samples):
         kind = "beanie" if i % 2 == 0 else "cap"
-        on = dataclasses.replace(q, accessories=dataclasses.replace(q.accessories, enabled=True, headwear_probability=1.0,
-                                                                    headwear_kinds=[kind]))
+        on = with_section(q, "accessories", enabled=True, headwear_probability=1.0, headwear_kinds=[kind])
         for label, m, row in (("without", q, top), ("with", on, bottom)):
             w = Worker(m, tempfile.mkdtemp())
             spec = plan_sample(m, i)
@@ -56,8 +46,7 @@ def main() -> None:
                   f"hair {ident.groom.params.get('style') if ident.groom is not None else '-'}, "
                   f"hat {hat.params.kind + ' ' + hat.params.colour if hat else '-'} "
                   f"({int((seg == HEADWEAR_PART_ID).sum())} px), strands {under}", flush=True)
-            b = rs.passes["beauty"]
-            row.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+            row.append(beauty_tile(rs.passes))
     write_png(a.out, contact_sheet(top + bottom, columns=a.samples))
     print(f"wrote {a.out}: top = without headwear, bottom = with (beanie, cap alternating); {a.samples} samples "
           f"at {a.resolution}²")

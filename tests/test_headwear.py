@@ -38,18 +38,10 @@ def test_bad_headwear_fields_name_the_field(make_manifest, over, field):
     assert e.value.path == field
 
 
-def test_bad_kind_exits_2_naming_the_field(tmp_path, face_model_path):
-    import subprocess
-    import sys
-
-    toml = tmp_path / "m.toml"
-    toml.write_text(f'[face_model]\npath = "{face_model_path}"\n[accessories]\nenabled = true\n'
-                    'headwear_probability = 1.0\nheadwear_kinds = ["beanie", "tophat"]\n')
-    r = subprocess.run([sys.executable, "-m", "datagen", "run", str(toml), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2, r.stderr
-    assert "accessories.headwear_kinds[1]" in r.stderr + r.stdout and "tophat" in r.stderr + r.stdout
-    assert not (tmp_path / "o" / "dataset.json").exists()
+def test_bad_kind_exits_2_naming_the_field(cli_refuses):
+    err = cli_refuses('[accessories]\nenabled = true\nheadwear_probability = 1.0\nheadwear_kinds = ["beanie", "tophat"]\n',
+                      "accessories.headwear_kinds[1]")
+    assert "tophat" in err
 
 
 def _fit(face_model, kind, seed):
