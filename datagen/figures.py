@@ -16,9 +16,12 @@ from .display import meter_exposure, to_display, to_uint8
 from .manifest import load_manifest
 
 QUICKSTART = Path(__file__).resolve().parents[1] / "manifests" / "quickstart.toml"
+# The job seed the docs figures were made with (the quickstart's until stop 26, now 2042): a
+# figure's people stay the same when the quickstart's seed moves.
+FIGURE_SEED = 2026
 
 
-def figure_manifest(samples: int, resolution: int, *, seed: int | None = None,
+def figure_manifest(samples: int, resolution: int, *, seed: int = FIGURE_SEED,
                     distance_cm: list[float] | None = None, **sections):
     """The quickstart with `samples` samples of as many identities at resolution², completion off.
 
@@ -26,7 +29,7 @@ def figure_manifest(samples: int, resolution: int, *, seed: int | None = None,
     ``accessories={"enabled": False}``.
     """
     q = load_manifest(QUICKSTART)
-    job = {"samples": samples} if seed is None else {"samples": samples, "seed": seed}
+    job = {"samples": samples, "seed": seed}
     camera = {"resolution": [resolution] * 2}
     if distance_cm is not None:
         camera["distance_cm"] = list(distance_cm)

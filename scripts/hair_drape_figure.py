@@ -11,43 +11,32 @@ back (distance_cm) so the shoulders and chest are in frame, as scripts/garment_k
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from datagen.display import meter_exposure, to_display, to_uint8, write_png
-from datagen.manifest import load_manifest
+from datagen.display import write_png
+from datagen.figures import beauty_tile, figure_manifest
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
-
-REPO = Path(__file__).resolve().parent.parent
 KINDS = ("tshirt", "hoodie", "collared_shirt")
 
 
 def manifest(a, kind: str, yaw: float, drape: bool):
-    q = load_manifest(REPO / "manifests" / "quickstart.toml")
-    n = a.identities
     fixed = [0.0, 0.0]
-    return dataclasses.replace(
-        q, job=dataclasses.replace(q.job, samples=n), identity=dataclasses.replace(q.identity, count=n),
-        camera=dataclasses.replace(q.camera, resolution=[a.resolution] * 2, distance_cm=list(a.distance),
-                                   yaw_deg=[yaw, yaw], pitch_deg=[5.0, 5.0]),
-        head_pose=dataclasses.replace(q.head_pose, yaw_deg=fixed, pitch_deg=fixed, roll_deg=fixed),
-        hair=dataclasses.replace(q.hair, styles=["long"], drape_on_body=drape),
-        projection=dataclasses.replace(q.projection, enabled=False),
-        accessories=dataclasses.replace(q.accessories, enabled=False),
-        clothing=dataclasses.replace(q.clothing, kinds={kind: 1.0}))
+    return figure_manifest(a.identities, a.resolution,
+                           camera={"resolution": [a.resolution] * 2, "distance_cm": list(a.distance),
+                                   "yaw_deg": [yaw, yaw], "pitch_deg": [5.0, 5.0]},
+                           head_pose={"yaw_deg": fixed, "pitch_deg": fixed, "roll_deg": fixed},
+                           hair={"styles": ["long"], "drape_on_body": drape}, accessories={"enabled": False},
+                           clothing={"kinds": {kind: 1.0}})
 
 
 def render(m, n: int) -> list[np.ndarray]:
     w = Worker(m, tempfile.mkdtemp())
     out = []
     for i in range(n):
-        rs = w.render(plan_sample(m, i), complete=False)
-        b = rs.passes["beauty"]
-        out.append(to_uint8(to_display(b, meter_exposure(b, rs.passes["skin_mask"]))))
+        out.append(beauty_tile(w.render(plan_sample(m, i), complete=False).passes))
     return out
 
 

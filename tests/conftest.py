@@ -215,6 +215,17 @@ def expected_layers():
 
 
 @pytest.fixture(scope="module")
+def prior():
+    """The bundled 64x64 prior (datagen.neural.prior.BUNDLED_PRIOR), in eval mode."""
+    from datagen.neural.checkpoints import open_generator
+    from datagen.neural.prior import BUNDLED_PRIOR
+
+    g = open_generator(BUNDLED_PRIOR)
+    g.eval()
+    return g
+
+
+@pytest.fixture(scope="module")
 def torch_one_thread():
     """Tiny convolutions run fastest single-threaded (and do not fight parallel test runs)."""
     import torch

@@ -19,7 +19,6 @@ from datagen.neural.checkpoints import generator_fingerprint, open_generator
 from datagen.neural.encoder import (EncoderConfig, EncoderTrainer, encoder_path_for, fit_logits, load_encoder,
                                     load_encoder_for, random_keep_masks, save_encoder)
 from datagen.neural.energies import FallbackDistance
-from datagen.neural.prior import BUNDLED_PRIOR
 from datagen.neural.project import ProjectionOptions, project
 
 WEIGHTS = Path(__file__).parent / "data" / "sg2_tiny_weights.safetensors"
@@ -27,24 +26,12 @@ CFG = EncoderConfig(batch=32, pool_size=128, pool_steps=100, n_basis=16, width=1
                     save_every=5, seed=7)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")
 def G():
     g = open_generator(WEIGHTS)
-    g.eval()
-    return g
-
-
-@pytest.fixture(scope="module")
-def prior():
-    g = open_generator(BUNDLED_PRIOR)
     g.eval()
     return g
 

@@ -16,29 +16,15 @@ import torch
 from datagen.errors import ManifestError
 from datagen.manifest import parse_manifest
 from datagen.neural.basis import SeededBasis
-from datagen.neural.checkpoints import open_generator
 from datagen.neural.encoder import random_keep_masks
 from datagen.neural.energies import FallbackDistance
-from datagen.neural.prior import BUNDLED_PRIOR
 from datagen.neural.project import ProjectionOptions, lr_at, project
 
 TODAY = ProjectionOptions(iterations=20, energy="fallback", anchor=False)
 BUDGET = replace(TODAY, lr=0.5, lr_schedule="cosine", lr_final=0.01, adam_beta1=0.5)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def prior():
-    g = open_generator(BUNDLED_PRIOR)
-    g.eval()
-    return g
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _heldout(G, n=3, seed=2020):

@@ -22,16 +22,14 @@ import tracemalloc
 
 import numpy as np
 
-from .spine import DEFAULT_MANIFEST
+from .common import add_common_arguments
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("alpha", help="alpha pass: strand-coverage cost per sample and error vs 1024 sub-samples")
-    p.add_argument("--manifest", default=str(DEFAULT_MANIFEST))
-    p.add_argument("--resolutions", default="256,512", help="comma-separated square resolutions")
+    add_common_arguments(p, samples=None, json_help="write the rows here as JSON")
     p.add_argument("--samples", default="4,5", help="comma-separated sample indices (hair in view)")
     p.add_argument("--reference-grid", type=int, default=32, help="n of the n x n reference grid")
-    p.add_argument("--json", help="write the rows here as JSON")
     p.add_argument("--figure", help="write a PNG of the first resolution's samples here: alpha with 16 | 64 on "
                    "edges | the reference, and 8 x |64 - reference|, each with a 4x crop of the most fractional "
                    "strand region")
