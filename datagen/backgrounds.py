@@ -6,7 +6,7 @@ sample is lit by (a backplate brings its own environment light):
 
     {"kind": "environment"}
     {"kind": "backplate", "plate": path, "hdr": path | None, "crop": {"zoom", "x", "y"},
-     "fill": "hdr" | "sh2"}
+     "fill": "hdr" | "sh2", "depth_cm": the plate's plane, camera space}
     {"kind": "set", "room": {...}, "boxes": [{...}], "window": {...}}
 
 The set is placed in world coordinates (cm, +Y up, the face looks along +Z, the camera orbits
@@ -176,6 +176,9 @@ def draw_background(m: Manifest, rng: np.random.Generator, camera, lights: list[
     else:
         env.update(source="backplate_sh", plate_path=str(plate), tint_rgb=[1.0, 1.0, 1.0], rotation_deg=0.0,
                    view_rotation=np.asarray(camera.world_from_camera, np.float64)[:3, :3].tolist())
+    # The plate's plane: the head's depth (the world origin, which the camera aims at) plus the
+    # manifest's distance behind it, in camera space along the optical axis.
+    head_depth = -float(fwd @ np.asarray(camera.world_from_camera, np.float64)[:3, 3])
     rec = {"kind": "backplate", "plate": str(plate), "hdr": None if hdr is None else str(hdr), "crop": crop,
-           "fill": "hdr" if hdr is not None else "sh2"}
+           "fill": "hdr" if hdr is not None else "sh2", "depth_cm": head_depth + float(bg.plate_behind_subject_cm)}
     return rec, [env] + list(lights[1:])

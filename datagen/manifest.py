@@ -700,6 +700,11 @@ class BackgroundSection:
     backplate_dir: str = ""
     # Crop of the plate: 1 = the largest crop of the frame's aspect, z = 1/z of that (zoomed in).
     plate_zoom: list = _range(1.0, 1.3, 1.0, 8.0)
+    # How far behind the head (cm, along the optical axis) the photo's content is taken to lie:
+    # a thin-lens camera defocuses the plate as it would a wall at that depth, and the USD card
+    # that stands for the plate is placed there. At most 8 m: the card stays inside the camera's
+    # far clip (20 x its distance + 10 m), and farther walls blur almost as infinity does.
+    plate_behind_subject_cm: float = field(default=250.0, metadata=_meta(min=20.0, max=800.0))
     # Furniture-like boxes in the set; the upper bound sizes the scene's fixed slots.
     set_boxes: list = field(default_factory=lambda: [3, 6], metadata=_meta(kind="int_range", min=0, max=16))
     # Radiance of the set's window (a rectangle emitter), times a daylight colour.

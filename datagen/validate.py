@@ -419,6 +419,7 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
             k = int(np.argmax(np.abs(xy - rec_xy).max(axis=1)))
             sr.errors.append(f"landmark {k}: recorded {rec_xy[k].round(4).tolist()} but the USD camera "
                              f"projects it to {xy[k].round(4).tolist()} ({lm_err:.4g} px)")
+    _check_backplate(sr, rec, usd_path, layers, cam)
     tri = layers.get("triangle_id")
     if tri is not None and "barycentric" in layers:
         fg = tri >= 0
@@ -465,6 +466,35 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         sr.checks["skin_mask_mismatch_fraction"] = mism
         if mism > MASK_MISMATCH_TOL:
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _check_backplate(sr, rec, usd_path, layers, cam) -> None:
+    """A backplate sample's USD holds the plate's card: it fills the frame exactly (its corners
+    project to the frame's corners), lies behind every surface the depth layer holds, and its
+    texture is the sample's listed plate file."""
+    from .io import usd as usd_io
+
+    bg = (rec.get("params") or {}).get("background") or {}
+    if bg.get("kind") != "backplate":
+        return
+    card = usd_io.read_backplate(usd_path)
+    if card is None:
+        sr.errors.append("a backplate sample's USD holds no plate card (/World/Background/Plate)")
+        return
+    xy = usd_io.project_points(usd_path, card["points"])
+    w, h = cam["width"], cam["height"]
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)
+    err = float(np.abs(xy - corners).max())
+    sr.checks["backplate_card_corner_err_px"] = err
+    if err > REPROJECTION_TOL_PX:
+        sr.errors.append(f"the plate card's corners project {err:.4g} px from the frame's corners")
+    listed = (rec["files"].get("plate") or {}).get("path")
+    if listed is None or Path(card["texture"]).name != listed:
+        sr.errors.append(f"the plate card's texture {Path(card['texture']).name} is not the sample's plate file {listed}")
+    depth = layers.get("depth")
+    if depth is not None and np.any(depth > 0) and float(depth.max()) >= card["depth_cm"]:
+        sr.errors.append(f"a surface at depth {float(depth.max()):.4g} cm lies behind the plate card "
+                         f"({card['depth_cm']:.4g} cm)")
 
 
 def _check_mesh_triangles(sr, layers, usd_path, cfw) -> None:

@@ -323,7 +323,7 @@ def _rig_info_for(sample_path, rig_relpath):
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
                        material, parts=None, iris_rgb=None, groom_relpath=None, face_strands=None,
-                       extra_meshes=None, extra_lights=None) -> None:
+                       extra_meshes=None, extra_lights=None, backplate=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -343,6 +343,7 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     `extra_lights`: {prim path: light dict} of emitters that belong to a part of the scene rather
     than to the sample's lighting (the set's window), written as UsdLux prims at those paths, outside
     /World/Lights (which holds the sample's lights, the ones `read_sample_stage` returns).
+    `backplate`: the keyword arguments of _write_backplate (the plate's card), or None.
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -380,6 +381,8 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
         _write_extra_mesh(stage, **mesh)
     for light_path, light in sorted((extra_lights or {}).items()):
         _write_light(stage, light_path, light)
+    if backplate is not None:
+        _write_backplate(stage, **backplate)
     stage.GetRootLayer().Save()
 
 
@@ -852,6 +855,77 @@ def write_encoded_normal_map(normal_exr) -> Path:
     with OpenEXR.File(header, channels) as f:
         f.write(str(dst))
     return dst
+
+
+BACKPLATE_KEY = "datagen:backplate"  # customData of the plate's card (no datagen:partId: not re-cast)
+
+
+def _write_backplate(stage, prim: str, *, points, faces, st, texture: str, depth_cm: float) -> None:
+    """The backplate's card (render/backplate.plate_card): a two-triangle mesh that fills the
+    camera's frame at camera depth `depth_cm`, double-sided, with primvar st and a
+    UsdPreviewSurface that emits the plate's radiance texture (linear, already exposed) and
+    reflects nothing. It carries no datagen:partId: `datagen validate` re-casts the scene's
+    surfaces, and the plate is no surface of the render (its pixels are the rays that miss,
+    label 87, depth 0). A DCC should hide it from all but camera rays, as the renderer does
+    (customData says so; UsdPreviewSurface has no such switch)."""
+    path = Sdf.Path(prim)
+    for parent in reversed(path.GetParentPath().GetPrefixes()):
+        if not stage.GetPrimAtPath(parent).IsValid():
+            UsdGeom.Xform.Define(stage, parent)
+    m = UsdGeom.Mesh.Define(stage, path)
+    pts = np.asarray(points, np.float32)
+    f = np.asarray(faces, np.int32)
+    m.CreatePointsAttr(_vec3f_array(pts))
+    m.CreateExtentAttr(_extent(pts))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    m.CreateDoubleSidedAttr(True)
+    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+    pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32)))
+    p = m.GetPrim()
+    p.SetCustomDataByKey(BACKPLATE_KEY, json.dumps({
+        "depth_cm": float(depth_cm), "texture": str(texture),
+        "note": "the backplate: camera rays that miss the scene see this texture at their film position "
+                "(thin lens: where they meet this plane); emission only, to be hidden from secondary rays"},
+        sort_keys=True))
+    mat, surf = _preview_surface(stage, f"{prim}Look")
+    reader = UsdShade.Shader.Define(stage, f"{prim}Look/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{prim}Look/PlateTexture")
+    tex.CreateIdAttr("UsdUVTexture")
+    file_in = tex.CreateInput("file", Sdf.ValueTypeNames.Asset)
+    file_in.Set(Sdf.AssetPath(_anchored(texture)))
+    file_in.GetAttr().SetColorSpace(LINEAR_REC709)
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+        reader.CreateOutput("result", Sdf.ValueTypeNames.Float2))
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    for wrap in ("wrapS", "wrapT"):
+        tex.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
+    surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    UsdShade.MaterialBindingAPI.Apply(p).Bind(mat)
+
+
+def read_backplate(sample_path) -> dict | None:
+    """{"points" (4, 3), "st" (4, 2), "texture" (path next to the stage), "depth_cm"} of a
+    sample's backplate card, or None when the sample has none."""
+    stage = _open(sample_path)
+    for prim in stage.Traverse():
+        info = prim.GetCustomDataByKey(BACKPLATE_KEY)
+        if info is None:
+            continue
+        info = json.loads(info)
+        m = UsdGeom.Mesh(prim)
+        st = UsdGeom.PrimvarsAPI(m).GetPrimvar("st").Get()
+        return {"points": np.asarray(m.GetPointsAttr().Get(), np.float64), "st": np.asarray(st, np.float32),
+                "faces": np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3),
+                "texture": Path(sample_path).parent / info["texture"], "depth_cm": info["depth_cm"]}
+    return None
 
 
 def _preview_surface(stage, path: str) -> tuple[UsdShade.Material, UsdShade.Shader]:

@@ -209,3 +209,62 @@ def missed_pixels(renderer) -> np.ndarray:
     hit = renderer.scene.ray_test(ray)
     dr.eval(hit)
     return ~np.array(hit, dtype=bool).reshape(renderer.height, renderer.width)
+
+
+def plate_card(camera, depth_cm: float, radiance: np.ndarray) -> dict:
+    """The plate as a DCC can show it: a rectangle at camera depth `depth_cm` that the pinhole
+    camera sees as exactly the frame (its corners are the film corners unprojected to that
+    depth), textured with the radiance the renderer gave the camera rays that missed (already
+    exposed: emission, not a lit surface). Film (x, y) maps linearly to texture (s, 1 - t).
+    {"points" (4, 3) world cm, "faces" (2, 3), "st" (4, 2), "radiance" (2H, 2W, 3), "depth_cm"}."""
+    w, h = float(camera.width), float(camera.height)
+    film = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+    d = float(depth_cm)
+    pc = np.stack([(film[:, 0] - camera.cx) / camera.fx * d, (film[:, 1] - camera.cy) / camera.fy * d,
+                   np.full(4, d)], axis=1)
+    wfc = np.asarray(camera.world_from_camera, np.float64)
+    points = pc @ wfc[:3, :3].T + wfc[:3, 3]
+    st = np.stack([film[:, 0] / w, 1.0 - film[:, 1] / h], axis=1)
+    return {"points": points.astype(np.float64), "faces": np.array([[0, 2, 1], [0, 3, 2]], np.int32),
+            "st": st.astype(np.float32), "radiance": np.asarray(radiance, np.float32), "depth_cm": d}
+
+
+def defocus_radius_px(camera, depth_cm: float) -> float:
+    """The circle of confusion's radius in film pixels of a plane at camera depth `depth_cm`
+    through the camera's thin lens (0 for a pinhole): a ray from aperture point o aimed at the
+    focus plane (distance s) meets the plane z = D at normalised position chief + o (1/D - 1/s),
+    so the plane's points spread over a disk of radius fx r |1/D - 1/s| on the film."""
+    a = getattr(camera, "aperture", None)
+    if a is None:
+        return 0.0
+    return float(camera.fx) * float(a["aperture_radius_cm"]) * abs(1.0 / float(depth_cm) - 1.0 / float(a["focus_distance_cm"]))
+
+
+def disk_kernel(radius: float) -> np.ndarray:
+    """(2R+1, 2R+1) normalised uniform disk of `radius` texels, each cell weighted by the share
+    of it inside the disk (4x4 sub-cells: a soft rim instead of a stair-stepped one)."""
+    r = int(np.ceil(radius))
+    off = np.arange(-r, r + 1, dtype=np.float64)
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    x = (off[:, None] + sub[None, :]).ravel()
+    inside = (x[:, None] ** 2 + x[None, :] ** 2) <= radius * radius
+    k = inside.reshape(2 * r + 1, 4, 2 * r + 1, 4).mean(axis=(1, 3))
+    return k / k.sum()
+
+
+def defocus_plate(plate: np.ndarray, radius_px: float) -> np.ndarray:
+    """The framed plate (SUPERSAMPLE x the film) as a thin lens sees a plane whose circle of
+    confusion has `radius_px` film pixels: convolved with that disk (FFT, edges extended: the
+    photo holds nothing beyond its crop). The expectation of every camera sample's view through
+    the aperture, so the plate stays noise-free (it is added after the denoiser); it leaves out
+    only how the subject's edge hides part of the aperture from the plate behind it."""
+    radius = float(radius_px) * SUPERSAMPLE
+    if radius < 0.5 / SUPERSAMPLE:
+        return plate
+    from scipy.signal import fftconvolve
+
+    k = disk_kernel(radius)
+    r = k.shape[0] // 2
+    padded = np.pad(plate.astype(np.float64), ((r, r), (r, r), (0, 0)), mode="edge")
+    out = np.stack([fftconvolve(padded[..., c], k, mode="valid") for c in range(plate.shape[2])], axis=-1)
+    return np.clip(out, 0.0, None).astype(np.float32)

@@ -295,8 +295,10 @@ class WriterStage:
             face_strands=face_strands_for_usd(identity, rs.points_world),
             extra_meshes=self.indexed(self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity)
                                       + set_meshes(rs.spec)),
-            extra_lights=set_lights(rs.spec))
+            extra_lights=set_lights(rs.spec), backplate=self.backplate_card(rs, staging / f"{name}_plate.exr"))
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
+        if (staging / f"{name}_plate.exr").is_file():
+            files.append(("plate", staging / f"{name}_plate.exr"))
         if rs.dense is not None:
             dense_path = staging / f"{name}_dense_landmarks.npz"
             with open(dense_path, "wb") as f:  # np.savez_compressed writes no timestamps: stable bytes
@@ -306,6 +308,18 @@ class WriterStage:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def backplate_card(self, rs: RenderedSample, texture_path: Path) -> dict | None:
+        """The plate's card for the USD (render/backplate.plate_card, handed over by the
+        background contributor), its radiance written as `texture_path`; None without a plate."""
+        from ..render.contributors.background import BACKPLATE_PRIM
+
+        card = rs.posed_meshes.get(BACKPLATE_PRIM)
+        if card is None:
+            return None
+        exr_io.write_rgb_texture(texture_path, card["radiance"])
+        return {"prim": BACKPLATE_PRIM, "points": card["points"], "faces": card["faces"], "st": card["st"],
+                "texture": texture_path.name, "depth_cm": card["depth_cm"]}
 
     def indexed(self, meshes: list[dict]) -> list[dict]:
         """Mark the meshes `mesh_triangle_id` indexes when the manifest asks for that layer:

@@ -5,7 +5,10 @@ the frame and scales it to the sample's exposure; the scene (render/scene.py) th
 beauty sample whose camera ray reaches no surface the plate's radiance at its film position,
 instead of the environment the ray would see. The plate is the background of the render
 itself, so antialiased silhouettes and single hair strands blend with it correctly. Its pixels
-carry the `background` part id and no depth (0, as every background pixel).
+carry the `background` part id and no depth (0, as every background pixel). The photo is taken
+to lie on a plane `background.plate_behind_subject_cm` behind the head: a thin-lens camera sees
+it defocused by that plane's circle of confusion (render/backplate.defocus_plate), and the
+sample's USD holds it as a card on that plane (`posed_meshes`, render/backplate.plate_card).
 
 The set: one mesh of fixed size (a room of five walls with its side beyond the camera open, and
 `background.set_boxes[1]` box slots, 4 vertices per face so every face is flat and has its own
@@ -23,6 +26,8 @@ rectangle into (WINDOW_CORNERS, WINDOW_FACES), which /World/Set/Window repeats.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ...registry import PartSpec
@@ -33,6 +38,8 @@ from ..jit_arrays import jit_array
 BACKGROUND_PART_ID = 87
 SET_PART_ID = 88
 SET_KEY, WINDOW_KEY = "set_room", "set_window"
+BACKPLATE_PRIM = "/World/Background/Plate"
+PLATE_CARD_FAR_CM = 1e5  # the card of a plate record without a depth
 # After the face meshes, before the hair (1 << 29) and the lights (1 << 30).
 SET_ORDER = (1 << 28,)
 N_WALLS = 5
@@ -112,6 +119,10 @@ class BackgroundContributor(SceneContributor):
         self.parts = tuple(parts)
         self.miss_radiance = None  # (2H, 2W, 3) plate radiance of the current sample, or None
         self.plate_exposure = None
+        self.plate_depth_cm = None  # camera depth of the plate's plane (a thin lens defocuses it)
+        self.plate_defocus_px = 0.0  # its circle of confusion's radius, film pixels
+        self._card = {}  # {BACKPLATE_PRIM: the plate's card} of the current sample
+        self._report = ({}, {})
 
     # ---------------------------------------------------------------- scene
     def objects(self, mi) -> list:
@@ -151,10 +162,34 @@ class BackgroundContributor(SceneContributor):
         rec = (spec.background if spec is not None else None) or {"kind": "environment"}
         self.miss_radiance = None
         self.plate_exposure = None
+        self.plate_depth_cm = None
+        self.plate_defocus_px = 0.0
+        self._card = {}
+        self._report = ({}, {})
         if self.has_set:
             self._place_set(ctx, rec if rec["kind"] == "set" else None)
         if rec["kind"] == "backplate":
-            self.miss_radiance = self._plate(spec, rec)
+            from ..backplate import defocus_plate, defocus_radius_px, plate_card
+
+            sharp = self._plate(spec, rec)
+            # Records drawn before the plate had a depth: a plane far away.
+            self.plate_depth_cm = rec.get("depth_cm") or PLATE_CARD_FAR_CM
+            # The camera sees the plate through its lens; the card holds the photo itself, which
+            # a DCC's own thin lens blurs alike.
+            self.plate_defocus_px = defocus_radius_px(spec.camera, self.plate_depth_cm)
+            t0 = time.perf_counter()
+            self.miss_radiance = defocus_plate(sharp, self.plate_defocus_px)
+            self._report = ({"backplate_defocus": time.perf_counter() - t0},
+                            {"backplate_defocus_px": self.plate_defocus_px})
+            self._card = {BACKPLATE_PRIM: plate_card(spec.camera, self.plate_depth_cm, sharp)}
+
+    def sample_report(self) -> tuple[dict, dict]:
+        """The plate's defocus: its cost and circle of confusion (backplate samples only)."""
+        return self._report
+
+    def posed_meshes(self) -> dict:
+        """The plate's card (render/backplate.plate_card) for the sample's USD."""
+        return dict(self._card)
 
     def _place_set(self, ctx: SceneContext, rec: dict | None) -> None:
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
