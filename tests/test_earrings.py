@@ -68,10 +68,11 @@ def test_lobes_are_the_bottom_of_each_ear(face_model):
 
 @pytest.mark.parametrize("kind, radius", [("stud", 0.6), ("hoop", 0.6), ("hoop", 1.5)])
 def test_earrings_touch_the_lobe_and_never_enter_the_head(face_model, kind, radius):
-    """Each earring meets its lobe within 2 mm of the skin (nearest skin point, Mitsuba's
-    closest-surface query by ray casts along the lobe normal), and no earring vertex is inside
-    the head: a ray from it along the lobe's normal never meets the skin's back face first."""
-    from datagen.accessories.earrings import EarringParams, N_U, N_V, fit_earrings
+    """A stud meets its lobe within 2 mm of the skin (ray casts along the lobe normal); a hoop's
+    wire passes through the lobe at its piercing, inside the lobe; and no earring vertex is
+    inside the head (a hoop's: away from the piercing): a ray from it along the lobe's normal
+    never meets the skin's back face first."""
+    from datagen.accessories.earrings import MAX_THROUGH_ARC_CM, EarringParams, N_U, N_V, fit_earrings
     from datagen.landmarks import vertex_normals
     from datagen.render.mitsuba_env import mitsuba
 
@@ -100,12 +101,30 @@ def test_earrings_touch_the_lobe_and_never_enter_the_head(face_model, kind, radi
 
     n_one = N_U * N_V
     for i, lobe in enumerate(e.lobes):
-        # Attachment: the skin, seen from the attachment point along -N, is within 2 mm.
-        hit, t, _ = cast(e.attach[i:i + 1] + 0.5 * lobe.normal, -lobe.normal)
-        assert hit[0] and abs(t[0] - 0.5) < 0.2, (kind, i, t)
         v = e.points[i * n_one:(i + 1) * n_one].astype(np.float64)
+        if kind == "stud":
+            # Attachment: the skin, seen from the attachment point along -N, is within 2 mm.
+            hit, t, _ = cast(e.attach[i:i + 1] + 0.5 * lobe.normal, -lobe.normal)
+            assert hit[0] and abs(t[0] - 0.5) < 0.2, (kind, i, t)
+        else:
+            # The piercing is inside the lobe: along N it leaves the lobe's outer face within
+            # the lobe's half-thickness, and along -N its back face (or the head it joins).
+            for d, most in ((lobe.normal, 0.65), (-lobe.normal, 1.3)):
+                hit, t, n = cast(e.attach[i:i + 1], d)
+                assert hit[0] and t[0] < most and float(n[0] @ d) > 0, (kind, i, d, t)
         hit, t, n = cast(v, lobe.normal)
         inside = hit & (np.einsum("ij,j->i", n, lobe.normal) > 0)  # leaves the skin: it started inside
+        if kind == "hoop":
+            # The wire runs through the lobe: the ring sections (u) inside the skin are one
+            # stretch through the piercing (u = 0), no longer than the lobe allows.
+            sections = inside.reshape(N_U, N_V).any(axis=1)
+            assert sections[0], (kind, i)
+            rolled = np.roll(sections, N_U // 2)  # the piercing in the middle
+            idx = np.flatnonzero(rolled)
+            assert np.all(np.diff(idx) == 1), (kind, i, np.flatnonzero(sections))
+            step = 2 * np.pi * radius / N_U
+            assert len(idx) * step <= MAX_THROUGH_ARC_CM + 2 * step, (kind, i, len(idx) * step)
+            continue
         assert not inside.any(), (kind, i, int(inside.sum()))
 
 

@@ -6,11 +6,18 @@ temple, z in EAR_Z); the lobe's bottom is the ear's lowest vertex, the piercing 
 (|n_x| > 0.5) vertices LOBE_BAND_CM above it: the vertex nearest their mean is the anchor, their
 mean normal the lobe's outward normal N (the lobe faces outward and a little forward).
 
-Kinds (EARRING_KINDS): `stud`, a sphere flattened along N, sitting on the lobe's outer face;
-`hoop`, a torus of 0.6-1.5 cm radius in the lobe's plane (spanned by the lobe's downward and
-forward tangents), its top at the piercing, in front of the lobe's outer face. Both lie GAP_CM
-off the skin: after placing, each is pushed out along N until every vertex is GAP_CM outside the
-nearest skin triangle (SkinDistance), so it touches the lobe and never enters it. Both ears alike.
+Kinds (EARRING_KINDS): `stud`, a sphere flattened along N, sitting on the lobe's outer face,
+GAP_CM off the skin: after placing, it is pushed out along N until every vertex is GAP_CM outside
+the nearest skin triangle (SkinDistance), so it touches the lobe and never enters it. `hoop`, a
+torus of 0.6-1.5 cm radius through the lobe, as a pierced hoop is worn: its wire passes through
+the lobe's mid-plane at the piercing (half the lobe's thickness behind the anchor, measured along
+-N by the skin distance) along N, so the ring hangs in the plane of N and the lobe's downward
+tangent (seen face-on from the front, edge-on from the side). Where a vertical ring would enter
+the neck or jaw below the lobe, it swings out about the lobe's forward axis through the piercing
+(SWING_STEP_DEG steps, up to MAX_SWING_DEG) until the wire is GAP_CM outside the skin everywhere
+but in one stretch of at most MAX_THROUGH_ARC_CM through the piercing (the lobe): it rests
+against the neck as a heavy hoop does. Only the wire inside the lobe is inside the skin. Both
+ears alike.
 
 One vertex grid (N_U x N_V, wrapped both ways) for both kinds, so the scene's slot never changes:
 the stud's pole rows collapse to the poles (their triangles are degenerate and never hit).
@@ -30,6 +37,11 @@ LOBE_BAND_CM = (0.25, 0.75)
 GAP_CM = 0.02
 STUD_FLATTEN = 0.7
 METALS = ("Au", "Ag")
+LOBE_HALF_THICKNESS_CM = 0.2  # the piercing's depth when the lobe's back face is not found within MAX_LOBE_CM
+MAX_LOBE_CM = 1.2
+MAX_THROUGH_ARC_CM = 1.6  # the wire's one stretch inside the skin, through the (thick ICT) lobe
+CHECK_POINTS = 96  # centre-line samples of the clearance check
+SWING_STEP_DEG, MAX_SWING_DEG = 5.0, 75.0
 # (eta, k) per RGB channel: Mitsuba's tabulated Au / Ag as its RGB variants give them
 # (`roughconductor` with `material`; tests/test_earrings.py keeps them equal).
 METAL_ETA_K = {"Au": ((0.143036, 0.375307, 1.44205), (3.983, 2.38556, 1.60336)),
@@ -109,20 +121,78 @@ def find_lobes(points: np.ndarray, normals: np.ndarray, skin: np.ndarray) -> tup
     return out[0], out[1]
 
 
+def piercing(lobe: Lobe, dist: "SkinDistance") -> np.ndarray:
+    """The piercing on the lobe's mid-plane: half-way from the anchor (outer face) to where a
+    march along -N leaves the lobe's back face; LOBE_HALF_THICKNESS_CM deep where it does not
+    within MAX_LOBE_CM (a lobe joined to the cheek)."""
+    s = np.linspace(0.02, MAX_LOBE_CM, 60)
+    d = dist(lobe.anchor[None, :] - s[:, None] * lobe.normal[None, :])
+    out = np.flatnonzero(d > 0)
+    depth = 0.5 * float(s[out[0]]) if len(out) and out[0] > 0 else LOBE_HALF_THICKNESS_CM
+    return lobe.anchor - depth * lobe.normal
+
+
+def _hoop(params: EarringParams, lobe: Lobe, top: np.ndarray, swing_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(points, normals) of a hoop whose wire passes through `top` along the lobe's normal, its
+    plane swung out by `swing_deg` about the lobe's forward axis."""
+    a = np.radians(swing_deg)
+    fwd = np.cross(lobe.down, lobe.normal)
+    down = np.cos(a) * lobe.down + np.sin(a) * lobe.normal  # the bottom swings outward
+    through = np.cos(a) * lobe.normal - np.sin(a) * lobe.down
+    r_ring, r_wire = params.hoop_radius_cm, params.wire_radius_cm
+    centre = top + down * r_ring
+    u = np.linspace(0.0, 2 * np.pi, N_U, endpoint=False)[:, None]  # u = 0 at the piercing
+    v = np.linspace(0.0, 2 * np.pi, N_V, endpoint=False)[None, :]
+    radial = (-np.cos(u))[..., None] * down + np.sin(u)[..., None] * through  # (N_U, 1, 3)
+    tube = np.cos(v)[..., None] * radial + np.sin(v)[..., None] * fwd
+    pts = centre + r_ring * radial + r_wire * tube
+    return pts.reshape(-1, 3), np.broadcast_to(tube, pts.shape).reshape(-1, 3)
+
+
+def _through_lobe_shortfall(params: EarringParams, lobe: Lobe, top: np.ndarray, swing_deg: float,
+                            dist: "SkinDistance") -> float:
+    """How far (cm) the hoop's wire enters the skin anywhere but in the lobe it pierces: its
+    centre line (CHECK_POINTS samples from the piercing round the ring) may run inside the skin
+    only in one stretch through the piercing of at most MAX_THROUGH_ARC_CM; everywhere else the
+    wire's surface must stay GAP_CM outside. 0 when it does."""
+    a = np.radians(swing_deg)
+    down = np.cos(a) * lobe.down + np.sin(a) * lobe.normal
+    through = np.cos(a) * lobe.normal - np.sin(a) * lobe.down
+    r = params.hoop_radius_cm
+    u = np.linspace(0.0, 2 * np.pi, CHECK_POINTS, endpoint=False)[:, None]
+    line = top + down * r + r * ((-np.cos(u)) * down + np.sin(u) * through)
+    short = GAP_CM - (dist(line) - params.wire_radius_cm)  # > 0: the wire is too close or inside
+    inside = short > 0
+    fwd = int(np.argmin(inside)) if not inside.all() else CHECK_POINTS  # the stretch from the piercing on
+    back = int(np.argmin(inside[::-1])) if not inside.all() else CHECK_POINTS
+    run = np.zeros(CHECK_POINTS, bool)
+    run[:fwd] = True
+    if back:
+        run[CHECK_POINTS - back:] = True
+    arc = run.sum() * 2 * np.pi * r / CHECK_POINTS
+    rest = float(short[~run].max()) if (~run).any() else 0.0
+    return max(rest, 0.0) + max(arc - MAX_THROUGH_ARC_CM, 0.0)
+
+
+def _fit_hoop(params: EarringParams, lobe: Lobe, dist: "SkinDistance") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points, normals, piercing) of a hoop through the lobe, swung out as little as lets it
+    clear the skin away from the lobe; the least-bad swing when none does."""
+    top = piercing(lobe, dist)
+    swings = np.arange(0.0, MAX_SWING_DEG + 1e-9, SWING_STEP_DEG)
+    worst = []
+    for swing in swings:
+        worst.append(_through_lobe_shortfall(params, lobe, top, float(swing), dist))
+        if worst[-1] <= 0.0:
+            break
+    p, nr = _hoop(params, lobe, top, float(swings[int(np.argmin(worst))]))
+    return p, nr, top
+
+
 def _one(params: EarringParams, lobe: Lobe) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(points, normals) of one earring's grid and its attachment point, before the push-out."""
+    """(points, normals) of a stud's grid and its attachment point, before the push-out."""
     nrm, down = lobe.normal, lobe.down
     fwd = np.cross(down, nrm)
     u = np.linspace(0.0, 2 * np.pi, N_U, endpoint=False)[:, None]
-    if params.kind == "hoop":
-        r_ring, r_wire = params.hoop_radius_cm, params.wire_radius_cm
-        top = lobe.anchor + nrm * (r_wire + GAP_CM)
-        centre = top + down * r_ring
-        v = np.linspace(0.0, 2 * np.pi, N_V, endpoint=False)[None, :]
-        radial = np.cos(u)[..., None] * fwd + (-np.sin(u))[..., None] * down  # (N_U, 1, 3); u = pi/2 at the top
-        tube = np.cos(v)[..., None] * radial + np.sin(v)[..., None] * nrm
-        pts = centre + r_ring * radial + r_wire * tube
-        return pts.reshape(-1, 3), np.broadcast_to(tube, pts.shape).reshape(-1, 3), top - nrm * r_wire
     r = params.stud_radius_cm
     centre = lobe.anchor + nrm * (STUD_FLATTEN * r + GAP_CM)
     th = np.linspace(0.0, np.pi, N_V)[None, :]  # pole (outward) to pole (on the lobe)
@@ -181,12 +251,19 @@ class SkinDistance:
 
 
 def fit_earrings(params: EarringParams, points: np.ndarray, normals: np.ndarray, triangles: np.ndarray) -> Earrings:
-    """The pair on one head (head frame; `triangles` the skin's), pushed clear of the skin along
-    each lobe's normal until every vertex is at least GAP_CM outside the nearest skin triangle."""
+    """The pair on one head (head frame; `triangles` the skin's): studs pushed clear of the skin
+    along each lobe's normal until every vertex is at least GAP_CM outside the nearest skin
+    triangle, hoops through the lobe (see the module docstring)."""
     lobes = find_lobes(points, normals, np.unique(triangles))
     dist = SkinDistance(points, triangles)
     pts, nrs, att = [], [], []
     for lobe in lobes:
+        if params.kind == "hoop":
+            p, nr, a = _fit_hoop(params, lobe, dist)
+            pts.append(p)
+            nrs.append(nr)
+            att.append(a)
+            continue
         p, nr, a = _one(params, lobe)
         for _ in range(8):  # the nearest triangle changes as the earring moves: a few steps
             short = GAP_CM - dist(p)
