@@ -2,8 +2,11 @@
 
 Renders the same samples of the quickstart (hair, body, garment, glasses as configured; neural
 stage off) twice in one process: top row without masks, bottom row with a mask on every identity
-(accessories.face_mask_probability = 1, kinds from accessories.mask_kinds). Usage:
+(accessories.face_mask_probability = 1, kinds from accessories.mask_kinds). `--yaw Y` turns
+the heads to +-Y degrees (alternately), `--masked-only` renders the bottom row alone (the ear
+loops: docs/face_mask_loops_before_after.png puts two of those side by side). Usage:
     python scripts/face_mask_figure.py OUT.png [--resolution 256] [--samples 4] [--seed 2026]
+        [--yaw 65] [--masked-only]
 """
 
 from __future__ import annotations
@@ -26,13 +29,19 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--yaw", type=float, default=None)
+    ap.add_argument("--masked-only", action="store_true")
     a = ap.parse_args()
     q = figure_manifest(a.samples, a.resolution, seed=a.seed)
     on = with_section(q, "accessories", enabled=True, face_mask_probability=1.0)
     rows = []
-    for label, m in (("without", q), ("with", on)):
-        w = Worker(m, tempfile.mkdtemp())
+    for label, base in ((("with", on),) if a.masked_only else (("without", q), ("with", on))):
         for i in range(a.samples):
+            m = base
+            if a.yaw is not None:
+                yaw = a.yaw if i % 2 == 0 else -a.yaw
+                m = with_section(base, "head_pose", yaw_deg=[yaw - 3.0, yaw + 3.0])
+            w = Worker(m, tempfile.mkdtemp()) if i == 0 or a.yaw is not None else w
             spec = plan_sample(m, i)
             t0 = time.perf_counter()
             rs = w.render(spec, complete=False)

@@ -136,7 +136,8 @@ def test_the_mask_follows_the_open_jaw(face_model):
     from datagen.core import EXPRESSION_NAMES, EXPRESSION_PRESETS
 
     topo = face_model.topology
-    skin = np.unique(topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])])
+    tris = topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+    skin = np.unique(tris)
     params = FaceMaskParams(kind="surgical", colour="white", rgb=(0.7, 0.7, 0.7), print="none")
     ident = np.zeros(face_model.n_identity)
     sheets = {}
@@ -145,13 +146,48 @@ def test_the_mask_follows_the_open_jaw(face_model):
         for k, v in EXPRESSION_PRESETS[name].items():
             w[EXPRESSION_NAMES.index(k)] = v
         pts = face_model.evaluate(ident, w[:face_model.n_expression])
-        g = fit_face_mask(params, pts, topo.landmarks68, skin)
+        g = fit_face_mask(params, pts, topo.landmarks68, skin, tris)
         sheets[name] = (g.points[:N_THETA * N_PHI].reshape(N_THETA, N_PHI, 3), pts[topo.landmarks68[8]])
     (a, chin_a), (b, chin_b) = sheets["neutral"], sheets["jaw_open"]
     mid = N_THETA // 2
     assert chin_b[1] < chin_a[1] - 0.5  # the preset does open the jaw
     assert b[mid, -1, 1] < a[mid, -1, 1] - 0.4 * (chin_a[1] - chin_b[1])
     assert abs(b[mid, 0, 1] - a[mid, 0, 1]) < 0.3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ear_loops_go_over_the_ear_and_behind_it_clear_of_the_skin(face_model, seed):
+    """Each side's upper loop passes over the ear's root and the lower one under the lobe; both
+    end in the groove behind the ear, where they meet; no loop point (but its start on the mask)
+    is inside or on the skin: signed distance to the skin triangles (earrings.SkinDistance)."""
+    from datagen.accessories.earrings import SkinDistance
+    from datagen.accessories.face_mask import (LOOP_GAP_CM, LOOP_POINTS, LOOP_RADIUS_CM, N_PHI, N_THETA,
+                                               FaceMaskParams, ear_frame, fit_face_mask)
+
+    topo = face_model.topology
+    tris = topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+    skin = np.unique(tris)
+    rng = np.random.default_rng(seed)
+    pts = face_model.evaluate(rng.normal(0.0, 1.0, face_model.n_identity) * 0.8, np.zeros(face_model.n_expression))
+    g = fit_face_mask(FaceMaskParams(kind="cloth", colour="black", rgb=(0.02,) * 3, print="none"), pts,
+                      topo.landmarks68, skin, tris)
+    # The loops' centre lines: the mean of each tube ring.
+    rings = g.points[N_THETA * N_PHI:].astype(np.float64).reshape(4, LOOP_POINTS, -1, 3).mean(axis=2)
+    dist = SkinDistance(pts, tris)
+    for k, line in enumerate(rings):
+        side = float(np.sign(line[0, 0]))
+        f = ear_frame(pts[skin], side)
+        d = dist(line[1:])
+        assert d.min() > LOOP_RADIUS_CM + 0.5 * LOOP_GAP_CM, (k, d.min())
+        end = line[-1]
+        assert end[2] < f["back"] and side * end[0] < f["skull"] + 0.3, (k, end, f)  # behind the ear, on the skull
+        if k % 2 == 0:  # over the ear's root: it rises above the ear's mid-height, beside the ear
+            over = line[np.argmax(line[:, 1])]
+            assert over[1] > f["top"] - 0.8 and f["back"] - 0.5 < over[2] < f["front"] + 0.5, (k, over, f)
+        else:  # under the lobe
+            assert line[:, 1].min() < f["bottom"], (k, line[:, 1].min(), f)
+    for upper, lower in ((0, 1), (2, 3)):
+        assert np.linalg.norm(rings[upper, -1] - rings[lower, -1]) < 0.3
 
 
 def _tree_hashes(root):

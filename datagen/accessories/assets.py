@@ -33,6 +33,7 @@ class FaceMask:
     texture: np.ndarray  # (TEXTURE_RES, TEXTURE_RES, 3) linear albedo
     landmarks68: np.ndarray  # (68,) vertex ids
     skin_vertices: np.ndarray  # face and head/neck vertex ids (the hull's candidates)
+    skin_triangles: np.ndarray  # (T, 3) the same skin's triangles (the ear loops keep clear of them)
 
 
 @dataclass(frozen=True)
@@ -84,9 +85,9 @@ def make_face_mask(section, seed: int, identity_index: int, topology) -> FaceMas
     params = sample_face_mask(rng, section.face_mask_probability, list(section.mask_kinds))
     if params is None:
         return None
-    head = np.unique(_skin_triangles(topology))
+    tris = _skin_triangles(topology)
     return FaceMask(params=params, texture=mask_texture(params, rng), landmarks68=np.asarray(topology.landmarks68),
-                    skin_vertices=head)
+                    skin_vertices=np.unique(tris), skin_triangles=tris)
 
 
 def make_earrings(section, seed: int, identity_index: int, mesh: np.ndarray, topology) -> Earrings | None:
@@ -133,5 +134,5 @@ def posed_face_mask(mask: FaceMask, spec, points_world: np.ndarray) -> FaceMaskG
     r = np.asarray(spec.head_rotation, np.float64)
     t = np.asarray(spec.head_translation, np.float64)
     local = np.einsum("vi,ij->vj", np.asarray(points_world, np.float64) - t, r, optimize=False)  # R^T (p - t)
-    g = fit_face_mask(mask.params, local, mask.landmarks68, mask.skin_vertices)
+    g = fit_face_mask(mask.params, local, mask.landmarks68, mask.skin_vertices, mask.skin_triangles)
     return FaceMaskGeometry(points=pose_points(g.points, r, t), faces=g.faces, uv=g.uv, sheet_vertices=g.sheet_vertices)

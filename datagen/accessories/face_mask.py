@@ -17,9 +17,16 @@ stretched fabric would (it does not slide on the skin: it is re-fitted).
 
 Kinds (MASK_KINDS): `surgical` with three horizontal pleats in the geometry (outward folds, so
 they never reach the skin) and a flat top band; `cloth`, fitted (less clearance) with a vertical
-centre seam. Ear loops: a thin tube from each of the mask's four corners along the cheek, just
-off the skin, to the root of the ear (where it disappears behind the ear). Colour: a seeded
-choice of PALETTE by kind; cloth masks may carry a striped or dotted print (a fixed-size texture).
+centre seam. Ear loops, as worn: on each side the upper loop runs from the mask's upper corner
+along the cheek to in front of the ear's top, over the ear's root (under the helix's top) and
+down into the groove behind the ear; the lower loop from the lower corner along the jaw under the
+lobe and up behind the ear, where the two meet half-way up the ear. The ear is measured on each
+posed head (ear_frame: the skin within EAR_DEPTH_CM of the outermost point beside the jaw, as
+datagen.accessories.earrings finds the lobes; the skull's side behind it). Each loop's centre
+line is a polyline through those waypoints, resampled by arc length, then kept LOOP_GAP_CM
+outside the skin (signed distance to the nearest skin triangle, pushed along its gradient, with
+a light smoothing between pushes). Colour: a seeded choice of PALETTE by kind; cloth masks may
+carry a striped or dotted print (a fixed-size texture).
 
 Geometry has fixed sizes (grid_sizes), whatever the draw, so the scene never rebuilds.
 """
@@ -36,6 +43,10 @@ CLEARANCE_CM = {"surgical": 0.35, "cloth": 0.22}
 MIN_CLEARANCE_CM = 0.08
 PLEATS, PLEAT_DEPTH_CM = 3, 0.22
 LOOP_RADIUS_CM = 0.05
+LOOP_GAP_CM = 0.03  # the loop's surface off the skin
+EAR_DEPTH_CM = 1.2  # the ear: skin within this of the outermost point beside the jaw
+EAR_Y, EAR_Z = (-3.0, 4.0), (-3.5, 2.0)  # where the ear is looked for (head frame, cm)
+LOOP_PUSHES = 6
 TEXTURE_RES = 64
 SMOOTH_ITERATIONS = 12
 # Linear base colours (plausible dyes, not measured) per kind.
@@ -195,35 +206,81 @@ def _loop_tube(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts, f
 
 
-def _ear_loops(corners: list[np.ndarray], lm: np.ndarray, skin: np.ndarray) -> list[np.ndarray]:
-    """Four centre lines (LOOP_POINTS, 3): each corner of the mask to the root of its ear, kept
-    just off the skin (the radially outermost skin vertex near each point, plus a clearance)."""
-    from scipy.spatial import cKDTree
+def ear_frame(skin: np.ndarray, side: float) -> dict:
+    """The ear on one side of a head (`skin` (N, 3) head frame): its top, bottom, front and back
+    (y, z extremes of the skin within EAR_DEPTH_CM of the outermost point), the outermost x, and
+    the skull's side behind it (the outermost x of the skin 0.4-1.2 cm behind the ear's back, at
+    the ear's mid-height)."""
+    x = side * skin[:, 0]
+    band = (skin[:, 1] > EAR_Y[0]) & (skin[:, 1] < EAR_Y[1]) & (skin[:, 2] > EAR_Z[0]) & (skin[:, 2] < EAR_Z[1]) & (x > 0)
+    xmax = float(x[band].max())
+    ear = skin[band & (x > xmax - EAR_DEPTH_CM)]
+    top, bottom = float(ear[:, 1].max()), float(ear[:, 1].min())
+    back, front = float(ear[:, 2].min()), float(ear[:, 2].max())
+    mid = 0.5 * (top + bottom)
+    behind = (np.abs(skin[:, 1] - mid) < 0.6) & (skin[:, 2] < back - 0.4) & (skin[:, 2] > back - 1.2) & (x > 0)
+    skull = float(x[behind].max()) if behind.any() else xmax - 2.0
+    return {"top": top, "bottom": bottom, "back": back, "front": front, "mid": mid, "xmax": xmax, "skull": skull}
 
-    tree = cKDTree(skin[:, [1, 2]])  # (y, z): the side of the head seen from the side
+
+def _resample(poly: np.ndarray, n: int) -> np.ndarray:
+    """n points evenly spaced by arc length along a polyline."""
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, poly[:, k]) for k in range(3)], axis=1)
+
+
+def _clear_of_skin(paths: np.ndarray, dist, clearance: float) -> np.ndarray:
+    """The paths (L, P, 3) with every point but each one's first (on the mask) at least
+    `clearance` outside the skin: pushed along the signed distance's gradient (central
+    differences; one distance query per pass for all paths and offsets), a light smoothing
+    between the first pushes so each line stays a loop, not a zigzag."""
+    p = paths.copy()
+    h = 0.02
+    offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3), -h * np.eye(3)])  # (7, 3)
+    for k in range(2 * LOOP_PUSHES):
+        q = (p.reshape(1, -1, 3) + offsets[:, None, :]).reshape(-1, 3)
+        d = dist(q).reshape(7, *p.shape[:2])
+        short = np.maximum(clearance - d[0], 0.0)
+        short[:, 0] = 0.0
+        if k >= LOOP_PUSHES and not short.any():
+            break
+        grad = np.stack([(d[1 + j] - d[4 + j]) / (2 * h) for j in range(3)], axis=-1)
+        grad /= np.maximum(np.linalg.norm(grad, axis=-1, keepdims=True), 1e-9)
+        p = p + grad * (short + 1e-3 * (short > 0))[..., None]
+        if k < LOOP_PUSHES - 1:  # smooth while shaping, then only push (the last passes keep the gap)
+            p[:, 1:-1] = 0.5 * p[:, 1:-1] + 0.25 * (p[:, :-2] + p[:, 2:])
+    return p
+
+
+def _ear_loops(corners: list[np.ndarray], skin: np.ndarray, dist) -> list[np.ndarray]:
+    """Four centre lines (LOOP_POINTS, 3), corners [right upper, right lower, left upper, left
+    lower] (the grid's first column is the subject's right, x < 0): see the module docstring."""
     out = []
+    clearance = LOOP_RADIUS_CM + LOOP_GAP_CM
     for k, a in enumerate(corners):
-        side = np.sign(a[0])
-        ear_lm = lm[16] if side > 0 else lm[0]
+        side = float(np.sign(a[0]))
+        f = ear_frame(skin, side)
         upper = k % 2 == 0
-        e = np.array([side * abs(ear_lm[0]), ear_lm[1] - (1.4 if upper else 3.6), ear_lm[2] - 2.4])
-        s = np.linspace(0.0, 1.0, LOOP_POINTS)
-        path = (1 - s)[:, None] * a + s[:, None] * e
-        for i in range(1, LOOP_POINTS):
-            near = tree.query_ball_point(path[i, [1, 2]], 0.6)
-            cand = skin[near]
-            cand = cand[np.sign(cand[:, 0]) == side] if len(cand) else cand
-            if len(cand):
-                x_skin = float(np.abs(cand[:, 0]).max())
-                path[i, 0] = side * max(abs(path[i, 0]), x_skin + LOOP_RADIUS_CM + 0.04) if i < LOOP_POINTS - 1 \
-                    else side * (x_skin - 0.1)  # the end tucks in at the ear's root
-        out.append(path)
-    return out
+        root_x = side * (f["skull"] + clearance)
+        behind = np.array([root_x, f["mid"], f["back"] - 0.25])  # where the two loops meet
+        if upper:
+            way = [a, np.array([side * (f["skull"] + 0.6), f["top"] - 0.5, f["front"] + 0.5]),
+                   np.array([side * (f["skull"] + 0.5), f["top"] - 0.1, 0.5 * (f["front"] + f["back"])]),
+                   np.array([root_x, f["top"] - 0.6, f["back"] - 0.1]), behind]
+        else:
+            way = [a, np.array([side * (f["xmax"] - 0.6), f["bottom"] - 0.35, f["front"] - 0.3]),
+                   np.array([root_x, f["bottom"] + 0.3, f["back"] - 0.1]), behind]
+        out.append(_resample(np.array(way, np.float64), LOOP_POINTS))
+    return list(_clear_of_skin(np.stack(out), dist, clearance))
 
 
 def fit_face_mask(params: FaceMaskParams, points: np.ndarray, landmarks68: np.ndarray,
-                  skin_vertices: np.ndarray) -> FaceMaskGeometry:
+                  skin_vertices: np.ndarray, skin_triangles: np.ndarray) -> FaceMaskGeometry:
     """The mask on one posed face, `points` in the head's frame (see the module docstring)."""
+    from .earrings import SkinDistance
+
     p = np.asarray(points, np.float64)
     lm = p[landmarks68]
     c = mask_centre(lm)
@@ -262,7 +319,7 @@ def fit_face_mask(params: FaceMaskParams, points: np.ndarray, landmarks68: np.nd
     grid = sheet.reshape(N_THETA, N_PHI, 3)
     corners = [grid[0, 1], grid[0, -2], grid[-1, 1], grid[-1, -2]]
     off = len(sheet)
-    for path in _ear_loops(corners, lm, skin):
+    for path in _ear_loops(corners, skin, SkinDistance(p, skin_triangles)):
         lp, lf = _loop_tube(path)
         pts.append(lp)
         faces.append(lf + off)
