@@ -231,3 +231,33 @@ def test_blender_animates_the_rig(bpy_python, make_manifest, tmp_path):
     assert rep["shape_keys"] == 57
     assert 0.0 <= rep["weights_min"] and rep["weights_max"] <= 1.0 and rep["weights_max"] > 0.1
     assert rep["max_cm"] < 1e-3
+
+
+def test_blender_shows_the_backplate_card_as_datagen_shows_the_plate(bpy_python, make_manifest, tmp_path):
+    """A backplate sample's USD card (/World/Background/Plate, emitting the plate texture) is
+    where datagen's camera rays that miss saw the plate: on the clear plate pixels Blender's
+    render matches datagen's beauty pixel by pixel (a card flipped, shifted or scaled would put
+    the plate's checker and its red-to-blue gradient elsewhere). No point light: Blender's
+    import of a treatAsPoint SphereLight does not keep its intensity (see the README)."""
+    from test_backgrounds import write_plate
+
+    plates = tmp_path / "plates"
+    plates.mkdir()
+    write_plate(plates / "checker.png", w=192, h=144)
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "lights": {"point": {"count": [0, 0]}},
+        "background": {"kinds": {"backplate": 1.0}, "backplate_dir": str(plates), "plate_zoom": [1.0, 1.0]}})
+    img, report = _blender(bpy_python, usd_path, tmp_path / "blender")
+    assert "Plate" in report["meshes"]
+    clear = (layers["segmentation"] == 87) & (layers["alpha"] == 0)
+    clear[1:-1, 1:-1] &= clear[:-2, 1:-1] & clear[2:, 1:-1] & clear[1:-1, :-2] & clear[1:-1, 2:]
+    assert clear.sum() > 1000
+    d, b = layers["beauty"][clear], img[..., :3][clear]
+    rel = np.abs(b - d).sum(axis=1) / np.maximum(d.sum(axis=1), 1e-6)
+    print(f"plate pixels {int(clear.sum())}: median per-pixel relative difference {np.median(rel):.4f}, "
+          f"median luminance ratio {np.median(b @ REC709_Y) / np.median(d @ REC709_Y):.4f}")
+    assert np.median(rel) < 0.1
+    assert abs(np.median(b @ REC709_Y) / np.median(d @ REC709_Y) - 1) < 0.05
+    # Upside down, the same comparison fails (the plate's top is red, its bottom blue).
+    flipped = np.abs(img[::-1, :, :3][clear] - d).sum(axis=1) / np.maximum(d.sum(axis=1), 1e-6)
+    assert np.median(flipped) > 0.3
