@@ -261,3 +261,18 @@ def test_blender_shows_the_backplate_card_as_datagen_shows_the_plate(bpy_python,
     # Upside down, the same comparison fails (the plate's top is red, its bottom blue).
     flipped = np.abs(img[::-1, :, :3][clear] - d).sum(axis=1) / np.maximum(d.sum(axis=1), 1e-6)
     assert np.median(flipped) > 0.3
+
+
+@pytest.mark.xfail(strict=True, reason="known: Blender 5.0 imports the USD SphereLight that stands for a point "
+                                       "light (treatAsPoint, radius 0.05 cm, intensity I / (pi r^2)) far too bright")
+def test_blender_point_light_lights_the_skin_as_datagen_does(bpy_python, make_manifest, tmp_path):
+    """One point light and a black environment: Blender's median skin luminance within 10 % of
+    datagen's. Fails today (strict xfail: it reports when the import is fixed)."""
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "lights": {"environment": {"intensity": [0.0, 0.0]}, "point": {"count": [1, 1]}, "area": {"count": [0, 0]}}})
+    img, _ = _blender(bpy_python, usd_path, tmp_path / "blender")
+    skin = _skin(layers) & (img[..., 3] > 0.5)
+    lum_d = float(np.median(layers["beauty"][skin] @ REC709_Y))
+    lum_b = float(np.median(img[..., :3][skin] @ REC709_Y))
+    print(f"point light only: median skin luminance datagen {lum_d:.5g}, Blender {lum_b:.5g} ({lum_b / lum_d:.4g}x)")
+    assert lum_d > 0 and abs(lum_b / lum_d - 1) <= 0.10
