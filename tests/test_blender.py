@@ -276,3 +276,31 @@ def test_blender_point_light_lights_the_skin_as_datagen_does(bpy_python, make_ma
     lum_b = float(np.median(img[..., :3][skin] @ REC709_Y))
     print(f"point light only: median skin luminance datagen {lum_d:.5g}, Blender {lum_b:.5g} ({lum_b / lum_d:.4g}x)")
     assert lum_d > 0 and abs(lum_b / lum_d - 1) <= 0.10
+
+
+def test_blender_shades_the_body_and_accessories_with_their_preview_materials(bpy_python, make_manifest, tmp_path):
+    """Torso, garment (a v-neck T-shirt, so the chest shows), glasses, hat and the set carry
+    UsdPreviewSurface looks (the renderer's own BSDFs stay in customData): Blender's median
+    luminance of each part's interior pixels within 20 % of datagen's (without them Blender draws its
+    default grey: a dark garment or a window-lit room comes out several times off)."""
+    usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
+        "camera": {"distance_cm": [80.0, 90.0]},
+        "lights": {"point": {"count": [0, 0]}},
+        "body": {"enabled": True}, "clothing": {"enabled": True, "necklines": {"vneck": 1.0}},
+        "accessories": {"enabled": True, "glasses_probability": 1.0, "headwear_probability": 1.0},
+        "background": {"kinds": {"set": 1.0}}})
+    img, report = _blender(bpy_python, usd_path, tmp_path / "blender")
+    for name in ("Torso", "Garment", "GlassesFrame", "Headwear", "Room"):
+        assert report["meshes"][name]["materials"] == [f"{name}Look"], report["meshes"][name]
+    from scipy.ndimage import binary_erosion
+
+    seg = layers["segmentation"]
+    # Interior pixels only (a part's edge pixels mix it with its neighbours differently in the
+    # two renderers' filters); the glasses' 1-2 px frame has no interior at this size.
+    for part, pid in (("torso", 80), ("garment", 81), ("headwear", 84), ("set", 88)):
+        on = binary_erosion(seg == pid)
+        assert on.sum() >= 20, (part, int(on.sum()))
+        lum_d = float(np.median(layers["beauty"][on] @ REC709_Y))
+        lum_b = float(np.median(img[..., :3][on] @ REC709_Y))
+        print(f"{part}: {int(on.sum())} px, median luminance datagen {lum_d:.4f} Blender {lum_b:.4f} ({lum_b / lum_d - 1:+.1%})")
+        assert abs(lum_b / lum_d - 1) <= 0.20, part

@@ -434,13 +434,15 @@ MESH_TRIANGLE_FIRST_KEY = "datagen:meshTriangleIdFirst"
 
 
 def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
-                      look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0) -> None:
+                      look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0,
+                      preview: dict | None = None) -> None:
     """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
     points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
     the print is in customData) and the part it is labelled with in the segmentation.
     `triangle_ids`: the EXR layer whose ids index these faces (customData MESH_TRIANGLE_ID_KEY);
     faceVertexIndices row k is id `triangle_id_first` + k of that layer (MESH_TRIANGLE_FIRST_KEY;
-    every face is a triangle)."""
+    every face is a triangle). `preview`: the UsdPreviewSurface a DCC renders it with
+    (_bind_preview), or None (displayColor only)."""
     path = Sdf.Path(prim)
     for parent in reversed(path.GetParentPath().GetPrefixes()):
         if not stage.GetPrimAtPath(parent).IsValid():
@@ -465,6 +467,36 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
     if triangle_ids:
         p.SetCustomDataByKey(MESH_TRIANGLE_ID_KEY, str(triangle_ids))
         p.SetCustomDataByKey(MESH_TRIANGLE_FIRST_KEY, int(triangle_id_first))
+    if preview:
+        _bind_preview(stage, m, f"{prim}Look", preview)
+
+
+def _bind_preview(stage, mesh: UsdGeom.Mesh, path: str, preview: dict) -> None:
+    """A UsdPreviewSurface for a part the renderer shades with its own BSDF (principled with
+    sheen, a conductor, a thin dielectric): the nearest preview a DCC draws, bound to `mesh`.
+    `preview`: {"diffuse": (r, g, b) linear or "displayColor" (the mesh's vertex colours),
+    "roughness", "specular" (principled's, turned into the ior of its F0), "metallic", "opacity",
+    "ior", "emissive": (r, g, b)}; absent keys keep the
+    UsdPreviewSurface defaults. The renderer's exact BSDF stays in customData datagen:look."""
+    mat, surf = _preview_surface(stage, path)
+    diffuse = preview.get("diffuse")
+    if isinstance(diffuse, str):
+        reader = UsdShade.Shader.Define(stage, f"{path}/ColourReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float3")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(diffuse)
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+            reader.CreateOutput("result", Sdf.ValueTypeNames.Float3))
+    elif diffuse is not None:
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, diffuse)))
+    if "specular" in preview:  # the principled BSDF's specular: its F0, as the skin's look does
+        surf.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(
+            _ior_from_f0(float(preview["specular"]) * PRINCIPLED_F0_PER_SPECULAR))
+    for key, name in (("roughness", "roughness"), ("metallic", "metallic"), ("opacity", "opacity"), ("ior", "ior")):
+        if key in preview:
+            surf.CreateInput(name, Sdf.ValueTypeNames.Float).Set(float(preview[key]))
+    if "emissive" in preview:
+        surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, preview["emissive"])))
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
 
 
 def read_extra_mesh(sample_path, prim: str) -> tuple[np.ndarray, np.ndarray] | None:

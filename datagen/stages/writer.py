@@ -338,21 +338,42 @@ class WriterStage:
         from ..render.contributors.body import trim_offsets
         from ..body.names import GARMENT_PART_ID, TORSO_PART_ID
 
-        out = [{"prim": "/World/Body/Torso", "points": posed_torso(body, rs.spec, rs.points_world),
-                "faces": body.torso_faces, "part": "torso", "part_id": TORSO_PART_ID,
-                "look": {"bsdf": "principled", "base_color": "the neck's albedo at the seam, then its median"}}]
+        from ..render.contributors.body import (FABRIC, JACKET_TRIMS, TEXTURED_TRIMS, TORSO_SKIN,
+                                                torso_colours)
+
+        torso = posed_torso(body, rs.spec, rs.points_world)
+        out = [{"prim": "/World/Body/Torso", "points": torso, "faces": body.torso_faces, "part": "torso",
+                "part_id": TORSO_PART_ID,
+                "colors": torso_colours(identity.maps.albedo, self.model.topology, body.loop,
+                                        len(torso) // len(body.loop)),
+                "look": {"bsdf": "principled", "base_color": "the neck's albedo at the seam, then its median"},
+                "preview": {"diffuse": "displayColor", "roughness": TORSO_SKIN["roughness"],
+                            "specular": TORSO_SKIN["specular"]}}]
         if body.garment is not None:
             out.append({"prim": "/World/Body/Garment", "points": posed_garment(body, rs.spec),
                         "faces": body.garment_faces, "part": "garment", "part_id": GARMENT_PART_ID,
                         "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
-                                                               **body.garment.to_dict()}})
+                                                               **body.garment.to_dict()},
+                        "preview": {"diffuse": _mean_rgb(body.fabric), "roughness": FABRIC["roughness"],
+                                    "specular": FABRIC["specular"]}})
             # The kind's trims (collar, hood, ...), numbered after the body as the scene numbers them.
             firsts = trim_offsets(body) if body.trims else {}
             for trim in sorted(body.trims, key=lambda t: TRIM_ORDER.index(t.name)):
+                rgb, rough = trim.rgb, FABRIC["roughness"]
+                if trim.name in TEXTURED_TRIMS:
+                    tile = body.band_fabric if trim.name == "Band" else body.fabric
+                    if trim.name in JACKET_TRIMS:
+                        from ..body.jacket import look as jacket_look
+
+                        bomber = trim.name == "JacketCollar" and body.style.jacket_style == "bomber"
+                        tile = body.band_fabric if bomber else body.jacket_fabric
+                        rough = jacket_look(body.style, trim.name).get("roughness", rough)
+                    rgb = _mean_rgb(tile)
                 out.append({"prim": f"/World/Body/Garment{trim.name}", "points": posed_trim(body, trim, rs.spec),
                             "faces": trim.faces, "part": "garment", "part_id": GARMENT_PART_ID,
                             "colors": [trim.rgb], "triangle_id_first": firsts[trim.name],
-                            "look": {"bsdf": "principled", "trim": trim.name.lower(), **body.style.to_dict()}})
+                            "look": {"bsdf": "principled", "trim": trim.name.lower(), **body.style.to_dict()},
+                            "preview": {"diffuse": rgb, "roughness": rough, "specular": FABRIC["specular"]}})
         return out
 
     def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
@@ -371,9 +392,14 @@ class WriterStage:
         from ..accessories.names import HEADWEAR_PART_ID
         from ..facemodel import pose_points
 
+        from ..render.contributors.headwear import FABRIC, SPECULAR
+
         return [{"prim": "/World/Accessories/Headwear", "part": "headwear", "part_id": HEADWEAR_PART_ID,
                  "points": pose_points(h.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": h.faces,
-                 "colors": [h.params.rgb], "look": {"bsdf": "twosided principled with sheen", **h.params.to_dict()}}]
+                 "colors": [h.params.rgb], "look": {"bsdf": "twosided principled with sheen", **h.params.to_dict()},
+                 "preview": {"diffuse": _mean_rgb(h.texture),
+                             "roughness": FABRIC.get(h.params.kind, {}).get("roughness", 0.9),
+                             "specular": SPECULAR}}]
 
     def earring_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The earrings posed with the head, as rendered (both ears in one mesh)."""
@@ -386,7 +412,10 @@ class WriterStage:
 
         return [{"prim": "/World/Accessories/Earrings", "part": "earrings", "part_id": EARRINGS_PART_ID,
                  "points": pose_points(e.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": e.faces,
-                 "colors": [metal_f0(e.params.metal)], "look": {"bsdf": "roughconductor", **e.params.to_dict()}}]
+                 "colors": [metal_f0(e.params.metal)], "look": {"bsdf": "roughconductor", **e.params.to_dict()},
+                 # UsdPreviewSurface's roughness is perceptual: the square root of the conductor's alpha.
+                 "preview": {"diffuse": metal_f0(e.params.metal), "metallic": 1.0,
+                             "roughness": float(np.sqrt(e.params.roughness))}}]
 
     def face_mask_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The face mask fitted to this sample's posed face, as rendered (sheet and ear loops)."""
@@ -394,13 +423,16 @@ class WriterStage:
             return []
         from ..accessories.assets import posed_face_mask
         from ..accessories.names import FACE_MASK_PART_ID, FACE_MASK_PRIM
+        from ..render.contributors.face_mask import FABRIC as MASK_FABRIC
 
         g = rs.posed_meshes.get(FACE_MASK_PRIM)
         if g is None:  # a sample that did not come from the render stage (benchmarks): fit it
             g = posed_face_mask(acc.face_mask, rs.spec, rs.points_world)
         return [{"prim": FACE_MASK_PRIM, "part": "face_mask", "part_id": FACE_MASK_PART_ID,
                  "points": g.points, "faces": g.faces, "colors": [acc.face_mask.params.rgb],
-                 "look": {"bsdf": "twosided principled with sheen", **acc.face_mask.params.to_dict()}}]
+                 "look": {"bsdf": "twosided principled with sheen", **acc.face_mask.params.to_dict()},
+                 "preview": {"diffuse": _mean_rgb(acc.face_mask.texture), "roughness": MASK_FABRIC["roughness"],
+                             "specular": MASK_FABRIC["specular"]}}]
 
     def glasses_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         if acc.glasses is None:
@@ -412,10 +444,15 @@ class WriterStage:
         look = g.params.to_dict()
         return [{"prim": "/World/Accessories/GlassesFrame", "part": "glasses_frame", "part_id": GLASSES_FRAME_PART_ID,
                  "points": pose_points(g.frame_points, s.head_rotation, s.head_translation), "faces": g.frame_faces,
-                 "colors": [g.params.frame_rgb], "look": {"bsdf": "principled", **look}},
+                 "colors": [g.params.frame_rgb], "look": {"bsdf": "principled", **look},
+                 "preview": {"diffuse": g.params.frame_rgb, "roughness": float(np.sqrt(g.params.frame_roughness))}},
                 {"prim": "/World/Accessories/GlassesLens", "part": "glasses_lens", "part_id": GLASSES_LENS_PART_ID,
                  "points": pose_points(g.lens_points, s.head_rotation, s.head_translation), "faces": g.lens_faces,
-                 "colors": [g.params.tint_rgb], "look": {"bsdf": "thindielectric, ior 1.5", **look}}]
+                 "colors": [g.params.tint_rgb], "look": {"bsdf": "thindielectric, ior 1.5", **look},
+                 # A thin dielectric has no UsdPreviewSurface: a glossy, tinted, partly opaque sheet
+                 # whose opacity is what the lens holds back.
+                 "preview": {"diffuse": g.params.tint_rgb, "roughness": 0.05, "ior": 1.5,
+                             "opacity": float(np.clip(1.0 - np.mean(g.params.tint_rgb), 0.05, 0.95))}}]
 
     def gaze(self, points_world: np.ndarray, spec) -> dict:
         """Per eye: eyeball centre and unit gaze direction (world and OpenCV camera axes)."""
@@ -427,6 +464,12 @@ class WriterStage:
             out[side] = {"centre_world_cm": centre.tolist(), "direction_world": g.tolist(),
                          "direction_camera": (cfw[:3, :3] @ g).tolist()}
         return out
+
+
+def _mean_rgb(texture) -> tuple:
+    """The mean linear albedo of a texture: a preview colour for a part whose print the USD does
+    not carry."""
+    return tuple(float(c) for c in np.asarray(texture, np.float64).reshape(-1, 3).mean(axis=0))
 
 
 def set_meshes(spec) -> list[dict]:
@@ -445,11 +488,14 @@ def set_meshes(spec) -> list[dict]:
     corners = np.concatenate([WINDOW_CORNERS, np.zeros((4, 1)), np.ones((4, 1))], axis=1)
     window = (corners @ window_matrix(rec["window"]).T)[:, :3].astype(np.float32)
     return [{"prim": "/World/Set/Room", "points": pos, "faces": set_faces(N_WALLS + 6 * n_boxes), "part": "set",
-             "part_id": SET_PART_ID, "colors": col, "look": {"bsdf": "two-sided diffuse, per-vertex colour"}},
+             "part_id": SET_PART_ID, "colors": col, "look": {"bsdf": "two-sided diffuse, per-vertex colour"},
+             "preview": {"diffuse": "displayColor", "roughness": 1.0}},
             {"prim": "/World/Set/Window", "points": window, "faces": WINDOW_FACES, "part": "set",
              "part_id": SET_PART_ID, "triangle_id_first": room_face_count(rec),
              "look": {"bsdf": "black diffuse", "emitter": "area, one-sided along +Z of its frame",
-                      "radiance_rgb": list(rec["window"]["radiance_rgb"])}}]
+                      "radiance_rgb": list(rec["window"]["radiance_rgb"])},
+             # Its light is the UsdLux RectLight beside it (set_lights): the mesh itself stays black.
+             "preview": {"diffuse": (0.0, 0.0, 0.0), "roughness": 1.0}}]
 
 
 # The window's UsdLux light sits this far in front of its mesh (towards the room), so a DCC that

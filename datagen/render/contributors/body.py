@@ -76,6 +76,15 @@ def _normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vertex_normals(points, faces.astype(np.int64))
 
 
+def torso_colours(albedo_map, topology, loop: np.ndarray, rows: int) -> np.ndarray:
+    """(len(loop) * rows, 3) the torso's vertex albedo: the neck's at the seam (row 0), blended
+    over SEAM_BLEND_ROWS rows into the seam's median (the renderer's and the USD's)."""
+    edge = vertex_albedo(np.asarray(albedo_map), topology, loop)
+    median = np.median(edge, axis=0)
+    w = np.clip(np.arange(rows) / SEAM_BLEND_ROWS, 0.0, 1.0)[None, :, None]
+    return ((1 - w) * edge[:, None, :] + w * median[None, None, :]).astype(np.float32).reshape(-1, 3)
+
+
 def vertex_albedo(albedo_map: np.ndarray, topology, vertex_ids: np.ndarray) -> np.ndarray:
     """(n, 3) skin albedo at the given ICT vertices (nearest texel of one of their UVs)."""
     res_v, res_u = albedo_map.shape[:2]
@@ -186,10 +195,7 @@ class BodyContributor(SceneContributor):
             raise ValueError(f"body of {len(body.loop)} columns does not fit the scene's {self.n}")
         self.body = body
         mi, p = ctx.mi, ctx.params
-        edge = vertex_albedo(np.asarray(identity.maps.albedo), self.topology, body.loop)
-        median = np.median(edge, axis=0)
-        w = np.clip(np.arange(self.rows) / SEAM_BLEND_ROWS, 0.0, 1.0)[None, :, None]
-        self._colours = ((1 - w) * edge[:, None, :] + w * median[None, None, :]).astype(np.float32).reshape(-1, 3)
+        self._colours = torso_colours(identity.maps.albedo, self.topology, body.loop, self.rows)
         p[f"{TORSO_KEY}.vertex_color"] = jit_array(mi.Float, self._colours.ravel())
         if self.clothing and body.garment is not None:
             p[f"{GARMENT_KEY}.bsdf.base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(body.fabric))
