@@ -57,7 +57,8 @@ class GeometryStage:
         groom = self.groom(spec, mesh, facial, body)
         draped = groom
         groom = self.hair_under_headwear(groom, accessories, mesh)
-        if groom is not draped:  # hair re-pressed under a hat: back out of the body
+        groom = self.hair_under_glasses(groom, accessories, mesh)  # after the hat: an identity can wear both
+        if groom is not draped:  # hair re-pressed under a hat or the glasses' temples: back out of the body
             groom = self.settle_on_body(groom, body, mesh)
         self._identity = IdentityAssets(index=spec.identity_index, mesh=mesh, maps=maps,
                                         iris_rgb=tuple(IRIS_PALETTE[spec.iris]), groom=groom,
@@ -228,6 +229,17 @@ class GeometryStage:
         from ..groom.groom import _skin_triangles
 
         return tuck_hair(groom, hat, mesh, _skin_triangles(self.model.topology))
+
+    def hair_under_glasses(self, groom, accessories, mesh):
+        """The scalp groom pressed under the identity's glasses temples (datagen.accessories.
+        temple_press): the arm rests on the hair. Nothing to do without glasses or hair."""
+        glasses = getattr(accessories, "glasses", None)
+        if groom is None or glasses is None or not len(groom.points):
+            return groom
+        from ..accessories.temple_press import press_under_temples
+        from ..groom.groom import _skin_triangles
+
+        return press_under_temples(groom, glasses, mesh, _skin_triangles(self.model.topology))
 
     def pose(self, spec, identity: IdentityAssets) -> PosedHead:
         points = pose_points(self.model.evaluate(spec.identity, spec.expression, identity_mesh=identity.mesh),
