@@ -15,29 +15,36 @@ GLASSES = {"enabled": True, "glasses_probability": 1.0, "headwear_probability": 
 ROOM_CM = 0.2  # the arm's part that clears the skin by this much: hair has room under it (by the ear it sits on the skin)
 
 
-def _arm_hits(points, glasses, col) -> int:
-    """Samples of the strands' B-splines (16 per span) inside a temple's tube, where the arm clears the skin."""
+def _arm_hits(points, glasses, col) -> tuple[int, int]:
+    """(inside, over): samples of the strands' B-splines (16 per span) inside a temple's tube, and
+    over it (within its width across the head, outside its centre line, within 3 cm), where the arm
+    clears the skin."""
     from datagen.accessories.temple_press import _nearest_on_path, curve_samples
 
     c = curve_samples(np.asarray(points, np.float64), 16).reshape(-1, 3)
-    hits = 0
+    inside = over = 0
     for path, radius in glasses.temple_paths():
         dist, centre, _ = _nearest_on_path(c, path)
-        clear, _ = col.clearance(centre)
-        hits += int(((dist < radius) & (clear - radius > ROOM_CM)).sum())
-    return hits
+        clear, n = col.clearance(centre)
+        room = clear - radius > ROOM_CM
+        v = c - centre
+        h = np.einsum("ij,ij->i", v, n)
+        across = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - h * h, 0.0))
+        inside += int(((dist < radius) & room).sum())
+        over += int(((across < radius) & (h > 0) & (dist < 3.0) & room).sum())
+    return inside, over
 
 
 @pytest.fixture(scope="module")
 def pressed(make_manifest, tmp_path_factory):
-    """Two identities with long hair and glasses: (manifest, worker, [(spec, identity, groom before the press)])."""
+    """Three identities with long hair and glasses: (manifest, worker, [(spec, identity, groom before the press)])."""
     from datagen.pipeline import Worker
 
-    m = make_manifest({"accessories": GLASSES, "hair": HAIR, "job": {"seed": 2026, "samples": 2},
-                       "identity": {"count": 2}, "camera": {"resolution": [96, 96]}})
+    m = make_manifest({"accessories": GLASSES, "hair": HAIR, "job": {"seed": 2026, "samples": 3},
+                       "identity": {"count": 3}, "camera": {"resolution": [96, 96]}})
     w = Worker(m, str(tmp_path_factory.mktemp("w")))
     out = []
-    for i in range(2):
+    for i in range(3):
         spec = plan_sample(m, i)
         ident = w.geometry.identity(spec)
         before = w.geometry.groom(spec, ident.mesh, None, ident.body)  # the same groom, not pressed
@@ -46,8 +53,8 @@ def pressed(make_manifest, tmp_path_factory):
 
 
 def test_no_strand_passes_through_a_temple_and_roots_stay(pressed):
-    """After the press no sample of any scalp strand's curve lies inside a temple's tube (where the
-    arm clears the skin); before it some did (the test can fail). Strand count, roots and the face's
+    """After the press no sample of any scalp strand's curve lies inside a temple's tube or over it
+    (where the arm clears the skin); before it some did (the test can fail). Strand count, roots and the face's
     strands are unchanged; pressed strands keep their lengths within 15 %."""
     from datagen.groom.groom import HeadCollider, _skin_triangles
 
@@ -56,8 +63,8 @@ def test_no_strand_passes_through_a_temple_and_roots_stay(pressed):
     for spec, ident, before in out:
         g, glasses = ident.groom, ident.accessories.glasses
         col = HeadCollider(ident.mesh, _skin_triangles(w.model.topology))
-        hits_before += _arm_hits(before.points, glasses, col)
-        assert _arm_hits(g.points, glasses, col) == 0
+        hits_before += sum(_arm_hits(before.points, glasses, col))
+        assert _arm_hits(g.points, glasses, col) == (0, 0)
         assert g.points.shape == before.points.shape
         assert np.array_equal(g.points[:, :2], before.points[:, :2])  # the repeated root
         assert g.face.keys() == before.face.keys()
@@ -85,7 +92,7 @@ def test_the_arm_is_seen_on_the_hair(pressed, tmp_path):
     before = Worker(side, str(tmp_path / "b"))
     before.geometry.hair_under_glasses = lambda groom, accessories, mesh: groom  # the state before the press
     gained = []
-    for i in range(2):
+    for i in range(3):
         spec = plan_sample(side, i)
         px = [int((wk.render(spec, complete=False).passes["segmentation"] == GLASSES_FRAME_PART_ID).sum())
               for wk in (before, after)]
