@@ -1,0 +1,67 @@
+"""Scalp hair against the glasses' temples, before and after the press, and the press's cost.
+
+Quickstart people (seed 2026, figure_manifest) with long hair and glasses on every identity. Per
+identity: samples of the drawn B-splines (16 per span) inside an arm's tube and over it (within its
+width across the head, outside its centre line, within 3 cm), counted where the arm clears the skin
+by 2 mm; before = the identity's groom without the press, after = the identity's groom; and the
+time of `press_under_temples` alone on the unpressed groom. Usage:
+    python scripts/hair_temples_measure.py [--people 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+
+from datagen.accessories.temple_press import _nearest_on_path, curve_samples, press_under_temples
+from datagen.figures import figure_manifest, with_section
+from datagen.groom.groom import HeadCollider, _skin_triangles
+from datagen.pipeline import Worker
+from datagen.sampling import plan_sample
+
+ROOM_CM = 0.2
+
+
+def arm_hits(points, glasses, col) -> tuple[int, int]:
+    c = curve_samples(np.asarray(points, np.float64), 16).reshape(-1, 3)
+    inside = over = 0
+    for path, radius in glasses.temple_paths():
+        dist, centre, _ = _nearest_on_path(c, path)
+        clear, n = col.clearance(centre)
+        room = clear - radius > ROOM_CM
+        v = c - centre
+        h = np.einsum("ij,ij->i", v, n)
+        across = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - h * h, 0.0))
+        inside += int(((dist < radius) & room).sum())
+        over += int(((across < radius) & (h > 0) & (dist < 3.0) & room).sum())
+    return inside, over
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--people", type=int, default=3)
+    a = ap.parse_args()
+    m = figure_manifest(a.people, 128, accessories={"enabled": True, "glasses_probability": 1.0,
+                                                     "headwear_probability": 0.0, "face_mask_probability": 0.0})
+    m = with_section(m, "hair", styles=["long"])
+    w = Worker(m, tempfile.mkdtemp())
+    tri = _skin_triangles(w.model.topology)
+    for i in range(a.people):
+        spec = plan_sample(m, i)
+        ident = w.geometry.identity(spec)
+        before = w.geometry.groom(spec, ident.mesh, None, ident.body)
+        t0 = time.perf_counter()
+        press_under_temples(before, ident.accessories.glasses, ident.mesh, tri)
+        dt = time.perf_counter() - t0
+        col = HeadCollider(ident.mesh, tri)
+        print(f"identity {i}: {before.points.shape[0]} strands x {before.points.shape[1]}, "
+              f"inside/over the arms before {arm_hits(before.points, ident.accessories.glasses, col)}, "
+              f"after {arm_hits(ident.groom.points, ident.accessories.glasses, col)}, "
+              f"{ident.groom.params.get('under_glasses')}, press {dt:.2f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
