@@ -13,9 +13,9 @@ Geometry (fixed sizes, whatever the draw, so the scene never rebuilds):
   lenses  two flat fans (RIM_POINTS + centre) inside the rims: one sheet rendered as a thin
           dielectric (Mitsuba `thindielectric`, tinted through its transmittance)
 
-Hair (issue 13) must part under the temples: `temple_paths` gives each temple's centre line
-(model space) and radius, the seam a groom can test its strands against; nothing here moves
-hair yet.
+Hair (issue 13) is pressed under the temples: `temple_paths` gives each temple's centre line
+(model space) and radius, which datagen.accessories.temple_press presses the scalp hair under
+(the geometry stage's hair_under_glasses).
 """
 
 from __future__ import annotations
