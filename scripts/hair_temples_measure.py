@@ -14,30 +14,12 @@ import argparse
 import tempfile
 import time
 
-import numpy as np
-
-from datagen.accessories.temple_press import _nearest_on_path, curve_samples, press_under_temples
+from datagen.accessories.temple_press import arm_hits, press_under_temples
 from datagen.figures import figure_manifest, with_section
 from datagen.groom.groom import HeadCollider, _skin_triangles
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
-ROOM_CM = 0.2
-
-
-def arm_hits(points, glasses, col) -> tuple[int, int]:
-    c = curve_samples(np.asarray(points, np.float64), 16).reshape(-1, 3)
-    inside = over = 0
-    for path, radius in glasses.temple_paths():
-        dist, centre, _ = _nearest_on_path(c, path)
-        clear, n = col.clearance(centre)
-        room = clear - radius > ROOM_CM
-        v = c - centre
-        h = np.einsum("ij,ij->i", v, n)
-        across = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - h * h, 0.0))
-        inside += int(((dist < radius) & room).sum())
-        over += int(((across < radius) & (h > 0) & (dist < 3.0) & room).sum())
-    return inside, over
 
 
 def main() -> None:

@@ -16,23 +16,10 @@ ROOM_CM = 0.2  # the arm's part that clears the skin by this much: hair has room
 
 
 def _arm_hits(points, glasses, col) -> tuple[int, int]:
-    """(inside, over): samples of the strands' B-splines (16 per span) inside a temple's tube, and
-    over it (within its width across the head, outside its centre line, within 3 cm), where the arm
-    clears the skin."""
-    from datagen.accessories.temple_press import _nearest_on_path, curve_samples
+    """(inside, over) the arms where they clear the skin by ROOM_CM (temple_press.arm_hits)."""
+    from datagen.accessories.temple_press import arm_hits
 
-    c = curve_samples(np.asarray(points, np.float64), 16).reshape(-1, 3)
-    inside = over = 0
-    for path, radius in glasses.temple_paths():
-        dist, centre, _ = _nearest_on_path(c, path)
-        clear, n = col.clearance(centre)
-        room = clear - radius > ROOM_CM
-        v = c - centre
-        h = np.einsum("ij,ij->i", v, n)
-        across = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - h * h, 0.0))
-        inside += int(((dist < radius) & room).sum())
-        over += int(((across < radius) & (h > 0) & (dist < 3.0) & room).sum())
-    return inside, over
+    return arm_hits(points, glasses, col, ROOM_CM)
 
 
 @pytest.fixture(scope="module")

@@ -226,3 +226,23 @@ def press_under_temples(groom, glasses, mesh: np.ndarray, triangles: np.ndarray)
     all_rad[idx[changed]] = rad[changed].astype(np.float32)
     params = {**groom.params, "under_glasses": {"pressed_strands": int(changed.sum())}}
     return dataclasses.replace(groom, points=all_pts, radius=all_rad, params=params)
+
+
+def arm_hits(points: np.ndarray, glasses, col, room_cm: float = 0.2) -> tuple[int, int]:
+    """(inside, over): samples of the strands' B-splines `points` (N, K, 3) (16 per span) inside
+    a temple's tube, and over it (within its width across the head, outside its centre line,
+    within 3 cm), counted only where the arm clears the skin by more than `room_cm` (`col`: the
+    head's HeadCollider). The measure of tests/test_hair_temples.py and
+    scripts/hair_temples_measure.py."""
+    c = curve_samples(np.asarray(points, np.float64), 16).reshape(-1, 3)
+    inside = over = 0
+    for path, radius in glasses.temple_paths():
+        dist, centre, _ = _nearest_on_path(c, path)
+        clear, n = col.clearance(centre)
+        room = clear - radius > room_cm
+        v = c - centre
+        h = np.einsum("ij,ij->i", v, n)
+        across = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - h * h, 0.0))
+        inside += int(((dist < radius) & room).sum())
+        over += int(((across < radius) & (h > 0) & (dist < 3.0) & room).sum())
+    return inside, over

@@ -433,16 +433,8 @@ MESH_TRIANGLE_ID_KEY = "datagen:meshTriangleIdLayer"
 MESH_TRIANGLE_FIRST_KEY = "datagen:meshTriangleIdFirst"
 
 
-def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
-                      look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0,
-                      preview: dict | None = None) -> None:
-    """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
-    points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
-    the print is in customData) and the part it is labelled with in the segmentation.
-    `triangle_ids`: the EXR layer whose ids index these faces (customData MESH_TRIANGLE_ID_KEY);
-    faceVertexIndices row k is id `triangle_id_first` + k of that layer (MESH_TRIANGLE_FIRST_KEY;
-    every face is a triangle). `preview`: the UsdPreviewSurface a DCC renders it with
-    (_bind_preview), or None (displayColor only)."""
+def _define_triangle_mesh(stage, prim: str, points, faces) -> UsdGeom.Mesh:
+    """A polygonal (no subdivision) triangle mesh at `prim`, its parents made Xforms."""
     path = Sdf.Path(prim)
     for parent in reversed(path.GetParentPath().GetPrefixes()):
         if not stage.GetPrimAtPath(parent).IsValid():
@@ -455,6 +447,21 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
     m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
     m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
     m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    return m
+
+
+def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
+                      look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0,
+                      preview: dict | None = None) -> None:
+    """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
+    points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
+    the print is in customData) and the part it is labelled with in the segmentation.
+    `triangle_ids`: the EXR layer whose ids index these faces (customData MESH_TRIANGLE_ID_KEY);
+    faceVertexIndices row k is id `triangle_id_first` + k of that layer (MESH_TRIANGLE_FIRST_KEY;
+    every face is a triangle). `preview`: the UsdPreviewSurface a DCC renders it with
+    (_bind_preview), or None (displayColor only)."""
+    m = _define_triangle_mesh(stage, prim, points, faces)
+    pts = np.asarray(points, np.float32)
     if colors is not None:
         c = np.asarray(colors, np.float32).reshape(-1, 3)
         pv = m.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex if len(c) == len(pts) else UsdGeom.Tokens.constant)
@@ -900,18 +907,7 @@ def _write_backplate(stage, prim: str, *, points, faces, st, texture: str, depth
     surfaces, and the plate is no surface of the render (its pixels are the rays that miss,
     label 87, depth 0). A DCC should hide it from all but camera rays, as the renderer does
     (customData says so; UsdPreviewSurface has no such switch)."""
-    path = Sdf.Path(prim)
-    for parent in reversed(path.GetParentPath().GetPrefixes()):
-        if not stage.GetPrimAtPath(parent).IsValid():
-            UsdGeom.Xform.Define(stage, parent)
-    m = UsdGeom.Mesh.Define(stage, path)
-    pts = np.asarray(points, np.float32)
-    f = np.asarray(faces, np.int32)
-    m.CreatePointsAttr(_vec3f_array(pts))
-    m.CreateExtentAttr(_extent(pts))
-    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
-    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
-    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    m = _define_triangle_mesh(stage, prim, points, faces)
     m.CreateDoubleSidedAttr(True)
     pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
     pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32)))
