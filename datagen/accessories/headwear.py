@@ -1,4 +1,4 @@
-"""Headwear (a knit beanie, a baseball cap) fitted to the identity's neutral head, rigid with the head.
+"""Headwear (a knit beanie, a baseball cap, a tied headscarf) fitted to the identity's neutral head, rigid with the head.
 
 Frame: the head frame of the identity's neutral mesh (cm, +Y up, the face looks along +Z). The
 hat is built in spherical coordinates around the cranium's centre C (the centre of the skin's box
@@ -26,9 +26,20 @@ the ears on the ICT head, a visor along it would rise to the front), reaching fo
 splayed by BRIM_SPLAY), BRIM_DEPTH_CM at the front, tapering to the sides as a half-ellipse,
 tilted down and bent down at its sides; a closed slab (top, rounded edge, bottom) of BRIM_THICK_CM.
 
-One vertex layout for both kinds (crown grid, brim grid, button grid), so the scene's slot never
+Headscarf: a thin woven kerchief (bandana style) tied at the nape. Its rim runs across the
+forehead near the hairline (RIM_FRONT_CM, a little above the beanie's), SCARF_EAR_CLEARANCE
+above the ears (the ears stay free) and down to the nape at the back (RIM_BACK_CM): the crown
+follows the head closely (0.3-0.6 cm of ease: thin cloth over compressed hair), no cuff, no
+slouch, a few soft folds fanning out from the knot (SCARF_FOLD_CM). The knot is the button grid
+(a squashed, lumpy blob on the nape, KNOT_RADII_CM), the two tails are the brim grid (one ribbon
+from one tail's tip through the knot to the other's: tapering triangles hanging down and back,
+pushed off the skin). Printed: solid, polka dots, stripes or a paisley-like motif with a border,
+cotton or silk (SCARF_PRINTS, SCARF_FABRICS): its extra draws come after every draw the other
+kinds make, so theirs are unchanged.
+
+One vertex layout for all kinds (crown grid, brim grid, button grid), so the scene's slot never
 changes: the beanie collapses its brim and button onto the crown's pole (their triangles are
-degenerate and never hit).
+degenerate and never hit); the headscarf uses them for its tails and knot.
 
 Hair (tuck_hair): the hidden volume is the set of points whose direction from C is above the rim
 direction of its azimuth and whose distance from C is below the crown's radius + HAIR_SQUEEZE_CM:
@@ -61,10 +72,10 @@ N_ROWS = 26  # crown rows: inner rim, outer rim, cuff/body rows up to the pole
 N_BU, N_BV = 33, 12  # brim: across (left to right), around its cross-section (top, edge, bottom)
 N_KU, N_KV = 12, 6  # button: longitudes, pole to pole
 GAP_CM = 0.08  # the rim's inner edge off the skin
-RIM_FRONT_CM = {"beanie": (0.6, 1.2), "cap": (1.6, 2.3)}  # above the brows' mean height (a beanie's cuff
+RIM_FRONT_CM = {"beanie": (0.6, 1.2), "cap": (1.6, 2.3), "headscarf": (2.2, 3.0)}  # above the brows' mean height (a beanie's cuff
 # covers most of the forehead, as worn; the cap's band sits a little higher)
-RIM_BACK_CM = {"beanie": (3.6, 4.6), "cap": (1.8, 2.6)}  # below the brows' mean height, at the back
-EASE_CM = {"beanie": (0.8, 1.1), "cap": (0.5, 0.75)}  # compressed hair + fabric over the skin
+RIM_BACK_CM = {"beanie": (3.6, 4.6), "cap": (1.8, 2.6), "headscarf": (5.0, 6.0)}  # the scarf to the nape  # below the brows' mean height, at the back
+EASE_CM = {"beanie": (0.8, 1.1), "cap": (0.5, 0.75), "headscarf": (0.3, 0.6)}  # compressed hair + fabric over the skin
 CUFF_T = 0.24  # the beanie's cuff: the first CUFF_T of t (rim to pole)
 CUFF_EXTRA_CM = 0.4  # the folded cuff's two extra layers
 CUFF_ROLL_CM = 0.18  # the fold's rounded top stands out a little more (a ridge that casts a shadow line)
@@ -92,7 +103,7 @@ MIN_EMERGING_CM = 3.5  # shorter tails under the rim are hidden (short hair stay
 TUCK_INSET_CM = 0.25  # pressed hair stands at most the ease less this off the skin at the rim ...
 TUCK_BAND_CM = 0.3  # ... and at most this: the band presses hair flat (no tufts at the temples)
 TEXTURE_RES = 512
-EAR_CLEARANCE_CM = {"beanie": 0.15, "cap": 1.1}  # the rim passes this far above the ears' top
+EAR_CLEARANCE_CM = {"beanie": 0.15, "cap": 1.1, "headscarf": 0.6}  # the rim passes this far above the ears' top
 RIM_AZIMUTHS = np.linspace(-np.pi, np.pi, N_U, endpoint=False) + np.pi / N_U
 # Linear-RGB palettes (knit yarns, cap cotton twill).
 PALETTE = {"beanie": {"black": (0.025, 0.025, 0.028), "charcoal": (0.06, 0.06, 0.065), "navy": (0.02, 0.03, 0.09),
@@ -100,7 +111,24 @@ PALETTE = {"beanie": {"black": (0.025, 0.025, 0.028), "charcoal": (0.06, 0.06, 0
                       "cream": (0.62, 0.57, 0.46), "grey": (0.22, 0.22, 0.22)},
            "cap": {"black": (0.03, 0.03, 0.03), "navy": (0.025, 0.035, 0.10), "red": (0.40, 0.04, 0.04),
                    "white": (0.72, 0.72, 0.70), "khaki": (0.34, 0.27, 0.15), "royal": (0.04, 0.08, 0.32),
-                   "olive": (0.12, 0.13, 0.05)}}
+                   "olive": (0.12, 0.13, 0.05)},
+           # Printed cotton / silk: the ground colour (the print's colour is drawn after, SCARF_INKS).
+           "headscarf": {"red": (0.42, 0.03, 0.03), "navy": (0.02, 0.03, 0.11), "black": (0.025, 0.025, 0.025),
+                         "teal": (0.02, 0.18, 0.17), "mustard": (0.50, 0.30, 0.04), "olive": (0.12, 0.13, 0.04),
+                         "rose": (0.55, 0.18, 0.22), "sky": (0.18, 0.35, 0.60), "cream": (0.66, 0.60, 0.48)}}
+# The headscarf's print and cloth (drawn after every draw of the other kinds).
+SCARF_PRINTS = ("solid", "dots", "stripes", "paisley")
+SCARF_INKS = {"white": (0.75, 0.74, 0.70), "black": (0.02, 0.02, 0.02), "gold": (0.55, 0.38, 0.08),
+              "cream": (0.66, 0.60, 0.48)}  # the print's colour (one far enough from the ground is picked)
+SCARF_FABRICS = ("cotton", "silk")
+SCARF_FOLD_CM = 0.18  # soft folds fanning out from the knot
+SCARF_FOLDS = 7  # across the back of the head
+KNOT_RADII_CM = (1.5, 1.1, 0.75)  # across, up, out: a squashed blob
+TAIL_LENGTH_CM = (5.5, 8.0)
+TAIL_WIDTH_CM = (2.6, 3.4)  # at the knot, tapering to a corner
+TAIL_THICK_CM = 0.12
+TAIL_SPREAD_DEG = (14.0, 28.0)  # each tail out from straight down
+TAIL_CLEARANCE_CM = 0.5  # the tails off the skin (over the hair at the nape)
 
 
 @dataclass(frozen=True)
@@ -115,9 +143,13 @@ class HeadwearParams:
     brim_depth_cm: float
     brim_tilt_deg: float
     brim_bend_cm: float
+    scarf: dict | None = None  # the headscarf's print, fabric, knot and tails (None for the other kinds)
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        if d["scarf"] is None:  # the other kinds' records as before
+            del d["scarf"]
+        return d
 
 
 @dataclass(frozen=True)
@@ -246,6 +278,8 @@ def _crown_offsets(params: HeadwearParams, t: np.ndarray, az: np.ndarray) -> np.
         roll = np.exp(-0.5 * ((t - (CUFF_T - 0.03)) / 0.025) ** 2)  # the fold's rounded top, just under the step
         off = off + CUFF_EXTRA_CM * cuff[None, :] + CUFF_ROLL_CM * roll[None, :] \
             + params.slouch_cm * np.clip((t - 0.35) / 0.65, 0, 1)[None, :] ** 1.5
+    elif params.kind == "headscarf":
+        off = off + _scarf_folds(params, t, az)
     else:
         phase = (az[:, None] * PANELS / (2 * np.pi)) % 1.0
         seam = np.exp(-0.5 * ((np.minimum(phase, 1 - phase)) / 0.05) ** 2)
@@ -281,6 +315,9 @@ def fit_headwear(params: HeadwearParams, texture: np.ndarray, mesh: np.ndarray, 
     if params.kind == "cap":
         brim, brim_uv = _brim(params, rows[:, 2:], az)
         button, button_uv = _button(pole, _normalize(pole - c))
+    elif params.kind == "headscarf":
+        button, button_uv, knot, axes = _knot(params, rows[:, 2:], az, c)
+        brim, brim_uv = _tails(params, knot, axes, radius.col)
     else:
         brim, brim_uv = np.broadcast_to(pole, (N_BU * N_BV, 3)), np.zeros((N_BU * N_BV, 2))
         button, button_uv = np.broadcast_to(pole, (N_KU * N_KV, 3)), np.zeros((N_KU * N_KV, 2))
@@ -288,6 +325,74 @@ def fit_headwear(params: HeadwearParams, texture: np.ndarray, mesh: np.ndarray, 
     uv = np.concatenate([crown_uv.reshape(-1, 2), brim_uv, button_uv])
     return Headwear(params=params, points=pts.astype(np.float32), faces=grid_faces(), uv=uv.astype(np.float32),
                     texture=texture, centre=c, rim_dirs=rim, crown_radius=r_out, head_radius=r_head)
+
+
+def _scarf_folds(params: HeadwearParams, t: np.ndarray, az: np.ndarray) -> np.ndarray:
+    """(N_U, len(t)) soft folds fanning out from the knot (at the back, t = 0): ridges along the
+    directions from the knot, fading with the distance from it (cm, roughly: 9 cm of radius
+    across, 14 cm of arc from the nape to the pole), none under the knot itself."""
+    across = ((az + 2 * np.pi) % (2 * np.pi) - np.pi)[:, None] * 9.0  # 0 at the back
+    up = t[None, :] * 14.0
+    rho = np.hypot(across, up)
+    theta = np.arctan2(across, up) + params.scarf["fold_phase"]
+    ridge = (0.5 + 0.5 * np.cos(SCARF_FOLDS * theta)) ** 2
+    fade = np.exp(-rho / 4.5) * np.clip((rho - 1.0) / 1.5, 0.0, 1.0)
+    return SCARF_FOLD_CM * ridge * fade
+
+
+def _knot(params: HeadwearParams, shell: np.ndarray, az: np.ndarray, c: np.ndarray):
+    """The headscarf's knot on the button grid: a squashed, lumpy ellipsoid sitting on the shell
+    at the nape (just above the rim at the back). Returns its points, uv, centre and axes
+    (across, up, out) for the tails."""
+    order = np.argsort(az)
+    j = 1  # just above the rim
+    at = np.array([np.interp(np.pi, az[order], shell[order, j, k], period=2 * np.pi) for k in range(3)])
+    out = _normalize(at - c)
+    across = _normalize(np.array([1.0, 0.0, 0.0]) - out[0] * out)
+    up = np.cross(out, across)
+    up = up if up[1] > 0 else -up
+    ra, ru, ro = KNOT_RADII_CM
+    centre = at + 0.55 * ro * out
+    lon = np.linspace(0.0, 2 * np.pi, N_KU, endpoint=False)[:, None]
+    th = np.linspace(0.0, np.pi, N_KV)[None, :]  # outermost point to the innermost
+    lump = 1.0 + 0.12 * np.cos(2 * lon + params.scarf["knot_phase"]) * np.sin(th) \
+        + 0.08 * np.cos(3 * lon - params.scarf["knot_phase"]) * np.sin(th)
+    pts = centre + lump[..., None] * (ra * np.sin(th)[..., None] * np.cos(lon)[..., None] * across
+                                      + ru * np.sin(th)[..., None] * np.sin(lon)[..., None] * up
+                                      + ro * np.cos(th)[..., None] * out)
+    uv = np.stack(np.broadcast_arrays(lon / (2 * np.pi), 0.905 + 0.09 * th / np.pi), -1)
+    return pts.reshape(-1, 3), uv.reshape(-1, 2), centre, (across, up, out)
+
+
+def _tails(params: HeadwearParams, knot: np.ndarray, axes, col) -> tuple[np.ndarray, np.ndarray]:
+    """The two tails on the brim grid: one ribbon from the left tail's tip (column 0) into the knot
+    (the middle column) and out to the right tail's tip, each tail hanging down and back from the
+    knot, spread sideways, curling down with its weight, tapering to a corner; its centre line
+    kept TAIL_CLEARANCE_CM off the skin, its flat side along the skin."""
+    across, up_axis, out = axes
+    down = np.array([0.0, -1.0, 0.0])
+    half = N_BU // 2
+    f = np.abs(np.arange(N_BU) - half) / half  # 0 at the knot, 1 at the tips
+    side = np.sign(np.arange(N_BU) - half)
+    sc = params.scarf
+    spread = np.radians(sc["tail_spread_deg"])
+    length = sc["tail_length_cm"] * np.where(side < 0, 1.0, sc["tail_ratio"])
+    d = _normalize(np.cos(spread) * down[None, :] + (side * np.sin(spread))[:, None] * across[None, :]
+                   + 0.3 * out[None, :])
+    line = knot + (length * f)[:, None] * d + (0.12 * length * f ** 2)[:, None] * down
+    line = col.push_out(line, np.full(N_BU, TAIL_CLEARANCE_CM))  # off the skin (hair lies under them)
+    _, n = col.clearance(line)
+    tangent = _normalize(np.gradient(line, axis=0) * np.where(side < 0, -1.0, 1.0)[:, None])
+    tangent[half] = down
+    width_dir = _normalize(np.cross(n, tangent))
+    face = _normalize(np.cross(tangent, width_dir))
+    width = sc["tail_width_cm"] * np.clip(0.55 + 2.0 * f, 0.0, 1.0) * (1.0 - f) + 0.12
+    phi = np.linspace(0.0, 2 * np.pi, N_BV, endpoint=False)[None, :]
+    loop = line[:, None, :] + (0.5 * width[:, None] * np.cos(phi))[..., None] * width_dir[:, None, :] \
+        + (0.5 * TAIL_THICK_CM * np.sin(phi))[..., None] * face[:, None, :]
+    uv = np.stack(np.meshgrid(np.arange(N_BU) / (N_BU - 1), 0.905 + 0.09 * np.arange(N_BV) / (N_BV - 1),
+                              indexing="ij"), -1)
+    return loop.reshape(-1, 3), uv.reshape(-1, 2)
 
 
 def _slerp_one(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
@@ -355,6 +460,8 @@ def headwear_texture(params: HeadwearParams, rng: np.random.Generator) -> np.nda
     y, x = np.meshgrid((np.arange(r) + 0.5) / r, (np.arange(r) + 0.5) / r, indexing="ij")  # y = v, x = u
     base = np.asarray(params.rgb, np.float64)
     noise = 0.92 + 0.08 * rng.uniform(0.0, 1.0, size=(r, r))
+    if params.kind == "headscarf":
+        return _scarf_texture(params, x, y, noise)
     if params.kind == "beanie":
         ribs = 128
         col = (x * ribs) % 1.0
@@ -383,6 +490,75 @@ def headwear_texture(params: HeadwearParams, rng: np.random.Generator) -> np.nda
     return np.clip(base[None, None, :] * (shade * noise)[..., None], 0.0, 1.0).astype(np.float32)
 
 
+SCARF_RIM_EL = -0.35  # a typical rim elevation (rad): the print laid flat round the crown's pole
+
+
+def _print_plane(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(X, Y) cm on the flat cloth for texels (u = x, v = y): the crown laid out round its pole
+    (distance from the pole = arc length on a 9 cm head, so the print keeps its size up to the
+    crown); the tails' and knot's strip (v > 0.9) laid out along its length."""
+    az = 2 * np.pi * x - np.pi
+    el = SCARF_RIM_EL + np.clip(y / 0.88, 0, 1) * (np.pi / 2 - SCARF_RIM_EL)
+    rho = (np.pi / 2 - el) * 9.0
+    strip = y > 0.9
+    return np.where(strip, x * 18.0, rho * np.sin(az)), np.where(strip, (y - 0.9) * 40.0, rho * np.cos(az))
+
+
+def _soft(d: np.ndarray, edge_cm: float = 0.06) -> np.ndarray:
+    """1 inside (d < 0), 0 outside, a soft edge (a printed edge, not aliased)."""
+    return np.clip(0.5 - d / edge_cm, 0.0, 1.0)
+
+
+def _scarf_print(kind: str, X: np.ndarray, Y: np.ndarray, border: np.ndarray) -> np.ndarray:
+    """(H, W) the ink's coverage, 0-1."""
+    if kind == "solid":
+        return np.zeros_like(X)
+    if kind == "dots":  # a staggered lattice of dots
+        s = 1.9
+        row = np.floor(Y / s)
+        gx = X / s + 0.5 * (row % 2)
+        d = np.hypot((gx - np.round(gx)) * s, (Y / s - row - 0.5) * s)
+        return _soft(d - 0.42)
+    if kind == "stripes":  # bands of two widths
+        ph = (X / 2.4) % 1.0
+        return np.maximum(_soft(np.abs(ph - 0.25) - 0.14, 0.05 / 2.4), _soft(np.abs(ph - 0.62) - 0.04, 0.05 / 2.4))
+    # Paisley-like: teardrops (a round body, a curled tapering tail) on a staggered lattice, turned
+    # per cell, each with an eye in the ground colour and a ring of small dots; a border near the rim.
+    s = 4.2
+    row = np.floor(Y / s)
+    colm = np.floor(X / s + 0.5 * (row % 2))
+    cx = (colm + 0.5 - 0.5 * (row % 2)) * s
+    cy = (row + 0.5) * s
+    ang = 1.7 * np.sin(3.1 * colm + 1.3 * row)  # turned per cell, repeatable
+    a, b = X - cx, Y - cy
+    p, q = np.cos(ang) * a + np.sin(ang) * b, -np.sin(ang) * a + np.cos(ang) * b
+    body = np.hypot(p, q + 0.3) - 0.85
+    along = np.clip((q - 0.3) / 1.4, 0.0, 1.0)  # the tail above the body, curling sideways
+    tail = np.abs(p - 0.5 * along ** 2) - 0.75 * (1.0 - along) ** 1.3 + (q < 0.3) * 9.0 + (q > 1.7) * 9.0
+    tear = _soft(np.minimum(body, tail))
+    eye = _soft(np.hypot(p, q + 0.3) - 0.3)
+    ring = np.hypot(p, q + 0.3)
+    dot_ring = _soft(np.hypot(ring - 1.3, 0.0) - 0.09) * _soft(np.abs(np.sin(7 * np.arctan2(q + 0.3, p))) - 0.35, 0.2)
+    ink = np.clip(tear * (1 - eye) + dot_ring * (tail > 0.2), 0.0, 1.0)
+    lines = np.maximum(_soft(np.abs(border - 0.6) - 0.12), _soft(np.abs(border - 1.3) - 0.06))
+    return np.where(border < 1.8, lines, ink)
+
+
+def _scarf_texture(params: HeadwearParams, x: np.ndarray, y: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """The printed cloth: the ground colour, the ink where the print covers it, a fine plain weave
+    (a little finer and flatter for silk)."""
+    sc = params.scarf
+    X, Y = _print_plane(x, y)
+    border = np.where(y <= 0.9, np.clip(y / 0.88, 0, 1) * (np.pi / 2 - SCARF_RIM_EL) * 9.0, 9.0)  # cm above the rim
+    cover = _scarf_print(sc["print"], X, Y, border)
+    ground, ink = np.asarray(params.rgb, np.float64), np.asarray(sc["ink_rgb"], np.float64)
+    albedo = ground[None, None, :] * (1 - cover[..., None]) + ink[None, None, :] * cover[..., None]
+    n = 260 if sc["fabric"] == "silk" else 180
+    depth = 0.03 if sc["fabric"] == "silk" else 0.07
+    weave = 1.0 - depth * (0.5 + 0.5 * np.sin(2 * np.pi * x * n) * np.sin(2 * np.pi * y * n))
+    return np.clip(albedo * (weave * noise)[..., None], 0.0, 1.0).astype(np.float32)
+
+
 def sample_headwear(rng: np.random.Generator, probability: float, kinds: list) -> HeadwearParams | None:
     """Whether the identity wears headwear, its kind, colour and shape (draws in a fixed order)."""
     wears = rng.uniform() < probability
@@ -401,7 +577,30 @@ def sample_headwear(rng: np.random.Generator, probability: float, kinds: list) -
                        brim_depth_cm=lerp(BRIM_DEPTH_CM, u[4]) if kind == "cap" else 0.0,
                        brim_tilt_deg=lerp(BRIM_TILT_DEG, u[5]) if kind == "cap" else 0.0,
                        brim_bend_cm=lerp(BRIM_BEND_CM, u[6]) if kind == "cap" else 0.0)
+    if kind == "headscarf":  # after every draw the other kinds make: theirs stay as they were
+        p = dataclasses.replace(p, scarf=_sample_scarf(rng, np.asarray(rgb)))
     return p if wears else None
+
+
+def _luminance(rgb) -> float:
+    return float(np.dot(np.asarray(rgb, np.float64), [0.2126, 0.7152, 0.0722]))
+
+
+def _sample_scarf(rng: np.random.Generator, ground: np.ndarray) -> dict:
+    """The headscarf's print (its ink one of SCARF_INKS at least 2.5 times lighter or darker than
+    the ground), its cloth, the knot's lumps, the folds' phase and the tails (draws in a fixed order)."""
+    print_ = SCARF_PRINTS[int(rng.integers(len(SCARF_PRINTS)))]
+    lg = _luminance(ground)
+    inks = [n for n in sorted(SCARF_INKS) if max(_luminance(SCARF_INKS[n]), lg) > 2.5 * min(_luminance(SCARF_INKS[n]), lg)]
+    ink = inks[int(rng.integers(len(inks)))]
+    fabric = SCARF_FABRICS[int(rng.integers(len(SCARF_FABRICS)))]
+    v = rng.uniform(size=6)
+    return {"print": print_, "ink": ink, "ink_rgb": list(SCARF_INKS[ink]), "fabric": fabric,
+            "tail_length_cm": float(TAIL_LENGTH_CM[0] + v[0] * (TAIL_LENGTH_CM[1] - TAIL_LENGTH_CM[0])),
+            "tail_ratio": float(0.75 + 0.3 * v[1]),  # the two tails a little unequal, as tied
+            "tail_width_cm": float(TAIL_WIDTH_CM[0] + v[2] * (TAIL_WIDTH_CM[1] - TAIL_WIDTH_CM[0])),
+            "tail_spread_deg": float(TAIL_SPREAD_DEG[0] + v[3] * (TAIL_SPREAD_DEG[1] - TAIL_SPREAD_DEG[0])),
+            "knot_phase": float(2 * np.pi * v[4]), "fold_phase": float(0.4 * (v[5] - 0.5))}
 
 
 # --- the hidden volume and the hair under it -------------------------------------------------

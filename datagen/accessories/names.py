@@ -14,4 +14,4 @@ EARRINGS_PART_ID = 85
 EARRING_KINDS = ("stud", "hoop")
 
 HEADWEAR_PART_ID = 84
-HEADWEAR_KINDS = ("beanie", "cap")
+HEADWEAR_KINDS = ("beanie", "cap", "headscarf")

@@ -1,6 +1,6 @@
-"""Headwear: datagen.accessories.headwear's beanie or cap in the scene, rigid with the head.
+"""Headwear: datagen.accessories.headwear's beanie, cap or headscarf in the scene, rigid with the head.
 
-One fixed slot (headwear.sizes: crown, brim and button grids, both kinds alike), whatever the
+One fixed slot (headwear.sizes: crown, brim and button grids, all kinds alike), whatever the
 draw; an identity without headwear parks it 1 km below the head. Per identity: the fitted hat
 (head frame) and its knit or twill texture. Per sample: posed with the head's rigid transform,
 as the glasses and earrings are; smooth vertex normals of the posed mesh.
@@ -33,6 +33,14 @@ HEADWEAR_ORDER = (1 << 28, 5)  # after the earrings, before hair and the lights
 SPECULAR = 0.15  # a plain float in Mitsuba's principled (not a texture): one for both kinds
 FABRIC = {"beanie": {"roughness": 0.95, "sheen": 1.0, "sheen_tint": 0.4},
           "cap": {"roughness": 0.85, "sheen": 0.25, "sheen_tint": 0.2}}
+# The headscarf's cloth by its fabric: matte cotton, silk smoother with a brighter tinted sheen.
+SCARF_FABRIC = {"cotton": {"roughness": 0.9, "sheen": 0.5, "sheen_tint": 0.3},
+                "silk": {"roughness": 0.45, "sheen": 0.8, "sheen_tint": 0.7}}
+
+
+def fabric(params) -> dict:
+    """The principled's roughness and sheen for one hat's params."""
+    return SCARF_FABRIC[params.scarf["fabric"]] if params.kind == "headscarf" else FABRIC[params.kind]
 
 
 class HeadwearContributor(SceneContributor):
@@ -83,7 +91,7 @@ class HeadwearContributor(SceneContributor):
             raise ValueError("headwear geometry does not fit the scene's slot")
         mi, p, o = ctx.mi, ctx.params, ctx.opaque
         p[self._prefix + "base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(h.texture))
-        for k, v in FABRIC[h.params.kind].items():
+        for k, v in fabric(h.params).items():
             p[self._prefix + f"{k}.value"] = o(mi.Float(float(v)))
         p[f"{HEADWEAR_KEY}.vertex_texcoords"] = jit_array(mi.Float, h.uv.ravel())
 
