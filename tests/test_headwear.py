@@ -1,4 +1,4 @@
-"""Headwear (datagen.accessories.headwear, render/contributors/headwear.py): the beanie and the cap
+"""Headwear (datagen.accessories.headwear, render/contributors/headwear.py): the beanie, the cap and the headscarf
 fitted to real ICT heads, checked against real Mitsuba ray casts; the scalp hair under the hat;
 real renders, real files and the validator."""
 
@@ -30,6 +30,7 @@ def _skin(topo):
     ({"accessories": {"enabled": True, "headwear_probability": 1.5}}, "accessories.headwear_probability"),
     ({"accessories": {"enabled": True, "headwear_probability": -0.1}}, "accessories.headwear_probability"),
     ({"accessories": {"enabled": True, "headwear_kinds": ["fedora"]}}, "accessories.headwear_kinds[0]"),
+    ({"accessories": {"enabled": True, "headwear_kinds": ["headscarf", "bandana"]}}, "accessories.headwear_kinds[1]"),
     ({"accessories": {"enabled": True, "headwear_kinds": []}}, "accessories.headwear_kinds"),
 ])
 def test_bad_headwear_fields_name_the_field(make_manifest, over, field):
@@ -76,7 +77,8 @@ def _cast(mi, scene, origins, dirs):
     return np.array(si.is_valid()), np.array(si.t), n, si
 
 
-@pytest.mark.parametrize("kind, seed", [("beanie", 3), ("cap", 3), ("beanie", 11), ("cap", 11)])
+@pytest.mark.parametrize("kind, seed", [("beanie", 3), ("cap", 3), ("beanie", 11), ("cap", 11), ("headscarf", 3),
+                                        ("headscarf", 11)])
 def test_hat_never_enters_the_head_and_its_rim_sits_on_the_skin(face_model, kind, seed):
     """No hat vertex is inside the head (a ray from it, away from the cranium's centre, never
     leaves the skin first); the rim's inner edge is within 3 mm of the skin (a ray towards the
@@ -102,8 +104,9 @@ def test_hat_never_enters_the_head_and_its_rim_sits_on_the_skin(face_model, kind
     for a in (0.0, 45.0, -45.0, 180.0):
         k = int(np.argmin(np.abs((az - a + 180.0) % 360.0 - 180.0)))
         assert hit[k] and t[k] < 0.3, (kind, a, t[k])
-    # The crown (rows above the rim) over the skin by at least the ease less the cap's seams.
-    assert ((h.crown_radius - h.head_radius) > 0.4).all()
+    # The crown (rows above the rim) over the skin by at least the ease less the cap's seams (the
+    # headscarf: thin cloth, 3 mm at least).
+    assert ((h.crown_radius - h.head_radius) > (0.25 if kind == "headscarf" else 0.4)).all()
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +115,7 @@ def hat_job(make_manifest, tmp_path_factory):
     from datagen.executors.local import run_job
 
     out = {}
-    for kind in ("beanie", "cap"):
+    for kind in ("beanie", "cap", "headscarf"):
         over = {"accessories": {**ON["accessories"], "headwear_kinds": [kind]}, "hair": HAIR,
                 "job": {"samples": 2, "shard_size": 2}, "identity": {"count": 2},
                 "camera": {"resolution": [80, 80]}, "render": {"passes": PASSES}}
@@ -129,7 +132,7 @@ def _tree_hashes(root):
             for p in sorted(root.rglob("*")) if p.is_file() and p.name != "timings.json"}
 
 
-@pytest.mark.parametrize("kind", ["beanie", "cap"])
+@pytest.mark.parametrize("kind", ["beanie", "cap", "headscarf"])
 def test_hat_job_validates_and_is_the_same_bytes_with_two_workers(hat_job, kind):
     from datagen.io.usd import read_extra_mesh, read_labelled_shapes
     from datagen.validate import validate_dataset
@@ -156,7 +159,7 @@ def test_hat_job_validates_and_is_the_same_bytes_with_two_workers(hat_job, kind)
                                                                         HEADWEAR)]
 
 
-@pytest.mark.parametrize("kind", ["beanie", "cap"])
+@pytest.mark.parametrize("kind", ["beanie", "cap", "headscarf"])
 def test_hat_pixels_are_labelled_and_no_rendered_hair_is_under_the_hat(hat_job, kind, tmp_path):
     """Rendered hat pixels: segmentation, visible mask, mesh_triangle_id, depth agree; the hair
     the renderer draws (the USD's curves) has no point under the hat: no control point in the
@@ -204,7 +207,11 @@ def test_hat_pixels_are_labelled_and_no_rendered_hair_is_under_the_hat(hat_job, 
                                1) / 6.0
         spans = np.stack([c[:, j:j + 4] for j in range(c.shape[1] - 3)], 1)  # (N, S, 4, 3)
         curve = np.einsum("uk,nskj->nsuj", basis, spans).reshape(-1, 3)
-        scene = _scene(mi, {"hat": (h.points, h.faces)})
+        from datagen.accessories.headwear import N_ROWS, N_U
+
+        # The headscarf's crown only: long hair hangs between the neck and its tails, as under real ones.
+        faces = h.faces[:2 * N_U * (N_ROWS - 1)] if kind == "headscarf" else h.faces
+        scene = _scene(mi, {"hat": (h.points, faces)})
         d = curve - h.centre
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         hit, _, n, _ = _cast(mi, scene, curve, d)
@@ -302,3 +309,82 @@ def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style)
         if fnear.any():
             standing_before += int((col.clearance(fp[fnear])[0] > band_cm + flare * fd[fnear] + 0.1).sum())
     assert standing_before > 0, (kind, style)
+
+
+def test_headscarf_leaves_the_ears_free_and_reaches_the_nape(face_model):
+    """Seen from the side (a real Mitsuba ray from every ear vertex outward, away from the head's
+    mid-plane) the headscarf never covers the ear; its rim passes above the ears' top at the
+    sides and goes below it at the back (to the nape: a scarf, not a cap); the knot and tails
+    are behind the head."""
+    from datagen.accessories.headwear import N_ROWS, N_U, RIM_AZIMUTHS, ear_top
+    from datagen.groom.groom import EAR_MIN_ABS_X, EAR_Z
+    from datagen.render.mitsuba_env import mitsuba
+
+    mi = mitsuba()
+    for seed in (3, 11):
+        pts, tris, h = _fit(face_model, "headscarf", seed)
+        assert h.params.scarf is not None and h.params.scarf["print"] in ("solid", "dots", "stripes", "paisley")
+        p = pts[np.unique(tris)].astype(np.float64)
+        ear = p[(np.abs(p[:, 0]) > EAR_MIN_ABS_X) & (p[:, 2] > EAR_Z[0]) & (p[:, 2] < EAR_Z[1]) & (p[:, 1] > 0.0)
+                & (p[:, 1] < 9.0)]
+        assert len(ear) > 50
+        scene = _scene(mi, {"scarf": (h.points, h.faces)})
+        out = np.zeros_like(ear)
+        out[:, 0] = np.sign(ear[:, 0])
+        hit, _, _, _ = _cast(mi, scene, ear, out)
+        assert not hit.any(), (seed, int(hit.sum()), len(ear))
+        rim = h.points[:N_U * N_ROWS].reshape(N_U, N_ROWS, 3)[:, 0]
+        side = np.abs(np.degrees(RIM_AZIMUTHS) - 90.0) < 15.0
+        assert (rim[side, 1] > ear_top(pts, np.unique(tris))).all()
+        back = np.abs(np.degrees(RIM_AZIMUTHS)) > 170.0
+        assert (rim[back, 1] < ear_top(pts, np.unique(tris)) - 2.0).all()
+        knot_and_tails = h.points[N_U * N_ROWS:]
+        assert (knot_and_tails[:, 2] < h.centre[2] - 4.0).all()  # all behind the head
+
+
+def test_headscarf_from_behind_shows_its_knot_and_no_hair_above_its_rim(make_manifest, tmp_path):
+    """Real renders of a long-haired identity under a headscarf, from behind and from the front:
+    from behind, pixels of part headwear on the knot's and tails' triangles (mesh_triangle_id past
+    the crown's faces), none from the front; no rendered hair pixel (segmentation hair, its
+    position pass in the head frame) lies above the scarf's rim within its crown, while the same
+    identity without the scarf shows hair there (the test can fail)."""
+    from datagen.accessories.headwear import N_ROWS, N_U, _crown_at, _t_of
+    from datagen.figures import with_section
+    from datagen.pipeline import Worker
+
+    crown_faces = 2 * N_U * (N_ROWS - 1)
+
+    def render(headwear_probability, yaw):
+        m = make_manifest({"accessories": {**ON["accessories"], "headwear_probability": headwear_probability,
+                                           "headwear_kinds": ["headscarf"]},
+                           "hair": HAIR, "job": {"samples": 1}, "identity": {"count": 1},
+                           "camera": {"resolution": [96, 96], "yaw_deg": [yaw, yaw], "pitch_deg": [0.0, 0.0]},
+                           "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+                           "render": {"passes": PASSES + ["position"]}})
+        w = Worker(m, str(tmp_path / f"w{headwear_probability}_{yaw}"))
+        spec = plan_sample(m, 0)
+        return w, spec, w.render(spec, complete=False), w.geometry.identity(spec)
+
+    w, spec, back, ident = render(1.0, 180.0)
+    h = ident.accessories.headwear
+    seg, tri = back.passes["segmentation"], back.passes["mesh_triangle_id"]
+    knot = (seg == HEADWEAR) & (tri >= crown_faces)
+    assert knot.sum() >= 15, int(knot.sum())
+    _, _, front, _ = render(1.0, 0.0)
+    assert ((front.passes["segmentation"] == HEADWEAR) & (front.passes["mesh_triangle_id"] >= crown_faces)).sum() == 0
+    hair_id = w.registry.part_id("hair")
+
+    def hair_above_rim(rs):
+        on = rs.passes["segmentation"] == hair_id
+        world = rs.passes["position"][on].astype(np.float64)
+        local = (world - np.asarray(spec.head_translation)) @ np.asarray(spec.head_rotation, np.float64)  # R^T (p - t)
+        az, t, r = _t_of(h, local)
+        above = t > 0.02
+        inside = np.zeros(len(local), bool)
+        inside[above] = r[above] < _crown_at(h, az[above], t[above], h.crown_radius) + 2.0
+        return int(on.sum()), int(inside.sum())
+
+    n_hair, n_above = hair_above_rim(back)
+    assert n_hair > 100 and n_above == 0, (n_hair, n_above)  # long hair below the scarf, none over it
+    _, _, bare, _ = render(0.0, 180.0)
+    assert hair_above_rim(bare)[1] > 200  # the same hair without the scarf covers the back of the head
