@@ -615,7 +615,7 @@ class AccessoriesSection:
     (datagen.accessories.face_mask) with `face_mask_probability` (0: none, nothing in the scene),
     its kind drawn from `mask_kinds`; a pair of earrings (datagen.accessories.earrings) with
     `earring_probability` (0: none, nothing in the scene), their kind drawn from `earring_kinds`;
-    headwear (datagen.accessories.headwear: a knit beanie or a baseball cap) with
+    headwear (datagen.accessories.headwear: a knit beanie, a baseball cap or a headscarf) with
     `headwear_probability` (0: none, nothing in the scene), its kind drawn from `headwear_kinds`."""
 
     enabled: bool = False

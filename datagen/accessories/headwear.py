@@ -311,6 +311,8 @@ def fit_headwear(params: HeadwearParams, texture: np.ndarray, mesh: np.ndarray, 
     rows[:, 1] -= 0.12 * np.array([0.0, 1.0, 0.0])
     crown_uv = np.stack(np.meshgrid((az + np.pi) / (2 * np.pi), np.concatenate([[0.0, 0.0], T_GRID]) * 0.88,
                                     indexing="ij"), -1)
+    if params.kind == "headscarf":  # u mirrored (0 at the front, 1 at the back): no texture seam where the grid
+        crown_uv[..., 0] = (np.abs(az) / np.pi)[:, None]  # wraps at the back, on the print's most seen side
     pole = rows[0, -1]
     if params.kind == "cap":
         brim, brim_uv = _brim(params, rows[:, 2:], az)
@@ -335,7 +337,7 @@ def _scarf_folds(params: HeadwearParams, t: np.ndarray, az: np.ndarray) -> np.nd
     up = t[None, :] * 14.0
     rho = np.hypot(across, up)
     theta = np.arctan2(across, up) + params.scarf["fold_phase"]
-    ridge = (0.5 + 0.5 * np.cos(SCARF_FOLDS * theta)) ** 2
+    ridge = (0.5 - 0.5 * np.cos(SCARF_FOLDS * theta)) ** 2  # a valley straight up from the knot, ridges beside it
     fade = np.exp(-rho / 4.5) * np.clip((rho - 1.0) / 1.5, 0.0, 1.0)
     return SCARF_FOLD_CM * ridge * fade
 
@@ -360,7 +362,8 @@ def _knot(params: HeadwearParams, shell: np.ndarray, az: np.ndarray, c: np.ndarr
     pts = centre + lump[..., None] * (ra * np.sin(th)[..., None] * np.cos(lon)[..., None] * across
                                       + ru * np.sin(th)[..., None] * np.sin(lon)[..., None] * up
                                       + ro * np.cos(th)[..., None] * out)
-    uv = np.stack(np.broadcast_arrays(lon / (2 * np.pi), 0.905 + 0.09 * th / np.pi), -1)
+    uv = np.stack(np.broadcast_arrays(0.42 * lon / (2 * np.pi), 0.905 + 0.08 * th / np.pi), -1)  # the print at
+    # about its size on the tails (the strip's 18 x 4 cm; the knot's 7.5 cm round, 3 cm across)
     return pts.reshape(-1, 3), uv.reshape(-1, 2), centre, (across, up, out)
 
 
@@ -495,9 +498,10 @@ SCARF_RIM_EL = -0.35  # a typical rim elevation (rad): the print laid flat round
 
 def _print_plane(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(X, Y) cm on the flat cloth for texels (u = x, v = y): the crown laid out round its pole
-    (distance from the pole = arc length on a 9 cm head, so the print keeps its size up to the
-    crown); the tails' and knot's strip (v > 0.9) laid out along its length."""
-    az = 2 * np.pi * x - np.pi
+    (u = |azimuth| / pi, mirrored about the face's mid-plane; distance from the pole = arc length
+    on a 9 cm head, so the print keeps its size up to the crown); the tails' and knot's strip
+    (v > 0.9) laid out along its length."""
+    az = np.pi * x
     el = SCARF_RIM_EL + np.clip(y / 0.88, 0, 1) * (np.pi / 2 - SCARF_RIM_EL)
     rho = (np.pi / 2 - el) * 9.0
     strip = y > 0.9

@@ -4,7 +4,8 @@ For each resolution, a Worker per configuration renders `--samples` samples of t
 (default the quickstart, neural completion off, nothing written): "off" (no body, no
 accessories), "torso", "torso+garment", "torso+garment+glasses" (glasses on every identity), "face_mask" (a mask on every identity, no
 body, no glasses), "earrings" (a pair on every identity, no body, no glasses), "headwear" (a beanie or
-cap on every identity, no body, no glasses; the hair under it trimmed), and one per garment kind
+cap on every identity, no body, no glasses; the hair under it trimmed), "headscarf" (likewise, a
+headscarf), and one per garment kind
 ("collared_shirt", "hoodie", "sweater", "jacket": torso and that garment on every identity, no glasses).
 The first sample is cold (scene build, kernels, identity maps) and left out; the warm ones give
 the mean seconds of the render stage and of each step, the body's own hook time (posing and
@@ -30,6 +31,7 @@ CONFIGS = {"off": (False, False, False), "torso": (True, False, False), "torso+g
 MASK_CONFIGS = {"face_mask": (False, False, False)}  # (body, garment, glasses) with a mask on every identity
 MASK_CONFIGS["earrings"] = (False, False, False)  # earrings on every identity (own line: merges)
 MASK_CONFIGS["headwear"] = (False, False, False)  # a hat on every identity (own line: merges)
+MASK_CONFIGS["headscarf"] = (False, False, False)  # a headscarf on every identity
 # A garment kind on every identity (torso + garment; clothing.kinds = {kind = 1}): what its trims add
 # over "torso+garment" (the T-shirt).
 KIND_CONFIGS = {"collared_shirt": (True, True, False), "hoodie": (True, True, False), "sweater": (True, True, False),
@@ -50,9 +52,9 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
     from ..pipeline import Worker
     from ..sampling import plan_sample
 
-    mask_on = config in MASK_CONFIGS and config not in ("earrings", "headwear")
+    mask_on = config in MASK_CONFIGS and config not in ("earrings", "headwear", "headscarf")
     ear_on = config == "earrings"
-    hat_on = config == "headwear"
+    hat_on = config in ("headwear", "headscarf")
     body_on, cloth_on, glasses_on = {**CONFIGS, **MASK_CONFIGS, **KIND_CONFIGS}[config]
     kinds = {config: 1.0} if config in KIND_CONFIGS else {"tshirt": 1.0}
     m = dataclasses.replace(
@@ -65,7 +67,9 @@ def bench_one(manifest, res: int, config: str, n: int) -> dict:
                                         glasses_probability=1.0 if glasses_on else 0.0,
                                         face_mask_probability=1.0 if mask_on else 0.0,
                                         earring_probability=1.0 if ear_on else 0.0,
-                                        headwear_probability=1.0 if hat_on else 0.0))
+                                        headwear_probability=1.0 if hat_on else 0.0,
+                                        headwear_kinds=["headscarf"] if config == "headscarf"
+                                        else manifest.accessories.headwear_kinds))
     per, stages, share = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         w = Worker(m, tmp)

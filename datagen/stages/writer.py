@@ -126,7 +126,7 @@ def dataset_header(m: Manifest, model: FaceModel, registry: Registry | None = No
                                     "earrings) on the ear lobes, rigid with the head, gold or silver "
                                     "roughconductor; USD /World/Accessories/Earrings (both ears, world space)"}
                                    if m.accessories.earring_probability > 0 else {}),
-                                **({"headwear": "a knit beanie or a baseball cap (datagen.accessories.headwear, part "
+                                **({"headwear": "a knit beanie, a baseball cap or a headscarf tied at the nape (datagen.accessories.headwear, part "
                                     "headwear) fitted to the neutral head, rigid with the head, twosided principled "
                                     "with sheen; the scalp hair above its rim is taken out of the groom (the USD "
                                     "groom is the one rendered), the scalp under it is in its amodal mask only; USD "
