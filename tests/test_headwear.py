@@ -239,7 +239,8 @@ def test_off_is_the_same_bytes_as_the_field_absent(make_manifest, tmp_path):
     assert "headwear" not in w.registry.parts
 
 
-@pytest.mark.parametrize("kind, style", [("beanie", "short"), ("cap", "short"), ("beanie", "long"), ("cap", "long")])
+@pytest.mark.parametrize("kind, style", [("beanie", "short"), ("cap", "short"), ("beanie", "long"), ("cap", "long"),
+                                         ("headscarf", "short"), ("headscarf", "long")])
 def test_hair_just_below_the_rim_lies_flat(make_manifest, tmp_path, kind, style):
     """No tuft stands out under the hat's band: the groom the renderer draws (the identity's, after
     tuck_hair) has no control point within 2 cm below the rim, and no point of its B-spline there in
