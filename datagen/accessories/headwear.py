@@ -391,8 +391,13 @@ def _tails(params: HeadwearParams, knot: np.ndarray, axes, col) -> tuple[np.ndar
     face = _normalize(np.cross(tangent, width_dir))
     width = sc["tail_width_cm"] * np.clip(0.55 + 2.0 * f, 0.0, 1.0) * (1.0 - f) + 0.12
     phi = np.linspace(0.0, 2 * np.pi, N_BV, endpoint=False)[None, :]
+    # Cloth, not a board: the edges curl away from the skin (a cupped section) and the tail ripples
+    # gently along its length (outward only: the clearance holds).
+    cup = 0.22 * width[:, None] * np.cos(phi) ** 2
+    ripple = (0.25 * f * (0.5 + 0.5 * np.sin(3 * np.pi * f + sc["knot_phase"])))[:, None]
     loop = line[:, None, :] + (0.5 * width[:, None] * np.cos(phi))[..., None] * width_dir[:, None, :] \
-        + (0.5 * TAIL_THICK_CM * np.sin(phi))[..., None] * face[:, None, :]
+        + (0.5 * TAIL_THICK_CM * np.sin(phi))[..., None] * face[:, None, :] \
+        + (cup + ripple)[..., None] * face[:, None, :]  # face: the skin's normal across the tail, outward
     uv = np.stack(np.meshgrid(np.arange(N_BU) / (N_BU - 1), 0.905 + 0.09 * np.arange(N_BV) / (N_BV - 1),
                               indexing="ij"), -1)
     return loop.reshape(-1, 3), uv.reshape(-1, 2)
