@@ -385,21 +385,19 @@ class WriterStage:
                 + self.headwear_meshes(rs, acc))
 
     def headwear_meshes(self, rs: RenderedSample, acc) -> list[dict]:
-        """The beanie or cap posed with the head, as rendered (crown, brim and button in one mesh)."""
+        """The beanie, cap or headscarf posed with the head, as rendered (crown, brim and button in one mesh)."""
         h = getattr(acc, "headwear", None)
         if h is None:
             return []
         from ..accessories.names import HEADWEAR_PART_ID
         from ..facemodel import pose_points
-
-        from ..render.contributors.headwear import FABRIC, SPECULAR
+        from ..render.contributors.headwear import SPECULAR, fabric
 
         return [{"prim": "/World/Accessories/Headwear", "part": "headwear", "part_id": HEADWEAR_PART_ID,
                  "points": pose_points(h.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": h.faces,
                  "colors": [h.params.rgb], "look": {"bsdf": "twosided principled with sheen", **h.params.to_dict()},
                  "preview": {"diffuse": _mean_rgb(h.texture),
-                             "roughness": FABRIC.get(h.params.kind, {}).get("roughness", 0.9),
-                             "specular": SPECULAR}}]
+                             "roughness": fabric(h.params)["roughness"], "specular": SPECULAR}}]
 
     def earring_meshes(self, rs: RenderedSample, acc) -> list[dict]:
         """The earrings posed with the head, as rendered (both ears in one mesh)."""
