@@ -61,20 +61,36 @@ def curve_samples(pts: np.ndarray, per_span: int = SAMPLES_PER_SPAN) -> np.ndarr
     return np.concatenate([c, end], 1)
 
 
+DENSE_CM = 0.05  # the path's sampling for the nearest-segment search
+
+
 def _nearest_on_path(q: np.ndarray, path: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(distance (M,), nearest point (M, 3), its position along the path (M,): segment index +
-    fraction) of points q (M, 3) to the polyline path (P, 3)."""
-    best = np.full(len(q), np.inf)
-    near = np.zeros_like(q)
-    where = np.zeros(len(q))
-    for j, (a, b) in enumerate(zip(path[:-1], path[1:])):
-        ab = b - a
-        f = np.clip((q - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        c = a + f[:, None] * ab
-        d = np.linalg.norm(q - c, axis=1)
-        better = d < best
-        best[better], near[better], where[better] = d[better], c[better], j + f[better]
-    return best, near, where
+    fraction) of points q (M, 3) to the polyline path (P, 3). The path sampled every DENSE_CM
+    gives each point its nearest sample's segment (a k-d tree); the exact projection onto that
+    segment and its two neighbours picks the nearest (exact but where two far parts of the path
+    are within DENSE_CM / 2 of the same distance, as for points far from a temple)."""
+    from scipy.spatial import cKDTree
+
+    q = np.asarray(q, np.float64)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    n_seg = len(ab)
+    steps = np.maximum(np.ceil(np.linalg.norm(ab, axis=1) / DENSE_CM).astype(int), 1)
+    seg_of = np.repeat(np.arange(n_seg), steps)
+    frac = np.concatenate([np.arange(k) / k for k in steps])
+    dense = a[seg_of] + frac[:, None] * ab[seg_of]
+    _, k = cKDTree(np.vstack([dense, path[-1:]])).query(q)
+    seg = np.append(seg_of, n_seg - 1)[k]
+    cands = np.clip(seg[:, None] + np.array([-1, 0, 1])[None, :], 0, n_seg - 1)  # (M, 3)
+    a_c, ab_c = a[cands], ab[cands]
+    f = np.clip(np.einsum("mcj,mcj->mc", q[:, None, :] - a_c, ab_c)
+                / np.maximum(np.einsum("mcj,mcj->mc", ab_c, ab_c), 1e-12), 0.0, 1.0)
+    c = a_c + f[..., None] * ab_c
+    d = np.linalg.norm(q[:, None, :] - c, axis=2)
+    pick = np.argmin(d, axis=1)
+    rows = np.arange(len(q))
+    return d[rows, pick], c[rows, pick], cands[rows, pick] + f[rows, pick]
 
 
 def inside_temples(points: np.ndarray, temples: list, margin_cm: float = 0.0) -> np.ndarray:
