@@ -166,6 +166,34 @@ def test_glasses_sit_in_front_of_the_eyes_clear_of_the_face(body_worker):
     assert np.median(d_temple) < 1.5  # the temples follow the side of the head
 
 
+def test_glasses_temples_never_enter_the_skin(face_model):
+    """On eight random heads (half of them cut the straight arm into the head by the ear before
+    the fit kept it out), every temple point past the hinge has its tube's surface outside the
+    skin: signed distance to the skin triangles minus the tube radius >= 0.02 cm."""
+    from datagen.accessories.assets import sample_glasses
+    from datagen.accessories.glasses import fit_glasses
+    from datagen.accessories.skin_distance import SkinDistance
+    from datagen.manifest import parse_manifest
+
+    topo = face_model.topology
+    tris = topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+    m = parse_manifest({"accessories": {"enabled": True, "glasses_probability": 1.0}})
+    cut_before = 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        pts = face_model.evaluate(rng.normal(0.0, 1.0, face_model.n_identity) * 0.8, np.zeros(face_model.n_expression))
+        params = sample_glasses(m.accessories, 7, seed)
+        dist = SkinDistance(pts, tris)
+        for triangles in (None, tris):
+            g = fit_glasses(params, pts, topo.landmarks68, np.unique(tris), triangles)
+            clear = min(float(dist(t[1:]).min()) - r for t, r in g.temple_paths())
+            if triangles is None:
+                cut_before += clear < 0.0
+            else:
+                assert clear >= 0.02, (seed, clear)
+    assert cut_before >= 2  # the heads do test the fit
+
+
 def test_no_garment_parks_it_and_no_body_costs_nothing(make_manifest):
     import tempfile
 

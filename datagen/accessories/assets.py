@@ -120,9 +120,9 @@ def make_accessories(m, identity_index: int, mesh: np.ndarray, topology) -> Acce
     hat = make_headwear(m.accessories, m.job.seed, identity_index, mesh, topology)
     if params is None:
         return Accessories(glasses=None, face_mask=mask, earrings=ear, headwear=hat)
-    head = np.unique(_skin_triangles(topology))
-    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, head), face_mask=mask, earrings=ear,
-                       headwear=hat)
+    tris = _skin_triangles(topology)
+    return Accessories(glasses=fit_glasses(params, mesh, topology.landmarks68, np.unique(tris), tris), face_mask=mask,
+                       earrings=ear, headwear=hat)
 
 
 def posed_face_mask(mask: FaceMask, spec, points_world: np.ndarray) -> FaceMaskGeometry:

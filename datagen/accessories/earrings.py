@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .skin_distance import SkinDistance
+
 N_U, N_V = 32, 10  # around the ring (stud: longitudes), around the tube (stud: pole to pole)
 EAR_DEPTH_CM = 2.2
 EAR_Y, EAR_Z = (-3.0, 4.0), (-3.5, 2.0)
@@ -201,53 +203,6 @@ def _one(params: EarringParams, lobe: Lobe) -> tuple[np.ndarray, np.ndarray, np.
     nr = e + ((1 / STUD_FLATTEN) - 1) * np.cos(th)[..., None] * nrm  # the ellipsoid's normal direction
     nr /= np.linalg.norm(nr, axis=-1, keepdims=True)
     return pts.reshape(-1, 3), nr.reshape(-1, 3), centre - nrm * STUD_FLATTEN * r
-
-
-def _segment_closest(p, a, b):
-    ab = b - a
-    t = np.clip(np.einsum("...j,...j->...", p - a, ab) / np.maximum(np.einsum("...j,...j->...", ab, ab), 1e-18), 0, 1)
-    return a + t[..., None] * ab
-
-
-def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Closest points of (..., 3) `p` on triangles (a, b, c) of the same shape: the projection
-    onto the plane where it falls inside, else the nearest of the three edges' closest points."""
-    n = np.cross(b - a, c - a)
-    nn = np.maximum(np.einsum("...j,...j->...", n, n), 1e-18)
-    q = p - (np.einsum("...j,...j->...", p - a, n) / nn)[..., None] * n
-    w_a = np.einsum("...j,...j->...", np.cross(c - b, q - b), n) / nn
-    w_b = np.einsum("...j,...j->...", np.cross(a - c, q - c), n) / nn
-    inside = (w_a >= 0) & (w_b >= 0) & (w_a + w_b <= 1)
-    edges = np.stack([_segment_closest(p, a, b), _segment_closest(p, b, c), _segment_closest(p, c, a)], axis=-2)
-    d = np.linalg.norm(edges - p[..., None, :], axis=-1)
-    e = np.take_along_axis(edges, np.argmin(d, axis=-1)[..., None, None], axis=-2)[..., 0, :]
-    return np.where(inside[..., None], q, e)
-
-
-class SkinDistance:
-    """Signed distance of points to the nearest skin triangle (positive on the outer side), over
-    the K_NEAR triangles whose centroids are nearest: exact where the skin is locally smooth."""
-
-    K_NEAR = 12
-
-    def __init__(self, points: np.ndarray, triangles: np.ndarray):
-        from scipy.spatial import cKDTree
-
-        p = np.asarray(points, np.float64)
-        self.a, self.b, self.c = p[triangles[:, 0]], p[triangles[:, 1]], p[triangles[:, 2]]
-        n = np.cross(self.b - self.a, self.c - self.a)
-        self.n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        self.tree = cKDTree((self.a + self.b + self.c) / 3.0)
-
-    def __call__(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, np.float64)
-        _, j = self.tree.query(q, k=self.K_NEAR)
-        cp = _closest_on_triangles(np.repeat(q[:, None, :], self.K_NEAR, 1), self.a[j], self.b[j], self.c[j])
-        d = np.linalg.norm(cp - q[:, None, :], axis=-1)
-        k = np.argmin(d, axis=1)
-        rows = np.arange(len(q))
-        side = np.sign(np.einsum("ij,ij->i", q - cp[rows, k], self.n[j[rows, k]]))
-        return np.where(side == 0, 1.0, side) * d[rows, k]
 
 
 def fit_earrings(params: EarringParams, points: np.ndarray, normals: np.ndarray, triangles: np.ndarray) -> Earrings:

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .skin_distance import clear_of_skin
+
 N_THETA, N_PHI = 41, 37  # grid columns (cheek to cheek), rows (top to bottom)
 LOOP_POINTS, LOOP_SIDES = 12, 5
 CLEARANCE_CM = {"surgical": 0.35, "cloth": 0.22}
@@ -231,29 +233,6 @@ def _resample(poly: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(t, s, poly[:, k]) for k in range(3)], axis=1)
 
 
-def _clear_of_skin(paths: np.ndarray, dist, clearance: float) -> np.ndarray:
-    """The paths (L, P, 3) with every point but each one's first (on the mask) at least
-    `clearance` outside the skin: pushed along the signed distance's gradient (central
-    differences; one distance query per pass for all paths and offsets), a light smoothing
-    between the first pushes so each line stays a loop, not a zigzag."""
-    p = paths.copy()
-    h = 0.02
-    offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3), -h * np.eye(3)])  # (7, 3)
-    for k in range(2 * LOOP_PUSHES):
-        q = (p.reshape(1, -1, 3) + offsets[:, None, :]).reshape(-1, 3)
-        d = dist(q).reshape(7, *p.shape[:2])
-        short = np.maximum(clearance - d[0], 0.0)
-        short[:, 0] = 0.0
-        if k >= LOOP_PUSHES and not short.any():
-            break
-        grad = np.stack([(d[1 + j] - d[4 + j]) / (2 * h) for j in range(3)], axis=-1)
-        grad /= np.maximum(np.linalg.norm(grad, axis=-1, keepdims=True), 1e-9)
-        p = p + grad * (short + 1e-3 * (short > 0))[..., None]
-        if k < LOOP_PUSHES - 1:  # smooth while shaping, then only push (the last passes keep the gap)
-            p[:, 1:-1] = 0.5 * p[:, 1:-1] + 0.25 * (p[:, :-2] + p[:, 2:])
-    return p
-
-
 def _ear_loops(corners: list[np.ndarray], skin: np.ndarray, dist) -> list[np.ndarray]:
     """Four centre lines (LOOP_POINTS, 3), corners [right upper, right lower, left upper, left
     lower] (the grid's first column is the subject's right, x < 0): see the module docstring."""
@@ -273,13 +252,13 @@ def _ear_loops(corners: list[np.ndarray], skin: np.ndarray, dist) -> list[np.nda
             way = [a, np.array([side * (f["xmax"] - 0.6), f["bottom"] - 0.35, f["front"] - 0.3]),
                    np.array([root_x, f["bottom"] + 0.3, f["back"] - 0.1]), behind]
         out.append(_resample(np.array(way, np.float64), LOOP_POINTS))
-    return list(_clear_of_skin(np.stack(out), dist, clearance))
+    return list(clear_of_skin(np.stack(out), dist, clearance, smooth_passes=LOOP_PUSHES - 1, pushes=LOOP_PUSHES))
 
 
 def fit_face_mask(params: FaceMaskParams, points: np.ndarray, landmarks68: np.ndarray,
                   skin_vertices: np.ndarray, skin_triangles: np.ndarray) -> FaceMaskGeometry:
     """The mask on one posed face, `points` in the head's frame (see the module docstring)."""
-    from .earrings import SkinDistance
+    from .skin_distance import SkinDistance
 
     p = np.asarray(points, np.float64)
     lm = p[landmarks68]

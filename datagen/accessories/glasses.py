@@ -29,6 +29,7 @@ FRAME_SIDES = 6
 BRIDGE_POINTS = 10
 TEMPLE_POINTS = 14
 CLEARANCE_CM = 0.35
+TEMPLE_REST_CM = 0.03  # a temple's surface over the skin where it rests on the head by the ear
 NOSE_HALF_WIDTH_CM = 1.2
 RIM_EXPONENT = {"round": 2.0, "soft_square": 3.2, "rectangle": 5.0}
 RIGHT_EYE, LEFT_EYE = range(36, 42), range(42, 48)  # Multi-PIE 68 (the subject's right, left)
@@ -104,8 +105,11 @@ def tube(path: np.ndarray, radius: float, closed: bool) -> tuple[np.ndarray, np.
     return pts, f
 
 
-def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray, head_vertices: np.ndarray) -> Glasses:
-    """The glasses of `params` on the identity's neutral mesh (see the module docstring)."""
+def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray, head_vertices: np.ndarray,
+                skin_triangles: np.ndarray | None = None) -> Glasses:
+    """The glasses of `params` on the identity's neutral mesh (see the module docstring).
+    `skin_triangles`: the skin's triangles, to keep the temples out of the skin (_rest_on_skin);
+    None leaves them as drawn."""
     p = np.asarray(mesh, np.float64)
     lm = p[landmarks68]
     head = p[head_vertices]
@@ -155,6 +159,8 @@ def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray
         xx = side * (abs(hinge[0]) + (x_side - abs(hinge[0])) * np.clip(k * 4, 0, 1))
         yy = hinge[1] - 1.6 * np.clip((k - 0.8) / 0.2, 0, 1) ** 2  # drops behind the ear
         temples.append(np.stack([xx, yy, zz], axis=1))
+    if skin_triangles is not None:
+        temples = _rest_on_skin(temples, p, skin_triangles, params.frame_radius_cm)
     parts = [tube(r, params.frame_radius_cm, True) for r in rims]
     parts += [tube(bridge, params.frame_radius_cm, False)] + [tube(t, params.frame_radius_cm, False) for t in temples]
     pts, faces, off = [], [], 0
@@ -174,6 +180,20 @@ def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray
     return Glasses(params=params, frame_points=np.vstack(pts).astype(np.float32),
                    frame_faces=np.vstack(faces).astype(np.uint32), lens_points=np.vstack(lpts).astype(np.float32),
                    lens_faces=np.vstack(lfaces).astype(np.uint32), temples=tuple(temples))
+
+
+def _rest_on_skin(temples: list, points: np.ndarray, triangles: np.ndarray, radius: float) -> list:
+    """The temples' centre lines with every point past the hinge at least TEMPLE_REST_CM outside
+    the skin (its tube's surface then touches, never enters it): the straight arm drawn from the
+    hinge to behind the ear cuts into the head on some faces by the ear, where a real arm rests on
+    the ear's root. Points already clear do not move (but for the smoothing's small share)."""
+    from .skin_distance import SkinDistance, clear_of_skin
+
+    dist = SkinDistance(points, triangles)
+    paths = np.stack(temples).astype(np.float64)
+    if float(dist(paths[:, 1:].reshape(-1, 3)).min()) >= radius + TEMPLE_REST_CM:
+        return temples
+    return list(clear_of_skin(paths, dist, radius + TEMPLE_REST_CM, smooth_passes=2))
 
 
 def frame_sizes() -> tuple[int, int, int, int]:
