@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .earrings import EAR_Y, EAR_Z  # where an ear is looked for (head frame, cm)
 from .skin_distance import clear_of_skin
 
 N_THETA, N_PHI = 41, 37  # grid columns (cheek to cheek), rows (top to bottom)
@@ -46,8 +47,8 @@ MIN_CLEARANCE_CM = 0.08
 PLEATS, PLEAT_DEPTH_CM = 3, 0.22
 LOOP_RADIUS_CM = 0.05
 LOOP_GAP_CM = 0.03  # the loop's surface off the skin
-EAR_DEPTH_CM = 1.2  # the ear: skin within this of the outermost point beside the jaw
-EAR_Y, EAR_Z = (-3.0, 4.0), (-3.5, 2.0)  # where the ear is looked for (head frame, cm)
+EAR_DEPTH_CM = 1.2  # the ear: skin within this of the outermost point beside the jaw (the lobes' search
+# keeps 2.2 cm, which reaches onto the skull's side; the ear's own extent wants the tighter band)
 LOOP_PUSHES = 6
 TEXTURE_RES = 64
 SMOOTH_ITERATIONS = 12

@@ -744,15 +744,21 @@ def _respace_pressed(before: np.ndarray, pts: np.ndarray, rad: np.ndarray) -> tu
 UNKINK_PASSES = 4
 
 
-def _band_limit(h: Headwear, q: np.ndarray) -> np.ndarray:
-    """(M,) how far off the skin points q may stand and keep the press's bound (_press's allowed
-    clearance where it presses in full; no bound above the rim or below the blend)."""
+def _below_rim(h: Headwear, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, delta) of points q (M, 3): t as _t_of gives it (<= 0 below the rim) and how far below
+    the rim each lies, as arc length from C (0 at or above the rim)."""
     az, t, r = _t_of(h, q)
     az_rim = _azimuth(h.rim_dirs)
     order = np.argsort(az_rim)
     el_rim = np.interp(az, az_rim[order], np.arcsin(np.clip(h.rim_dirs[order, 1], -1, 1)), period=2 * np.pi)
     el = np.arcsin(np.clip((q[:, 1] - h.centre[1]) / np.maximum(r, 1e-9), -1, 1))
-    delta = np.maximum(el_rim - el, 0.0) * r
+    return t, np.maximum(el_rim - el, 0.0) * r
+
+
+def _band_limit(h: Headwear, q: np.ndarray) -> np.ndarray:
+    """(M,) how far off the skin points q may stand and keep the press's bound (_press's allowed
+    clearance where it presses in full; no bound above the rim or below the blend)."""
+    t, delta = _below_rim(h, q)
     allowed = min(max(h.params.ease_cm - TUCK_INSET_CM, 0.1), TUCK_BAND_CM) + TUCK_FLARE * delta
     return np.where((t <= 0) & (delta < 0.5 * TUCK_BLEND_CM), allowed, np.inf)
 
@@ -815,12 +821,7 @@ def _press(h: Headwear, p: np.ndarray, col) -> np.ndarray:
     the hidden volume keeps its place. Long hair then leaves the rim close to the head and hangs,
     short hair around the rim lies flat instead of standing out from under the hat."""
     flat = p.reshape(-1, 3)
-    az, t, r = _t_of(h, flat)
-    az_rim = _azimuth(h.rim_dirs)
-    order = np.argsort(az_rim)
-    el_rim = np.interp(az, az_rim[order], np.arcsin(np.clip(h.rim_dirs[order, 1], -1, 1)), period=2 * np.pi)
-    el = np.arcsin(np.clip((flat[:, 1] - h.centre[1]) / np.maximum(r, 1e-9), -1, 1))
-    delta = np.maximum(el_rim - el, 0.0) * r
+    t, delta = _below_rim(h, flat)
     f = np.clip((delta - 0.5 * TUCK_BLEND_CM) / (0.5 * TUCK_BLEND_CM), 0.0, 1.0)
     w = 1.0 - f * f * (3 - 2 * f)  # full press down to half the blend, then fading out
     d, n = col.clearance(flat)
