@@ -8,7 +8,10 @@ Cycles on the CPU at low spp; the render is compared with datagen's own EXR.
   same exposure: Blender's "Standard" view at exposure 0, compared before any display transform);
 * under one one-sided light (an environment bright on the +X half only; one RectLight) the
   same side of the face is lit in both renders, and the same dome turned 180° about +Y, or the
-  same rectangle mirrored to the other side, fails that check;
+  same rectangle mirrored to the other side, fails that check; under each of these lights alone
+  the median skin luminance is within 10 % too;
+* under one point light alone (a SphereLight, radius 0.05 cm) the same holds once the light's
+  radius is put in metres, which Blender 5.0's importer does not do (strict xfail without);
 * imported with guides, the rig animates onto the posed head (shape-key weights in [0, 1]).
 
 bpy lives in its own virtualenv (scripts/setup.sh makes `.venv-bpy`; or point
@@ -139,6 +142,9 @@ def test_blender_renders_the_sample_like_datagen(bpy_python, make_manifest, face
 
 
 def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
+    """An environment bright on its +X half only (the DomeLight alone): the same side of the
+    face is lit in both renders, and the median skin luminance is within 10 %; the dome turned
+    180 degrees about +Y fails the side check."""
     from pxr import Usd
 
     from datagen.io import exr
@@ -156,6 +162,7 @@ def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     skin = _skin(layers) & (img[..., 3] > 0.5)
     ld, rd = _sides(layers["beauty"] @ REC709_Y, skin)
     lb, rb = _sides(img[..., :3] @ REC709_Y, skin)
+    lum_d, lum_b = _median_skin(layers, img, skin)
 
     assert rd / ld > 1.5, f"datagen's render is not lit from +X ({ld:.4f} | {rd:.4f})"
     assert _same_side(ld, rd, lb, rb), \
@@ -173,8 +180,16 @@ def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     img2, _ = _blender(bpy_python, turned, tmp_path / "blender_turned")
     lt, rt = _sides(img2[..., :3] @ REC709_Y, skin)
     print(f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
-          f"Blender turned dome {lt:.4f}|{rt:.4f}")
+          f"Blender turned dome {lt:.4f}|{rt:.4f}; median skin luminance datagen {lum_d:.4f} "
+          f"Blender {lum_b:.4f} ({lum_b / lum_d - 1:+.1%})")
     assert not _same_side(ld, rd, lt, rt)
+    assert abs(lum_b / lum_d - 1) <= 0.10
+
+
+def _median_skin(layers, img, mask) -> tuple[float, float]:
+    """Median linear luminance of the masked pixels: datagen's beauty, Blender's render."""
+    return (float(np.median(layers["beauty"][mask] @ REC709_Y)),
+            float(np.median(img[..., :3][mask] @ REC709_Y)))
 
 
 def _same_side(ld, rd, lb, rb) -> bool:
@@ -187,7 +202,8 @@ def _same_side(ld, rd, lb, rb) -> bool:
 
 def test_blender_area_light_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     """One one-sided RectLight and no environment: the same side of the face is lit in both
-    renders; the same light mirrored through the YZ plane (x -> -x) fails the check."""
+    renders, and the median skin luminance is within 10 %; the same light mirrored through the
+    YZ plane (x -> -x) fails the side check."""
     from pxr import Gf, Usd, UsdGeom
 
     usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
@@ -197,6 +213,7 @@ def test_blender_area_light_lights_the_same_side(bpy_python, make_manifest, tmp_
     skin = _skin(layers) & (img[..., 3] > 0.5)
     ld, rd = _sides(layers["beauty"] @ REC709_Y, skin)
     lb, rb = _sides(img[..., :3] @ REC709_Y, skin)
+    lum_d, lum_b = _median_skin(layers, img, skin)
     assert abs(np.log(rd / ld)) > np.log(1.2), f"the light is not one-sided here: {ld}|{rd}"
     assert _same_side(ld, rd, lb, rb), \
         f"left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}"
@@ -213,8 +230,10 @@ def test_blender_area_light_lights_the_same_side(bpy_python, make_manifest, tmp_
     img2, _ = _blender(bpy_python, mirrored, tmp_path / "blender_mirrored")
     lm, rm = _sides(img2[..., :3] @ REC709_Y, skin)
     print(f"area light left|right datagen {ld:.4f}|{rd:.4f}, Blender {lb:.4f}|{rb:.4f}, "
-          f"Blender mirrored light {lm:.4f}|{rm:.4f}")
+          f"Blender mirrored light {lm:.4f}|{rm:.4f}; median skin luminance datagen {lum_d:.4f} "
+          f"Blender {lum_b:.4f} ({lum_b / lum_d - 1:+.1%})")
     assert not _same_side(ld, rd, lm, rm)
+    assert abs(lum_b / lum_d - 1) <= 0.10
 
 
 def test_blender_animates_the_rig(bpy_python, make_manifest, tmp_path):
@@ -238,7 +257,7 @@ def test_blender_shows_the_backplate_card_as_datagen_shows_the_plate(bpy_python,
     where datagen's camera rays that miss saw the plate: on the clear plate pixels Blender's
     render matches datagen's beauty pixel by pixel (a card flipped, shifted or scaled would put
     the plate's checker and its red-to-blue gradient elsewhere). No point light: Blender's
-    import of a treatAsPoint SphereLight does not keep its intensity (see the README)."""
+    import makes the point light's SphereLight 10^4 x too bright (see the point-light tests)."""
     from test_backgrounds import write_plate
 
     plates = tmp_path / "plates"
@@ -263,19 +282,38 @@ def test_blender_shows_the_backplate_card_as_datagen_shows_the_plate(bpy_python,
     assert np.median(flipped) > 0.3
 
 
-@pytest.mark.xfail(strict=True, reason="known: Blender 5.0 imports the USD SphereLight that stands for a point "
-                                       "light (treatAsPoint, radius 0.05 cm, intensity I / (pi r^2)) far too bright")
-def test_blender_point_light_lights_the_skin_as_datagen_does(bpy_python, make_manifest, tmp_path):
-    """One point light and a black environment: Blender's median skin luminance within 10 % of
-    datagen's. Fails today (strict xfail: it reports when the import is fixed)."""
+def _point_light_only(bpy_python, make_manifest, tmp_path, *extra):
+    """One point light and a black environment: (datagen's, Blender's) median skin luminance."""
     usd_path, layers = _render_dataset(make_manifest, tmp_path / "ds", {
         "lights": {"environment": {"intensity": [0.0, 0.0]}, "point": {"count": [1, 1]}, "area": {"count": [0, 0]}}})
-    img, _ = _blender(bpy_python, usd_path, tmp_path / "blender")
-    skin = _skin(layers) & (img[..., 3] > 0.5)
-    lum_d = float(np.median(layers["beauty"][skin] @ REC709_Y))
-    lum_b = float(np.median(img[..., :3][skin] @ REC709_Y))
-    print(f"point light only: median skin luminance datagen {lum_d:.5g}, Blender {lum_b:.5g} ({lum_b / lum_d:.4g}x)")
-    assert lum_d > 0 and abs(lum_b / lum_d - 1) <= 0.10
+    img, report = _blender(bpy_python, usd_path, tmp_path / "blender", *extra)
+    (light,) = report["lights"]
+    lum_d, lum_b = _median_skin(layers, img, _skin(layers) & (img[..., 3] > 0.5))
+    print(f"point light only{' ' + ' '.join(extra) if extra else ''}: Blender light {light}; median skin "
+          f"luminance datagen {lum_d:.5g}, Blender {lum_b:.5g} ({lum_b / lum_d:.4g}x)")
+    assert lum_d > 0
+    return lum_d, lum_b
+
+
+def test_blender_point_light_with_its_radius_in_metres_lights_the_skin_as_datagen_does(
+        bpy_python, make_manifest, tmp_path):
+    """The USD's point light (a SphereLight of radius 0.05 cm and radiance I / (pi r^2), not
+    treatAsPoint, unnormalized) is right: once the light's radius is converted to Blender's
+    metres (`--light-radius-follows-scale`, the one conversion Blender 5.0's importer leaves
+    out), Blender's median skin luminance is within 10 % of datagen's."""
+    lum_d, lum_b = _point_light_only(bpy_python, make_manifest, tmp_path, "--light-radius-follows-scale")
+    assert abs(lum_b / lum_d - 1) <= 0.10
+
+
+@pytest.mark.xfail(strict=True, reason="known: Blender 5.0's USD importer copies a SphereLight's radius (scene "
+                                       "units, cm) into the light as metres and Cycles ignores the 0.01 object "
+                                       "scale for a point light's radius: 10^4 x too bright (9360 x measured)")
+def test_blender_point_light_lights_the_skin_as_datagen_does(bpy_python, make_manifest, tmp_path):
+    """One point light and a black environment, the importer's defaults: Blender's median skin
+    luminance within 10 % of datagen's. Fails today (strict xfail: it reports when the import
+    is fixed)."""
+    lum_d, lum_b = _point_light_only(bpy_python, make_manifest, tmp_path)
+    assert abs(lum_b / lum_d - 1) <= 0.10
 
 
 def test_blender_shades_the_body_and_accessories_with_their_preview_materials(bpy_python, make_manifest, tmp_path):

@@ -232,7 +232,8 @@ def test_lights_accept_numpy_values(model, dataset):
 
 
 def test_lights_in_the_renderers_units(sample):
-    """Point: radiant intensity I = L pi r^2 of the small sphere; area: radiance as authored;
+    """Point: radiant intensity I = L pi r^2 of the small sphere (a real sphere, unnormalized,
+    not treatAsPoint); area: radiance as authored;
     directional: normalized, intensity = irradiance; textureless dome: tint x scale once."""
     from pxr import UsdLux
 
@@ -247,6 +248,8 @@ def test_lights_in_the_renderers_units(sample):
     r = UsdLux.SphereLight(prim).GetRadiusAttr().Get()
     assert np.allclose(rgb * np.pi * r * r, LIGHTS[2]["intensity_rgb"], rtol=1e-5)
     assert not UsdLux.SphereLight(prim).GetNormalizeAttr().Get()
+    assert UsdLux.SphereLight(prim).GetTreatAsPointAttr().HasAuthoredValue()
+    assert not UsdLux.SphereLight(prim).GetTreatAsPointAttr().Get()
     assert np.allclose(got["area_3"][1], LIGHTS[3]["radiance_rgb"])
     prim, rgb = got["directional_4"]
     assert UsdLux.DistantLight(prim).GetNormalizeAttr().Get()

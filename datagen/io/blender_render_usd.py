@@ -11,7 +11,8 @@ person to look at) and OUT_DIR/report.json: Blender's version, the imported obje
 the material of every polygon (by material name) and the lights Blender created.
 
 The importer is called with its defaults except that guide-purpose prims are left out (the rig),
-as a new user would; the render uses the scene camera the importer created, film transparent,
+as a new user would (`--light-radius-follows-scale` then fixes one thing the importer leaves
+out, for a test that checks the USD's point light apart from that); the render uses the scene camera the importer created, film transparent,
 filmic/AgX off ("Standard"), exposure 0, so the pixels are the radiance the renderer computed.
 """
 
@@ -31,6 +32,11 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, required=True)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--max-bounces", type=int, default=4)
+    ap.add_argument("--light-radius-follows-scale", action="store_true",
+                    help="multiply each imported point or spot light's radius by its object's world "
+                         "scale: the conversion Blender 5.0's importer leaves out (it copies a "
+                         "SphereLight's radius in scene units and leaves metersPerUnit to the "
+                         "object's scale, which Cycles does not apply to a point light's radius)")
     ap.add_argument("--rig", action="store_true",
                     help="import guides too (the rig), evaluate it at frame 1 and report how far "
                          "its vertices are from the posed Head's (no render)")
@@ -47,6 +53,11 @@ def main(argv=None) -> int:
     if "FINISHED" not in res:
         raise SystemExit(f"usd_import returned {res}")
     scene = bpy.context.scene
+    if args.light_radius_follows_scale:
+        for o in scene.objects:
+            if o.type == "LIGHT" and o.data.type in ("POINT", "SPOT"):
+                s = o.matrix_world.to_scale()
+                o.data.shadow_soft_size *= (s[0] + s[1] + s[2]) / 3.0
     if args.rig:
         return _rig_report(bpy, np, scene, args.out)
     cams = [o for o in scene.objects if o.type == "CAMERA"]
@@ -102,7 +113,9 @@ def main(argv=None) -> int:
         elif o.type == "LIGHT":
             li = o.data
             report["lights"].append({"name": o.name, "type": li.type, "energy": li.energy,
-                                     "color": list(li.color)})
+                                     "color": list(li.color), "radius": li.shadow_soft_size,
+                                     "normalize": li.normalize,
+                                     "scale": list(o.matrix_world.to_scale())})
     if scene.world is not None and scene.world.use_nodes:
         report["world"] = {"name": scene.world.name,
                            "nodes": sorted(n.bl_idname for n in scene.world.node_tree.nodes)}

@@ -60,7 +60,10 @@ LINEAR_REC709 = Gf.ColorSpaceNames.LinearRec709  # "lin_rec709_scene"
 # Topology primvar: eyeball vertex angles (degrees); sample primvar: the eyeball colours.
 EYE_ANGLE_PRIMVAR = "datagen:eyeAngleDeg"
 EYE_COLOR_PRIMVAR = "eyeColor"
-# Radius of the sphere that stands for the renderer's point light (scene units, 0.5 mm).
+# Radius of the sphere that stands for the renderer's point light (scene units, 0.5 mm). Lit
+# like the point wherever the whole sphere is above a surface's horizon (irradiance L pi r^2 /
+# d^2 exactly); at the lights' 60-120 cm it differs only within 0.05 deg of grazing, and a
+# shadow cast s cm away gets a penumbra of 2 r s / d (the nose's, s ~ 3: 0.05 mm).
 POINT_LIGHT_RADIUS = 0.05
 
 __all__ = [
@@ -820,12 +823,17 @@ def _write_light(stage, path: str, light: dict) -> None:
         color, intensity = _color_and_intensity(light["intensity_rgb"])
         # The renderer's point light has radiant intensity I (per steradian, scene units); a
         # USD sphere light's intensity is radiance, and a small sphere of radius r with
-        # radiance L has I = L pi r^2 seen from afar: L = I / (pi r^2).
+        # radiance L has I = L pi r^2 seen from afar: L = I / (pi r^2). A real sphere, not
+        # treatAsPoint, and unnormalized: then every quantity is one UsdLux defines without
+        # ambiguity (radius in scene units, L as the surface's radiance, irradiance
+        # L pi (r/d)^2 whatever the unit). Renderers differ on a point's intensity (Blender
+        # 5.0 takes a treatAsPoint light's radiance for its radiant intensity) and on a
+        # normalized light's area (m^2 or scene units); see the README's Blender notes.
         lux.CreateColorAttr(color)
         lux.CreateIntensityAttr(intensity / (np.pi * POINT_LIGHT_RADIUS ** 2))
         lux.CreateNormalizeAttr(False)
         lux.CreateRadiusAttr(POINT_LIGHT_RADIUS)
-        lux.CreateTreatAsPointAttr(True)
+        lux.CreateTreatAsPointAttr(False)
         UsdGeom.Xformable(lux).AddTranslateOp().Set(Gf.Vec3d(*map(float, light["position"])))
     elif kind == "area":
         lux = UsdLux.RectLight.Define(stage, path)
