@@ -11,9 +11,10 @@ person to look at) and OUT_DIR/report.json: Blender's version, the imported obje
 the material of every polygon (by material name) and the lights Blender created.
 
 The importer is called with its defaults except that guide-purpose prims are left out (the rig),
-as a new user would (`--light-radius-follows-scale` then fixes one thing the importer leaves
-out, for a test that checks the USD's point light apart from that); the render uses the scene camera the importer created, film transparent,
-filmic/AgX off ("Standard"), exposure 0, so the pixels are the radiance the renderer computed.
+as a new user would (`--light-radius-follows-scale` then mends the one thing it leaves out of a
+point light, for a test that checks the USD's light apart from that); the render uses the scene
+camera the importer created, film transparent, filmic/AgX off ("Standard"), exposure 0, so the
+pixels are the radiance the renderer computed.
 """
 
 from __future__ import annotations
