@@ -33,6 +33,8 @@ Per sample, in order (a sample stops at its first failing file check):
               comparison (checks.skin_mask_hair_pixels_not_rederived) and must not be kept.
   neural    every recorded inpainting variant has its layers; each composite is the render
             where the composite alpha is 1
+Every texture a sample's looks read (UsdUVTexture file: the identity's skin maps, the sample's
+eyeball textures and wrinkled normal map, the plate) must exist and decode with finite texels.
 Quarantined samples must have no files. Every record (and dataset.json) must be free of NaN/Inf.
 Identity assets, topology and rig must match assets.sha256.json (recorded at write time, see
 datagen.io.checksums) when the dataset has one; a sample whose identity assets changed fails.
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -396,6 +399,8 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
     usd_path = sdir / rec["files"]["usd"]["path"]
     errs = usd_io.validate_usd(usd_path)
     sr.errors += [f"USD: {e}" for e in errs]
+    if not errs:
+        _check_look_textures(sr, usd_path)
     if sr.errors or caster is None:
         return
 
@@ -466,6 +471,51 @@ def _check_sample(sr, sdir, rec, manifest, topo, keep, landmarks, caster, legend
         sr.checks["skin_mask_mismatch_fraction"] = mism
         if mism > MASK_MISMATCH_TOL:
             sr.errors.append(f"skin mask differs from the kept region's coverage on {mism:.2%} of pixels")
+
+
+def _check_look_textures(sr, usd_path) -> None:
+    """Every texture a look of the sample's USD reads (UsdUVTexture file: the identity's skin
+    maps, the sample's eyeball textures and wrinkled normal map, the plate) exists, decodes as
+    an EXR with finite texels, and, for the eyeballs and the skin, is the size of its kind."""
+    from .io import usd as usd_io
+
+    sizes: dict[str, set] = {}
+    n = 0
+    for shader, asset, path in usd_io.look_texture_assets(usd_path):
+        n += 1
+        try:
+            shape = _decoded_texture_shape(str(path), *_stat_key(path))
+        except FileNotFoundError:
+            sr.errors.append(f"look {shader}: texture {asset} is missing")
+            continue
+        except Exception as exc:
+            sr.errors.append(f"look {shader}: texture {asset} does not decode: {exc}")
+            continue
+        if shape is None:
+            sr.errors.append(f"look {shader}: texture {asset} holds non-finite texels")
+            continue
+        kind = "eyeball" if "/M_Iris" in shader else "skin" if "/skin/" in shader else None
+        if kind:
+            sizes.setdefault(kind, set()).add(shape[:2])
+    sr.checks["look_textures"] = n
+    for kind, got in sizes.items():
+        if len(got) > 1:
+            sr.errors.append(f"the {kind} looks' textures differ in size: {sorted(got)}")
+
+
+def _stat_key(path) -> tuple[int, int]:
+    st = Path(path).stat()  # FileNotFoundError for a missing file
+    return st.st_size, st.st_mtime_ns
+
+
+@lru_cache(maxsize=256)
+def _decoded_texture_shape(path: str, size: int, mtime_ns: int) -> tuple | None:
+    """The texture's shape, None when a texel is not finite; cached per file version (an
+    identity's maps are read by each of its samples)."""
+    from .io.exr import read_texture
+
+    a = read_texture(path)
+    return tuple(a.shape) if np.all(np.isfinite(a)) else None
 
 
 def _check_backplate(sr, rec, usd_path, layers, cam) -> None:

@@ -150,6 +150,15 @@ def write_rgb_texture(path: str | os.PathLike, image: np.ndarray) -> None:
         f.write(str(path))
 
 
+def write_half_texture(path: str | os.PathLike, image: np.ndarray) -> None:
+    """An RGB texture in half floats (ZIP): for values in about [0, 1] (albedo, an encoded
+    normal map) half keeps ~5e-4 at a quarter of float32's compressed bytes."""
+    a = np.asarray(image).astype(np.float16)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {c: np.ascontiguousarray(a[..., k]) for k, c in enumerate("RGB")}) as f:
+        f.write(str(path))
+
+
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """Read back into layers: (H, W[, C]) arrays; triangle_id and mesh_triangle_id background
     becomes -1 (int64)."""

@@ -323,7 +323,7 @@ def _rig_info_for(sample_path, rig_relpath):
 def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_weights,
                        expression_weights, head_rotation, head_translation, camera, lights,
                        material, parts=None, iris_rgb=None, groom_relpath=None, face_strands=None,
-                       extra_meshes=None, extra_lights=None, backplate=None) -> None:
+                       extra_meshes=None, extra_lights=None, backplate=None, eye_textures=None) -> None:
     """Write one sample's stage (defaultPrim ``/World``); see the module docstring for layout.
 
     `points` (V, 3) are the posed world points; the rig animation (weights, head pose) is
@@ -344,6 +344,11 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     than to the sample's lighting (the set's window), written as UsdLux prims at those paths, outside
     /World/Lights (which holds the sample's lights, the ones `read_sample_stage` returns).
     `backplate`: the keyword arguments of _write_backplate (the plate's card), or None.
+    `eye_textures`: {eyeball look (M_IrisLeft/Right): texture path} of the eyeball colour the
+    renderer used for this sample (eyes.textured: the identity's iris stretched to the sample's
+    pupil, in the eyeball's own UV tile); each eyeball look reads it through primvar st, and the
+    per-vertex eyeColor (the untextured renderer's colours) is not written. `material["normal"]`
+    may name an already [0, 1]-encoded map (`..._encoded.exr`: the sample's wrinkled one).
     """
     names, n_id_rig = _rig_info_for(path, rig_relpath)
     stage = _new_stage(path, "World")
@@ -362,10 +367,10 @@ def write_sample_stage(path, *, topology_relpath, rig_relpath, points, identity_
     for i, light in enumerate(lights or []):
         _write_light(stage, f"/World/Lights/{Tf.MakeValidIdentifier(light['type'])}_{i}", light)
     _hide_unrendered_parts(head, parts)
-    if iris_rgb is not None:
+    if iris_rgb is not None and not eye_textures:
         _write_eye_colours(head, iris_rgb)
     if material:
-        _bind_looks(stage, head, "/World/Looks", material, iris_rgb, shown=parts)
+        _bind_looks(stage, head, "/World/Looks", material, iris_rgb, shown=parts, eye_textures=eye_textures)
     if groom_relpath is not None:
         hair = UsdGeom.Xform.Define(stage, "/World/Hair")
         hair.GetPrim().GetReferences().AddReference(_anchored(groom_relpath))
@@ -636,7 +641,8 @@ def _write_eye_colours(head: UsdGeom.Mesh, iris_rgb) -> None:
     pv.SetIndices(angles.GetIndices())
 
 
-def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None, shown=None):
+def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris_rgb=None, shown=None,
+                eye_textures=None):
     """One material per look subset of `mesh` (family materialBind), bound on the subset; the
     mesh itself is bound to the skin (importers that skip subsets still get the skin right)."""
     UsdGeom.Scope.Define(stage, looks_path)
@@ -647,7 +653,8 @@ def _bind_looks(stage, mesh: UsdGeom.Mesh, looks_path: str, textures: dict, iris
         look = name[len(LOOK_PREFIX):] if name.startswith(LOOK_PREFIX) else name
         if look not in made:
             made[look] = _write_constant_material(stage, f"{looks_path}/{look}", look, iris_rgb,
-                                                  tear_film=shown is not None and "lacrimal_fluid" in shown)
+                                                  tear_film=shown is not None and "lacrimal_fluid" in shown,
+                                                  texture=(eye_textures or {}).get(look))
         prim = stage.OverridePrim(sub.GetPath())
         UsdShade.MaterialBindingAPI.Apply(prim).Bind(made[look])
     return made
@@ -876,24 +883,29 @@ def encoded_normal_path(normal_path) -> str:
     p = os.fspath(normal_path).replace(os.sep, "/")
     head, _, name = p.rpartition("/")
     stem = name[:-4] if name.endswith(".exr") else name
-    return (head + "/" if head else "") + f"{stem}_encoded.exr"
+    return (head + "/" if head else "") + f"{stem}{ENCODED_SUFFIX}"
+
+
+ENCODED_SUFFIX = "_encoded.exr"
 
 
 def write_encoded_normal_map(normal_exr) -> Path:
-    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent). Half
-    floats: [0, 1] values keep ~5e-4 (a normal to ~0.06 degrees) at half the bytes."""
-    import OpenEXR
-
+    """Write encoded_normal_path(normal_exr) from the unit-vector map (idempotent)."""
     from . import exr as exr_io
 
     src = Path(normal_exr)
     dst = src.parent / Path(encoded_normal_path(src.name)).name
-    enc = (np.asarray(exr_io.read_texture(src), np.float64) * 0.5 + 0.5).astype(np.float16)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    channels = {c: np.ascontiguousarray(enc[..., k]) for k, c in enumerate("RGB")}
-    with OpenEXR.File(header, channels) as f:
-        f.write(str(dst))
+    write_encoded_normal(dst, exr_io.read_texture(src))
     return dst
+
+
+def write_encoded_normal(path, normal) -> None:
+    """A unit-vector normal map (H, W, 3) as n / 2 + 1/2 in half floats (what the renderer
+    uploads, see encoded_normal_path): [0, 1] values keep ~5e-4 (a normal to ~0.06 degrees) at
+    half the bytes."""
+    from . import exr as exr_io
+
+    exr_io.write_half_texture(path, np.asarray(normal, np.float64) * 0.5 + 0.5)
 
 
 BACKPLATE_KEY = "datagen:backplate"  # customData of the plate's card (no datagen:partId: not re-cast)
@@ -937,6 +949,26 @@ def _write_backplate(stage, prim: str, *, points, faces, st, texture: str, depth
     surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
     surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
     UsdShade.MaterialBindingAPI.Apply(p).Bind(mat)
+
+
+def look_texture_assets(sample_path) -> list[tuple[str, str, Path]]:
+    """(shader prim, authored asset path, the file it names) of every UsdUVTexture in a sample's
+    stage and the layers it references (skin maps, eyeballs, the wrinkled normal map, the plate),
+    sorted by shader; the file is resolved against the layer that authored the path."""
+    out = []
+    stage = _open(sample_path)  # held: the traversal expires with the stage
+    for prim in stage.Traverse():
+        sh = UsdShade.Shader(prim)
+        if not sh or sh.GetIdAttr().Get() != "UsdUVTexture":
+            continue
+        attr = sh.GetInput("file").GetAttr()
+        asset = attr.Get()
+        if asset is None:
+            continue
+        layer = attr.GetPropertyStack(DEFAULT)[0].layer if attr.GetPropertyStack(DEFAULT) else None
+        base = Path(layer.realPath).parent if layer is not None and layer.realPath else Path(sample_path).parent
+        out.append((str(prim.GetPath()), asset.path, base / asset.path))
+    return sorted(out)
 
 
 def read_backplate(sample_path) -> dict | None:
@@ -998,7 +1030,9 @@ def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
         tex = UsdShade.Shader.Define(stage, f"{path}/{key.capitalize()}Texture")
         tex.CreateIdAttr("UsdUVTexture")
         file_in = tex.CreateInput("file", Sdf.ValueTypeNames.Asset)
-        asset = textures[key] if key != "normal" else encoded_normal_path(textures[key])
+        asset = textures[key]
+        if key == "normal" and not asset.endswith(ENCODED_SUFFIX):
+            asset = encoded_normal_path(asset)
         file_in.Set(Sdf.AssetPath(_anchored(asset)))
         if colour_space:
             file_in.GetAttr().SetColorSpace(colour_space)
@@ -1016,10 +1050,31 @@ def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
     return mat
 
 
-def _write_constant_material(stage, path: str, look: str, iris_rgb=None, tear_film: bool = False) -> UsdShade.Material:
+def _uv_texture(stage, path: str, name: str, texture: str) -> UsdShade.Output:
+    """The rgb output of a UsdUVTexture (linear Rec.709 EXR, clamped) of `texture` read at
+    primvar st with no transform (the eyeball's UVs are its own [0, 1] tile, as the renderer's)."""
+    f = Sdf.ValueTypeNames
+    reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", f.String).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{path}/{name}Texture")
+    tex.CreateIdAttr("UsdUVTexture")
+    file_in = tex.CreateInput("file", f.Asset)
+    file_in.Set(Sdf.AssetPath(_anchored(texture)))
+    file_in.GetAttr().SetColorSpace(LINEAR_REC709)
+    tex.CreateInput("st", f.Float2).ConnectToSource(reader.CreateOutput("result", f.Float2))
+    tex.CreateInput("sourceColorSpace", f.Token).Set("raw")
+    for wrap in ("wrapS", "wrapT"):
+        tex.CreateInput(wrap, f.Token).Set("clamp")
+    return tex.CreateOutput("rgb", f.Float3)
+
+
+def _write_constant_material(stage, path: str, look: str, iris_rgb=None, tear_film: bool = False,
+                             texture: str | None = None) -> UsdShade.Material:
     """A look the renderer shades with constants (render/materials.PART_MATERIALS), or, for a
     look it never renders (the real-time shells), a fully transparent one. `tear_film`: the
-    sample shows the lacrimal-fluid shell (eyes.tear_film), a clear water film."""
+    sample shows the lacrimal-fluid shell (eyes.tear_film), a clear water film. `texture`: the
+    eyeball's colour texture (textured eyes), read through primvar st instead of eyeColor."""
     from ..render.materials import PART_MATERIALS, SCLERA_RGB, TEAR_FILM_BSDF
 
     mat, surf = _preview_surface(stage, path)
@@ -1040,7 +1095,11 @@ def _write_constant_material(stage, path: str, look: str, iris_rgb=None, tear_fi
         surf.CreateInput("ior", f.Float).Set(float(params["int_ior"]))
         return mat
     colour = params["base_color"]
-    if colour == "vertex_color":  # the eyeball: per-vertex colours, primvars:eyeColor
+    if colour == "vertex_color" and texture:  # the textured eyeball: its own UV tile, st as it is
+        surf.CreateInput("diffuseColor", f.Color3f).ConnectToSource(_uv_texture(stage, path, "Eyeball", texture))
+        if iris_rgb is not None:
+            mat.GetPrim().SetCustomDataByKey("datagen:irisRgb", Gf.Vec3f(*map(float, iris_rgb)))
+    elif colour == "vertex_color":  # the eyeball: per-vertex colours, primvars:eyeColor
         reader = UsdShade.Shader.Define(stage, f"{path}/EyeColorReader")
         reader.CreateIdAttr("UsdPrimvarReader_float3")
         reader.CreateInput("varname", f.String).Set(EYE_COLOR_PRIMVAR)

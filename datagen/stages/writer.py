@@ -282,21 +282,31 @@ class WriterStage:
         exr_io.write_rgb_texture(env_path, rs.env_image)
         lights = [dict(l) for l in spec.lights]
         lights[0] = {**lights[0], "texture": env_path.name}
+        material = {k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"}
+        files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
+        t1 = time.perf_counter()
+        eye_textures = self.eye_textures(staging, name, spec, identity, files)
+        t2 = time.perf_counter()
+        normal = self.wrinkled_normal(staging, name, spec, identity, files)
+        if normal is not None:
+            material["normal"] = normal
+            rs.timings["write_wrinkled_normal"] = time.perf_counter() - t2
+        if eye_textures:
+            rs.timings["write_eye_textures"] = t2 - t1
         usd_io.write_sample_stage(
             usd_path, topology_relpath="../../topology.usdc",
             rig_relpath=f"../../identities/{identity_name(identity.index)}/rig.usdc",
             points=rs.points_world, identity_weights=spec.identity, expression_weights=spec.expression,
             head_rotation=spec.head_rotation, head_translation=spec.head_translation,
             camera=spec.camera.to_dict(), lights=lights,
-            material={k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"},
-            parts=list(self.m.rendered_parts), iris_rgb=identity.iris_rgb,
+            material=material, parts=list(self.m.rendered_parts), iris_rgb=identity.iris_rgb,
+            eye_textures=eye_textures,
             groom_relpath=(f"../../identities/{identity_name(identity.index)}/{GROOM_FILE}"
                            if identity.groom is not None else None),
             face_strands=face_strands_for_usd(identity, rs.points_world),
             extra_meshes=self.indexed(self.body_meshes(rs, identity) + self.accessory_meshes(rs, identity)
                                       + set_meshes(rs.spec)),
             extra_lights=set_lights(rs.spec), backplate=self.backplate_card(rs, staging / f"{name}_plate.exr"))
-        files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         if (staging / f"{name}_plate.exr").is_file():
             files.append(("plate", staging / f"{name}_plate.exr"))
         if rs.dense is not None:
@@ -308,6 +318,45 @@ class WriterStage:
             rec["files"][key] = {"path": p.name, "sha256": sha256_file(p), "bytes": p.stat().st_size}
         rs.timings["write"] = time.perf_counter() - t0
         return rec
+
+    def eye_textures(self, staging: Path, name: str, spec, identity: IdentityAssets, files: list) -> dict:
+        """{eyeball look: file name} of the eyeball textures this sample was rendered with
+        (eyes.textured: the identity's iris stretched to the sample's pupil, eyes.compose_eyeball,
+        in the eyeball's own UV tile), written beside the sample as `<name>_eye_<side>.exr`
+        (the renderer's texels in half floats: 154 KB a side at 256^2 against float32's 591 KB)
+        and appended to `files`; {} without textured
+        eyes or when no eyeball is rendered. Per sample, not per identity: the pupil is."""
+        from ..eyes import EYE_MATERIALS
+
+        look = getattr(identity, "eyes", None)
+        if look is None or spec.pupil_mm is None:
+            return {}
+        out = {}
+        for side, mat in EYE_MATERIALS.items():
+            if f"eye_{side}" not in self.m.rendered_parts:
+                continue
+            path = staging / f"{name}_eye_{side}.exr"
+            exr_io.write_half_texture(path, look.texture(side, spec.pupil_mm))
+            files.append((f"eye_{side}", path))
+            out[mat] = f"./{path.name}"
+        return out
+
+    def wrinkled_normal(self, staging: Path, name: str, spec, identity: IdentityAssets, files: list) -> str | None:
+        """The skin normal map this sample was rendered with when its expression wrinkles differ
+        from the identity's map (datagen.wrinkles, the same blend the head contributor uploads),
+        written [0, 1]-encoded as `<name>_normal_encoded.exr` and appended to `files`; None
+        (the look keeps the identity's map, nothing written) when no crease is active or
+        appearance.wrinkles is off."""
+        w = getattr(identity, "wrinkles", None)
+        if w is None:
+            return None
+        nm = w.normal_map(w.activations(spec.expression))
+        if nm is None:
+            return None
+        path = staging / f"{name}_normal{usd_io.ENCODED_SUFFIX}"
+        usd_io.write_encoded_normal(path, nm)
+        files.append(("normal", path))
+        return f"./{path.name}"
 
     def backplate_card(self, rs: RenderedSample, texture_path: Path) -> dict | None:
         """The plate's card for the USD (render/backplate.plate_card, handed over by the
