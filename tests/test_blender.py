@@ -137,6 +137,22 @@ def test_blender_renders_the_sample_like_datagen(bpy_python, make_manifest, face
           f"({lum_b / lum_d - 1:+.1%})")
     assert abs(lum_b / lum_d - 1) <= 0.10
 
+    # The eyeballs are textured in Blender too: both iris looks read this sample's eyeball
+    # textures (the renderer's, see tests/test_usd_maps.py), and the eye pixels come out the
+    # iris's warm colour as datagen's do (a loose check: ~35 eye pixels at 96^2; the cornea is a
+    # clear shell in Blender, so brightness differs).
+    eye_files = {f"{usd_path.stem}_eye_left.exr", f"{usd_path.stem}_eye_right.exr"}
+    for side in ("Left", "Right"):
+        got_images = set(report["material_images"][f"M_Iris{side}"])
+        assert got_images and got_images <= eye_files, got_images
+    from datagen.facemodel import PART_ID
+
+    eye = np.isin(layers["segmentation"], [PART_ID["eye_left"], PART_ID["eye_right"]]) & sil_b
+    rg_d = float(np.median(layers["beauty"][eye][:, 0] / np.maximum(layers["beauty"][eye][:, 1], 1e-6)))
+    rg_b = float(np.median(img[..., 0][eye] / np.maximum(img[..., 1][eye], 1e-6)))
+    print(f"eye pixels {int(eye.sum())}: median r/g datagen {rg_d:.3f} Blender {rg_b:.3f}")
+    assert eye.sum() >= 20 and rg_d > 1.05 and abs(rg_b / rg_d - 1) <= 0.2
+
 
 def test_blender_lights_the_same_side(bpy_python, make_manifest, tmp_path):
     from pxr import Usd

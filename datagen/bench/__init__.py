@@ -26,6 +26,7 @@ def add_bench_parsers(sub) -> None:
     __import__("datagen.bench.landmarks", fromlist=["add_parser"]).add_parser(sub)  # datagen bench landmarks
     __import__("datagen.bench.mesh_ids", fromlist=["add_parser"]).add_parser(sub)  # datagen bench mesh-ids
     __import__("datagen.bench.wrinkles", fromlist=["add_parser"]).add_parser(sub)  # datagen bench wrinkles
+    __import__("datagen.bench.usd_maps", fromlist=["add_parser"]).add_parser(sub)  # datagen bench usd-maps
     __import__("datagen.bench.translucency", fromlist=["add_parser"]).add_parser(sub)  # datagen bench translucency
     __import__("datagen.bench.kernels", fromlist=["add_parser"]).add_parser(sub)  # datagen bench kernels
     __import__("datagen.bench.ageing", fromlist=["add_parser"]).add_parser(sub)  # datagen bench ageing

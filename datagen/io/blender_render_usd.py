@@ -8,7 +8,8 @@ environment; datagen itself never imports this file. Usage:
 Writes OUT_DIR/render.npy ((H, W, 4) float32, linear scene-referred RGBA straight out of Cycles,
 no view transform), OUT_DIR/render.png (the same with Blender's "Standard" sRGB view, for a
 person to look at) and OUT_DIR/report.json: Blender's version, the imported objects, per mesh
-the material of every polygon (by material name) and the lights Blender created.
+the material of every polygon (by material name), per material the image files it reads, and
+the lights Blender created.
 
 The importer is called with its defaults except that guide-purpose prims are left out (the rig),
 as a new user would; the render uses the scene camera the importer created, film transparent,
@@ -103,6 +104,11 @@ def main(argv=None) -> int:
             li = o.data
             report["lights"].append({"name": o.name, "type": li.type, "energy": li.energy,
                                      "color": list(li.color)})
+    # Per material, the image files its node tree reads (what the importer made of UsdUVTexture).
+    report["material_images"] = {
+        m.name: sorted(os.path.basename(n.image.filepath) for n in m.node_tree.nodes
+                       if n.bl_idname == "ShaderNodeTexImage" and n.image is not None)
+        for m in bpy.data.materials if m.use_nodes and m.node_tree is not None}
     if scene.world is not None and scene.world.use_nodes:
         report["world"] = {"name": scene.world.name,
                            "nodes": sorted(n.bl_idname for n in scene.world.node_tree.nodes)}
