@@ -26,9 +26,10 @@ def _cmd_run(args) -> int:
     preflight(m, out, field="--out" if args.out else "job.output")
     summary = run_job(m, Path(out), workers=args.workers, progress=not args.no_progress,
                       executor=args.executor, address=args.address)
+    by = f", {summary.workers} worker{'s' if summary.workers != 1 else ''}" if args.executor == "local" else ""
     print(f"{summary.root}: {summary.samples_ok} samples ok, {summary.samples_quarantined} quarantined, "
           f"{summary.shards_committed} shards written, {summary.shards_skipped} already present, "
-          f"{summary.wall_s:.1f} s")
+          f"{summary.wall_s:.1f} s{by}")
     sheet = summary.root / "contact_sheet.png"
     if sheet.exists():
         print(f"contact sheet: {sheet}")
@@ -46,6 +47,16 @@ def _cmd_validate(args) -> int:
     return 0 if report.ok else 1
 
 
+def _worker_count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"got {text!r}; allowed: an integer >= 0 (0 = automatic)")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="datagen", description="Synthetic face datasets with exact ground truth.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -53,7 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="generate (or resume) the dataset of a manifest")
     r.add_argument("manifest", help="TOML or JSON job manifest")
     r.add_argument("--out", help="dataset directory (default: job.output)")
-    r.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    r.add_argument("--workers", type=_worker_count, default=0,
+                   help="local worker processes; 0 (default) = one per CPU core, at most one per shard "
+                        "and as many as fit the available memory (outputs are the same for any count)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="local worker processes (default) or Ray actors (--workers = actor count, "

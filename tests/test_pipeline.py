@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from datagen.io.exr import read_exr
 from datagen.io.shards import DatasetLayout, sha256_file
@@ -204,3 +205,42 @@ def test_identity_assets_built_once_per_identity(tiny_dataset, tiny_manifest):
             # written (and committed) before the shard that refers to it
             assert tex.stat().st_mtime <= (sdir / "index.json").stat().st_mtime
     assert not [p for p in (root / "identities").iterdir() if p.name.startswith(".")]
+
+
+def test_auto_workers_is_bounded_by_cores_shards_and_memory(tiny_manifest):
+    from datagen.checks import estimate_resources
+    from datagen.executors.local import WORKER_OVERHEAD_BYTES, auto_workers
+
+    per_worker = estimate_resources(tiny_manifest)["memory_bytes"] + WORKER_OVERHEAD_BYTES
+    plenty = 64 * per_worker
+    assert auto_workers(tiny_manifest, 2, cpus=16, available_bytes=plenty) == 2  # one per shard
+    assert auto_workers(tiny_manifest, 40, cpus=16, available_bytes=plenty) == 16  # one per core
+    assert auto_workers(tiny_manifest, 40, cpus=16, available_bytes=3 * per_worker + 1) == 3  # memory
+    assert auto_workers(tiny_manifest, 40, cpus=16, available_bytes=per_worker // 2) == 1  # never 0
+    assert auto_workers(tiny_manifest, 0, cpus=16, available_bytes=plenty) == 1  # nothing left to run
+
+
+def test_cli_runs_with_automatic_workers_and_the_same_bytes(tiny_manifest_dict, tiny_root, tmp_path, capsys):
+    """`datagen run` without --workers starts one worker per core up to the job's two shards and
+    writes what the single in-process worker wrote."""
+    from datagen.cli import main
+    from datagen.executors.local import auto_workers
+    from datagen.manifest import parse_manifest
+
+    p = tmp_path / "tiny.json"
+    p.write_text(json.dumps(tiny_manifest_dict))
+    assert main(["run", str(p), "--out", str(tmp_path / "auto"), "--no-progress"]) == 0
+    n = auto_workers(parse_manifest(tiny_manifest_dict), 2)
+    assert f"{n} worker{'s' if n != 1 else ''}" in capsys.readouterr().out
+    assert _tree_hashes(tmp_path / "auto") == _tree_hashes(tiny_root)
+
+
+@pytest.mark.parametrize("value", ["-1", "two"])
+def test_cli_refuses_a_bad_worker_count(value, capsys):
+    from datagen.cli import build_parser
+
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["run", "m.toml", "--workers", value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--workers" in err and value in err and ">= 0" in err

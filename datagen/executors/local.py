@@ -1,7 +1,8 @@
 """The driver and the local executor: shards to warm worker processes, the driver commits.
 
 `run_job` is the one entry point used by the CLI and the HTTP service. Workers (in-process for
-workers=1, else spawned processes that each keep a warm `Worker`) render a shard into a staging
+workers=1, else spawned processes that each keep a warm `Worker`; workers=0 picks the count with
+`auto_workers`) render a shard into a staging
 directory; the driver alone verifies it (every sample once, checksums) and renames it into
 place. A worker that dies takes only its uncommitted attempt with it: the shard is run again.
 """
@@ -35,6 +36,38 @@ class JobSummary:
     retries: int = 0
     stopped: bool = False  # should_stop() ended the job early; run again to resume
     worker_counters: dict = field(default_factory=dict)
+    workers: int = 1  # local worker processes (or Ray actors asked for) this run used
+
+
+# A worker's resident memory beyond its per-sample working set (interpreter, Mitsuba, Dr.Jit's
+# LLVM, torch, the face model, the identity's maps): the quickstart's worker peaks at 1.39 GB
+# RSS against checks.estimate_resources' 0.74 GB per sample.
+WORKER_OVERHEAD_BYTES = 700 << 20
+
+
+def usable_cpus() -> int:
+    """CPU cores this process may run on (its affinity mask, e.g. a container's cpuset)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def auto_workers(m: Manifest, pending_shards: int, *, cpus: int | None = None,
+                 available_bytes: int | None = None) -> int:
+    """How many local worker processes `--workers 0` (the CLI's default) starts: one per usable
+    core, no more than there are shards to run (a shard is one worker's unit), and no more than
+    fit the available memory at the manifest's estimated working set per worker. Outputs do not
+    depend on it (a sample's bytes are the same for any worker count)."""
+    from ..checks import _available_memory, estimate_resources
+
+    cpus = usable_cpus() if cpus is None else cpus
+    available = _available_memory() if available_bytes is None else available_bytes
+    n = min(cpus, max(1, pending_shards))
+    if available is not None:
+        per_worker = estimate_resources(m)["memory_bytes"] + WORKER_OVERHEAD_BYTES
+        n = min(n, available // per_worker)
+    return max(1, int(n))
 
 
 def prepare_root(m: Manifest, root: Path, header: dict) -> DatasetLayout:
@@ -66,6 +99,9 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
             executor: str = "local", address: str | None = None) -> JobSummary:
     """Generate (or resume) the dataset of manifest `m` under `root`.
 
+    workers: local worker processes (1 = in this process; 0 = `auto_workers`); for Ray the
+    actor count (0 = one per cluster GPU, else per CPU).
+
     on_shard(shard, index) is called after each commit (progress for the service);
     should_stop() is polled between shards: when it returns True no new shard starts, committed
     shards stay, and the job can be resumed later by calling run_job again.
@@ -94,6 +130,9 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
     pending = [k for k in range(len(ranges)) if k not in done]
     summary = JobSummary(root=root, shards_total=len(ranges), shards_skipped=len(done), shards_committed=0)
     bar = _progress_bar(m, sum(len(ranges[k]) for k in done)) if progress else None
+    if executor == "local" and workers == 0:
+        workers = auto_workers(m, len(pending))
+    summary.workers = workers
 
     def commit(shard: int, staging: Path) -> None:
         index = verify_staged_shard(staging, list(ranges[shard]))
@@ -139,7 +178,7 @@ def run_job(m: Manifest, root: str | os.PathLike, *, workers: int = 1, progress:
 
 
 def _run_pool(m, root, pending, workers, threads_per_worker, commit, summary, should_stop=None) -> None:
-    threads = threads_per_worker or max(1, (os.cpu_count() or 1) // workers)
+    threads = threads_per_worker or max(1, usable_cpus() // workers)
     queue = ShardQueue(pending)
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked Dr.Jit/LLVM state
     while queue:
