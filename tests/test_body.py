@@ -194,6 +194,36 @@ def test_glasses_temples_never_enter_the_skin(face_model):
     assert cut_before >= 2  # the heads do test the fit
 
 
+def test_glasses_temples_run_straight_back_from_the_hinge(face_model):
+    """Seen from above, each temple runs straight from the hinge to the ear (turning by at most 3
+    degrees between segments in front of the ear; on these heads the fit that splayed the arm to
+    clear the ear's helix within 3 cm of the hinge turned by 7.5-28 degrees there, a "<" beyond
+    the far cheek at three-quarter views, and now 0-1.1), splays outwards by less than 15 degrees
+    over that run (was 6-17, now -0.2-8.9), and passes the skull beside it."""
+    from datagen.accessories.assets import sample_glasses
+    from datagen.accessories.glasses import TEMPLE_EAR_Z_CM, fit_glasses
+    from datagen.accessories.skin_distance import SkinDistance
+    from datagen.manifest import parse_manifest
+
+    topo = face_model.topology
+    tris = topo.triangles[np.isin(topo.tri_part, [PART_ID["face"], PART_ID["head_neck"]])]
+    m = parse_manifest({"accessories": {"enabled": True, "glasses_probability": 1.0}})
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        pts = face_model.evaluate(rng.normal(0.0, 1.0, face_model.n_identity) * 0.8, np.zeros(face_model.n_expression))
+        g = fit_glasses(sample_glasses(m.accessories, 7, seed), pts, topo.landmarks68, np.unique(tris), tris)
+        dist = SkinDistance(pts, tris)
+        for path, r in g.temple_paths():
+            run = path[path[:, 2] >= TEMPLE_EAR_Z_CM][:, [0, 2]]
+            seg = np.diff(run, axis=0)
+            seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+            turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seg[1:], seg[:-1]), -1.0, 1.0)))
+            assert turn.max() <= 3.0, (seed, np.round(turn, 1))
+            splay = np.degrees(np.arctan2(abs(run[-1, 0]) - abs(run[0, 0]), run[0, 1] - run[-1, 1]))
+            assert -5.0 < splay < 15.0, (seed, splay)
+            assert float(dist(path[1:][path[1:, 2] >= TEMPLE_EAR_Z_CM]).min()) - r >= 0.02, seed
+
+
 def test_no_garment_parks_it_and_no_body_costs_nothing(make_manifest):
     import tempfile
 

@@ -30,6 +30,9 @@ BRIDGE_POINTS = 10
 TEMPLE_POINTS = 14
 CLEARANCE_CM = 0.35
 TEMPLE_REST_CM = 0.03  # a temple's surface over the skin where it rests on the head by the ear
+TEMPLE_EAR_Z_CM = 2.0  # model z in front of the ear (earrings.EAR_Z's front): the arm's straight run ends here
+TEMPLE_END_Z_CM = -1.5  # model z of the arm's end, behind the ear
+TEMPLE_BEND_CM = 2.5  # skull points this close behind the hinge splay the arm no further
 NOSE_HALF_WIDTH_CM = 1.2
 RIM_EXPONENT = {"round": 2.0, "soft_square": 3.2, "rectangle": 5.0}
 RIGHT_EYE, LEFT_EYE = range(36, 42), range(42, 48)  # Multi-PIE 68 (the subject's right, left)
@@ -145,20 +148,18 @@ def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray
     bridge = (1 - s)[:, None] * a_pt + s[:, None] * b_pt
     bridge[:, 1] += 0.25 * np.sin(np.pi * s)
     bridge[:, 2] = z + (bz - z) * np.sin(np.pi * s)
-    # Temples: hinge at the outer rim, then along the side of the head to behind the ear.
+    # Temples: hinge at the outer rim, then straight back along the side of the head to the ear
+    # and down behind it.
     temples = []
+    clear = CLEARANCE_CM + params.frame_radius_cm
     for side, rim in ((-1, rims[0]), (1, rims[1])):
         hinge = rim[np.argmax(side * rim[:, 0])].copy()
-        slab = head[(np.abs(head[:, 1] - hinge[1]) < 0.8) & (head[:, 2] < hinge[2]) & (head[:, 2] > 0.5)
-                    & (side * head[:, 0] > 0)]
-        x_side = max(float(np.abs(slab[:, 0]).max()) if len(slab) else abs(hinge[0]), abs(hinge[0]) - 0.5)
-        x_side += CLEARANCE_CM + params.frame_radius_cm
-        ear_z = -1.5
         k = np.linspace(0.0, 1.0, TEMPLE_POINTS)
-        zz = hinge[2] + (ear_z - hinge[2]) * k
-        xx = side * (abs(hinge[0]) + (x_side - abs(hinge[0])) * np.clip(k * 4, 0, 1))
+        zz = hinge[2] + (TEMPLE_END_Z_CM - hinge[2]) * k
+        ax = abs(hinge[0]) + (_temple_splay(head, hinge, side, clear) - abs(hinge[0])) * np.clip(
+            (hinge[2] - zz) / (hinge[2] - TEMPLE_EAR_Z_CM), 0.0, 1.0)
         yy = hinge[1] - 1.6 * np.clip((k - 0.8) / 0.2, 0, 1) ** 2  # drops behind the ear
-        temples.append(np.stack([xx, yy, zz], axis=1))
+        temples.append(np.stack([side * ax, yy, zz], axis=1))
     if skin_triangles is not None:
         temples = _rest_on_skin(temples, p, skin_triangles, params.frame_radius_cm)
     parts = [tube(r, params.frame_radius_cm, True) for r in rims]
@@ -180,6 +181,26 @@ def fit_glasses(params: GlassesParams, mesh: np.ndarray, landmarks68: np.ndarray
     return Glasses(params=params, frame_points=np.vstack(pts).astype(np.float32),
                    frame_faces=np.vstack(faces).astype(np.uint32), lens_points=np.vstack(lpts).astype(np.float32),
                    lens_faces=np.vstack(lfaces).astype(np.uint32), temples=tuple(temples))
+
+
+def _temple_splay(head: np.ndarray, hinge: np.ndarray, side: int, clear: float) -> float:
+    """|x| of a temple where it reaches the ear (z = TEMPLE_EAR_Z_CM): the least splay of a
+    straight arm from the hinge that passes the side of the skull between them by `clear`.
+
+    The ear is left out: its helix stands 1-2 cm off the skull, and an arm splayed to clear it
+    (as before) turned out sideways within 3 cm of the hinge and then ran straight back, a kink
+    that showed as a "<" beyond the far cheek at three-quarter views. A real arm runs straight
+    from the hinge and rests in the groove at the ear's root, which _rest_on_skin then finds.
+    Skull points within TEMPLE_BEND_CM of the hinge (a head wider than the frame right behind
+    it) are met by the bend at the hinge, not by splaying the whole arm."""
+    slab = head[(np.abs(head[:, 1] - hinge[1]) < 0.8) & (head[:, 2] < hinge[2]) & (head[:, 2] > TEMPLE_EAR_Z_CM)
+                & (side * head[:, 0] > 0)]
+    x0, run = abs(float(hinge[0])), float(hinge[2]) - TEMPLE_EAR_Z_CM
+    splay = x0 - 0.5  # an arm may angle inwards a little, towards a narrow head
+    if len(slab) and run > 0:
+        share = np.maximum((hinge[2] - slab[:, 2]) / run, min(1.0, TEMPLE_BEND_CM / run))
+        splay = max(splay, float((x0 + (np.abs(slab[:, 0]) + clear - x0) / share).max()))
+    return splay
 
 
 def _rest_on_skin(temples: list, points: np.ndarray, triangles: np.ndarray, radius: float) -> list:
