@@ -824,14 +824,20 @@ def _press(h: Headwear, p: np.ndarray, col) -> np.ndarray:
     t, delta = _below_rim(h, flat)
     f = np.clip((delta - 0.5 * TUCK_BLEND_CM) / (0.5 * TUCK_BLEND_CM), 0.0, 1.0)
     w = 1.0 - f * f * (3 - 2 * f)  # full press down to half the blend, then fading out
-    d, n = col.clearance(flat)
-    allowed = min(max(h.params.ease_cm - TUCK_INSET_CM, 0.1), TUCK_BAND_CM) + TUCK_FLARE * delta
-    excess = np.maximum(d - allowed, 0.0) * w * (t <= 0)
+    # The skin's distance only where the press can act (below the rim, within the blend): most of
+    # a long groom hangs below it, and the nearest-sample queries were most of the hat's cost.
+    reach = np.nonzero((w > 0) & (t <= 0))[0]
+    d, n = col.clearance(flat[reach])
+    allowed = min(max(h.params.ease_cm - TUCK_INSET_CM, 0.1), TUCK_BAND_CM) + TUCK_FLARE * delta[reach]
+    excess = np.maximum(d - allowed, 0.0) * w[reach]
     moved = excess > 1e-6
     if not moved.any():
         return p
+    sel = reach[moved]
     q = flat.copy()
-    q[moved] = col.push_out(flat[moved] - excess[moved, None] * n[moved], np.full(int(moved.sum()), 0.02))
+    q[sel] = col.push_out(flat[sel] - excess[moved, None] * n[moved], np.full(len(sel), 0.02))
+    moved = np.zeros(len(flat), bool)
+    moved[sel] = True
     # Pressed in along the normal, a point just under the rim rises in elevation and can land in the
     # hidden volume: it is pressed lower instead (in steps down the head), not left standing out.
     # Checked against the volume grown by the rim's lower lip (RIM_LIP_CM): a pressed point lands below it.
