@@ -8,6 +8,8 @@ timed by `bench completion` / `bench project`) and with the part under test swit
 from __future__ import annotations
 
 import dataclasses
+import statistics
+import time
 from pathlib import Path
 
 DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "manifests" / "quickstart.toml"
@@ -41,3 +43,13 @@ def bench_manifest(base, res: int, samples: int | None = None, **sections):
         section = changes.get(name, getattr(base, name))
         changes[name] = dataclasses.replace(section, **fields)
     return dataclasses.replace(base, **changes)
+
+
+def median_seconds(fn, reps: int) -> float:
+    """Median wall time of `reps` calls of fn() (a few repetitions against a busy machine's noise)."""
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)

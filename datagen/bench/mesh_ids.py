@@ -17,11 +17,11 @@ import json
 import platform
 import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from .common import median_seconds
 from .spine import DEFAULT_MANIFEST
 
 
@@ -34,14 +34,6 @@ def add_parser(sub) -> None:
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
-
-def _time(fn, reps: int) -> float:
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
 
 
 def run(args) -> int:
@@ -69,8 +61,8 @@ def run(args) -> int:
         a, b = Path(tmp) / "old.exr", Path(tmp) / "new.exr"
         t_old, t_new = [], []
         for _ in range(args.reps):  # alternate, so load changes hit both alike
-            t_old.append(_time(lambda: exr_io.write_exr(a, old), 1))
-            t_new.append(_time(lambda: exr_io.write_exr(b, p), 1))
+            t_old.append(median_seconds(lambda: exr_io.write_exr(a, old), 1))
+            t_new.append(median_seconds(lambda: exr_io.write_exr(b, p), 1))
         stage = Path(tmp) / "shards" / "bench"  # where the sample's relative paths resolve
         stage.mkdir(parents=True)
         rec = w.writer.write_sample(stage, rs, ident)
@@ -78,8 +70,8 @@ def run(args) -> int:
         layers, _ = exr_io.read_exr(stage / rec["files"]["exr"]["path"])
         cfw = np.asarray(spec.camera.camera_from_world, np.float64)
         sr = SampleReport(0, args.index)
-        t_val = _time(lambda: _check_mesh_triangles(sr, layers, usd, cfw), args.reps)
-        t_usd = _time(lambda: w.writer.write_sample(stage, rs, ident), args.reps)
+        t_val = median_seconds(lambda: _check_mesh_triangles(sr, layers, usd, cfw), args.reps)
+        t_usd = median_seconds(lambda: w.writer.write_sample(stage, rs, ident), args.reps)
         sizes = a.stat().st_size, b.stat().st_size
     row = {"manifest": args.manifest, "index": args.index, "resolution": list(m.camera.resolution),
            "distance_cm": args.distance_cm, "indexed_pixels": int(on.sum()),

@@ -11,11 +11,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
+from .common import median_seconds
 from .spine import DEFAULT_MANIFEST
 from .wrinkles import ALL_DRIVERS, _weights
 
@@ -28,14 +27,6 @@ def add_parser(sub) -> None:
     p.add_argument("--json", help="write the figures here as JSON")
     p.set_defaults(func=run)
 
-
-def _timed(fn, reps: int) -> float:
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
 
 
 def run(args) -> int:
@@ -61,17 +52,17 @@ def run(args) -> int:
         a = w.activations(_weights(ALL_DRIVERS))
         nm = w.normal_map(a)
         normal = tmp / f"n{tex}_normal_encoded.exr"
-        rec = {"blend_s": _timed(lambda: w.normal_map(a), args.reps),
-               "normal_write_s": _timed(lambda: usd_io.write_encoded_normal(normal, nm), args.reps),
+        rec = {"blend_s": median_seconds(lambda: w.normal_map(a), args.reps),
+               "normal_write_s": median_seconds(lambda: usd_io.write_encoded_normal(normal, nm), args.reps),
                "normal_bytes": normal.stat().st_size, "atlas": [tex, 2 * tex]}
         eyes = {s: ident.eyes.texture(s, spec.pupil_mm) for s in ("left", "right")}
-        rec["eye_compose_s"] = _timed(lambda: [ident.eyes.texture(s, spec.pupil_mm) for s in eyes], args.reps)
+        rec["eye_compose_s"] = median_seconds(lambda: [ident.eyes.texture(s, spec.pupil_mm) for s in eyes], args.reps)
 
         def write_eyes():
             for s, t in eyes.items():
                 exr_io.write_half_texture(tmp / f"e{tex}_{s}.exr", t)
 
-        rec["eye_write_s"] = _timed(write_eyes, args.reps)
+        rec["eye_write_s"] = median_seconds(write_eyes, args.reps)
         rec["eye_bytes"] = sum((tmp / f"e{tex}_{s}.exr").stat().st_size for s in eyes)
         out["textures"][tex] = rec
         print(f"texture {tex}: wrinkled normal map ({tex}x{2 * tex}) blend {rec['blend_s'] * 1e3:.1f} ms, "
