@@ -346,6 +346,9 @@ def test_blender_shades_the_body_and_accessories_with_their_preview_materials(bp
     img, report = _blender(bpy_python, usd_path, tmp_path / "blender")
     for name in ("Torso", "Garment", "GlassesFrame", "Headwear", "Room"):
         assert report["meshes"][name]["materials"] == [f"{name}Look"], report["meshes"][name]
+    # The fabrics' looks read the identity's repeating tiles (the print), not a mean colour.
+    assert report["material_images"]["GarmentLook"] == ["garment_fabric.exr"], report["material_images"]
+    assert report["material_images"]["HeadwearLook"] == ["headwear_fabric.exr"], report["material_images"]
     from scipy.ndimage import binary_erosion
 
     seg = layers["segmentation"]

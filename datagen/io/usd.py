@@ -460,16 +460,20 @@ def _define_triangle_mesh(stage, prim: str, points, faces) -> UsdGeom.Mesh:
 
 def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: int, colors=None,
                       look: dict | None = None, triangle_ids: str | None = None, triangle_id_first: int = 0,
-                      preview: dict | None = None) -> None:
+                      preview: dict | None = None, st=None) -> None:
     """A triangle mesh in world space (cm) at `prim` (parents become Xforms): the sample's posed
     points, its faces, per-vertex `displayColor` (linear albedo; a garment's is its dye colour,
     the print is in customData) and the part it is labelled with in the segmentation.
     `triangle_ids`: the EXR layer whose ids index these faces (customData MESH_TRIANGLE_ID_KEY);
     faceVertexIndices row k is id `triangle_id_first` + k of that layer (MESH_TRIANGLE_FIRST_KEY;
     every face is a triangle). `preview`: the UsdPreviewSurface a DCC renders it with
-    (_bind_preview), or None (displayColor only)."""
+    (_bind_preview), or None (displayColor only). `st`: (n, 2) per-vertex texture coordinates
+    (the renderer's), primvar st, which a textured preview reads."""
     m = _define_triangle_mesh(stage, prim, points, faces)
     pts = np.asarray(points, np.float32)
+    if st is not None:
+        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(st, np.float32)))
     if colors is not None:
         c = np.asarray(colors, np.float32).reshape(-1, 3)
         pv = m.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex if len(c) == len(pts) else UsdGeom.Tokens.constant)
@@ -489,13 +493,17 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
 def _bind_preview(stage, mesh: UsdGeom.Mesh, path: str, preview: dict) -> None:
     """A UsdPreviewSurface for a part the renderer shades with its own BSDF (principled with
     sheen, a conductor, a thin dielectric): the nearest preview a DCC draws, bound to `mesh`.
-    `preview`: {"diffuse": (r, g, b) linear or "displayColor" (the mesh's vertex colours),
-    "roughness", "specular" (principled's, turned into the ior of its F0), "metallic", "opacity",
-    "ior", "emissive": (r, g, b)}; absent keys keep the
+    `preview`: {"diffuse": (r, g, b) linear, "displayColor" (the mesh's vertex colours) or
+    {"texture": path relative to the stage, "wrap": "repeat" | "clamp"} (an image read at the
+    mesh's primvar st), "roughness", "specular" (principled's, turned into the ior of its F0),
+    "metallic", "opacity", "ior", "emissive": (r, g, b)}; absent keys keep the
     UsdPreviewSurface defaults. The renderer's exact BSDF stays in customData datagen:look."""
     mat, surf = _preview_surface(stage, path)
     diffuse = preview.get("diffuse")
-    if isinstance(diffuse, str):
+    if isinstance(diffuse, dict):
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+            _uv_texture(stage, path, "Diffuse", diffuse["texture"], diffuse.get("wrap", "clamp")))
+    elif isinstance(diffuse, str):
         reader = UsdShade.Shader.Define(stage, f"{path}/ColourReader")
         reader.CreateIdAttr("UsdPrimvarReader_float3")
         reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(diffuse)
@@ -1058,9 +1066,10 @@ def _write_skin_material(stage, path: str, textures: dict) -> UsdShade.Material:
     return mat
 
 
-def _uv_texture(stage, path: str, name: str, texture: str) -> UsdShade.Output:
-    """The rgb output of a UsdUVTexture (linear Rec.709 EXR, clamped) of `texture` read at
-    primvar st with no transform (the eyeball's UVs are its own [0, 1] tile, as the renderer's)."""
+def _uv_texture(stage, path: str, name: str, texture: str, wrap: str = "clamp") -> UsdShade.Output:
+    """The rgb output of a UsdUVTexture (linear Rec.709 EXR) of `texture` read at primvar st with
+    no transform (the eyeball's UVs are its own [0, 1] tile, as the renderer's; a fabric's UVs
+    count tiles, read with wrap "repeat" as the renderer's bitmap repeats them)."""
     f = Sdf.ValueTypeNames
     reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
     reader.CreateIdAttr("UsdPrimvarReader_float2")
@@ -1072,8 +1081,8 @@ def _uv_texture(stage, path: str, name: str, texture: str) -> UsdShade.Output:
     file_in.GetAttr().SetColorSpace(LINEAR_REC709)
     tex.CreateInput("st", f.Float2).ConnectToSource(reader.CreateOutput("result", f.Float2))
     tex.CreateInput("sourceColorSpace", f.Token).Set("raw")
-    for wrap in ("wrapS", "wrapT"):
-        tex.CreateInput(wrap, f.Token).Set("clamp")
+    for axis in ("wrapS", "wrapT"):
+        tex.CreateInput(axis, f.Token).Set(wrap)
     return tex.CreateOutput("rgb", f.Float3)
 
 

@@ -229,6 +229,8 @@ class WriterStage:
                 material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")},
                 rig_relpath="../../rig.usdc", identity_names=self.model.identity_names,
                 expression_names=self.model.expression_names)
+            for key, tile in fabric_tiles(identity).items():  # the prints the samples' looks read
+                exr_io.write_rgb_texture(staging / fabric_tile_name(key), tile)
             if identity.groom is not None:
                 g = identity.groom
                 usd_io.write_groom_stage(staging / GROOM_FILE, points=g.points, radius=g.radius,
@@ -239,6 +241,8 @@ class WriterStage:
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
                 **({"proportions": identity.proportions} if getattr(identity, "proportions", None) else {}),
                 "textures": {k: Path(v).name for k, v in rel.items()},
+                **({"fabric_tiles": {k: fabric_tile_name(k) for k in fabric_tiles(identity)}}
+                   if fabric_tiles(identity) else {}),
                 "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
                 "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
                 **({"hair": {**identity.groom.params, "guides": identity.groom.n_guides, "usd": GROOM_FILE,
@@ -387,8 +391,7 @@ class WriterStage:
         from ..render.contributors.body import trim_offsets
         from ..body.names import GARMENT_PART_ID, TORSO_PART_ID
 
-        from ..render.contributors.body import (FABRIC, JACKET_TRIMS, TEXTURED_TRIMS, TORSO_SKIN,
-                                                torso_colours)
+        from ..render.contributors.body import FABRIC, JACKET_TRIMS, TEXTURED_TRIMS, TORSO_SKIN, torso_colours, trim_tile
 
         torso = posed_torso(body, rs.spec, rs.points_world)
         out = [{"prim": "/World/Body/Torso", "points": torso, "faces": body.torso_faces, "part": "torso",
@@ -403,26 +406,24 @@ class WriterStage:
                         "faces": body.garment_faces, "part": "garment", "part_id": GARMENT_PART_ID,
                         "colors": [body.garment.rgb], "look": {"bsdf": "principled with sheen",
                                                                **body.garment.to_dict()},
-                        "preview": {"diffuse": _mean_rgb(body.fabric), "roughness": FABRIC["roughness"],
+                        "st": body.garment_uv,
+                        "preview": {"diffuse": _tile_preview(identity.index, "garment"), "roughness": FABRIC["roughness"],
                                     "specular": FABRIC["specular"]}})
             # The kind's trims (collar, hood, ...), numbered after the body as the scene numbers them.
             firsts = trim_offsets(body) if body.trims else {}
             for trim in sorted(body.trims, key=lambda t: TRIM_ORDER.index(t.name)):
-                rgb, rough = trim.rgb, FABRIC["roughness"]
+                diffuse, rough, st = trim.rgb, FABRIC["roughness"], None
                 if trim.name in TEXTURED_TRIMS:
-                    tile = body.band_fabric if trim.name == "Band" else body.fabric
                     if trim.name in JACKET_TRIMS:
                         from ..body.jacket import look as jacket_look
 
-                        bomber = trim.name == "JacketCollar" and body.style.jacket_style == "bomber"
-                        tile = body.band_fabric if bomber else body.jacket_fabric
                         rough = jacket_look(body.style, trim.name).get("roughness", rough)
-                    rgb = _mean_rgb(tile)
+                    diffuse, st = _tile_preview(identity.index, trim_tile(body, trim.name)), trim.uv
                 out.append({"prim": f"/World/Body/Garment{trim.name}", "points": posed_trim(body, trim, rs.spec),
                             "faces": trim.faces, "part": "garment", "part_id": GARMENT_PART_ID,
                             "colors": [trim.rgb], "triangle_id_first": firsts[trim.name],
                             "look": {"bsdf": "principled", "trim": trim.name.lower(), **body.style.to_dict()},
-                            "preview": {"diffuse": rgb, "roughness": rough, "specular": FABRIC["specular"]}})
+                            "st": st, "preview": {"diffuse": diffuse, "roughness": rough, "specular": FABRIC["specular"]}})
         return out
 
     def accessory_meshes(self, rs: RenderedSample, identity: IdentityAssets) -> list[dict]:
@@ -430,10 +431,10 @@ class WriterStage:
         acc = getattr(identity, "accessories", None)
         if acc is None:
             return []
-        return (self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc) + self.earring_meshes(rs, acc)
-                + self.headwear_meshes(rs, acc))
+        return (self.glasses_meshes(rs, acc) + self.face_mask_meshes(rs, acc, identity.index)
+                + self.earring_meshes(rs, acc) + self.headwear_meshes(rs, acc, identity.index))
 
-    def headwear_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+    def headwear_meshes(self, rs: RenderedSample, acc, identity_index: int) -> list[dict]:
         """The beanie, cap or headscarf posed with the head, as rendered (crown, brim and button in one mesh)."""
         h = getattr(acc, "headwear", None)
         if h is None:
@@ -445,7 +446,7 @@ class WriterStage:
         return [{"prim": "/World/Accessories/Headwear", "part": "headwear", "part_id": HEADWEAR_PART_ID,
                  "points": pose_points(h.points, rs.spec.head_rotation, rs.spec.head_translation), "faces": h.faces,
                  "colors": [h.params.rgb], "look": {"bsdf": "twosided principled with sheen", **h.params.to_dict()},
-                 "preview": {"diffuse": _mean_rgb(h.texture),
+                 "st": h.uv, "preview": {"diffuse": _tile_preview(identity_index, "headwear"),
                              "roughness": fabric(h.params)["roughness"], "specular": SPECULAR}}]
 
     def earring_meshes(self, rs: RenderedSample, acc) -> list[dict]:
@@ -464,7 +465,7 @@ class WriterStage:
                  "preview": {"diffuse": metal_f0(e.params.metal), "metallic": 1.0,
                              "roughness": float(np.sqrt(e.params.roughness))}}]
 
-    def face_mask_meshes(self, rs: RenderedSample, acc) -> list[dict]:
+    def face_mask_meshes(self, rs: RenderedSample, acc, identity_index: int) -> list[dict]:
         """The face mask fitted to this sample's posed face, as rendered (sheet and ear loops)."""
         if getattr(acc, "face_mask", None) is None:
             return []
@@ -478,7 +479,7 @@ class WriterStage:
         return [{"prim": FACE_MASK_PRIM, "part": "face_mask", "part_id": FACE_MASK_PART_ID,
                  "points": g.points, "faces": g.faces, "colors": [acc.face_mask.params.rgb],
                  "look": {"bsdf": "twosided principled with sheen", **acc.face_mask.params.to_dict()},
-                 "preview": {"diffuse": _mean_rgb(acc.face_mask.texture), "roughness": MASK_FABRIC["roughness"],
+                 "st": g.uv, "preview": {"diffuse": _tile_preview(identity_index, "face_mask"), "roughness": MASK_FABRIC["roughness"],
                              "specular": MASK_FABRIC["specular"]}}]
 
     def glasses_meshes(self, rs: RenderedSample, acc) -> list[dict]:
@@ -513,10 +514,36 @@ class WriterStage:
         return out
 
 
-def _mean_rgb(texture) -> tuple:
-    """The mean linear albedo of a texture: a preview colour for a part whose print the USD does
-    not carry."""
-    return tuple(float(c) for c in np.asarray(texture, np.float64).reshape(-1, 3).mean(axis=0))
+def fabric_tiles(identity) -> dict[str, np.ndarray]:
+    """{key: (H, W, 3) linear albedo tile} of the fabrics the identity's body and accessories are
+    rendered with (the renderer's repeating bitmaps: garment, its band, jacket, hat, mask), which
+    identities/<id>/<key>_fabric.exr holds for the samples' USD looks. {} when none is worn."""
+    from ..render.contributors.body import fabric_tile, trim_tile
+
+    out = {}
+    body = getattr(identity, "body", None)
+    if body is not None and body.garment is not None:
+        out["garment"] = body.fabric
+        for trim in body.trims:
+            key = trim_tile(body, trim.name)
+            if key is not None:
+                out[key] = {"garment": body.fabric, "band": body.band_fabric, "jacket": body.jacket_fabric}[key]
+    acc = getattr(identity, "accessories", None)
+    if acc is not None and getattr(acc, "headwear", None) is not None:
+        out["headwear"] = acc.headwear.texture
+    if acc is not None and getattr(acc, "face_mask", None) is not None:
+        out["face_mask"] = acc.face_mask.texture
+    return out
+
+
+def fabric_tile_name(key: str) -> str:
+    return f"{key}_fabric.exr"
+
+
+def _tile_preview(identity_index: int, key: str) -> dict:
+    """A preview's diffuse input: the identity's fabric tile, repeated over the mesh's st (the
+    renderer's texture coordinates count tiles)."""
+    return {"texture": f"../../identities/{identity_name(identity_index)}/{fabric_tile_name(key)}", "wrap": "repeat"}
 
 
 def set_meshes(spec) -> list[dict]:

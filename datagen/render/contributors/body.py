@@ -59,6 +59,21 @@ def trim_key(name: str) -> str:
     return f"garment_{name.lower()}"
 
 
+def trim_tile(body, name: str) -> str | None:
+    """Which of the identity's fabric tiles ("garment", "band", "jacket"; fabric_tile) a trim is
+    rendered with, or None for an untextured trim (buttons, drawstrings)."""
+    if name not in TEXTURED_TRIMS:
+        return None
+    if name in JACKET_TRIMS:
+        return "band" if name == "JacketCollar" and body.style.jacket_style == "bomber" else "jacket"
+    return "band" if name == "Band" else "garment"
+
+
+def fabric_tile(body, key: str) -> np.ndarray:
+    """(TEXTURE_RES, TEXTURE_RES, 3) linear albedo of one of the identity's fabric tiles."""
+    return {"garment": body.fabric, "band": body.band_fabric, "jacket": body.jacket_fabric}[key]
+
+
 def trim_offsets(body) -> dict:
     """{trim name: first mesh_triangle_id of its faces}: after the garment body, in TRIM_ORDER."""
     out, first = {}, len(body.garment_faces)
@@ -221,11 +236,9 @@ class BodyContributor(SceneContributor):
                 uv = np.zeros((nv, 2), np.float32)
                 uv[:n_used] = trim.uv
                 p[f"{key}.vertex_texcoords"] = jit_array(mi.Float, uv.ravel())
-                tile = body.band_fabric if name == "Band" else body.fabric
                 if name in JACKET_TRIMS:
-                    bomber = name == "JacketCollar" and body.style.jacket_style == "bomber"
-                    tile = body.band_fabric if bomber else body.jacket_fabric
                     self._set_look(ctx, key, jacket_look(body.style, name))
+                tile = fabric_tile(body, trim_tile(body, name))
                 p[f"{key}.bsdf.base_color.data"] = jit_array(mi.TensorXf, np.ascontiguousarray(tile))
             else:
                 p[f"{key}.bsdf.base_color.value"] = ctx.opaque(jit_array(mi.Color3f, *trim.rgb))

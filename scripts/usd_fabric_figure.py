@@ -1,0 +1,105 @@
+"""Figure: what Blender renders from a sample's USD, before and after the fabric looks read the
+identity's repeating tiles instead of their mean colour (docs/usd_fabric_blender.png).
+
+    PYTHONPATH=<tree> python scripts/usd_fabric_figure.py render OUT.npz [--res 256] [--bpy PYTHON]
+    python scripts/usd_fabric_figure.py figure BEFORE.npz AFTER.npz docs/usd_fabric_blender.png
+
+Run `render` once with the code before and once after: the manifest and seed are the same, so
+datagen's image is too, and only the USD differs. Columns: datagen (Mitsuba) | Blender from the
+USD before | Blender from the USD now. One striped sweater (yoke and band) and a beanie.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+BLENDER_SCRIPT = REPO / "datagen" / "io" / "blender_render_usd.py"
+MANIFEST = {
+    "job": {"samples": 1, "shard_size": 1, "seed": 5, "name": "usd-fabric"},
+    "identity": {"count": 1},
+    "camera": {"fov_deg": [20.0, 20.0], "distance_cm": [105.0, 105.0], "yaw_deg": [15.0, 15.0],
+               "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+    "head_pose": {"yaw_deg": [0.0, 0.0], "pitch_deg": [0.0, 0.0], "roll_deg": [0.0, 0.0]},
+    "lights": {"point": {"count": [0, 0]}},
+    "body": {"enabled": True},
+    "clothing": {"enabled": True, "kinds": {"sweater": 1.0}, "stripe_probability": 1.0},
+    "accessories": {"enabled": True, "glasses_probability": 0.0, "headwear_probability": 1.0,
+                    "headwear_kinds": ["beanie"]},
+    "render": {"spp": 36, "denoise": True,
+               "parts": ["face", "head_neck", "mouth_socket", "eye_socket", "eye_left", "eye_right", "teeth",
+                         "gums_tongue", "eyelashes"]},
+}
+
+
+def render(out: str, res: int, bpy: str) -> None:
+    from datagen.executors.local import run_job
+    from datagen.io import exr
+    from datagen.io.shards import DatasetLayout
+    from datagen.manifest import parse_manifest
+
+    tmp = Path(tempfile.mkdtemp())
+    m = {**MANIFEST, "camera": {**MANIFEST["camera"], "resolution": [res, res]}}
+    run_job(parse_manifest(m), tmp / "ds", workers=1)
+    sdir = DatasetLayout(tmp / "ds").shard_dir(0)
+    rec = json.loads((sdir / "index.json").read_text())["samples"][0]
+    layers, _ = exr.read_exr(sdir / rec["files"]["exr"]["path"])
+    bdir = tmp / "blender"
+    bdir.mkdir()
+    r = subprocess.run([bpy, str(BLENDER_SCRIPT), str(sdir / rec["files"]["usd"]["path"]), str(bdir), "--width",
+                        str(res), "--height", str(res), "--spp", "64"], capture_output=True, text=True, cwd=bdir)
+    if r.returncode:
+        sys.exit(r.stdout[-2000:] + r.stderr[-2000:])
+    np.savez_compressed(out, datagen=layers["beauty"], blender=np.load(bdir / "render.npy")[..., :3])
+    print(f"wrote {out}")
+
+
+def _tone(x, gain: float) -> np.ndarray:
+    return (np.clip(np.asarray(x, np.float64) * gain, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+
+
+def figure(before: str, after: str, out: str) -> None:
+    from PIL import Image, ImageDraw
+
+    a, b = np.load(before), np.load(after)
+    gain = 0.5 / max(float(np.percentile(b["datagen"], 99)), 1e-6)  # one exposure for all three
+    tiles = [_tone(b["datagen"], gain), _tone(a["blender"], gain), _tone(b["blender"], gain)]
+    row = np.concatenate([np.pad(t, ((0, 0), (0, 4), (0, 0)), constant_values=255) for t in tiles], axis=1)
+    im = Image.fromarray(row).resize((row.shape[1] * 2, row.shape[0] * 2), Image.LANCZOS)
+    canvas = Image.new("RGB", (im.width, im.height + 18), "white")
+    canvas.paste(im, (0, 18))
+    d = ImageDraw.Draw(canvas)
+    for i, t in enumerate(("datagen (Mitsuba)", "Blender, USD before (mean colour)", "Blender, USD now (tiles)")):
+        d.text((i * im.width // 3 + 4, 3), t, fill="black")
+    canvas.save(out)
+    print(out, canvas.size)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("render")
+    r.add_argument("out")
+    r.add_argument("--res", type=int, default=256)
+    r.add_argument("--bpy", default=os.environ.get("DATAGEN_BPY_PYTHON", str(REPO / ".venv-bpy" / "bin" / "python")))
+    f = sub.add_parser("figure")
+    f.add_argument("before")
+    f.add_argument("after")
+    f.add_argument("out")
+    args = ap.parse_args()
+    if args.cmd == "render":
+        render(args.out, args.res, args.bpy)
+    else:
+        figure(args.before, args.after, args.out)
+
+
+if __name__ == "__main__":
+    main()
