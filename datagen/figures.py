@@ -48,3 +48,34 @@ def beauty_tile(passes: dict) -> np.ndarray:
     """(H, W, 3) uint8: the beauty pass, displayed at the skin's exposure."""
     b = passes["beauty"]
     return to_uint8(to_display(b, meter_exposure(b, passes.get("skin_mask"))))
+
+
+BLENDER_SCRIPT = Path(__file__).resolve().parent / "io" / "blender_render_usd.py"
+
+
+def render_in_both(manifest: dict, res: int, bpy: str, spp: int = 64) -> tuple[dict, np.ndarray, dict]:
+    """(datagen's EXR layers, Blender's (res, res, 3) linear render of the sample's USD, the index
+    record) of sample 0 of a one-sample job: the Blender-figures' pair. `bpy`: a Python with
+    bpy (Blender runs in its own process, io/blender_render_usd.py)."""
+    import json
+    import subprocess
+    import tempfile
+
+    from .executors.local import run_job
+    from .io import exr
+    from .io.shards import DatasetLayout
+    from .manifest import parse_manifest
+
+    tmp = Path(tempfile.mkdtemp())
+    m = {**manifest, "camera": {**manifest.get("camera", {}), "resolution": [res, res]}}
+    run_job(parse_manifest(m), tmp / "ds", workers=1)
+    sdir = DatasetLayout(tmp / "ds").shard_dir(0)
+    rec = json.loads((sdir / "index.json").read_text())["samples"][0]
+    layers, _ = exr.read_exr(sdir / rec["files"]["exr"]["path"])
+    out = tmp / "blender"
+    out.mkdir()
+    r = subprocess.run([bpy, str(BLENDER_SCRIPT), str(sdir / rec["files"]["usd"]["path"]), str(out), "--width",
+                        str(res), "--height", str(res), "--spp", str(spp)], capture_output=True, text=True, cwd=out)
+    if r.returncode:
+        raise RuntimeError(f"Blender failed: {r.stdout[-2000:]}{r.stderr[-2000:]}")
+    return layers, np.load(out / "render.npy")[..., :3], rec

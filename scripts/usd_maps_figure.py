@@ -16,15 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-BLENDER_SCRIPT = REPO / "datagen" / "io" / "blender_render_usd.py"
 MANIFEST = {
     "job": {"samples": 1, "shard_size": 1, "seed": 11, "name": "usd-maps"},
     "identity": {"count": 1},
@@ -38,27 +34,12 @@ MANIFEST = {
 
 
 def render(out: str, res: int, bpy: str) -> None:
-    from datagen.executors.local import run_job
-    from datagen.io import exr
-    from datagen.io.shards import DatasetLayout
-    from datagen.manifest import parse_manifest
+    from datagen.figures import render_in_both
 
-    tmp = Path(tempfile.mkdtemp())
-    m = {**MANIFEST, "camera": {**MANIFEST["camera"], "resolution": [res, res]}}
-    run_job(parse_manifest(m), tmp / "ds", workers=1)
-    sdir = DatasetLayout(tmp / "ds").shard_dir(0)
-    rec = json.loads((sdir / "index.json").read_text())["samples"][0]
-    layers, _ = exr.read_exr(sdir / rec["files"]["exr"]["path"])
-    bdir = tmp / "blender"
-    bdir.mkdir()
-    r = subprocess.run([bpy, str(BLENDER_SCRIPT), str(sdir / rec["files"]["usd"]["path"]), str(bdir), "--width",
-                        str(res), "--height", str(res), "--spp", "64"], capture_output=True, text=True, cwd=bdir)
-    if r.returncode:
-        sys.exit(r.stdout[-2000:] + r.stderr[-2000:])
-    np.savez_compressed(out, datagen=layers["beauty"], blender=np.load(bdir / "render.npy")[..., :3],
-                        segmentation=layers["segmentation"], files=json.dumps(sorted(rec["files"])))
+    layers, blender, rec = render_in_both(MANIFEST, res, bpy)
+    np.savez_compressed(out, datagen=layers["beauty"], blender=blender, segmentation=layers["segmentation"],
+                        files=json.dumps(sorted(rec["files"])))
     print(f"{out}: files {sorted(rec['files'])}")
-
 
 def _tone(x, gain=1.0):
     return (np.clip(np.asarray(x, np.float64) * gain, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)

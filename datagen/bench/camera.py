@@ -16,12 +16,11 @@ import dataclasses
 import json
 import platform
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .common import add_common_arguments, bench_manifest, resolutions
+from .common import add_common_arguments, bench_manifest, resolutions, wall_times
 
 BROWN = {"model": "brown_conrady", "k1": -0.3, "k2": 0.1, "p1": 0.002, "p2": -0.002, "k3": 0.0}
 FISHEYE = {"model": "kannala_brandt", "k1": 0.02, "k2": -0.005, "k3": 0.001, "k4": 0.0}
@@ -36,12 +35,7 @@ def add_parser(sub) -> None:
 
 
 def _best(fn, n: int) -> float:
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return min(out)
+    return min(wall_times(fn, n))
 
 
 def bench_resolution(manifest, res: int, spp: int, repeat: int) -> list[dict]:

@@ -45,11 +45,16 @@ def bench_manifest(base, res: int, samples: int | None = None, **sections):
     return dataclasses.replace(base, **changes)
 
 
-def median_seconds(fn, reps: int) -> float:
-    """Median wall time of `reps` calls of fn() (a few repetitions against a busy machine's noise)."""
+def wall_times(fn, reps: int) -> list[float]:
+    """Wall seconds of each of `reps` calls of fn()."""
     out = []
     for _ in range(reps):
         t0 = time.perf_counter()
         fn()
         out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+    return out
+
+
+def median_seconds(fn, reps: int) -> float:
+    """Median wall time of `reps` calls of fn() (a few repetitions against a busy machine's noise)."""
+    return statistics.median(wall_times(fn, reps))
