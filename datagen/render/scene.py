@@ -161,6 +161,10 @@ class SceneRenderer:
     # ---------------------------------------------------------------- per-sample update
     def set_geometry(self, points_world: np.ndarray, spec=None):
         posed = _Posed(points_world, vertex_normals(points_world, self.topology.triangles[self._rendered_tris]))
+        if spec is not None and getattr(spec, "lights", None):
+            # The area-light rectangles move with this shape update, so set_lights(spec.lights)
+            # does not rebuild the BVH a second time (with hair, most of an update's cost).
+            self.lights.place_area_lights(self.ctx, spec.lights)
         for c in self._movers:
             t0 = time.perf_counter()
             c.set_sample(self.ctx, spec, posed)

@@ -27,6 +27,7 @@ class LightsContributor(SceneContributor):
         self.n_point, self.n_area = int(max_point_lights), int(max_area_lights)
         self.env_resolution = tuple(env_resolution)
         self.environment = None  # the last environment radiance image applied
+        self._placed = None  # rectangles place_area_lights wrote and the geometry update applied
 
     def objects(self, mi) -> list:
         ew, eh = self.env_resolution
@@ -43,6 +44,34 @@ class LightsContributor(SceneContributor):
 
     def set_sample(self, ctx: SceneContext, spec, head) -> None:
         self.set_lights(ctx, spec.lights)
+
+    @staticmethod
+    def _rectangles(areas: list[dict], n_area: int) -> np.ndarray:
+        """(n_area, 4, 4) to_world of every rectangle slot: the lights', then parked ones."""
+        out = np.broadcast_to(PARKED_RECTANGLE, (n_area, 4, 4)).copy()
+        for k, a in enumerate(areas):
+            out[k] = np.asarray(a["to_world"]) @ np.diag([a["width"] / 2, a["height"] / 2, 1.0, 1.0])
+        return out
+
+    def _write_rectangles(self, ctx: SceneContext, areas: list[dict]) -> np.ndarray:
+        if len(areas) > self.n_area:
+            raise ValueError("more lights than the scene has slots")
+        mi, p, o = ctx.mi, ctx.params, ctx.opaque
+        mats = self._rectangles(areas, self.n_area)
+        for k in range(self.n_area):
+            p[f"area{k}.to_world"] = o(mi.Transform4f(mats[k]))
+        return mats
+
+    def place_area_lights(self, ctx: SceneContext, lights: list[dict]) -> None:
+        """Write the area-light rectangles' to_world for the sample's lights without updating:
+        the scene applies them in the geometry's own shape update (one BVH build per sample),
+        and set_lights with the same lights then changes only the emitters."""
+        areas = [l for l in lights if l["type"] == "area"]
+        self._placed = self._write_rectangles(ctx, areas)
+
+    def _placed_as(self, areas: list[dict]) -> bool:
+        placed = getattr(self, "_placed", None)
+        return placed is not None and np.array_equal(placed, self._rectangles(areas, self.n_area))
 
     def set_lights(self, ctx: SceneContext, lights: list[dict]) -> np.ndarray:
         """Apply light records; returns (and keeps) the environment radiance image used."""
@@ -66,14 +95,12 @@ class LightsContributor(SceneContributor):
         # Area-light rectangles are shapes: move them in an update of their own, before their
         # emitters change (updating both at once left the renders depending on where the
         # rectangle was in the previous sample), and park unused ones at one fixed far place.
-        for k in range(self.n_area):
-            if k < len(areas):
-                a = areas[k]
-                m = np.asarray(a["to_world"]) @ np.diag([a["width"] / 2, a["height"] / 2, 1.0, 1.0])
-            else:
-                m = PARKED_RECTANGLE
-            p[f"area{k}.to_world"] = o(mi.Transform4f(m))
-        ctx.update_shapes()
+        # Where place_area_lights already moved them with the sample's geometry, that shape
+        # update is done: another would rebuild the whole scene's BVH (hair included) again.
+        if not self._placed_as(areas):
+            self._write_rectangles(ctx, areas)
+            ctx.update_shapes()
+        self._placed = None  # a later set_lights (other lights) places its own
         for k in range(self.n_area):
             on = k < len(areas)
             p[f"area{k}.emitter.radiance.value"] = o(jit_array(mi.Color3f, *(areas[k]["radiance_rgb"] if on else (0.0, 0.0, 0.0))))
