@@ -6,6 +6,7 @@ real Mitsuba renders."""
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 
 import numpy as np
@@ -75,3 +76,48 @@ def test_skin_only_irradiance_matches_the_full_frame_pass_within_its_noise(warm)
     out_full = apply_subsurface(rs.passes["beauty"], fa, alb, mask, 2.0)
     out_skin = apply_subsurface(rs.passes["beauty"], sa, alb, mask, 2.0)
     assert np.array_equal(out_full[~skin], out_skin[~skin])
+
+
+def test_one_shape_update_per_sample_with_area_lights(make_manifest):
+    """A sample's area-light rectangles move in its geometry update (Mitsuba rebuilds the whole
+    BVH, hair included, on every update that moves a shape): set_lights with the sample's own
+    lights then moves no shape, and the scene is the same as when set_lights moved them itself
+    (the same beauty bytes); other lights still move the rectangles."""
+    from datagen.pipeline import Worker
+
+    m = make_manifest({"job": {"samples": 2}, "identity": {"count": 1}, "hair": HAIR,
+                       "lights": {"area": {"count": [1, 1]}}, "camera": {"resolution": [64, 64]},
+                       "render": {"parts": PARTS, "spp": 4, "denoise": False, "subsurface": False,
+                                  "passes": ["beauty", "segmentation"]}})
+    w = Worker(m, tempfile.mkdtemp())
+    r = w.renderer
+    s0, s1 = plan_sample(m, 0), plan_sample(m, 1)
+    assert any(l["type"] == "area" for l in s1.lights)
+    ident = w.geometry.identity(s1)
+    head = w.geometry.pose(s1, ident)
+    calls = []
+    shape_update = r.ctx.update_shapes
+    r.ctx.update_shapes = lambda: (calls.append(1), shape_update())[1]
+
+    def load(spec_for_geometry, lights):
+        r.set_identity(ident)
+        r.set_geometry(head.points_world, spec_for_geometry)
+        r.set_camera(s1.camera)
+        calls.clear()
+        r.set_lights(lights)
+        return len(calls), np.array(r.render_beauty(4, 3))
+
+    w.render_stage.load(s0, w.geometry.identity(s0), w.geometry.pose(s0, w.geometry.identity(s0)))
+    n_new, new = load(s1, s1.lights)  # the rectangles moved with the geometry
+    assert n_new == 0
+    w.render_stage.load(s0, w.geometry.identity(s0), w.geometry.pose(s0, w.geometry.identity(s0)))
+    n_old, old = load(dataclasses.replace(s1, lights=[]), s1.lights)  # set_lights moves them itself
+    assert n_old == 1
+    assert np.array_equal(new, old)
+    n_other, _ = load(s1, s0.lights)  # other lights than the geometry's spec: moved again
+    assert n_other == 1
+    lights = r.lights
+    want = lights._rectangles([l for l in s0.lights if l["type"] == "area"], lights.n_area)
+    for k in range(lights.n_area):
+        got = np.array(r.params[f"area{k}.to_world"].matrix, np.float64).reshape(4, 4)
+        assert np.allclose(got, want[k], rtol=1e-5, atol=1e-3)
