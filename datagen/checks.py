@@ -186,7 +186,8 @@ def hair_memory_bytes(m) -> int:
     return lod_slots(m.hair, f) * lod_points(m.hair, f) * HAIR_BYTES_PER_CONTROL_POINT
 
 
-def _available_memory() -> int | None:
+def available_memory() -> int | None:
+    """MemAvailable in bytes (what the memory check and the automatic worker count plan for)."""
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
             if line.startswith("MemAvailable:"):
@@ -209,7 +210,7 @@ def check_resources(m, out: str | os.PathLike) -> dict:
             f"a job that fits the free disk space: about {est['disk_bytes'] / 1e9:.2f} GB estimated "
             f"(job.samples x camera.resolution {m.camera.resolution} x {len(m.render.passes)} render.passes) "
             f"but {free / 1e9:.2f} GB are free under {base}")
-    check_memory(m, est, _available_memory())
+    check_memory(m, est, available_memory())
     return est
 
 

@@ -79,3 +79,27 @@ def render_in_both(manifest: dict, res: int, bpy: str, spp: int = 64) -> tuple[d
     if r.returncode:
         raise RuntimeError(f"Blender failed: {r.stdout[-2000:]}{r.stderr[-2000:]}")
     return layers, np.load(out / "render.npy")[..., :3], rec
+
+
+def blender_figure_main(render, figure, default_res: int) -> None:
+    """The Blender figures' command line: `render OUT.npz [--res N] [--bpy PYTHON]` (run once per
+    code version) and `figure BEFORE.npz AFTER.npz OUT.png`."""
+    import argparse
+    import os
+
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("render")
+    r.add_argument("out")
+    r.add_argument("--res", type=int, default=default_res)
+    r.add_argument("--bpy", default=os.environ.get("DATAGEN_BPY_PYTHON",
+                                                   str(Path(__file__).resolve().parents[1] / ".venv-bpy" / "bin" / "python")))
+    f = sub.add_parser("figure")
+    f.add_argument("before")
+    f.add_argument("after")
+    f.add_argument("out")
+    args = ap.parse_args()
+    if args.cmd == "render":
+        render(args.out, args.res, args.bpy)
+    else:
+        figure(args.before, args.after, args.out)

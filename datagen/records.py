@@ -78,6 +78,9 @@ class RenderedSample:
     # USD prim -> geometry a contributor fitted to this sample (the face mask on the posed face),
     # so the writer writes the very surface that was rendered without fitting it again
     posed_meshes: dict = field(default_factory=dict)
+    # name -> texture a contributor composed for this sample alone (the eyeballs at its pupil,
+    # the wrinkled skin normal map), so the writer's USD looks get the very texels rendered
+    sample_textures: dict = field(default_factory=dict)
 
     def __post_init__(self):
         expect_shape("RenderedSample.points_world", self.points_world, (None, 3))

@@ -11,13 +11,9 @@ USD before | Blender from the USD now. One striped sweater (yoke and band) and a
 
 from __future__ import annotations
 
-import argparse
-import os
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
 MANIFEST = {
     "job": {"samples": 1, "shard_size": 1, "seed": 5, "name": "usd-fabric"},
     "identity": {"count": 1},
@@ -64,21 +60,9 @@ def figure(before: str, after: str, out: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("render")
-    r.add_argument("out")
-    r.add_argument("--res", type=int, default=256)
-    r.add_argument("--bpy", default=os.environ.get("DATAGEN_BPY_PYTHON", str(REPO / ".venv-bpy" / "bin" / "python")))
-    f = sub.add_parser("figure")
-    f.add_argument("before")
-    f.add_argument("after")
-    f.add_argument("out")
-    args = ap.parse_args()
-    if args.cmd == "render":
-        render(args.out, args.res, args.bpy)
-    else:
-        figure(args.before, args.after, args.out)
+    from datagen.figures import blender_figure_main
+
+    blender_figure_main(render, figure, default_res=256)
 
 
 if __name__ == "__main__":

@@ -13,14 +13,10 @@ difference x 10; rows: the image-left eye, and the forehead above the brows (rai
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
 MANIFEST = {
     "job": {"samples": 1, "shard_size": 1, "seed": 11, "name": "usd-maps"},
     "identity": {"count": 1},
@@ -79,21 +75,9 @@ def figure(before: str, after: str, out: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("render")
-    r.add_argument("out")
-    r.add_argument("--res", type=int, default=384)
-    r.add_argument("--bpy", default=os.environ.get("DATAGEN_BPY_PYTHON", str(REPO / ".venv-bpy" / "bin" / "python")))
-    f = sub.add_parser("figure")
-    f.add_argument("before")
-    f.add_argument("after")
-    f.add_argument("out")
-    args = ap.parse_args()
-    if args.cmd == "render":
-        render(args.out, args.res, args.bpy)
-    else:
-        figure(args.before, args.after, args.out)
+    from datagen.figures import blender_figure_main
+
+    blender_figure_main(render, figure, default_res=384)
 
 
 if __name__ == "__main__":

@@ -19,8 +19,18 @@ PRIMS = {"/World/Body/Garment": "garment", "/World/Body/GarmentYoke": "garment",
          "/World/Accessories/FaceMask": "face_mask"}
 
 
+# The scene parameter holding each prim's bitmap (the renderer's own, read back after a render).
+SCENE_BITMAPS = {"/World/Body/Garment": "garment.bsdf.base_color.data",
+                 "/World/Body/GarmentYoke": "garment_yoke.bsdf.base_color.data",
+                 "/World/Body/GarmentBand": "garment_band.bsdf.base_color.data",
+                 "/World/Accessories/Headwear": "headwear.bsdf.brdf_0.base_color.data",
+                 "/World/Accessories/FaceMask": "face_mask.bsdf.brdf_0.base_color.data"}
+
+
 @pytest.fixture(scope="module")
 def fabric_job(make_manifest, tmp_path_factory):
+    """(dataset root, sample 0's USD, its identity, {prim: the Mitsuba scene's bitmap after
+    rendering sample 0 again in a fresh worker})."""
     from datagen.executors.local import run_job
     from datagen.pipeline import Worker
     from datagen.sampling import plan_sample
@@ -35,8 +45,12 @@ def fabric_job(make_manifest, tmp_path_factory):
     run_job(m, root, workers=1)
     sdir = DatasetLayout(root).shard_dir(0)
     rec = json.loads((sdir / "index.json").read_text())["samples"][0]
-    ident = Worker(m, tmp_path_factory.mktemp("w")).geometry.identity(plan_sample(m, 0))
-    return root, sdir / rec["files"]["usd"]["path"], ident
+    w = Worker(m, tmp_path_factory.mktemp("w"))
+    spec = plan_sample(m, 0)
+    w.render(spec, complete=False)
+    params = w.renderer.params
+    bitmaps = {prim: np.array(params[key], np.float32) for prim, key in SCENE_BITMAPS.items()}
+    return root, sdir / rec["files"]["usd"]["path"], w.geometry.identity(spec), bitmaps
 
 
 def _diffuse_texture(stage, prim: str) -> UsdShade.Shader:
@@ -47,14 +61,9 @@ def _diffuse_texture(stage, prim: str) -> UsdShade.Shader:
     return UsdShade.Shader(src[0].source.GetPrim())
 
 
-def test_fabric_looks_read_the_identitys_tiles_at_the_renderers_uvs(fabric_job):
-    from datagen.render.contributors.body import fabric_tile
-    from datagen.stages.writer import fabric_tiles
-
-    root, usd_path, ident = fabric_job
+def test_fabric_looks_read_the_renderers_tiles_at_the_renderers_uvs(fabric_job):
+    root, usd_path, ident, bitmaps = fabric_job
     stage = Usd.Stage.Open(str(usd_path))
-    tiles = fabric_tiles(ident)
-    assert set(PRIMS.values()) <= set(tiles)
     uvs = {"/World/Body/Garment": ident.body.garment_uv, "/World/Accessories/Headwear": ident.accessories.headwear.uv,
            **{f"/World/Body/Garment{t.name}": t.uv for t in ident.body.trims}}
     for prim, key in PRIMS.items():
@@ -64,12 +73,11 @@ def test_fabric_looks_read_the_identitys_tiles_at_the_renderers_uvs(fabric_job):
         f = usd_path.parent / tex.GetInput("file").Get().path
         assert f.resolve() == (root / "identities" / ident_dir(root) / f"{key}_fabric.exr").resolve()
         img = read_texture(f)
-        np.testing.assert_array_equal(img, np.asarray(tiles[key], np.float32))
+        np.testing.assert_array_equal(img, bitmaps[prim])  # what the renderer shaded with
         st = np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim)).GetPrimvar("st").Get())
         if prim in uvs:
             np.testing.assert_array_equal(st, np.asarray(uvs[prim], np.float32))
         assert np.ptp(img) > 0.02 * img.mean()  # a weave or print, not a flat colour
-    assert np.array_equal(tiles["band"], fabric_tile(ident.body, "band"))
 
 
 def ident_dir(root) -> str:
@@ -80,7 +88,7 @@ def ident_dir(root) -> str:
 def test_the_dataset_validates_and_lists_the_tiles(fabric_job):
     from datagen.validate import validate_dataset
 
-    root, _, _ = fabric_job
+    root, _, _, _ = fabric_job
     info = json.loads((root / "identities" / ident_dir(root) / "identity.json").read_text())
     assert set(info["fabric_tiles"]) >= {"garment", "band", "headwear", "face_mask"}
     report = validate_dataset(root)
@@ -92,7 +100,7 @@ def test_a_missing_tile_fails_validation(fabric_job, tmp_path):
 
     from datagen.validate import validate_dataset
 
-    root, _, _ = fabric_job
+    root, _, _, _ = fabric_job
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
     (copy / "identities" / ident_dir(copy) / "garment_fabric.exr").unlink()

@@ -59,10 +59,10 @@ def auto_workers(m: Manifest, pending_shards: int, *, cpus: int | None = None,
     core, no more than there are shards to run (a shard is one worker's unit), and no more than
     fit the available memory at the manifest's estimated working set per worker. Outputs do not
     depend on it (a sample's bytes are the same for any worker count)."""
-    from ..checks import _available_memory, estimate_resources
+    from ..checks import available_memory, estimate_resources
 
     cpus = usable_cpus() if cpus is None else cpus
-    available = _available_memory() if available_bytes is None else available_bytes
+    available = available_memory() if available_bytes is None else available_bytes
     n = min(cpus, max(1, pending_shards))
     if available is not None:
         per_worker = estimate_resources(m)["memory_bytes"] + WORKER_OVERHEAD_BYTES

@@ -472,8 +472,7 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
     m = _define_triangle_mesh(stage, prim, points, faces)
     pts = np.asarray(points, np.float32)
     if st is not None:
-        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
-        pv.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(st, np.float32)))
+        _set_st(m, st)
     if colors is not None:
         c = np.asarray(colors, np.float32).reshape(-1, 3)
         pv = m.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex if len(c) == len(pts) else UsdGeom.Tokens.constant)
@@ -488,6 +487,12 @@ def _write_extra_mesh(stage, *, prim: str, points, faces, part: str, part_id: in
         p.SetCustomDataByKey(MESH_TRIANGLE_FIRST_KEY, int(triangle_id_first))
     if preview:
         _bind_preview(stage, m, f"{prim}Look", preview)
+
+
+def _set_st(mesh: UsdGeom.Mesh, st) -> None:
+    """Per-vertex texture coordinates (n, 2) as primvar st, which UsdUVTexture looks read."""
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+    pv.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(st, np.float32)))
 
 
 def _bind_preview(stage, mesh: UsdGeom.Mesh, path: str, preview: dict) -> None:
@@ -937,8 +942,7 @@ def _write_backplate(stage, prim: str, *, points, faces, st, texture: str, depth
     (customData says so; UsdPreviewSurface has no such switch)."""
     m = _define_triangle_mesh(stage, prim, points, faces)
     m.CreateDoubleSidedAttr(True)
-    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
-    pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32)))
+    _set_st(m, st)
     p = m.GetPrim()
     p.SetCustomDataByKey(BACKPLATE_KEY, json.dumps({
         "depth_cm": float(depth_cm), "texture": str(texture),
@@ -946,21 +950,8 @@ def _write_backplate(stage, prim: str, *, points, faces, st, texture: str, depth
                 "(thin lens: where they meet this plane); emission only, to be hidden from secondary rays"},
         sort_keys=True))
     mat, surf = _preview_surface(stage, f"{prim}Look")
-    reader = UsdShade.Shader.Define(stage, f"{prim}Look/StReader")
-    reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-    tex = UsdShade.Shader.Define(stage, f"{prim}Look/PlateTexture")
-    tex.CreateIdAttr("UsdUVTexture")
-    file_in = tex.CreateInput("file", Sdf.ValueTypeNames.Asset)
-    file_in.Set(Sdf.AssetPath(_anchored(texture)))
-    file_in.GetAttr().SetColorSpace(LINEAR_REC709)
-    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
-        reader.CreateOutput("result", Sdf.ValueTypeNames.Float2))
-    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-    for wrap in ("wrapS", "wrapT"):
-        tex.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
     surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+        _uv_texture(stage, f"{prim}Look", "Plate", texture))
     surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
     surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
     surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))

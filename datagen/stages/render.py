@@ -129,12 +129,13 @@ class RenderStage:
             return self._quarantined(spec, head, str(exc), t)
         r = self.renderer
         t["scene_update"] = time.perf_counter() - t0
-        extra, posed = {}, {}
+        extra, posed, textures = {}, {}, {}
         for c in self.contributors:  # e.g. the head's expression wrinkles: their cost and activations
             ct, rec = c.sample_report()
             t.update(ct)
             extra.update(rec)
             posed.update(c.posed_meshes())
+            textures.update(c.sample_textures())
 
         t0 = time.perf_counter()
         topo = self.model.topology
@@ -180,7 +181,7 @@ class RenderStage:
         points = head.points_world
         out = RenderedSample(spec=spec, passes=passes, points_world=points, landmarks_2d=lm2, landmarks_3d=lm3,
                              landmarks_visible=vis, env_image=env, timings=t, extra_records=extra,
-                             posed_meshes=posed)
+                             posed_meshes=posed, sample_textures=textures)
         if "landmarks68_300w" in m.render.landmark_sets:
             t0 = time.perf_counter()
             out.landmark_sets["landmarks68_300w"] = self.landmarks_300w(spec, points, lm3)

@@ -222,6 +222,7 @@ class WriterStage:
             staging = final.parent / f".{final.name}.{np.random.default_rng().integers(1 << 62):x}"
             staging.mkdir(parents=True)
             mp = identity.maps
+            tiles = fabric_tiles(identity)
             for name in rel:
                 exr_io.write_rgb_texture(staging / f"{name}.exr", getattr(mp, name))
             usd_io.write_identity_mesh_stage(
@@ -229,7 +230,7 @@ class WriterStage:
                 material={k: f"./{k}.exr" for k in ("albedo", "roughness", "specular", "normal")},
                 rig_relpath="../../rig.usdc", identity_names=self.model.identity_names,
                 expression_names=self.model.expression_names)
-            for key, tile in fabric_tiles(identity).items():  # the prints the samples' looks read
+            for key, tile in tiles.items():  # the prints the samples' looks read
                 exr_io.write_rgb_texture(staging / fabric_tile_name(key), tile)
             if identity.groom is not None:
                 g = identity.groom
@@ -241,8 +242,7 @@ class WriterStage:
                 "identity_weights": sample_identity(self.m, identity.index).tolist(),
                 **({"proportions": identity.proportions} if getattr(identity, "proportions", None) else {}),
                 "textures": {k: Path(v).name for k, v in rel.items()},
-                **({"fabric_tiles": {k: fabric_tile_name(k) for k in fabric_tiles(identity)}}
-                   if fabric_tiles(identity) else {}),
+                **({"fabric_tiles": {k: fabric_tile_name(k) for k in tiles}} if tiles else {}),
                 "atlas": "UDIM tiles 0-1 side by side: s = u / 2, row 0 = v 1 (see datagen.appearance)",
                 "normal_map": "tangent space, +Z out, +X along +u, +Y along +v, unit vectors (not [0,1]-encoded)",
                 **({"hair": {**identity.groom.params, "guides": identity.groom.n_guides, "usd": GROOM_FILE,
@@ -289,9 +289,9 @@ class WriterStage:
         material = {k: f"../../{v}" for k, v in relpaths.items() if k != "displacement"}
         files = [("exr", exr_path), ("usd", usd_path), ("env", env_path)]
         t1 = time.perf_counter()
-        eye_textures = self.eye_textures(staging, name, spec, identity, files)
+        eye_textures = self.eye_textures(staging, name, rs, files)
         t2 = time.perf_counter()
-        normal = self.wrinkled_normal(staging, name, spec, identity, files)
+        normal = self.wrinkled_normal(staging, name, rs, files)
         if normal is not None:
             material["normal"] = normal
             rs.timings["write_wrinkled_normal"] = time.perf_counter() - t2
@@ -323,38 +323,33 @@ class WriterStage:
         rs.timings["write"] = time.perf_counter() - t0
         return rec
 
-    def eye_textures(self, staging: Path, name: str, spec, identity: IdentityAssets, files: list) -> dict:
+    def eye_textures(self, staging: Path, name: str, rs: RenderedSample, files: list) -> dict:
         """{eyeball look: file name} of the eyeball textures this sample was rendered with
         (eyes.textured: the identity's iris stretched to the sample's pupil, eyes.compose_eyeball,
-        in the eyeball's own UV tile), written beside the sample as `<name>_eye_<side>.exr`
-        (the renderer's texels in half floats: 154 KB a side at 256^2 against float32's 591 KB)
-        and appended to `files`; {} without textured
-        eyes or when no eyeball is rendered. Per sample, not per identity: the pupil is."""
+        in the eyeball's own UV tile; handed over by the eyes contributor), written beside the
+        sample as `<name>_eye_<side>.exr` (the renderer's texels in half floats: 154 KB a side at
+        256^2 against float32's 591 KB) and appended to `files`; {} without textured eyes or when
+        no eyeball is rendered. Per sample, not per identity: the pupil is."""
         from ..eyes import EYE_MATERIALS
 
-        look = getattr(identity, "eyes", None)
-        if look is None or spec.pupil_mm is None:
-            return {}
         out = {}
         for side, mat in EYE_MATERIALS.items():
-            if f"eye_{side}" not in self.m.rendered_parts:
+            tex = rs.sample_textures.get(f"eye_{side}")
+            if tex is None:
                 continue
             path = staging / f"{name}_eye_{side}.exr"
-            exr_io.write_half_texture(path, look.texture(side, spec.pupil_mm))
+            exr_io.write_half_texture(path, tex)
             files.append((f"eye_{side}", path))
             out[mat] = f"./{path.name}"
         return out
 
-    def wrinkled_normal(self, staging: Path, name: str, spec, identity: IdentityAssets, files: list) -> str | None:
-        """The skin normal map this sample was rendered with when its expression wrinkles differ
-        from the identity's map (datagen.wrinkles, the same blend the head contributor uploads),
-        written [0, 1]-encoded as `<name>_normal_encoded.exr` and appended to `files`; None
-        (the look keeps the identity's map, nothing written) when no crease is active or
+    def wrinkled_normal(self, staging: Path, name: str, rs: RenderedSample, files: list) -> str | None:
+        """The skin normal map this sample was rendered with when its expression wrinkles changed
+        the identity's map (datagen.wrinkles; handed over by the head contributor), written
+        [0, 1]-encoded as `<name>_normal_encoded.exr` and appended to `files`; None (the look
+        keeps the identity's map, nothing written) when no crease is active or
         appearance.wrinkles is off."""
-        w = getattr(identity, "wrinkles", None)
-        if w is None:
-            return None
-        nm = w.normal_map(w.activations(spec.expression))
+        nm = rs.sample_textures.get("skin_normal")
         if nm is None:
             return None
         path = staging / f"{name}_normal{usd_io.ENCODED_SUFFIX}"

@@ -132,6 +132,12 @@ class SceneContributor:
         rigid or rebuilt-from-the-identity parts report nothing: the writer poses those itself."""
         return {}
 
+    def sample_textures(self) -> dict:
+        """{name: (H, W, 3) texels} this contributor composed for the last set_sample alone (the
+        eyeballs at the sample's pupil, the wrinkled normal map), handed to the writer; most
+        contributors' textures are the identity's and report nothing."""
+        return {}
+
 
 class FaceMeshContributor(SceneContributor):
     """Parts of the ICT mesh: one Mitsuba mesh per (part, material) group.

@@ -38,6 +38,7 @@ class EyesContributor(FaceMeshContributor):
         self.tex_res = int(texture_resolution)
         self._look = None
         self._shown = None  # (identity look, pupil) of the textures in the scene
+        self._textures = {}  # "eye_left"/"eye_right" -> those textures' texels
         self._tear = [g for g in self.groups if g.material == TEAR_FILM_MATERIAL]
         if self._tear:
             from ...facemodel import PART_ID
@@ -87,10 +88,16 @@ class EyesContributor(FaceMeshContributor):
         shown = (self._look, float(spec.pupil_mm))
         if self._shown is not None and self._shown[0] is shown[0] and self._shown[1] == shown[1]:
             return
+        self._textures = {}
         for g in self._eyeballs():
             tex = self._look.texture(SIDE[g.material], spec.pupil_mm)
             ctx.params[f"{g.key}.bsdf.base_color.data"] = jit_array(ctx.mi.TensorXf, tex)
+            self._textures[f"eye_{SIDE[g.material]}"] = tex
         self._shown = shown
+
+    def sample_textures(self) -> dict:
+        """{"eye_left"/"eye_right": texels} of the eyeballs in the scene (textured eyes only)."""
+        return dict(self._textures) if self.textured else {}
 
     def meniscus_normals(self, g, head) -> np.ndarray:
         """(m, 3) shading normals of the tear film's vertices on this sample's posed mesh: the

@@ -108,6 +108,10 @@ class HeadContributor(FaceMeshContributor):
         """(timings, index fields) of the last set_sample."""
         return self._report
 
+    def sample_textures(self) -> dict:
+        """{"skin_normal": unit-vector map} when the sample's creases changed the identity's map."""
+        return {} if self._wrinkled is None else {"skin_normal": self._wrinkled}
+
     def set_irradiance_mode(self, ctx: SceneContext, on: bool) -> None:
         mi, p, pre = ctx.mi, ctx.params, self.prefix
         r = self.tex_res
