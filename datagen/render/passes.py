@@ -176,7 +176,7 @@ def landmark_visibility(renderer, points_world: np.ndarray, tol_cm: float = 0.01
 ALPHA_GRID = 4  # n x n sub-pixel positions of the alpha on every pixel
 ALPHA_EDGE_GRID = 8  # render.alpha_edge_grid's default: 64 positions near strands and edges
 ALPHA_EDGE_REACH = 1  # px around a strand pixel or a change of part/hit between pixel centres
-COVERAGE_BATCH_RAYS = 1 << 17  # rays per ray_test launch on the edge pixels (fixed: one kernel)
+COVERAGE_BATCH_SIZES = (1 << 14, 1 << 17)  # rays per ray_test launch on the edge pixels (fixed: a kernel each)
 
 
 def sub_pixel_grid(px: np.ndarray, width: int, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -188,18 +188,24 @@ def sub_pixel_grid(px: np.ndarray, width: int, n: int) -> tuple[np.ndarray, np.n
     return gx, gy
 
 
-def in_fixed_batches(cast, o: np.ndarray, d: np.ndarray, batch: int = COVERAGE_BATCH_RAYS) -> np.ndarray:
-    """cast(o, d) -> (N,) array over rays (o, d) (N, 3), launched `batch` rays at a time, the
-    last batch padded with copies of its first ray: to Dr.Jit a batch of another size is
-    another kernel, and the edge pixels' count differs from sample to sample."""
-    out = []
-    for s in range(0, len(d), batch):
-        oo, dd = o[s:s + batch], d[s:s + batch]
+def in_fixed_batches(cast, o: np.ndarray, d: np.ndarray, batch=COVERAGE_BATCH_SIZES) -> np.ndarray:
+    """cast(o, d) -> (N, ...) array over rays (o, d) (N, 3), launched in batches of fixed sizes
+    (`batch`: one size or several): to Dr.Jit a batch of another size is another kernel, and the
+    edge pixels' count differs from sample to sample. Each launch takes the largest size not
+    above the rays left (the smallest when fewer are left), padded with copies of its first ray,
+    so little of a launch is padding. A ray's result does not depend on its batch."""
+    sizes = sorted({int(batch)} if np.isscalar(batch) else {int(b) for b in batch})
+    out, s = [], 0
+    while s < len(d):
+        left = len(d) - s
+        size = max([b for b in sizes if b <= left] or [sizes[0]])
+        oo, dd = o[s:s + size], d[s:s + size]
         k = len(dd)
-        if k < batch:
-            oo = np.concatenate([oo, np.broadcast_to(oo[:1], (batch - k, 3))])
-            dd = np.concatenate([dd, np.broadcast_to(dd[:1], (batch - k, 3))])
+        if k < size:
+            oo = np.concatenate([oo, np.broadcast_to(oo[:1], (size - k, 3))])
+            dd = np.concatenate([dd, np.broadcast_to(dd[:1], (size - k, 3))])
         out.append(np.asarray(cast(oo, dd))[:k])
+        s += k
     return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -390,8 +396,15 @@ def edge_pixels(renderer, gt: dict, strand_parts, alpha: np.ndarray) -> np.ndarr
 
     r = ALPHA_EDGE_REACH
     open_ = binary_dilation((alpha < 1) | ~gt["hit"], iterations=r)
-    seeds = strand_line_pixels(renderer, [int(i) for i in strand_parts], within=open_) | ((alpha > 0) & (alpha < 1))
-    return open_ & (guide_pixels(gt, strand_parts, reach=r) | binary_dilation(seeds, iterations=r))
+    guided = guide_pixels(gt, strand_parts, reach=r)
+    seeds = (alpha > 0) & (alpha < 1)
+    # The centre lines decide only the open pixels the guide test leaves out (mostly away from
+    # the hair mass: a stray strand over skin or background), so they are sampled near those.
+    undecided = open_ & ~guided
+    if undecided.any():
+        within = binary_dilation(undecided, iterations=r)
+        seeds = seeds | strand_line_pixels(renderer, [int(i) for i in strand_parts], within=within)
+    return open_ & (guided | binary_dilation(seeds, iterations=r))
 
 
 def _ray_test(renderer, o: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -438,50 +451,150 @@ def coverage_alpha(renderer, n: int = ALPHA_GRID, gt: dict | None = None, strand
     return alpha.reshape(h, w)
 
 
-def peel_parts(renderer, topo: FaceTopology, max_layers: int = 24, eps_cm: float = 1e-3) -> dict[int, np.ndarray]:
+PEEL_BATCH_SIZES = (1 << 10, 1 << 12, 1 << 14)  # rays per peel launch (in_fixed_batches)
+# Surfaces a pixel-centre ray is peeled through, per scene (meshes; then curves, on the rays that
+# can meet them). 24 before the mesh scene, when strands used up the layers: a face ray under long
+# hair can cross more than 24 strands and meshes before it meets the hair behind the head.
+PEEL_MAX_LAYERS = 64
+
+
+def _shape_tables(mi, scene, labels: list, with_triangles: bool):
+    """Host tables over the scene's shapes, indexed by a hit's shape registry id: the label
+    index (-1: none), whether it emits, and (with_triangles) the face_tri_id of each face of
+    the meshes (offset: where a shape's faces start in the concatenated table; -1: none)."""
+    import drjit as dr
+
+    shapes = list(scene.shapes())
+    uid = [int(np.array(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(sh)))[0]) for sh in shapes]
+    size = max(uid) + 1
+    label, emits, offset = np.full(size, -1), np.zeros(size, bool), np.full(size, -1)
+    of = {sh.id(): j for j, (sh, _) in enumerate(labels)}
+    tri = [np.zeros(1)]  # entry 0: shapes without faces read face_tri_id 0, as eval_attribute_1 gives
+    for sh, u in zip(shapes, uid):
+        label[u], emits[u] = of.get(sh.id(), -1), bool(sh.is_emitter())
+        if with_triangles:
+            p = mi.traverse(sh)
+            if "face_tri_id" in p.keys():
+                offset[u] = sum(len(t) for t in tri)
+                tri.append(np.array(p["face_tri_id"], np.float64))
+    return label, emits, offset, np.concatenate(tri)
+
+
+def _march(mi, scene, labels: list, topo: FaceTopology, o: np.ndarray, d: np.ndarray, live: np.ndarray,
+           found: dict, max_layers: int, eps_cm: float, sought: np.ndarray | None = None) -> None:
+    """Peel rays (o, d) (N, 3) whose `live` is set through `scene`, recording into found {part id:
+    (N,) bool} the labelled shapes they cross (labels [(shape, part id)]) and, unless `sought` is
+    given, the face-model parts of the unlabelled meshes. sought (N, len(labels)) bool: a ray
+    looks only for those labels and ends once it has met all of them.
+
+    Each launch is a preliminary intersection (t, face, shape): labels, emitters and the face's
+    face_tri_id come from host tables. A launch's fixed cost (tracing and looking up the kernel,
+    converting its outputs) is most of a small one's, and the peel makes dozens."""
+    import drjit as dr
+
+    o = np.array(o, np.float64)
+    live = live.copy()
+    if sought is not None:
+        sought = sought.copy()
+        live &= sought.any(axis=1)
+    label_of, emits, tri_offset, tri_table = _shape_tables(mi, scene, labels, with_triangles=sought is None)
+
+    def cast(oo, dd):
+        """(t, face index, shape registry id) of the rays (oo, dd) (B, 3)."""
+        ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, oo[:, k].astype(np.float32)) for k in range(3)]),
+                       jit_array(mi.Vector3f, *[jit_array(mi.Float, dd[:, k].astype(np.float32)) for k in range(3)]))
+        pi = scene.ray_intersect_preliminary(ray)
+        uid = dr.reinterpret_array(mi.UInt32, pi.shape)
+        dr.eval(pi.t, pi.prim_index, uid)
+        return np.stack([np.array(pi.t, np.float64), np.array(pi.prim_index, np.float64),
+                         np.array(uid, np.float64)], axis=1)
+
+    for _ in range(max_layers):
+        idx = np.nonzero(live)[0]
+        if idx.size == 0:
+            break
+        res = in_fixed_batches(cast, o[idx], d[idx], batch=PEEL_BATCH_SIZES)
+        t = res[:, 0]
+        hit = np.isfinite(t)
+        uid = np.where(hit, res[:, 2], 0).astype(np.int64)
+        which = np.where(hit, label_of[uid], -1)
+        part_hit = hit & ~emits[uid] & (which < 0)  # light panels are passed through
+        for j, (_, pid) in enumerate(labels):
+            on = which == j  # labelled emitters (the set's window) are parts
+            if on.any():
+                found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
+                if sought is not None:
+                    sought[idx[on], j] = False
+        if sought is None:
+            at = np.where(tri_offset[uid] >= 0, tri_offset[uid] + res[:, 1].astype(np.int64), 0)
+            tri_id = np.rint(tri_table[np.where(part_hit, at, 0)]).astype(np.int64)
+            parts = topo.tri_part[tri_id[part_hit]]
+            for pid in np.unique(parts):
+                found.setdefault(int(pid), np.zeros(len(d), bool))[idx[part_hit][parts == pid]] = True
+            live[idx[~hit]] = False
+        else:
+            live[idx[~hit | ~sought[idx].any(axis=1)]] = False
+        o[idx] += d[idx] * np.where(hit, t + eps_cm, 0.0)[:, None]
+
+
+def strand_reach(renderer, shape, margin_px: float = 1.0) -> np.ndarray:
+    """(H * W,) bool: a superset of the pixels whose centre ray can meet curve `shape`: the boxes
+    of its segments' projected control points (a B-spline segment lies in their hull, and a
+    pinhole maps that hull onto the hull of their images), widened by the largest projected
+    radius and margin_px. The whole frame where that does not hold (a lens, a point near or
+    behind the camera plane)."""
+    cam, w, h = renderer.camera, renderer.width, renderer.height
+    p = renderer.mi.traverse(shape)
+    cp = np.array(p["control_points"], np.float64).reshape(-1, 4)
+    first = np.array(p["segment_indices"], np.int64)
+    if cam.lens is not None or not first.size:
+        return np.ones(h * w, bool) if first.size else np.zeros(h * w, bool)
+    xy, z = _fast_project(cam, cp[:, :3])
+    lo, hi = _window_box(xy)
+    zlo, _ = _window_box(z[:, None])
+    _, rhi = _window_box(cp[:, 3:])
+    _, zhi = _window_box(z[:, None])
+    lo, hi, zlo, zhi, rhi = lo[first], hi[first], zlo[first, 0], zhi[first, 0], rhi[first, 0]
+    ahead = zhi > 0  # a segment whose hull lies behind the camera plane meets no pixel ray
+    lo, hi, zlo, rhi = lo[ahead], hi[ahead], zlo[ahead], rhi[ahead]
+    if np.any(zlo < 1.0) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return np.ones(h * w, bool)
+    pad = rhi * max(cam.fx, cam.fy) / np.maximum(zlo - rhi, 0.5) + margin_px  # the tube's nearest depth
+    x0 = np.clip(np.floor(lo[:, 0] - pad), 0, w).astype(np.int64)
+    y0 = np.clip(np.floor(lo[:, 1] - pad), 0, h).astype(np.int64)
+    x1 = np.clip(np.floor(hi[:, 0] + pad) + 1, 0, w).astype(np.int64)
+    y1 = np.clip(np.floor(hi[:, 1] + pad) + 1, 0, h).astype(np.int64)
+    ok = (x1 > x0) & (y1 > y0)
+    acc = np.zeros((h + 1, w + 1), np.int64)
+    np.add.at(acc, (y0[ok], x0[ok]), 1)
+    np.add.at(acc, (y0[ok], x1[ok]), -1)
+    np.add.at(acc, (y1[ok], x0[ok]), -1)
+    np.add.at(acc, (y1[ok], x1[ok]), 1)
+    return (np.cumsum(np.cumsum(acc, axis=0), axis=1)[:h, :w] > 0).reshape(-1)
+
+
+def peel_parts(renderer, topo: FaceTopology, max_layers: int = PEEL_MAX_LAYERS, eps_cm: float = 1e-3) -> dict[int, np.ndarray]:
     """Amodal coverage per part: march each pixel-centre ray through every surface it crosses.
 
     Returns {part id: (H, W) bool} where the part lies anywhere along the pixel-centre ray,
-    i.e. where it would be visible if nothing occluded it. The first surface is the visible
-    one (cast_ground_truth); later ones are found by restarting the ray just past each hit."""
+    i.e. where it would be visible if nothing occluded it, found by restarting the ray just past
+    each hit (eps_cm), up to max_layers surfaces. The meshes' parts are peeled in the scene
+    without its curves (render/mesh_scene.py), so strands do not use up a ray's layers; a curve
+    part's (hair, brows, ...) in the full scene, on the rays that can meet it (strand_reach),
+    each ray ending once it has met every curve it can. Casts go in fixed-size batches of the
+    live rays (to Dr.Jit a launch of another size is another kernel)."""
     mi = renderer.mi
-    import drjit as dr
-
     cam, w, h = renderer.camera, renderer.width, renderer.height
     o, d = pixel_rays(cam, w, h)
-    o = np.array(o, np.float64)
-    alive = np.ones(len(d), bool)
     found: dict[int, np.ndarray] = {}
-    labels = _labelled(renderer)
-    # Every layer casts all H x W rays, the finished ones with maxt = 0 (they end at once): to
-    # Dr.Jit a batch of another size is another kernel, and casting only the live rays built ~20
-    # kernels per sample (~0.1 s each), the live counts differing from sample to sample.
-    d32 = jit_array(mi.Vector3f, *[jit_array(mi.Float, d[:, k].astype(np.float32)) for k in range(3)])
-    for _ in range(max_layers):
-        idx = np.nonzero(alive)[0]
-        if idx.size == 0:
-            break
-        ray = mi.Ray3f(jit_array(mi.Point3f, *[jit_array(mi.Float, o[:, k].astype(np.float32)) for k in range(3)]), d32)
-        ray.maxt = jit_array(mi.Float, np.where(alive, np.inf, 0.0).astype(np.float32))
-        si = renderer.scene.ray_intersect(ray)
-        tri = si.shape.eval_attribute_1("face_tri_id", si)
-        light = si.shape.is_emitter()
-        on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
-        dr.eval(si.t, tri, light, *on_label)
-        t = np.array(si.t, np.float64)[idx]
-        hit = np.isfinite(t)
-        part_hit = hit & ~np.array(light, dtype=bool)[idx]  # light panels are passed through
-        for (_, pid, _), on in zip(labels, on_label):
-            on = np.array(on, dtype=bool)[idx] & hit  # labelled emitters (the set's window) are parts
-            if on.any():
-                found.setdefault(int(pid), np.zeros(len(d), bool))[idx[on]] = True
-            part_hit &= ~on
-        tri_id = np.rint(np.array(tri)[idx]).astype(np.int64)
-        for pid in np.unique(topo.tri_part[tri_id[part_hit]]):
-            found.setdefault(int(pid), np.zeros(len(d), bool))[idx[part_hit][topo.tri_part[tri_id[part_hit]] == pid]] = True
-        alive[idx[~hit]] = False
-        step = np.where(hit, t + eps_cm, 0.0)
-        o[idx] += d[idx] * step[:, None]
+    meshes = renderer.mesh_only_scene()
+    everyone = np.ones(len(d), bool)
+    _march(mi, meshes.scene, meshes.labels, topo, o, d, everyone, found, max_layers, eps_cm)
+    curves = [(shape, pid) for shape, pid, _ in _labelled(renderer)
+              if "control_points" in mi.traverse(shape).keys()]
+    if curves:
+        sought = np.stack([strand_reach(renderer, shape) for shape, _ in curves], axis=1)
+        _march(mi, renderer.scene, curves, topo, o, d, everyone, found, max_layers, eps_cm, sought=sought)
     return {pid: m.reshape(h, w) for pid, m in found.items()}
 
 

@@ -87,6 +87,7 @@ class SceneRenderer:
         self._pixel_samplers = {}  # spp -> sampler of render_pixels
         self._identity_key = None
         self.backplate = None  # the last beauty render's plate radiance (render_beauty)
+        self._mesh_only = None  # mesh_only_scene(), built at first use
         self._build()
         self._face = [c for c in self.contributors if isinstance(c, FaceMeshContributor)]
         # Contributors whose shapes move per sample: the face meshes, then the others in scene
@@ -131,6 +132,16 @@ class SceneRenderer:
         by_id = {s.id(): s for s in self.scene.shapes()}
         return [(by_id[key], pid, albedo) for c in self.contributors
                 for key, pid, albedo in getattr(c, "ground_truth_labels", lambda: [])()]
+
+    def mesh_only_scene(self):
+        """The scene's meshes without its curves (render/mesh_scene.py), at this sample's
+        positions: built at first use, its BVH rebuilt on each call."""
+        from .mesh_scene import MeshOnlyScene
+
+        if self._mesh_only is None:
+            self._mesh_only = MeshOnlyScene(self)
+        self._mesh_only.sync()
+        return self._mesh_only
 
     def mesh_triangle_keys(self) -> set:
         """Scene keys of labelled meshes the USD repeats face for face (`mesh_triangle_keys` of

@@ -1,0 +1,73 @@
+"""The worker's scene without its curves: what the amodal peel casts the meshes' layers against.
+
+A pixel-centre ray through long hair meets 20 and more strands before the scalp, and peeling the
+full scene restarts it after each: most of the peel's cost under hair, and rays deeper than its
+layer cap never reached the head behind. Here the same rays meet the meshes alone, a few layers
+each. The strand parts' own amodal masks are still peeled in the full scene (passes.peel_parts).
+
+Copies, not shared shapes: a Mitsuba shape in two scenes is rebuilt in whichever scene updates
+it, and marking the shared meshes dirty here would recompute the vertex normals the renderer
+set. Each copy holds its source's faces and `face_tri_id` (fixed per job); per sample `sync`
+takes the positions (rectangles: `to_world`) from the full scene's parameters, Dr.Jit array to
+Dr.Jit array, and rebuilds this scene's BVH on one thread, as the full scene's is built.
+Unlabelled emitters (the area-light panels, which the peel passes through) are left out.
+"""
+
+from __future__ import annotations
+
+
+class MeshOnlyScene:
+    def __init__(self, renderer):
+        mi = renderer.mi
+        self.mi = mi
+        self._source = renderer.params
+        labelled = {shape.id(): pid for shape, pid, _ in _labels(renderer)}
+        self._positions, self._transforms = [], []
+        objects, self._pid = {"type": "scene"}, {}
+        for shape in renderer.scene.shapes():
+            key = shape.id()
+            if f"{key}.vertex_positions" in self._source:
+                objects[key] = self._mesh_copy(key)
+                self._positions.append(f"{key}.vertex_positions")
+            elif f"{key}.to_world" in self._source and (key in labelled or not shape.is_emitter()):
+                objects[key] = mi.load_dict({"type": "rectangle"})  # placed by sync
+                self._transforms.append(f"{key}.to_world")
+            else:  # curves, and the light panels nothing is labelled on
+                continue
+            if key in labelled:
+                self._pid[key] = labelled[key]
+        self.scene = mi.load_dict(objects)
+        self.params = mi.traverse(self.scene)
+        by_id = {s.id(): s for s in self.scene.shapes()}
+        # [(shape in this scene, part id)] of the labelled meshes, in the full scene's label order.
+        self.labels = [(by_id[key], pid) for key, pid in self._pid.items()]
+
+    def _mesh_copy(self, key: str):
+        mi, src = self.mi, self._source
+        faces, positions = src[f"{key}.faces"], src[f"{key}.vertex_positions"]
+        mesh = mi.Mesh(key, len(positions) // 3, len(faces) // 3, has_vertex_normals=False,
+                       has_vertex_texcoords=False)
+        p = mi.traverse(mesh)
+        p["faces"], p["vertex_positions"] = faces, positions
+        p.update()
+        if f"{key}.face_tri_id" in src:
+            mesh.add_attribute("face_tri_id", 1, src[f"{key}.face_tri_id"])
+        return mesh
+
+    def sync(self) -> None:
+        """Take the full scene's current positions and transforms; rebuild the BVH (one thread)."""
+        import drjit as dr
+
+        for k in self._positions + self._transforms:
+            self.params[k] = self._source[k]
+        threads = dr.thread_count()
+        dr.set_thread_count(1)
+        try:
+            self.params.update()
+        finally:
+            dr.set_thread_count(threads)
+
+
+def _labels(renderer) -> list:
+    fn = getattr(renderer, "ground_truth_labels", None)
+    return fn() if fn is not None else []
