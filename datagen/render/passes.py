@@ -458,14 +458,21 @@ PEEL_BATCH_SIZES = (1 << 10, 1 << 12, 1 << 14)  # rays per peel launch (in_fixed
 PEEL_MAX_LAYERS = 64
 
 
+def shape_uid(mi, shape) -> int:
+    """The registry id a hit's `shape` pointer reinterprets to (dr.reinterpret_array(UInt32, ...)):
+    reading one such array and comparing on the host replaces a Dr.Jit comparison and an array
+    read per labelled shape."""
+    import drjit as dr
+
+    return int(np.array(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape)))[0])
+
+
 def _shape_tables(mi, scene, labels: list, with_triangles: bool):
     """Host tables over the scene's shapes, indexed by a hit's shape registry id: the label
     index (-1: none), whether it emits, and (with_triangles) the face_tri_id of each face of
     the meshes (offset: where a shape's faces start in the concatenated table; -1: none)."""
-    import drjit as dr
-
     shapes = list(scene.shapes())
-    uid = [int(np.array(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(sh)))[0]) for sh in shapes]
+    uid = [shape_uid(mi, sh) for sh in shapes]
     size = max(uid) + 1
     label, emits, offset = np.full(size, -1), np.zeros(size, bool), np.full(size, -1)
     of = {sh.id(): j for j, (sh, _) in enumerate(labels)}
@@ -587,12 +594,14 @@ def peel_parts(renderer, topo: FaceTopology, max_layers: int = PEEL_MAX_LAYERS, 
     cam, w, h = renderer.camera, renderer.width, renderer.height
     o, d = pixel_rays(cam, w, h)
     found: dict[int, np.ndarray] = {}
-    meshes = renderer.mesh_only_scene()
+    labels = [(shape, pid) for shape, pid, _ in _labelled(renderer)]
+    curves = [(shape, pid) for shape, pid in labels if "control_points" in mi.traverse(shape).keys()]
     everyone = np.ones(len(d), bool)
-    _march(mi, meshes.scene, meshes.labels, topo, o, d, everyone, found, max_layers, eps_cm)
-    curves = [(shape, pid) for shape, pid, _ in _labelled(renderer)
-              if "control_points" in mi.traverse(shape).keys()]
-    if curves:
+    if not curves:  # nothing to step over: the full scene is the mesh scene
+        _march(mi, renderer.scene, labels, topo, o, d, everyone, found, max_layers, eps_cm)
+    else:
+        meshes = renderer.mesh_only_scene()
+        _march(mi, meshes.scene, meshes.labels, topo, o, d, everyone, found, max_layers, eps_cm)
         sought = np.stack([strand_reach(renderer, shape) for shape, _ in curves], axis=1)
         _march(mi, renderer.scene, curves, topo, o, d, everyone, found, max_layers, eps_cm, sought=sought)
     return {pid: m.reshape(h, w) for pid, m in found.items()}
@@ -652,23 +661,25 @@ def denoise_guides(renderer, gt: dict, n: int = 4, strand_parts=(), hits: dict |
     valid = si.is_valid() & ~si.shape.is_emitter()
     surface = si.is_valid()
     labels = _labelled(renderer)
-    on_label = [si.shape == mi.ShapePtr(shape) for shape, _, _ in labels]
     given = jit_array(mi.Bool, False)  # labelled shapes with their own colour: no BSDF call (most hair samples)
-    for (_, _, rgb), on in zip(labels, on_label):
+    for shape, _, rgb in labels:
         if rgb is not None:
-            given |= on
+            given |= si.shape == mi.ShapePtr(shape)
     albedo = si.bsdf().eval_diffuse_reflectance(si, surface & ~given)
-    dr.eval(valid, surface, albedo, si.sh_frame.n, *on_label)
+    uid = dr.reinterpret_array(mi.UInt32, si.shape)  # the hit shape's registry id (0: none)
+    # The orientation map's hit fields in the same launch (a later eval would trace the rays again).
+    dr.eval(valid, surface, albedo, si.sh_frame.n, uid, *((pi.t, pi.prim_index, pi.prim_uv) if hits is not None else ()))
+    uid = np.array(uid, np.int64)
+    on_label = [uid == shape_uid(mi, shape) for shape, _, _ in labels]  # one array read, not one per label
     if hits is not None:
-        dr.eval(pi.t, pi.prim_index, pi.prim_uv)
         hits.update(pixels=px, n=n, t=np.array(pi.t, np.float64), prim=np.array(pi.prim_index, np.int64),
                     u=np.array(pi.prim_uv[0], np.float64),
-                    on={shape.id(): np.array(on, dtype=bool) for (shape, _, _), on in zip(labels, on_label)})
+                    on={shape.id(): on for (shape, _, _), on in zip(labels, on_label)})
     hit = np.array(valid, dtype=bool)
     surface = np.array(surface, dtype=bool)
     a = np.stack([np.array(albedo[k]) for k in range(3)], axis=1).astype(np.float64)
     for (_, _, rgb), on in zip(labels, on_label):
-        on = np.array(on, dtype=bool) & surface
+        on = on & surface
         hit |= on
         if rgb is not None:
             a[on] = rgb
