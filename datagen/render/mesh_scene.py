@@ -56,16 +56,11 @@ class MeshOnlyScene:
 
     def sync(self) -> None:
         """Take the full scene's current positions and transforms; rebuild the BVH (one thread)."""
-        import drjit as dr
+        from .mitsuba_env import update_on_one_thread
 
         for k in self._positions + self._transforms:
             self.params[k] = self._source[k]
-        threads = dr.thread_count()
-        dr.set_thread_count(1)
-        try:
-            self.params.update()
-        finally:
-            dr.set_thread_count(threads)
+        update_on_one_thread(self.params)
 
 
 def _labels(renderer) -> list:

@@ -46,3 +46,18 @@ def mitsuba(device: str = "auto"):
     elif _variant != want:
         raise RuntimeError(f"Mitsuba variant {_variant} already active in this process; cannot switch to {want}")
     return mi
+
+
+def update_on_one_thread(params) -> None:
+    """params.update() (a SceneParameters) with Dr.Jit on one thread. An update that moves a shape
+    rebuilds the BVH; a multi-threaded build gives a tree that depends on the thread count, and
+    rays grazing an edge can then hit another triangle: so renders do not depend on the worker
+    layout, every scene is built on one thread."""
+    import drjit as dr
+
+    threads = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        params.update()
+    finally:
+        dr.set_thread_count(threads)

@@ -548,8 +548,8 @@ def strand_reach(renderer, shape, margin_px: float = 1.0) -> np.ndarray:
     """(H * W,) bool: a superset of the pixels whose centre ray can meet curve `shape`: the boxes
     of its segments' projected control points (a B-spline segment lies in their hull, and a
     pinhole maps that hull onto the hull of their images), widened by the largest projected
-    radius and margin_px. The whole frame where that does not hold (a lens, a point near or
-    behind the camera plane)."""
+    radius and margin_px. Segments wholly behind the camera plane reach nothing; the whole frame
+    where the bound does not hold (a lens, a segment within 1 cm of the camera plane)."""
     cam, w, h = renderer.camera, renderer.width, renderer.height
     p = renderer.mi.traverse(shape)
     cp = np.array(p["control_points"], np.float64).reshape(-1, 4)
@@ -558,9 +558,8 @@ def strand_reach(renderer, shape, margin_px: float = 1.0) -> np.ndarray:
         return np.ones(h * w, bool) if first.size else np.zeros(h * w, bool)
     xy, z = _fast_project(cam, cp[:, :3])
     lo, hi = _window_box(xy)
-    zlo, _ = _window_box(z[:, None])
+    zlo, zhi = _window_box(z[:, None])
     _, rhi = _window_box(cp[:, 3:])
-    _, zhi = _window_box(z[:, None])
     lo, hi, zlo, zhi, rhi = lo[first], hi[first], zlo[first, 0], zhi[first, 0], rhi[first, 0]
     ahead = zhi > 0  # a segment whose hull lies behind the camera plane meets no pixel ray
     lo, hi, zlo, rhi = lo[ahead], hi[ahead], zlo[ahead], rhi[ahead]

@@ -22,7 +22,7 @@ from ..core import CameraSpec
 from ..samplers import sampler_sample_count
 from ..sampling import render_chunk_seed
 from .contributors import FaceMeshContributor, LightsContributor, SceneContext
-from .mitsuba_env import mitsuba
+from .mitsuba_env import mitsuba, update_on_one_thread
 from .jit_arrays import jit_array
 
 # Largest wavefront of one deterministic render kernel (lanes = pixels x samples per pixel).
@@ -186,18 +186,8 @@ class SceneRenderer:
         self.points_world = points_world
 
     def _update_geometry(self):
-        """Apply pending shape changes. The acceleration structure is rebuilt here; a
-        multi-threaded build gives a tree that depends on the thread count, and rays grazing an
-        edge can then hit another triangle: build it on one thread so renders do not depend on
-        the worker layout."""
-        import drjit as dr
-
-        threads = dr.thread_count()
-        dr.set_thread_count(1)
-        try:
-            self.params.update()
-        finally:
-            dr.set_thread_count(threads)
+        """Apply pending shape changes; the BVH is rebuilt here, on one thread (update_on_one_thread)."""
+        update_on_one_thread(self.params)
 
     def set_camera(self, cam: CameraSpec):
         mi, p = self.mi, self.params
