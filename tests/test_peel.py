@@ -119,3 +119,36 @@ def test_the_mesh_scene_holds_no_curves_and_no_light_panels(long_hair_worker):
     assert {"hair", "brows", "lashes"} <= set(full) and not {"hair", "brows", "lashes"} & ids
     assert not any(full[i].is_emitter() for i in ids if i not in {s.id() for s, _ in meshes.labels})
     assert "face__M_Face" in ids
+
+
+def test_the_mesh_scene_follows_each_identitys_meshes(make_manifest, tmp_path):
+    """One worker, two identities whose glasses and garments have different faces (contributors
+    rewrite a mesh's faces per identity): the second identity's amodal masks still hold every
+    pixel its visible ones do and equal the full march. A copy that kept the first identity's
+    faces quarantined every glasses sample of a one-worker quickstart (visible ⊄ amodal)."""
+    from datagen.pipeline import Worker
+    from datagen.render.passes import peel_parts
+    from datagen.sampling import plan_sample
+
+    # Job seed 1: identity 0 draws no glasses (parked, placeholder faces), identity 1 draws a pair.
+    m = make_manifest({**hair_scene(1500, 64, ["segmentation", "part_masks"]),
+                       "job": {"samples": 4, "seed": 1}, "identity": {"count": 2},
+                       "body": {"enabled": True}, "clothing": {"enabled": True},
+                       "accessories": {"enabled": True, "glasses_probability": 0.5}})
+    w = Worker(m, tmp_path)
+    by_identity = {}
+    for i in range(4):
+        spec = plan_sample(m, i)
+        by_identity.setdefault(spec.identity_index, spec)
+    specs = [by_identity[0], by_identity[1]]  # the glasses-less identity first: the mesh scene is built then
+    for spec, glasses in zip(specs, (False, True)):
+        rs = w.render(spec, complete=False)
+        for part, vis in rs.passes["visible"].items():
+            lost = int(np.sum((vis > 0.5) & ~(rs.passes["amodal"][part] > 0.5)))
+            assert lost == 0, f"identity {spec.identity_index}: visible.{part} outside amodal.{part} on {lost} px"
+        assert (rs.passes["visible"]["glasses_frame"] > 0.5).any() == glasses
+        r, topo = w.renderer, w.model.topology
+        got = peel_parts(r, topo)
+        want, _ = _full_scene_march(r, topo, eps_cm=REFERENCE_EPS_CM)
+        for pid in want:
+            assert int((want[pid] & ~got.get(pid, np.zeros_like(want[pid]))).sum()) == 0, f"part {pid}"

@@ -7,9 +7,11 @@ each. The strand parts' own amodal masks are still peeled in the full scene (pas
 
 Copies, not shared shapes: a Mitsuba shape in two scenes is rebuilt in whichever scene updates
 it, and marking the shared meshes dirty here would recompute the vertex normals the renderer
-set. Each copy holds its source's faces and `face_tri_id` (fixed per job); per sample `sync`
-takes the positions (rectangles: `to_world`) from the full scene's parameters, Dr.Jit array to
-Dr.Jit array, and rebuilds this scene's BVH on one thread, as the full scene's is built.
+set. Each copy holds its source's `face_tri_id` (fixed per job: the face model's triangles, -1 on
+the labelled meshes, whose label decides); every `sync` takes the faces and positions
+(rectangles: `to_world`) from the full scene's parameters, Dr.Jit array to Dr.Jit array, since
+contributors change a mesh's faces per identity (the glasses' frame, the garment) and its points
+per sample, and rebuilds this scene's BVH on one thread, as the full scene's is built.
 Unlabelled emitters (the area-light panels, which the peel passes through) are left out.
 """
 
@@ -22,13 +24,13 @@ class MeshOnlyScene:
         self.mi = mi
         self._source = renderer.params
         labelled = {shape.id(): pid for shape, pid, _ in _labels(renderer)}
-        self._positions, self._transforms = [], []
+        self._mesh_keys, self._transforms = [], []  # parameter keys copied by every sync
         objects, self._pid = {"type": "scene"}, {}
         for shape in renderer.scene.shapes():
             key = shape.id()
             if f"{key}.vertex_positions" in self._source:
                 objects[key] = self._mesh_copy(key)
-                self._positions.append(f"{key}.vertex_positions")
+                self._mesh_keys += [f"{key}.faces", f"{key}.vertex_positions"]
             elif f"{key}.to_world" in self._source and (key in labelled or not shape.is_emitter()):
                 objects[key] = mi.load_dict({"type": "rectangle"})  # placed by sync
                 self._transforms.append(f"{key}.to_world")
@@ -58,7 +60,7 @@ class MeshOnlyScene:
         """Take the full scene's current positions and transforms; rebuild the BVH (one thread)."""
         from .mitsuba_env import update_on_one_thread
 
-        for k in self._positions + self._transforms:
+        for k in self._mesh_keys + self._transforms:
             self.params[k] = self._source[k]
         update_on_one_thread(self.params)
 
