@@ -31,11 +31,13 @@ class MeshOnlyScene:
             if f"{key}.vertex_positions" in self._source:
                 objects[key] = self._mesh_copy(key)
                 self._mesh_keys += [f"{key}.faces", f"{key}.vertex_positions"]
-            elif f"{key}.to_world" in self._source and (key in labelled or not shape.is_emitter()):
+            elif "control_points" in mi.traverse(shape).keys() or (shape.is_emitter() and key not in labelled):
+                continue  # curves, and the light panels nothing is labelled on
+            elif str(shape).startswith("Rectangle[") and f"{key}.to_world" in self._source:
                 objects[key] = mi.load_dict({"type": "rectangle"})  # placed by sync
                 self._transforms.append(f"{key}.to_world")
-            else:  # curves, and the light panels nothing is labelled on
-                continue
+            else:  # a new kind of shape: copy it here, or the peel would miss its part
+                raise NotImplementedError(f"the mesh-only scene cannot copy shape {key!r}: {str(shape).split('[')[0]}")
             if key in labelled:
                 self._pid[key] = labelled[key]
         self.scene = mi.load_dict(objects)
