@@ -59,7 +59,7 @@ class MeshOnlyScene:
         return mesh
 
     def sync(self) -> None:
-        """Take the full scene's current positions and transforms; rebuild the BVH (one thread)."""
+        """Take the full scene's current faces, positions and transforms; rebuild the BVH (one thread)."""
         from .mitsuba_env import update_on_one_thread
 
         for k in self._mesh_keys + self._transforms:
