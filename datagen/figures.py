@@ -103,3 +103,31 @@ def blender_figure_main(render, figure, default_res: int) -> None:
         render(args.out, args.res, args.bpy)
     else:
         figure(args.before, args.after, args.out)
+
+
+def save_titled(out, image_u8: np.ndarray, titles, column_width: int) -> tuple[int, int]:
+    """Save image_u8 (H, W, 3) under a white strip holding one title per column of column_width
+    px (the side-by-side figures' header); returns the saved size."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(image_u8)
+    canvas = Image.new("RGB", (im.width, im.height + 18), "white")
+    canvas.paste(im, (0, 18))
+    d = ImageDraw.Draw(canvas)
+    for i, t in enumerate(titles):
+        d.text((i * column_width + 4, 3), t, fill="black")
+    canvas.save(out)
+    return canvas.size
+
+
+def figure_parser(*, resolution: int = 256, count_flag: str = "--people", count: int = 3, seed: int = FIGURE_SEED):
+    """The argparse prologue the part figures share: out, --resolution, how many people (the
+    script's own flag name: --people, --samples, --identities) and --seed."""
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--resolution", type=int, default=resolution)
+    ap.add_argument(count_flag, type=int, default=count)
+    ap.add_argument("--seed", type=int, default=seed)
+    return ap

@@ -10,7 +10,6 @@ the earring's pixels, or the image centre when hair hides it) enlarged 4x. Usage
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 
@@ -18,17 +17,13 @@ import numpy as np
 
 from datagen.accessories.names import EARRINGS_PART_ID
 from datagen.display import contact_sheet, write_png
-from datagen.figures import beauty_tile, figure_manifest, with_section
+from datagen.figures import beauty_tile, figure_manifest, figure_parser, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--samples", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap = figure_parser(count_flag="--samples", count=4)
     ap.add_argument("--yaw", type=float, default=70.0)
     a = ap.parse_args()
     q = figure_manifest(a.samples, a.resolution, seed=a.seed)

@@ -11,24 +11,19 @@ loops: docs/face_mask_loops_before_after.png puts two of those side by side). Us
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 
 import numpy as np
 
 from datagen.display import contact_sheet, write_png
-from datagen.figures import beauty_tile, figure_manifest, with_section
+from datagen.figures import beauty_tile, figure_manifest, figure_parser, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--samples", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap = figure_parser(count_flag="--samples", count=4)
     ap.add_argument("--yaw", type=float, default=None)
     ap.add_argument("--masked-only", action="store_true")
     a = ap.parse_args()

@@ -10,7 +10,6 @@ change and once after (PYTHONPATH picks the tree), then put the two sheets side 
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 
 import numpy as np
@@ -53,11 +52,9 @@ def stack(out: str, before: str, after: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--people", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=2026)
+    from datagen.figures import figure_parser
+
+    ap = figure_parser()
     ap.add_argument("--stack", nargs=2, metavar=("BEFORE", "AFTER"))
     a = ap.parse_args()
     if a.stack:

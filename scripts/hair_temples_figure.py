@@ -10,7 +10,6 @@ hair, pressed beneath). Prints, per tile, the glasses_frame pixels the segmentat
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from datagen.accessories.names import GLASSES_FRAME_PART_ID
 from datagen.display import contact_sheet, write_png
-from datagen.figures import beauty_tile, figure_manifest, with_section
+from datagen.figures import beauty_tile, figure_manifest, figure_parser, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
@@ -26,11 +25,7 @@ VIEWS = {"side": 90.0, "three-quarter": 60.0}  # camera yaw: the ear (where the 
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--people", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap = figure_parser()
     a = ap.parse_args()
     q = figure_manifest(a.people, a.resolution, seed=a.seed, distance_cm=[60.0, 60.0],
                         accessories={"enabled": True, "glasses_probability": 1.0, "headwear_probability": 0.0,

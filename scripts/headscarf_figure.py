@@ -10,7 +10,6 @@ identity. Usage:
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from datagen.accessories.names import HEADWEAR_PART_ID
 from datagen.display import contact_sheet, meter_exposure, to_display, to_uint8, write_png
-from datagen.figures import figure_manifest, with_section
+from datagen.figures import figure_manifest, figure_parser, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
@@ -26,11 +25,7 @@ VIEWS = (("front", 0.0), ("three-quarter", 45.0), ("back", 180.0))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--identities", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap = figure_parser(count_flag="--identities", count=4)
     a = ap.parse_args()
     q = figure_manifest(a.identities, a.resolution, seed=a.seed)
     q = with_section(q, "head_pose", yaw_deg=[0.0, 0.0], pitch_deg=[0.0, 0.0], roll_deg=[0.0, 0.0])

@@ -8,7 +8,6 @@ identity (accessories.headwear_probability = 1), even columns a beanie, odd colu
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 
@@ -16,17 +15,13 @@ import numpy as np
 
 from datagen.accessories.names import HEADWEAR_PART_ID
 from datagen.display import contact_sheet, write_png
-from datagen.figures import beauty_tile, figure_manifest, with_section
+from datagen.figures import beauty_tile, figure_manifest, figure_parser, with_section
 from datagen.pipeline import Worker
 from datagen.sampling import plan_sample
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--resolution", type=int, default=256)
-    ap.add_argument("--samples", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap = figure_parser(count_flag="--samples", count=4)
     a = ap.parse_args()
     q = figure_manifest(a.samples, a.resolution, seed=a.seed)
     top, bottom = [], []

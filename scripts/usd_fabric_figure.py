@@ -43,20 +43,17 @@ def _tone(x, gain: float) -> np.ndarray:
 
 
 def figure(before: str, after: str, out: str) -> None:
-    from PIL import Image, ImageDraw
+    from PIL import Image
+
+    from datagen.figures import save_titled
 
     a, b = np.load(before), np.load(after)
     gain = 0.5 / max(float(np.percentile(b["datagen"], 99)), 1e-6)  # one exposure for all three
     tiles = [_tone(b["datagen"], gain), _tone(a["blender"], gain), _tone(b["blender"], gain)]
     row = np.concatenate([np.pad(t, ((0, 0), (0, 4), (0, 0)), constant_values=255) for t in tiles], axis=1)
     im = Image.fromarray(row).resize((row.shape[1] * 2, row.shape[0] * 2), Image.LANCZOS)
-    canvas = Image.new("RGB", (im.width, im.height + 18), "white")
-    canvas.paste(im, (0, 18))
-    d = ImageDraw.Draw(canvas)
-    for i, t in enumerate(("datagen (Mitsuba)", "Blender, USD before (mean colour)", "Blender, USD now (tiles)")):
-        d.text((i * im.width // 3 + 4, 3), t, fill="black")
-    canvas.save(out)
-    print(out, canvas.size)
+    titles = ("datagen (Mitsuba)", "Blender, USD before (mean colour)", "Blender, USD now (tiles)")
+    print(out, save_titled(out, np.asarray(im), titles, im.width // 3))
 
 
 def main() -> None:

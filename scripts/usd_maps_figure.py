@@ -42,7 +42,9 @@ def _tone(x, gain=1.0):
 
 
 def figure(before: str, after: str, out: str) -> None:
-    from PIL import Image, ImageDraw
+    from PIL import Image
+
+    from datagen.figures import save_titled
 
     from datagen.facemodel import PART_ID
 
@@ -64,14 +66,8 @@ def figure(before: str, after: str, out: str) -> None:
         rows.append(np.asarray(Image.fromarray(row).resize((row.shape[1] * scale, row.shape[0] * scale), Image.NEAREST)))
     w = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 4), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
-    im = Image.fromarray(np.concatenate(rows, axis=0))
-    canvas = Image.new("RGB", (im.width, im.height + 18), "white")
-    canvas.paste(im, (0, 18))
-    d = ImageDraw.Draw(canvas)
-    for i, t in enumerate(("datagen (Mitsuba)", "Blender, USD before", "Blender, USD now", "|now - before| x 10")):
-        d.text((i * rows[0].shape[1] // 4 + 4, 3), t, fill="black")
-    canvas.save(out)
-    print(out, canvas.size)
+    titles = ("datagen (Mitsuba)", "Blender, USD before", "Blender, USD now", "|now - before| x 10")
+    print(out, save_titled(out, np.concatenate(rows, axis=0), titles, rows[0].shape[1] // 4))
 
 
 def main() -> None:

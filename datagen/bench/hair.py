@@ -6,7 +6,8 @@ manifest (default the quickstart, neural completion off, nothing written) with h
 fixed to that count (so every identity fills every slot; a baldness pattern renders fewer).
 The first sample is cold (scene build, kernels, identity maps, groom) and left out; the warm
 ones give the mean seconds per render-stage step and the hair pixel share. The groom itself is
-timed apart (per identity, in the geometry stage).
+timed apart (per identity, in the geometry stage). The last sample is then timed again, fastest
+of 3: beauty, the exact GT cast, the amodal peel, the alpha, the denoiser's guides and the shape update.
 
 Each row also reads the speckle of the rendered (denoised) beauty: speckle_fraction below, the
 mean over the configuration's samples; `--guide-grid 1,4` compares the denoiser's pixel-centre
@@ -220,12 +221,13 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
                 if "beauty" in rs.passes:
                     speck.append(speckle_fraction(rs.passes["beauty"], seg)[0])
         # The last sample again, warm: the fastest of 3 (the least disturbed by other load) of
-        # the beauty render, the exact GT cast and the per-sample shape update (BVH rebuild).
-        from ..render.passes import cast_ground_truth, denoise_guides
+        # the beauty render, the exact GT cast, the amodal peel, the alpha, the denoiser's guides
+        # and the per-sample shape update (BVH rebuild).
+        from ..render.passes import cast_ground_truth, coverage_alpha, denoise_guides, peel_parts
 
         r, ident = w.renderer, w.geometry.identity(spec)
         head = w.geometry.pose(spec, ident)
-        best = {"beauty": [], "gt_cast": [], "shape_update": [], "denoise_guides": []}
+        best = {"beauty": [], "gt_cast": [], "peel": [], "alpha": [], "shape_update": [], "denoise_guides": []}
         strand_ids = [i for c in w.render_stage.contributors for i in getattr(c, "strand_part_ids", ())]
         for _ in range(3):
             t0 = time.perf_counter()
@@ -234,6 +236,12 @@ def bench_one(manifest, res: int, strands: int, n: int, spp: int, face: str = "m
             t0 = time.perf_counter()
             gt = cast_ground_truth(r, w.model.topology, w.render_stage.keep_triangles)
             best["gt_cast"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            peel_parts(r, w.model.topology)
+            best["peel"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            coverage_alpha(r, gt=gt, strand_parts=strand_ids, edge_grid=m.render.alpha_edge_grid)
+            best["alpha"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             if m.render.denoise and m.render.denoise_guide_grid > 1:
                 denoise_guides(r, gt, m.render.denoise_guide_grid, strand_ids)
@@ -297,7 +305,8 @@ def run(args) -> int:
             print(f"{res:5d}^2 {strands:6d} strands face {face:8s} spp {r['spp']}: render stage {r['warm_render_stage_mean_s']:.3f} s/sample"
                   f"{added} (update {st.get('scene_update', 0):.3f}, gt {st.get('ground_truth', 0):.3f}, "
                   f"beauty {st.get('render', 0):.3f}, sss {st.get('subsurface', 0):.3f}){share}; fastest of 3: "
-                  f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, denoise guides {b['denoise_guides']:.3f}, "
+                  f"beauty {b['beauty']:.3f}, gt cast {b['gt_cast']:.3f}, peel {b['peel']:.3f}, alpha {b['alpha']:.3f}, "
+                  f"denoise guides {b['denoise_guides']:.3f}, "
                   f"shape update {b['shape_update']:.3f}",
                   flush=True)
     if args.json:

@@ -158,7 +158,9 @@ class RenderStage:
         if "canonical_position" in m.render.passes:
             passes["canonical_position"] = self.canonical_position(gt)
         if "part_masks" in m.render.passes:
+            t0 = time.perf_counter()
             amodal = peel_parts(r, topo)
+            t["part_masks"] = time.perf_counter() - t0
             ids = {**{p: PART_ID[p] for p in m.rendered_parts}, **self.extra_parts}
             passes["visible"] = {p: (gt["segmentation"] == i).astype(np.float32) for p, i in ids.items()}
             passes["amodal"] = {p: amodal.get(i, np.zeros_like(gt["hit"])).astype(np.float32) for p, i in ids.items()}
