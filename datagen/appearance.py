@@ -64,7 +64,7 @@ class AppearanceParams:
     pore_strength     : pore depth scale, 0..1
     wrinkle_strength  : fine wrinkle depth scale, 0..1
     beard_density     : beard shadow / stubble density, 0..1 (0 = none)
-    lip_redness       : lip blood boost, 0..1
+    lip_redness       : the lips' blood fraction within LIP_BLOOD, 0..1
     cheek_flush       : cheek blood boost, 0..1
     brow_darkness     : eyebrow hair darkening, 0..1
     mottling          : amplitude of the low-frequency pigment / blood variation, 0..1
@@ -156,9 +156,27 @@ def fitzpatrick_skin_tone(rng: np.random.Generator) -> dict:
     return {"melanin": melanin, "eumelanin_ratio": float(rng.uniform(elo, ehi))}
 
 
-def lip_blood_boost(lip_redness: float) -> float:
-    """Extra haemoglobin of the lips over the skin's, as a multiple of it (0.8 to 3.0)."""
-    return 0.8 + 2.2 * lip_redness
+# The vermilion's epidermis is thin and its capillary bed dense and arterial, so lips show their
+# blood far more than the face does: a blood fraction of their own (LIP_BLOOD, by lip_redness),
+# never under LIP_BLOOD_OVER_SKIN times the face's, capped at LIP_BLOOD_CAP (the face: SKIN_BLOOD_CAP),
+# with LIP_OXYGENATION_PULL of the face's deoxygenated share made oxygenated. Scaling the face's
+# blood by 1.8-4x (before) left fair lips paler and bluer than a flushed cheek: a lavender look.
+LIP_BLOOD = (0.06, 0.20)
+LIP_BLOOD_OVER_SKIN = 5.0
+LIP_BLOOD_CAP = 0.25
+SKIN_BLOOD_CAP = 0.08
+LIP_OXYGENATION_PULL = 0.6
+
+
+def lip_blood(haemoglobin: float, lip_redness: float) -> float:
+    """Blood fraction of the lips (before the per-texel mottling) for a face of `haemoglobin`."""
+    lo, hi = LIP_BLOOD
+    r = float(np.clip(lip_redness, 0.0, 1.0))
+    return float(min(max(lo + r * (hi - lo), LIP_BLOOD_OVER_SKIN * haemoglobin), LIP_BLOOD_CAP))
+
+
+def lip_oxygenation(oxygenation: float) -> float:
+    return float(oxygenation + LIP_OXYGENATION_PULL * (1.0 - oxygenation))
 
 
 def lip_melanin_drop(melanin: float) -> float:
@@ -718,13 +736,20 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
     freck = 0.12 * mot * np.maximum(fine - 1.5, 0) * np.clip((0.12 - P.melanin) / 0.1, 0, 1)
     melanin = P.melanin * np.exp(0.13 * mot * m_noise + 0.05 * mot * fine + freck)
     haem = P.haemoglobin * np.exp(0.30 * mot * h_noise)
-    melanin *= 1.0 - lip_melanin_drop(P.melanin) * reg["lips"]
-    haem *= 1.0 + reg["lips"] * lip_blood_boost(P.lip_redness)
+    lips = reg["lips"]
+    melanin *= 1.0 - lip_melanin_drop(P.melanin) * lips
     haem *= 1.0 + reg["cheeks"] * 1.6 * P.cheek_flush
     haem *= 1.0 + 0.35 * reg["nose"] * (0.5 + 0.5 * P.cheek_flush)
-    haem = np.minimum(haem, 0.08)
-    lut = _AlbedoLUT(P.eumelanin_ratio, P.oxygenation)
-    albedo = lut(melanin, haem)
+    haem = np.minimum(haem, SKIN_BLOOD_CAP)
+    # the lips' own blood, mottled like the face's, blended in over the region's soft edge
+    lip_haem = np.minimum(lip_blood(P.haemoglobin, P.lip_redness) * np.exp(0.30 * mot * h_noise), LIP_BLOOD_CAP)
+    haem = (1.0 - lips) * haem + lips * lip_haem
+    albedo = _AlbedoLUT(P.eumelanin_ratio, P.oxygenation)(melanin, haem)
+    on_lips = lips > 0
+    if on_lips.any():
+        lip_lut = _AlbedoLUT(P.eumelanin_ratio, lip_oxygenation(P.oxygenation))
+        w = lips[on_lips, None]
+        albedo[on_lips] = (1.0 - w) * albedo[on_lips] + w * lip_lut(melanin[on_lips], haem[on_lips])
 
     # --- UV-space fine structure --------------------------------------------------------------
 

@@ -95,14 +95,52 @@ def test_contact_sheet_metering_keeps_each_skin_its_own_lightness():
     assert meter_light_exposure(beauty, mask, None) == meter_exposure(beauty, mask)
 
 
-@pytest.mark.parametrize("k", range(6))
-def test_lips_are_never_paler_than_the_face_and_always_redder(k):
-    # The lip region's melanin and blood, as appearance.py builds them (lip_redness at its middle),
-    # against the surrounding skin of the same type's middle.
+MODEL = "/work/shared/assets/ict_face_model_light.npz"
+
+
+@pytest.fixture(scope="module")
+def atlas():
+    import os
+
+    if not os.path.isfile(MODEL):
+        pytest.skip(f"face model {MODEL} not available")
+    from datagen.facemodel import FaceModel
+
+    model = FaceModel(MODEL)
+    return A.UVAtlas(model.topology, model.neutral, 128)
+
+
+def lips_against_cheeks(atlas, k, haemoglobin, lip_redness):
+    """(dL*, da*) of the built albedo map's lips against its cheeks at full cheek flush (the
+    reddest a cheek gets), for Fitzpatrick type k's middle."""
+    from dataclasses import replace
+
     mel, eu = type_middle(k)
-    hb, ox = float(np.mean(A.DEFAULT_RANGES["haemoglobin"])), float(np.mean(A.DEFAULT_RANGES["oxygenation"]))
-    lip_blood = min(hb * (1.0 + A.lip_blood_boost(float(np.mean(A.DEFAULT_RANGES["lip_redness"])))), 0.08)
-    skin = lab(A.skin_albedo_rgb(mel, hb, eu, ox))
-    lip = lab(A.skin_albedo_rgb(mel * (1.0 - A.lip_melanin_drop(mel)), lip_blood, eu, ox))
-    assert lip[0] <= skin[0] + 1.0, f"type {k + 1}: lips L* {lip[0]:.1f}, skin {skin[0]:.1f}"
-    assert lip[1] > skin[1] + 0.5, f"type {k + 1}: lips a* {lip[1]:.1f}, skin {skin[1]:.1f}"
+    p = replace(A.AppearanceParams(mottling=0.5, brow_darkness=0.5), melanin=mel, eumelanin_ratio=eu,
+                haemoglobin=haemoglobin, lip_redness=lip_redness, cheek_flush=1.0,
+                oxygenation=float(np.mean(A.DEFAULT_RANGES["oxygenation"])))
+    m = A.make_appearance_maps(p, atlas, seed=1)
+    lips = m.regions["lips"] > 0.8
+    cheeks = (m.regions["cheeks"] > 0.6) & (m.regions["lips"] < 0.01)
+    d = lab(m.albedo[lips].mean(0)) - lab(m.albedo[cheeks].mean(0))
+    return float(d[0]), float(d[1])
+
+
+@pytest.mark.parametrize("k", (0, 2, 5))
+def test_lips_are_redder_than_a_flushed_cheek_and_never_clearly_paler(atlas, k):
+    # Over the face's blood range and the lips' redness range. Before lips had a blood fraction
+    # of their own, they were 0.8-3.9 L* paler than a flushed cheek on every type, and at most
+    # 0.4 a* redder at low redness: a pale lavender mouth.
+    for hb in A.DEFAULT_RANGES["haemoglobin"]:
+        for r in A.DEFAULT_RANGES["lip_redness"]:
+            dl, da = lips_against_cheeks(atlas, k, hb, r)
+            assert da > 0.1, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips a* {da:+.1f} vs cheek"
+            assert dl < 2.0, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips L* {dl:+.1f} vs cheek"
+
+
+@pytest.mark.parametrize("k", (0, 1, 2))
+def test_fair_lips_read_red(atlas, k):
+    # Types I-III on a face of little blood (the range's low end): the mouth is clearly darker and
+    # redder than even a flushed cheek (old code: dL* +0.8..+3.9, da* -0.3..+0.4 at low redness).
+    dl, da = lips_against_cheeks(atlas, k, A.DEFAULT_RANGES["haemoglobin"][0], A.DEFAULT_RANGES["lip_redness"][0])
+    assert dl < -4.0 and da > 5.0, f"type {k + 1}: lips dL* {dl:+.1f}, da* {da:+.1f} against a flushed cheek"
