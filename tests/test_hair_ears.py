@@ -39,10 +39,10 @@ def renders(make_manifest):
     return {tuck: _render(make_manifest, tuck) for tuck in (False, True)}
 
 
-def _over_ear(w, spec) -> tuple[int, int]:
-    """(control points beside an ear (out to where the tuck holds fully), over its height, between its back and
-    front edge; strands) of
-    the identity's groom, in model space."""
+def _over_ear(w, spec, band=(-5.0, 0.0)) -> tuple[int, int]:
+    """(control points beside an ear (out to where the tuck holds fully), at heights y_top + band
+    (cm; default: over its height), between its back and front edge; strands) of the identity's
+    groom, in model space."""
     from datagen.groom.groom import TUCK_REACH_CM, Scalp, ear_boxes
 
     ident = w.geometry.identity(spec)
@@ -51,7 +51,7 @@ def _over_ear(w, spec) -> tuple[int, int]:
     n = 0
     for ear in ear_boxes(ident.mesh, scalp):
         x, y, z = pts[..., 0] * ear["side"], pts[..., 1], pts[..., 2]
-        n += int(np.sum((x > ear["x_in"]) & (x < ear["x_out"] + 0.5 * TUCK_REACH_CM) & (y < ear["y_top"]) & (y > ear["y_top"] - 5.0)
+        n += int(np.sum((x > ear["x_in"]) & (x < ear["x_out"] + 0.5 * TUCK_REACH_CM) & (y < ear["y_top"] + band[1]) & (y > ear["y_top"] + band[0])
                         & (z > ear["z_back"]) & (z < ear["z_front"])))
     return n, len(pts)
 
@@ -65,6 +65,19 @@ def test_no_strand_lies_over_the_ears_when_tucked(renders):
     assert over_off > 300, over_off  # measured 759
     assert over_on == 0, over_on
     assert strands > 1000
+
+
+def test_no_strand_crosses_the_ear_top_when_tucked(renders):
+    """At the ear top's own height (1 cm below it to 0.8 cm above) no control point lies beside
+    the ear between its back and front edges: with the tuck ramping out from the top itself,
+    strands there crossed the helix's upper back edge and cut the rounded top into a point
+    (quickstart samples 4-7; TUCK_ABOVE_TOP_CM)."""
+    over_off, _ = _over_ear(*renders[False][:2], band=(-1.0, 0.8))
+    over_on, _ = _over_ear(*renders[True][:2], band=(-1.0, 0.8))
+    print(f"control points at the ear tops: untucked {over_off}, tucked {over_on}")
+    assert over_off > 50, over_off  # measured 334
+    # measured 1 (a point the push-out moved back), 50 with the tuck ramping out from the top
+    assert over_on <= 3, over_on
 
 
 def test_the_ear_shows_whole_when_hair_is_tucked(renders):
@@ -82,7 +95,7 @@ def test_the_ear_shows_whole_when_hair_is_tucked(renders):
     vis_off = ear_pixels(renders[False][0], renders[False][2])
     vis_on = ear_pixels(renders[True][0], renders[True][2])
     print(f"ear pixels visible: untucked {vis_off}, tucked {vis_on}")
-    assert vis_on > 3 * vis_off, (vis_off, vis_on)  # measured 13 -> 69 px
+    assert vis_on > 3 * vis_off, (vis_off, vis_on)  # measured 13 -> 92 px (69 before TUCK_ABOVE_TOP_CM)
     assert vis_on > 40, vis_on
 
 

@@ -82,6 +82,13 @@ PUSH_ITERATIONS = 32
 TUCK_CLEARANCE_CM = 0.4
 EAR_HEIGHT_CM = 7.0  # an ear is ~6 cm tall: ear vertices further below its top are the neck's
 TUCK_RAMP_CM = 2.5
+# For strands that hang past the ear (their lowest point TUCK_HANG_CM or more below its top), the
+# tuck holds fully this far above the ear's top before it ramps out: such hair crossing the helix's
+# upper back edge at the top's height still cut it into a point (quickstart samples 4-7, stop 29).
+# Shorter hair above the ear keeps the ramp from the top (it never covers the ear's side, and a
+# buzz cut pulled back there would bend off the scalp).
+TUCK_ABOVE_TOP_CM = 1.0
+TUCK_HANG_CM = 2.0
 TUCK_REACH_CM = 4.0
 PUSH_MARGIN_CM = 2e-4  # pushed points clear the gap by 2 um, so float32 storage keeps them outside
 
@@ -288,7 +295,7 @@ def tuck_behind_ears(pts: np.ndarray, ears: list[dict]) -> np.ndarray:
     keeps it outside the ear, but on it): in front of the camera its edge cuts the helix
     diagonally and the rounded ear top reads as a pointed one. A point beside the ear (|x| between
     the skull and TUCK_REACH_CM beyond the ear) and below its top (ramping in over TUCK_RAMP_CM
-    above it) is moved back in z to TUCK_CLEARANCE_CM behind the ear's back edge, if it is in
+    above it; above TUCK_ABOVE_TOP_CM over it on strands that hang past the ear) is moved back in z to TUCK_CLEARANCE_CM behind the ear's back edge, if it is in
     front of that. The root (index 0) never moves; a smooth weight keeps the strand smooth, and
     the caller's push-out keeps every point outside the head."""
     q = np.array(pts, np.float64)
@@ -296,7 +303,9 @@ def tuck_behind_ears(pts: np.ndarray, ears: list[dict]) -> np.ndarray:
         x, y, z = q[..., 0] * ear["side"], q[..., 1], q[..., 2]
         wx = (_smoothstep(ear["x_in"] - 1.0, ear["x_in"] - 0.3, x)
               * (1.0 - _smoothstep(ear["x_out"] + 0.5 * TUCK_REACH_CM, ear["x_out"] + TUCK_REACH_CM, x)))
-        wy = 1.0 - _smoothstep(ear["y_top"], ear["y_top"] + TUCK_RAMP_CM, y)
+        hangs = y.min(axis=1, keepdims=True) < ear["y_top"] - TUCK_HANG_CM
+        top = ear["y_top"] + np.where(hangs, TUCK_ABOVE_TOP_CM, 0.0)
+        wy = 1.0 - _smoothstep(top, top + TUCK_RAMP_CM, y)
         dz = np.minimum(0.0, ear["z_back"] - TUCK_CLEARANCE_CM - z)
         w = wx * wy
         w[:, 0] = 0.0
