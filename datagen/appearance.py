@@ -176,6 +176,7 @@ def lip_blood(haemoglobin: float, lip_redness: float) -> float:
 
 
 def lip_oxygenation(oxygenation: float) -> float:
+    """Oxygenated share of the lips' blood for a face of `oxygenation`."""
     return float(oxygenation + LIP_OXYGENATION_PULL * (1.0 - oxygenation))
 
 

@@ -95,19 +95,9 @@ def test_contact_sheet_metering_keeps_each_skin_its_own_lightness():
     assert meter_light_exposure(beauty, mask, None) == meter_exposure(beauty, mask)
 
 
-MODEL = "/work/shared/assets/ict_face_model_light.npz"
-
-
 @pytest.fixture(scope="module")
-def atlas():
-    import os
-
-    if not os.path.isfile(MODEL):
-        pytest.skip(f"face model {MODEL} not available")
-    from datagen.facemodel import FaceModel
-
-    model = FaceModel(MODEL)
-    return A.UVAtlas(model.topology, model.neutral, 128)
+def atlas(face_model):
+    return A.UVAtlas(face_model.topology, face_model.neutral, 128)
 
 
 def lips_against_cheeks(atlas, k, haemoglobin, lip_redness):

@@ -294,10 +294,11 @@ def tuck_behind_ears(pts: np.ndarray, ears: list[dict]) -> np.ndarray:
     A strand hanging past the ear otherwise hugs the side of the head over the ear (the collider
     keeps it outside the ear, but on it): in front of the camera its edge cuts the helix
     diagonally and the rounded ear top reads as a pointed one. A point beside the ear (|x| between
-    the skull and TUCK_REACH_CM beyond the ear) and below its top (ramping in over TUCK_RAMP_CM
-    above it; above TUCK_ABOVE_TOP_CM over it on strands that hang past the ear) is moved back in z to TUCK_CLEARANCE_CM behind the ear's back edge, if it is in
-    front of that. The root (index 0) never moves; a smooth weight keeps the strand smooth, and
-    the caller's push-out keeps every point outside the head."""
+    the skull and TUCK_REACH_CM beyond the ear) and below its top (on strands that hang past the
+    ear, below TUCK_ABOVE_TOP_CM over it), ramping in over TUCK_RAMP_CM above that, is moved back
+    in z to TUCK_CLEARANCE_CM behind the ear's back edge, if it is in front of that. The root
+    (index 0) never moves; a smooth weight keeps the strand smooth, and the caller's push-out keeps
+    every point outside the head."""
     q = np.array(pts, np.float64)
     for ear in ears:
         x, y, z = q[..., 0] * ear["side"], q[..., 1], q[..., 2]
