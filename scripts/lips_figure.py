@@ -3,49 +3,65 @@
 Rows: BEFORE then AFTER. Each row holds the mouth of quickstart samples 0 and 4 (one per identity),
 beauty then albedo pass, 3x, cropped around landmarks 48-67; then, if given, the skin-tone strips
 (`python scripts/skin_tone_figure.py strip OUT.npy`, one per checkout: types I-VI on one face).
-Usage (each run directory from `datagen run manifests/quickstart.toml --out DIR` with that checkout):
+It prints each mouth's lips against its cheeks (lip_figures). Usage (each run directory from
+`datagen run manifests/quickstart.toml --out DIR` with that checkout):
     python scripts/lips_figure.py OUT.png --runs BEFORE_DIR AFTER_DIR [--strips BEFORE.npy AFTER.npy]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
+from datagen.colour import REC709_LUMA
+from datagen.display import to_display, to_uint8
 from datagen.figures import save_titled
+from datagen.io.dataset import Dataset
 
 SAMPLES = (0, 4)
 CROP = (80, 60)  # px around the mouth's landmark centre (w, h)
 ZOOM = 3
 
 
-def srgb_u8(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return (np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055) * 255 + 0.5).astype(np.uint8)
+def lip_and_cheek_masks(landmarks_xy: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(lips, cheeks) (H, W) bool: inside the outer lip contour (landmarks 48-59) but not the
+    inner one (60-67); two 4 px discs halfway between the eye and mouth corners (36/48, 45/54)."""
+    from matplotlib.path import Path as Polygon
+
+    h, w = shape
+    yy, xx = np.mgrid[:h, :w]
+    centres = np.stack([xx.ravel() + 0.5, yy.ravel() + 0.5], axis=1)
+    lips = Polygon(landmarks_xy[48:60]).contains_points(centres) & ~Polygon(landmarks_xy[60:68]).contains_points(centres)
+    cheeks = np.zeros(h * w, bool)
+    for a, b in ((36, 48), (45, 54)):
+        c = (landmarks_xy[a] + landmarks_xy[b]) / 2
+        cheeks |= np.hypot(centres[:, 0] - c[0], centres[:, 1] - c[1]) < 4
+    return lips.reshape(h, w), cheeks.reshape(h, w)
 
 
-def mouth_tiles(run: Path, sample: int) -> list[np.ndarray]:
-    """Beauty (exposed at its 99th percentile) and albedo around sample's mouth, zoomed."""
-    import OpenEXR
+def lip_figures(sample: dict) -> str:
+    """Lips against cheeks, beauty and albedo: luminance ratio and R/G (the cheek's in brackets)."""
+    lips, cheeks = lip_and_cheek_masks(np.asarray(sample["landmarks68_xy"], float), sample["beauty"].shape[:2])
+    out = []
+    for name in ("beauty", "albedo"):
+        img = np.asarray(sample[name], np.float64)[..., :3]
+        lp, ck = img[lips].mean(0), img[cheeks].mean(0)
+        out.append(f"{name} luminance {(lp @ REC709_LUMA) / (ck @ REC709_LUMA):.2f}, R/G {lp[0] / lp[1]:.2f} ({ck[0] / ck[1]:.2f})")
+    return "; ".join(out)
+
+
+def mouth_tiles(sample: dict) -> list[np.ndarray]:
+    """Beauty (exposed at its 99th percentile) and albedo around the sample's mouth, zoomed."""
     from PIL import Image
 
-    for index in sorted(run.glob("shards/*/index.json")):
-        rec = next((r for r in json.loads(index.read_text())["samples"] if int(r["index"]) == sample), None)
-        if rec is not None:
-            break
-    else:
-        raise SystemExit(f"{run}: no sample {sample}")
-    ch = OpenEXR.File(str(index.parent / rec["files"]["exr"]["path"])).parts[0].channels
-    cx, cy = np.asarray(rec["landmarks68"]["xy"], float)[48:68].mean(0).astype(int)
+    cx, cy = np.asarray(sample["landmarks68_xy"], float)[48:68].mean(0).astype(int)
     w, h = CROP
     x0, y0 = max(cx - w // 2, 0), max(cy - h // 2, 0)
-    beauty = ch["beauty"].pixels
+    beauty = sample["beauty"]
     out = []
-    for img in (beauty / np.percentile(beauty, 99), ch["albedo"].pixels):
-        crop = srgb_u8(img[y0:y0 + h, x0:x0 + w, :3])
+    for img, exposure in ((beauty, 1.0 / float(np.percentile(beauty, 99))), (sample["albedo"], 1.0)):
+        crop = to_uint8(to_display(img[y0:y0 + h, x0:x0 + w, :3], exposure))
         out.append(np.asarray(Image.fromarray(crop).resize((crop.shape[1] * ZOOM, crop.shape[0] * ZOOM), Image.LANCZOS)))
     return out
 
@@ -67,7 +83,11 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for k, run in enumerate(args.runs):
-        mouths = np.concatenate([t for s in SAMPLES for t in mouth_tiles(Path(run), s)], axis=1)
+        data = Dataset(run, layers=["beauty", "albedo"])
+        samples = [data.get(i) for i in SAMPLES]
+        for i, sample in zip(SAMPLES, samples):
+            print(f"{run} sample {i}: lips against cheeks: {lip_figures(sample)}")
+        mouths = np.concatenate([t for sample in samples for t in mouth_tiles(sample)], axis=1)
         if args.strips:
             strip = strip_row(args.strips[k], mouths.shape[1])
             mouths = np.concatenate([mouths, strip], axis=0)
