@@ -166,6 +166,13 @@ LIP_BLOOD_OVER_SKIN = 5.0
 LIP_BLOOD_CAP = 0.25
 SKIN_BLOOD_CAP = 0.08
 LIP_OXYGENATION_PULL = 0.6
+# The vermilion's epidermis is thin and clear (a few cell layers, almost no horny layer), so the
+# face's epidermal backscatter, which veils the blood under it, is weaker there: the lips' layer is
+# LIP_EPIDERMIS of the face's, with the same melanin per unit area (skin_reflectance_spectrum).
+# With the face's layer the blood never got past a* ~16 however dense: lips as light as the cheek
+# with the chroma of it, a pale mauve on medium skin; at 0.6 a* ~19-21 on every type, and the lips
+# of types III-VI 3-12 L* darker than a flushed cheek (tests/test_skin_tone.py).
+LIP_EPIDERMIS = 0.6
 
 
 def lip_blood(haemoglobin: float, lip_redness: float) -> float:
@@ -231,9 +238,15 @@ _RGB_WEIGHTS = cie1931_cmf(WAVELENGTHS) @ XYZ_TO_REC709.T  # (L, 3)
 _RGB_WEIGHTS = _RGB_WEIGHTS / _RGB_WEIGHTS.sum(axis=0)  # flat spectrum -> (1, 1, 1)
 
 
-def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75):
-    """Diffuse reflectance spectrum (..., 31) at `WAVELENGTHS` of the two-layer skin model."""
-    cm = np.clip(np.asarray(melanin, np.float64), 0.0, 1.0)[..., None]
+def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75, epidermis=1.0):
+    """Diffuse reflectance spectrum (..., 31) at `WAVELENGTHS` of the two-layer skin model.
+
+    epidermis: the epidermal layer's thickness in units of the face's (_EPI_THICKNESS_MM), with
+    the melanin per unit area kept: `melanin` is what the face's layer would hold, and a thinner
+    layer holds it at a higher volume fraction. What thinning changes is the layer's backscatter,
+    the whitish veil over the dermis's blood (the lips: LIP_EPIDERMIS)."""
+    thickness = _EPI_THICKNESS_MM * float(epidermis)
+    cm = np.clip(np.asarray(melanin, np.float64) / float(epidermis), 0.0, 1.0)[..., None]
     ch = np.clip(np.asarray(haemoglobin, np.float64), 0.0, 1.0)[..., None]
     beta = np.clip(np.asarray(eumelanin_ratio, np.float64), 0.0, 1.0)[..., None]
     gam = np.clip(np.asarray(oxygenation, np.float64), 0.0, 1.0)[..., None]
@@ -247,7 +260,7 @@ def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygena
     s = _EPI_SCATTER * np.maximum(1.0 - cm, 1e-3)  # (finite at melanin 1)
     a = 1.0 + k / s
     b = np.sqrt(a * a - 1.0)
-    x = np.minimum(b * s * _EPI_THICKNESS_MM, 50.0)
+    x = np.minimum(b * s * thickness, 50.0)
     den = a * np.sinh(x) + b * np.cosh(x)
     r_e, t_e = np.sinh(x) / den, b / den
     # Dermis: semi-infinite, total diffuse reflectance of the dipole approximation.
@@ -258,14 +271,14 @@ def skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio=0.7, oxygena
     return r_e + t_e * t_e * r_d / (1.0 - r_e * r_d)
 
 
-def skin_albedo_rgb(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75) -> np.ndarray:
+def skin_albedo_rgb(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75, epidermis=1.0) -> np.ndarray:
     """Linear Rec.709 diffuse albedo (..., 3) of skin; broadcasts over array arguments.
 
     melanin: epidermal melanin volume fraction; haemoglobin: dermal blood volume fraction.
     Light skin (0.01, 0.01) gives about (0.62, 0.45, 0.36); very dark (0.45) about (0.11, 0.05, 0.03),
     a deep brown (ITA about -48 deg, hue angle about 49 deg).
     """
-    spec = skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio, oxygenation)
+    spec = skin_reflectance_spectrum(melanin, haemoglobin, eumelanin_ratio, oxygenation, epidermis)
     rgb = spec @ _RGB_WEIGHTS
     return np.clip(rgb, 1e-4, 0.999)
 
@@ -273,11 +286,11 @@ def skin_albedo_rgb(melanin, haemoglobin, eumelanin_ratio=0.7, oxygenation=0.75)
 class _AlbedoLUT:
     """skin_albedo_rgb on a log-spaced (melanin, haemoglobin) grid, bilinearly interpolated."""
 
-    def __init__(self, eumelanin_ratio, oxygenation, n=96):
+    def __init__(self, eumelanin_ratio, oxygenation, n=96, epidermis=1.0):
         self.lm = np.linspace(np.log(1e-3), np.log(0.7), n)
         self.lh = np.linspace(np.log(5e-4), np.log(0.3), n)
         m, h = np.meshgrid(np.exp(self.lm), np.exp(self.lh), indexing="ij")
-        self.table = skin_albedo_rgb(m, h, eumelanin_ratio, oxygenation)  # (n, n, 3)
+        self.table = skin_albedo_rgb(m, h, eumelanin_ratio, oxygenation, epidermis)  # (n, n, 3)
         self.n = n
 
     def __call__(self, melanin, haemoglobin):
@@ -505,6 +518,30 @@ def _polyline_dist(p, pts):
     return np.min([_seg_dist(p, pts[i], pts[i + 1]) for i in range(len(pts) - 1)], axis=0)
 
 
+def closed_catmull_rom(points: np.ndarray, per_segment: int = 8) -> np.ndarray:
+    """(K * per_segment, D) points of the closed centripetal Catmull-Rom curve through `points`
+    (K, D), in order. The lips' landmarks are 12 points on a rounded contour: the polygon through
+    them cuts inside it by up to ~1 mm where it curves fastest (the lower lip's middle and the
+    Cupid's bow), and the skin's colour showed there on the rendered lip."""
+    P = np.asarray(points, np.float64)
+    k = len(P)
+    t = np.linspace(0.0, 1.0, per_segment, endpoint=False)[:, None]
+    out = []
+    for i in range(k):
+        p0, p1, p2, p3 = P[i - 1], P[i], P[(i + 1) % k], P[(i + 2) % k]
+        # centripetal knots (alpha 1/2): no cusps or overshoot at uneven spacing
+        d01, d12, d23 = (max(float(np.linalg.norm(b - a)) ** 0.5, 1e-9) for a, b in ((p0, p1), (p1, p2), (p2, p3)))
+        t0, t1, t2, t3 = 0.0, d01, d01 + d12, d01 + d12 + d23
+        u = t1 + t * (t2 - t1)
+        a1 = (t1 - u) / (t1 - t0) * p0 + (u - t0) / (t1 - t0) * p1
+        a2 = (t2 - u) / (t2 - t1) * p1 + (u - t1) / (t2 - t1) * p2
+        a3 = (t3 - u) / (t3 - t2) * p2 + (u - t2) / (t3 - t2) * p3
+        b1 = (t2 - u) / (t2 - t0) * a1 + (u - t0) / (t2 - t0) * a2
+        b2 = (t3 - u) / (t3 - t1) * a2 + (u - t1) / (t3 - t1) * a3
+        out.append((t2 - u) / (t2 - t1) * b1 + (u - t1) / (t2 - t1) * b2)
+    return np.concatenate(out, axis=0)
+
+
 def _polygon_signed_dist_2d(p, poly):
     """Signed distance (negative inside) from p (N, 2) to a closed polygon (K, 2)."""
     closed = np.vstack([poly, poly[:1]])
@@ -546,8 +583,9 @@ def _region_weights(p, L):
     face_w = L[16, 0] - L[0, 0]  # jaw width (cm)
     # "front": points on the facial front (exclude back of the head with the same x, y)
     front = _smoothstep(L[0, 2] - 2.5, L[0, 2] - 0.5, z)
-    # lips: inside the outer lip contour (projected on the frontal plane), soft edge
-    lip_poly = L[48:60, :2]
+    # lips: inside the outer lip contour (a smooth curve through landmarks 48-59, projected on
+    # the frontal plane), soft edge
+    lip_poly = closed_catmull_rom(L[48:60, :2])
     sd = _polygon_signed_dist_2d(p[:, :2], lip_poly)
     lip_z = L[48:60, 2].min() - 1.0
     lips = (1 - _smoothstep(-0.08, 0.12, sd)) * _smoothstep(lip_z - 0.5, lip_z, z)
@@ -748,7 +786,7 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
     albedo = _AlbedoLUT(P.eumelanin_ratio, P.oxygenation)(melanin, haem)
     on_lips = lips > 0
     if on_lips.any():
-        lip_lut = _AlbedoLUT(P.eumelanin_ratio, lip_oxygenation(P.oxygenation))
+        lip_lut = _AlbedoLUT(P.eumelanin_ratio, lip_oxygenation(P.oxygenation), epidermis=LIP_EPIDERMIS)
         w = lips[on_lips, None]
         albedo[on_lips] = (1.0 - w) * albedo[on_lips] + w * lip_lut(melanin[on_lips], haem[on_lips])
 

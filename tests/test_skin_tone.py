@@ -116,16 +116,36 @@ def lips_against_cheeks(atlas, k, haemoglobin, lip_redness):
     return float(d[0]), float(d[1])
 
 
-@pytest.mark.parametrize("k", (0, 2, 5))
-def test_lips_are_redder_than_a_flushed_cheek_and_never_clearly_paler(atlas, k):
-    # Over the face's blood range and the lips' redness range. Before lips had a blood fraction
-    # of their own, they were 0.8-3.9 L* paler than a flushed cheek on every type, and at most
-    # 0.4 a* redder at low redness: a pale lavender mouth.
+@pytest.mark.parametrize("k", range(6))
+def test_lips_are_darker_and_redder_than_a_flushed_cheek(atlas, k):
+    # Over the face's blood range and the lips' redness range, on every type. Before lips had a
+    # blood fraction of their own, they were 0.8-3.9 L* paler than a flushed cheek on every type
+    # (a pale lavender mouth); with it but under the face's epidermis (stop 30) the lips of types
+    # III-VI with a well-perfused face were as light as that cheek (-1.6..+1.3 L*) and barely
+    # redder (+0.2..+2.9 a*): a mauve mouth on medium and dark skin.
     for hb in A.DEFAULT_RANGES["haemoglobin"]:
         for r in A.DEFAULT_RANGES["lip_redness"]:
             dl, da = lips_against_cheeks(atlas, k, hb, r)
-            assert da > 0.1, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips a* {da:+.1f} vs cheek"
-            assert dl < 2.0, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips L* {dl:+.1f} vs cheek"
+            assert da > 4.0, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips a* {da:+.1f} vs cheek"
+            assert dl < -3.0, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lips L* {dl:+.1f} vs cheek"
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_lips_keep_a_lip_hue(atlas, k):
+    # Lip colorimetry puts the vermilion at a hue angle of roughly 15-40 deg (red, between the
+    # skin's orange and magenta): a thinner epidermis must deepen the red, not turn it orange.
+    # Measured: 5.4-40.4 deg (type I's fullest red lips the pinkest); stop 30's code 1.4-37.7.
+    from dataclasses import replace
+
+    mel, eu = type_middle(k)
+    for hb in A.DEFAULT_RANGES["haemoglobin"]:
+        for r in A.DEFAULT_RANGES["lip_redness"]:
+            p = replace(A.AppearanceParams(mottling=0.5), melanin=mel, eumelanin_ratio=eu, haemoglobin=hb,
+                        lip_redness=r, oxygenation=float(np.mean(A.DEFAULT_RANGES["oxygenation"])))
+            m = A.make_appearance_maps(p, atlas, seed=1)
+            _, a, b = lab(m.albedo[m.regions["lips"] > 0.8].mean(0))
+            hue = float(np.degrees(np.arctan2(b, a)))
+            assert 3.0 < hue < 42.0, f"type {k + 1}, haemoglobin {hb}, lip_redness {r}: lip hue {hue:.1f}"
 
 
 @pytest.mark.parametrize("k", (0, 1, 2))
