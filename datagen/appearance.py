@@ -68,6 +68,7 @@ class AppearanceParams:
     cheek_flush       : cheek blood boost, 0..1
     brow_darkness     : eyebrow hair darkening, 0..1
     mottling          : amplitude of the low-frequency pigment / blood variation, 0..1
+    periorbital       : under-eye darkening and eyelid tint (PERIORBITAL_*), 0..1 (0 = none)
     """
 
     melanin: float = 0.08
@@ -83,6 +84,7 @@ class AppearanceParams:
     cheek_flush: float = 0.3
     brow_darkness: float = 0.6
     mottling: float = 0.5
+    periorbital: float = 0.0  # last: drawn after the others, so adding it moved none of them
 
     def to_dict(self) -> dict:
         return {k: float(v) for k, v in asdict(self).items()}
@@ -102,6 +104,7 @@ DEFAULT_RANGES: dict[str, tuple[float, float]] = {
     "cheek_flush": (0.0, 1.0),
     "brow_darkness": (0.3, 1.0),
     "mottling": (0.2, 0.9),
+    "periorbital": (0.0, 1.0),
 }
 PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in fields(AppearanceParams))
 assert set(DEFAULT_RANGES) == set(PARAM_NAMES)
@@ -173,6 +176,13 @@ LIP_OXYGENATION_PULL = 0.6
 # with the chroma of it, a pale mauve on medium skin; at 0.6 a* ~19-21 on every type, and the lips
 # of types III-VI 3-12 L* darker than a flushed cheek (tests/test_skin_tone.py).
 LIP_EPIDERMIS = 0.6
+# Periorbital darkening at full strength (AppearanceParams.periorbital = 1) and region weight 1:
+# melanin x (1 + PERIORBITAL_MELANIN), the face's blood x (1 + PERIORBITAL_BLOOD), and that texel's
+# albedo at PERIORBITAL_OXYGENATION: about 5 L* darker and bluer on type I, 10 L* darker on
+# type VI (tests/test_skin_tone.py), within the 3-10 L* of measured dark circles.
+PERIORBITAL_MELANIN = 0.4
+PERIORBITAL_BLOOD = 1.0
+PERIORBITAL_OXYGENATION = 0.5
 
 
 def lip_blood(haemoglobin: float, lip_redness: float) -> float:
@@ -557,8 +567,37 @@ def _polygon_signed_dist_2d(p, poly):
     return np.where(inside, -d, d)
 
 
+def _periorbital(p, L):
+    """Under-eye crescent and eyelid weight, 0..1, of points p (N, 3) given the 68 landmarks.
+
+    Below each eye: falling off over 1.4 cm from the lower lid line, strongest at the inner
+    canthus (the tear trough, where dark circles show most) and fading to 0.4 past the outer
+    corner; above it: the eyelid up to ~0.8 cm over the upper lid line at 0.6."""
+    x, y = p[:, 0], p[:, 1]
+    out = np.zeros(len(p))
+    for inner, lower, upper, outer in ((39, (40, 41), (38, 37), 36), (42, (47, 46), (43, 44), 45)):
+        xi, xo = L[inner, 0], L[outer, 0]
+        t = (x - xi) / (xo - xi)  # 0 at the inner corner, 1 at the outer, on either eye
+        along = _smoothstep(-0.5, -0.15, t) * (1 - _smoothstep(1.1, 1.6, t))
+        lid_y = {}
+        for name, ids in (("lower", (inner, *lower, outer)), ("upper", (inner, *upper, outer))):
+            line = L[list(ids)]
+            order = np.argsort(line[:, 0])
+            lid_y[name] = np.interp(x, line[order, 0], line[order, 1])
+        # the lower weight reaches up to the upper lid line, so the lid margins inside the eye
+        # opening are not left at 0 between the two
+        for ids, edge, side, amp, reach in (((inner, *lower, outer), "upper", -1.0, 1.0, 1.4),
+                                            ((inner, *upper, outer), "upper", 1.0, 0.6, 0.8)):
+            line = L[list(ids)]
+            on_side = _smoothstep(-0.05, 0.1, side * (y - lid_y[edge]))
+            fall = 1 - _smoothstep(0.1, reach, _polyline_dist(p, line))
+            medial = 1 - 0.6 * _smoothstep(0.3, 1.3, t) if side < 0 else 1.0
+            out = np.maximum(out, amp * fall * on_side * along * medial)
+    return out
+
+
 REGION_NAMES = ("lips", "cheeks", "brows", "tzone", "forehead", "nose", "beard", "front",
-                "crows_feet_r", "crows_feet_l")
+                "crows_feet_r", "crows_feet_l", "periorbital")
 
 
 def region_weights(points: np.ndarray, landmarks: np.ndarray) -> dict[str, np.ndarray]:
@@ -633,7 +672,7 @@ def _region_weights(p, L):
         lateral = _smoothstep(-0.1, 0.4, sgn * (x - c[0]))
         crow[name] = (_smoothstep(0.25, 0.6, d) * (1 - _smoothstep(1.6, 2.4, d)) * lateral * front)
     out = dict(lips=lips, cheeks=cheeks, brows=brows, tzone=tzone, forehead=forehead, nose=nose,
-               beard=beard, front=front, **crow)
+               beard=beard, front=front, **crow, periorbital=_periorbital(p, L) * front)
     return {k: np.clip(v, 0.0, 1.0).astype(np.float32) for k, v in out.items()}
 
 
@@ -779,6 +818,12 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
     melanin *= 1.0 - lip_melanin_drop(P.melanin) * lips
     haem *= 1.0 + reg["cheeks"] * 1.6 * P.cheek_flush
     haem *= 1.0 + 0.35 * reg["nose"] * (0.5 + 0.5 * P.cheek_flush)
+    # under the eyes and on the lids (periorbital darkening): more melanin and more blood, the
+    # extra blood venous (the thin lid skin shows the plexus under it: bluish on fair skin, a
+    # brown-dark ring on darker skin)
+    peri = reg["periorbital"] * P.periorbital
+    melanin *= 1.0 + PERIORBITAL_MELANIN * peri
+    haem += PERIORBITAL_BLOOD * P.haemoglobin * peri
     haem = np.minimum(haem, SKIN_BLOOD_CAP)
     # the lips' own blood, mottled like the face's, blended in over the region's soft edge
     lip_haem = np.minimum(lip_blood(P.haemoglobin, P.lip_redness) * np.exp(0.30 * mot * h_noise), LIP_BLOOD_CAP)
@@ -789,6 +834,12 @@ def make_appearance_maps(params: AppearanceParams, atlas: UVAtlas, seed: int) ->
         lip_lut = _AlbedoLUT(P.eumelanin_ratio, lip_oxygenation(P.oxygenation), epidermis=LIP_EPIDERMIS)
         w = lips[on_lips, None]
         albedo[on_lips] = (1.0 - w) * albedo[on_lips] + w * lip_lut(melanin[on_lips], haem[on_lips])
+
+    on_peri = peri > 0
+    if on_peri.any():
+        venous = _AlbedoLUT(P.eumelanin_ratio, PERIORBITAL_OXYGENATION)
+        w = peri[on_peri, None]
+        albedo[on_peri] = (1.0 - w) * albedo[on_peri] + w * venous(melanin[on_peri], haem[on_peri])
 
     # --- UV-space fine structure --------------------------------------------------------------
 

@@ -793,7 +793,7 @@ APPEARANCE_BOUNDS = {
     "melanin": (0.0, 0.6), "haemoglobin": (0.0, 0.2), "eumelanin_ratio": (0.0, 1.0), "oxygenation": (0.0, 1.0),
     "oiliness": (0.0, 1.0), "roughness": (0.02, 1.0), "pore_strength": (0.0, 1.0), "wrinkle_strength": (0.0, 1.0),
     "beard_density": (0.0, 1.0), "lip_redness": (0.0, 1.0), "cheek_flush": (0.0, 1.0), "brow_darkness": (0.0, 1.0),
-    "mottling": (0.0, 1.0),
+    "mottling": (0.0, 1.0), "periorbital": (0.0, 1.0),
 }
 # An area light is a rectangle that occludes: it must clear the head, whose bounding radius
 # about the framing target is under this (ICT head and neck, cm).

@@ -154,3 +154,23 @@ def test_fair_lips_read_red(atlas, k):
     # redder than even a flushed cheek (old code: dL* +0.8..+3.9, da* -0.3..+0.4 at low redness).
     dl, da = lips_against_cheeks(atlas, k, A.DEFAULT_RANGES["haemoglobin"][0], A.DEFAULT_RANGES["lip_redness"][0])
     assert dl < -4.0 and da > 5.0, f"type {k + 1}: lips dL* {dl:+.1f}, da* {da:+.1f} against a flushed cheek"
+
+
+@pytest.mark.parametrize("k", (0, 3, 5))
+def test_periorbital_darkening_under_the_eyes_only(atlas, k):
+    # Dark circles: under the eyes the skin is darker by a few L* (measured dark circles: 3-10),
+    # bluer on fair skin (venous blood through thin lid skin); nowhere else does a texel change.
+    from dataclasses import replace
+
+    mel, eu = type_middle(k)
+    base = replace(A.AppearanceParams(mottling=0.5), melanin=mel, eumelanin_ratio=eu, haemoglobin=0.015)
+    off = A.make_appearance_maps(base, atlas, seed=1)
+    on = A.make_appearance_maps(replace(base, periorbital=1.0), atlas, seed=1)
+    under = on.regions["periorbital"] > 0.7
+    assert under.sum() > 20
+    d = lab(on.albedo[under].mean(0)) - lab(off.albedo[under].mean(0))
+    assert -14.0 < d[0] < -3.0, f"type {k + 1}: under-eye dL* {d[0]:+.1f}"
+    if k == 0:
+        assert d[2] < -1.0, f"type 1: under-eye db* {d[2]:+.1f} (venous blood reads bluish on fair skin)"
+    elsewhere = on.regions["periorbital"] == 0
+    assert np.array_equal(on.albedo[elsewhere], off.albedo[elsewhere])
