@@ -282,11 +282,14 @@ class WrinklesSection:
     (forehead, glabella, crow's feet, nasolabial folds, bunny lines), blended per sample into the
     normal map by the blendshape weights that drive them. `strength`: the identity's depth scale,
     drawn uniformly (1 = the reference depths, a few tenths of a mm); `age_depth`: how much the
-    proportions' age (identity.proportions) deepens them: x (1 - age_depth/2 + age_depth * age)."""
+    proportions' age (identity.proportions) deepens them: x (1 - age_depth/2 + age_depth * age);
+    `resting`: static lines of age, the activation an older identity's creases keep at rest
+    (wrinkles.RESTING_SHARE per kind at age 1, from age wrinkles.RESTING_ONSET), 0 = none."""
 
     enabled: bool = False
     strength: list = _range(0.6, 1.0, 0.0, 2.0)
     age_depth: float = field(default=0.6, metadata=_meta(min=0.0, max=1.0))
+    resting: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
 
 
 @dataclass(frozen=True)

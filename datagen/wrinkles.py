@@ -62,6 +62,22 @@ DEPTH_MM = {"forehead": 0.38, "glabella": 0.40, "crows_feet": 0.30, "nasolabial"
 WIDTH_CM = {"forehead": 0.13, "glabella": 0.08, "crows_feet": 0.06, "nasolabial": 0.14, "bunny": 0.05}
 
 
+# Static lines: with age a crease stops leaving when the face relaxes. At `resting` = 1 and age 1
+# each kind keeps this share of its activation-1 depth at rest (times the identity's depth
+# scale), rising from RESTING_ONSET (the proportions' age, 0..1) by a smoothstep; the nasolabial
+# fold and crow's feet are the first to stay, bunny lines never do.
+RESTING_SHARE = {"forehead": 0.8, "glabella": 0.6, "crows_feet": 0.9, "nasolabial": 1.0, "bunny": 0.0}
+RESTING_ONSET = 0.35
+
+
+def resting_activations(age: float | None, resting: float) -> np.ndarray:
+    """(K,) the activation floor each crease keeps at rest for an identity of this age."""
+    if age is None or resting <= 0:
+        return np.zeros(len(WRINKLE_KINDS))
+    ramp = float(_smoothstep(RESTING_ONSET, 1.0, float(age)))
+    return np.array([resting * RESTING_SHARE[k.removesuffix("_l").removesuffix("_r")] * ramp for k in WRINKLE_KINDS])
+
+
 def _smoothstep(e0, e1, x):
     t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
     return t * t * (3 - 2 * t)
@@ -180,16 +196,18 @@ class WrinkleTemplates:
     texel_mm: np.ndarray  # (h, w, 2) float64
     base_normal: np.ndarray  # (R, 2R, 3) float32: the identity's normal map
     scale: float  # strength x age factor of this identity
-    params: dict  # what was drawn (strength, age, scale), for the record
+    params: dict  # what was drawn (strength, age, scale, resting), for the record
     build_s: float = 0.0  # what building them cost (timings only, never in a record)
+    resting: np.ndarray | None = None  # (K,) activation floor at rest (static lines of age)
 
-    @staticmethod
-    def activations(expression) -> np.ndarray:
-        """(K,) crease activations in [0, 1] from the 57 ICT weights."""
+    def activations(self, expression) -> np.ndarray:
+        """(K,) crease activations in [0, 1] from the 57 ICT weights, never under the identity's
+        resting floor (an aged face keeps its lines when it relaxes)."""
         e = np.asarray(expression, np.float64)
+        rest = np.zeros(len(WRINKLE_KINDS)) if self.resting is None else self.resting
         if not e[DRIVER_COLUMNS].any():
-            return np.zeros(len(WRINKLE_KINDS))
-        return np.clip(DRIVER_MATRIX @ e, 0.0, 1.0)
+            return rest.copy()
+        return np.maximum(np.clip(DRIVER_MATRIX @ e, 0.0, 1.0), rest)
 
     def normal_map(self, act) -> np.ndarray | None:
         """(R, 2R, 3) float32 normal map with the active creases, or None when none is active."""
@@ -212,7 +230,11 @@ def draw_wrinkle_params(rng: np.random.Generator, section, age: float | None) ->
     identity has an age (identity.proportions): 1 - age_depth/2 + age_depth * age."""
     strength = float(rng.uniform(*section.strength))
     age_f = 1.0 if age is None else 1.0 - 0.5 * section.age_depth + section.age_depth * float(age)
-    return {"strength": strength, "age": age, "scale": strength * age_f}
+    out = {"strength": strength, "age": age, "scale": strength * age_f}
+    rest = resting_activations(age, getattr(section, "resting", 0.0))
+    if rest.any():  # no draw: a pure function of the age, so no stream moves
+        out["resting"] = {k: float(v) for k, v in zip(WRINKLE_KINDS, rest) if v > 0}
+    return out
 
 
 def make_wrinkle_templates(atlas, maps, rng: np.random.Generator, section, age: float | None = None) -> WrinkleTemplates:
@@ -248,7 +270,7 @@ def make_wrinkle_templates(atlas, maps, rng: np.random.Generator, section, age: 
                             base_disp=maps.displacement[r0:r1, c0:c1].astype(np.float64),
                             texel_mm=atlas.texel_mm[r0:r1, c0:c1].astype(np.float64),
                             base_normal=np.ascontiguousarray(maps.normal, np.float32), scale=params["scale"],
-                            params=params)
+                            params=params, resting=resting_activations(age, getattr(section, "resting", 0.0)))
 
 
 def guide_normals(normal, gt: dict, points_world, topology, wrinkled, base) -> np.ndarray:

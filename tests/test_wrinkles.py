@@ -27,7 +27,7 @@ def _weights(d: dict) -> np.ndarray:
 
 
 @pytest.mark.parametrize("field,value", [("strength", [0.5, 3.0]), ("strength", [0.9, 0.2]), ("age_depth", 1.5),
-                                         ("enabled", "yes")])
+                                         ("enabled", "yes"), ("resting", -0.2), ("resting", 1.5)])
 def test_bad_wrinkle_settings_name_their_field(make_manifest, field, value):
     from datagen.errors import ManifestError
 
@@ -70,6 +70,36 @@ def test_drivers_select_their_creases_and_idle_samples_cost_nothing(templates):
     assert all(v == 0 for k, v in a.items() if not k.startswith("forehead"))
     a = dict(zip(WRINKLE_KINDS, w.activations(_weights({"mouthSmile_L": 0.9, "eyeSquint_L": 0.5}))))
     assert a["nasolabial_l"] > 0.5 and a["crows_feet_l"] > 0.3 and a["nasolabial_r"] == a["crows_feet_r"] == 0
+
+
+def test_older_faces_keep_their_lines_at_rest(face_model):
+    # With appearance.wrinkles.resting an aged identity's creases stay when the face is idle (the
+    # static lines of age); a young one, or resting = 0, keeps today's idle face to the byte.
+    from datagen.manifest import parse_manifest
+    from datagen.sampling import plan_sample
+    from datagen.stages.geometry import GeometryStage
+    from datagen.wrinkles import RESTING_ONSET, WRINKLE_KINDS, resting_activations
+
+    young, old = resting_activations(RESTING_ONSET - 0.05, 1.0), resting_activations(0.9, 1.0)
+    assert not young.any() and not resting_activations(0.9, 0.0).any()
+    rest = dict(zip(WRINKLE_KINDS, old))
+    assert min(rest[k] for k in ("forehead_l", "crows_feet_r", "nasolabial_l", "glabella")) > 0.3
+    assert rest["bunny_l"] == rest["bunny_r"] == 0.0
+    assert np.all(resting_activations(0.95, 1.0) >= old) and np.allclose(resting_activations(0.9, 0.5), 0.5 * old)
+
+    m = parse_manifest({"job": {"samples": 40}, "identity": {"count": 40},
+                        "appearance": {"texture_resolution": 256, "wrinkles": {"enabled": True, "resting": 1.0}}})
+    g = GeometryStage(m, face_model)
+    spec = next(s for s in map(lambda i: plan_sample(m, i), range(40)) if s.proportions["age"] > 0.7)
+    w = g.identity(spec).wrinkles
+    idle = w.activations(_weights({}))
+    assert np.array_equal(idle, resting_activations(spec.proportions["age"], 1.0)) and idle.max() > 0.3
+    nm = w.normal_map(idle)
+    assert nm is not None and (nm != w.base_normal).any(-1).sum() > 200
+    # a driven crease still deepens past its resting floor, and a floor is never lowered
+    smile = w.activations(_weights({"mouthSmile_L": 0.9}))
+    k = WRINKLE_KINDS.index("nasolabial_l")
+    assert smile[k] > idle[k] and np.all(smile >= idle)
 
 
 def test_only_the_active_creases_texels_change_and_on_the_forehead(templates):
