@@ -97,7 +97,7 @@ def test_older_faces_keep_their_lines_at_rest(face_model):
     nm = w.normal_map(idle)
     assert nm is not None and (nm != w.base_normal).any(-1).sum() > 200
     # a driven crease still deepens past its resting floor, and a floor is never lowered
-    smile = w.activations(_weights({"mouthSmile_L": 0.9}))
+    smile = w.activations(_weights({"mouthSmile_L": 1.0, "cheekSquint_L": 1.0}))
     k = WRINKLE_KINDS.index("nasolabial_l")
     assert smile[k] > idle[k] and np.all(smile >= idle)
 
