@@ -676,13 +676,17 @@ class MakeupSection:
     lipstick: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     blush: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     eyeliner: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    eyeshadow: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
+    foundation: float = field(default=0.0, metadata=_meta(min=0.0, max=1.0))
     lipstick_shades: list = field(default_factory=lambda: list(makeup.LIPSTICK_SHADES), metadata=_meta(kind="lipstick_shades"))
     blush_shades: list = field(default_factory=lambda: list(makeup.BLUSH_SHADES), metadata=_meta(kind="blush_shades"))
     eyeliner_shades: list = field(default_factory=lambda: list(makeup.EYELINER_SHADES), metadata=_meta(kind="eyeliner_shades"))
+    eyeshadow_shades: list = field(default_factory=lambda: list(makeup.EYESHADOW_SHADES), metadata=_meta(kind="eyeshadow_shades"))
+    foundation_shades: list = field(default_factory=lambda: list(makeup.FOUNDATION_SHADES), metadata=_meta(kind="foundation_shades"))
 
     @property
     def enabled(self) -> bool:
-        return max(self.lipstick, self.blush, self.eyeliner) > 0
+        return max(self.lipstick, self.blush, self.eyeliner, self.eyeshadow, self.foundation) > 0
 
 
 BACKGROUND_KINDS = ("environment", "backplate", "set")
@@ -809,6 +813,7 @@ NAME_LIST_KINDS += ("fabrics", "rim_shapes")
 NAME_LIST_KINDS += ("mask_kinds",)
 NAME_LIST_KINDS += ("earring_kinds",)
 NAME_LIST_KINDS += ("headwear_kinds",)
+NAME_LIST_KINDS += ("eyeshadow_shades", "foundation_shades")
 # Name lists that must hold at least one name (the manifest check and the OpenAPI schema read this).
 NON_EMPTY_NAME_LISTS = ("env_sources", "hair_styles", "hair_textures", "iris_families")
 NON_EMPTY_NAME_LISTS += ("fabrics", "rim_shapes")
@@ -836,6 +841,7 @@ def allowed_names(kind: str) -> tuple[str, ...]:
             "headwear_kinds": accessory_names.HEADWEAR_KINDS,
             "iris_families": IRIS_FAMILIES, "lipstick_shades": tuple(makeup.LIPSTICK_SHADES),
             "blush_shades": tuple(makeup.BLUSH_SHADES), "eyeliner_shades": tuple(makeup.EYELINER_SHADES),
+            "eyeshadow_shades": tuple(makeup.EYESHADOW_SHADES), "foundation_shades": tuple(makeup.FOUNDATION_SHADES),
             "background_kinds": BACKGROUND_KINDS,
             "garment_kinds": body_names.GARMENT_KINDS,
             "landmark_sets": LANDMARK_SETS}[kind]
