@@ -173,13 +173,13 @@ LIP_OXYGENATION_PULL = 0.6
 # face's epidermal backscatter, which veils the blood under it, is weaker there: the lips' layer is
 # LIP_EPIDERMIS of the face's, with the same melanin per unit area (skin_reflectance_spectrum).
 # With the face's layer the blood never got past a* ~16 however dense: lips as light as the cheek
-# with the chroma of it, a pale mauve on medium skin; at 0.6 a* ~19-21 on every type, and the lips
-# of types III-VI 3-12 L* darker than a flushed cheek (tests/test_skin_tone.py).
+# with the chroma of it, a pale mauve on medium skin; at 0.6 the lips of types III-VI are 4-14 L*
+# darker and 6-12 a* redder than a fully flushed cheek (tests/test_skin_tone.py).
 LIP_EPIDERMIS = 0.6
 # Periorbital darkening at full strength (AppearanceParams.periorbital = 1) and region weight 1:
 # melanin x (1 + PERIORBITAL_MELANIN), the face's blood x (1 + PERIORBITAL_BLOOD), and that texel's
-# albedo at PERIORBITAL_OXYGENATION: about 5 L* darker and bluer on type I, 10 L* darker on
-# type VI (tests/test_skin_tone.py), within the 3-10 L* of measured dark circles.
+# albedo at PERIORBITAL_OXYGENATION: under the eye about 4 L* darker and bluer on type I, 9 L*
+# darker on type VI (tests/test_skin_tone.py), within the 3-10 L* of measured dark circles.
 PERIORBITAL_MELANIN = 0.4
 PERIORBITAL_BLOOD = 1.0
 PERIORBITAL_OXYGENATION = 0.5
@@ -579,17 +579,14 @@ def _periorbital(p, L):
         xi, xo = L[inner, 0], L[outer, 0]
         t = (x - xi) / (xo - xi)  # 0 at the inner corner, 1 at the outer, on either eye
         along = _smoothstep(-0.5, -0.15, t) * (1 - _smoothstep(1.1, 1.6, t))
-        lid_y = {}
-        for name, ids in (("lower", (inner, *lower, outer)), ("upper", (inner, *upper, outer))):
+        upper_line = L[[inner, *upper, outer]]
+        order = np.argsort(upper_line[:, 0])
+        upper_y = np.interp(x, upper_line[order, 0], upper_line[order, 1])
+        # both sides split at the upper lid line: the lower weight reaches up to it, so the lid
+        # margins inside the eye opening are not left at 0 between the two
+        for ids, side, amp, reach in (((inner, *lower, outer), -1.0, 1.0, 1.4), ((inner, *upper, outer), 1.0, 0.6, 0.8)):
             line = L[list(ids)]
-            order = np.argsort(line[:, 0])
-            lid_y[name] = np.interp(x, line[order, 0], line[order, 1])
-        # the lower weight reaches up to the upper lid line, so the lid margins inside the eye
-        # opening are not left at 0 between the two
-        for ids, edge, side, amp, reach in (((inner, *lower, outer), "upper", -1.0, 1.0, 1.4),
-                                            ((inner, *upper, outer), "upper", 1.0, 0.6, 0.8)):
-            line = L[list(ids)]
-            on_side = _smoothstep(-0.05, 0.1, side * (y - lid_y[edge]))
+            on_side = _smoothstep(-0.05, 0.1, side * (y - upper_y))
             fall = 1 - _smoothstep(0.1, reach, _polyline_dist(p, line))
             medial = 1 - 0.6 * _smoothstep(0.3, 1.3, t) if side < 0 else 1.0
             out = np.maximum(out, amp * fall * on_side * along * medial)
