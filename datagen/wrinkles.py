@@ -62,7 +62,7 @@ DEPTH_MM = {"forehead": 0.38, "glabella": 0.40, "crows_feet": 0.30, "nasolabial"
 WIDTH_CM = {"forehead": 0.13, "glabella": 0.08, "crows_feet": 0.06, "nasolabial": 0.14, "bunny": 0.05}
 
 
-# Static lines: with age a crease stops leaving when the face relaxes. At `resting` = 1 and age 1
+# Static lines: with age a crease no longer goes when the face relaxes. At `resting` = 1 and age 1
 # each kind keeps this share of its activation-1 depth at rest (times the identity's depth
 # scale), rising from RESTING_ONSET (the proportions' age, 0..1) by a smoothstep; the nasolabial
 # fold and crow's feet are the first to stay, bunny lines never do.
