@@ -31,9 +31,10 @@ EYESHADOW_SHADES = {"taupe": (0.20, 0.15, 0.12), "bronze": (0.33, 0.17, 0.07), "
 FOUNDATION_SHADES = {"matched": (1.0, 1.0, 1.0), "warm": (1.03, 1.0, 0.93), "cool": (0.98, 1.0, 1.05)}
 UPPER_LIDS = ((36, 37, 38, 39), (42, 43, 44, 45))  # 68-landmark upper lid contours
 # Draw order (fixed: new layers are appended, so no existing layer's draws move) and paint order
-# (base first, the liner over the shadow, lipstick last).
+# (the base first, the liner over the shadow; lipstick, blush and eyeliner keep the order they
+# were always painted in, so an identity without the newer layers gets the same bytes).
 DRAW_ORDER = ("lipstick", "blush", "eyeliner", "eyeshadow", "foundation")
-PAINT_ORDER = ("foundation", "blush", "eyeshadow", "eyeliner", "lipstick")
+PAINT_ORDER = ("foundation", "lipstick", "blush", "eyeshadow", "eyeliner")
 OPACITY = {"lipstick": (0.55, 0.9), "blush": (0.15, 0.4), "eyeliner": (0.7, 0.95), "eyeshadow": (0.3, 0.6),
            "foundation": (0.3, 0.6)}
 
@@ -61,15 +62,14 @@ def draw_makeup(rng: np.random.Generator, section, sex_axis: float | None = None
     return out
 
 
-def _upper_lid_distance(p: np.ndarray, L: np.ndarray, lift_cm: float = 0.06) -> np.ndarray:
-    """(N,) distance (cm) of points to the nearer upper lid contour, raised by lift_cm."""
-    best = np.full(len(p), np.inf)
-    for idx in UPPER_LIDS:
-        pts = L[list(idx)] + np.array([0.0, lift_cm, 0.0])
-        for a, b in zip(pts[:-1], pts[1:]):
-            ab = b - a
-            t = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
-            best = np.minimum(best, np.linalg.norm(p - (a + t[:, None] * ab), axis=1))
+def _polyline_distance(p: np.ndarray, pts: np.ndarray, best: np.ndarray | None = None) -> np.ndarray:
+    """(N,) distance (cm) of points p (N, 3) to the polyline pts (K, 3), or to it and whatever
+    `best` already holds, whichever is nearer."""
+    best = np.full(len(p), np.inf) if best is None else best
+    for a, b in zip(pts[:-1], pts[1:]):
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
+        best = np.minimum(best, np.linalg.norm(p - (a + t[:, None] * ab), axis=1))
     return best
 
 
@@ -85,11 +85,7 @@ def eyeshadow_mask(atlas) -> np.ndarray:
         order = np.argsort(line[:, 0])
         lid_y = np.interp(p[:, 0], line[order, 0], line[order, 1])
         above = _smoothstep(-0.02, 0.08, p[:, 1] - lid_y)
-        d = np.full(len(p), np.inf)
-        for a, b in zip(line[:-1], line[1:]):
-            ab = b - a
-            s = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
-            d = np.minimum(d, np.linalg.norm(p - (a + s[:, None] * ab), axis=1))
+        d = _polyline_distance(p, line)
         along = _smoothstep(-0.15, 0.1, t) * (1 - _smoothstep(1.1, 1.3, t)) * (0.7 + 0.3 * _smoothstep(0.2, 0.7, t))
         out = np.maximum(out, (1 - _smoothstep(0.45, 0.9, d)) * above * along)
     return (out * atlas.coverage.reshape(-1)).reshape(atlas.shape).astype(np.float32)
@@ -97,7 +93,7 @@ def eyeshadow_mask(atlas) -> np.ndarray:
 
 def foundation_mask(maps, atlas) -> np.ndarray:
     """(R, 2R) the facial front (appearance's "front" region), less the lips, the brows and
-    1 cm around the eyes' corners and lids (the eyeliner / eyeshadow's ground)."""
+    what lies within 0.35-0.7 cm of an eye landmark (the lids: the eyeliner / eyeshadow's ground)."""
     reg = maps.regions
     p = atlas.position.reshape(-1, 3).astype(np.float64)
     L = atlas.landmarks.astype(np.float64)
@@ -118,7 +114,10 @@ def foundation_shade(maps, mask: np.ndarray, shade: str) -> np.ndarray:
 def eyeliner_mask(atlas) -> np.ndarray:
     """(R, 2R) soft band just above the upper lid contours (cm-scale distances on the head)."""
     p = atlas.position.reshape(-1, 3).astype(np.float64)
-    best = _upper_lid_distance(p, atlas.landmarks.astype(np.float64))
+    L = atlas.landmarks.astype(np.float64)
+    best = None
+    for idx in UPPER_LIDS:  # the contours raised 0.6 mm
+        best = _polyline_distance(p, L[list(idx)] + np.array([0.0, 0.06, 0.0]), best)
     m = 1.0 - _smoothstep(0.05, 0.13, best)
     return (m * atlas.coverage.reshape(-1)).reshape(atlas.shape).astype(np.float32)
 
@@ -140,7 +139,7 @@ def apply_makeup(maps, atlas, layers: dict):
                                 "eyeshadow": EYESHADOW_SHADES}[name][layer["shade"]])
             m = {"eyeliner": eyeliner_mask, "eyeshadow": eyeshadow_mask}[name](atlas) if name in ("eyeliner", "eyeshadow") \
                 else np.asarray(maps.regions["lips" if name == "lipstick" else "cheeks"], np.float64)
-        w = layer["opacity"] * np.asarray(m, np.float64)[..., None]
+        w = layer["opacity"] * m[..., None]  # a float32 mask stays float32 here, as it always was
         alb = alb * (1 - w) + shade * w
         if name == "lipstick":
             rough = rough * (1 - 0.35 * w[..., 0])
