@@ -26,6 +26,7 @@ def main() -> None:
     from PIL import Image
 
     from datagen import display
+    from datagen.appearance import UVAtlas
     from datagen.colour import REC709_LUMA
     from datagen.figures import save_titled
     from datagen.makeup import foundation_mask
@@ -63,7 +64,8 @@ def main() -> None:
                 if key == "on" and i == SAMPLES[0]:
                     print(f"sample {i} makeup: {spec.makeup}")
                 maps = ident.maps
-                atlas = w.geometry._atlas.with_vertices(ident.mesh)
+                fm = w.geometry.model
+                atlas = UVAtlas(fm.topology, fm.neutral, m.appearance.texture_resolution).with_vertices(ident.mesh)
                 mask = foundation_mask(maps, atlas) > 0.5
                 lum = maps.albedo[mask].astype(np.float64) @ REC709_LUMA
                 print(f"sample {i} {key}: face albedo luminance std/mean {lum.std() / lum.mean():.4f}")
