@@ -24,6 +24,7 @@ INTRINSIC |= {"mask_kinds"}  # a name list (checked in test_face_mask; own line:
 INTRINSIC |= {"earring_kinds"}  # a name list (checked in test_earrings; own line: merges)
 INTRINSIC |= {"headwear_kinds"}  # a name list (checked in test_headwear; own line: merges)
 INTRINSIC |= {"garment_kinds"}  # a probability table (checked in test_garment_kinds; own line: merges)
+INTRINSIC |= {"eyeshadow_shades", "foundation_shades"}  # name lists (checked in test_makeup; own line: merges)
 BASE = {"job": {"samples": 2, "shard_size": 1}, "identity": {"count": 1}, "camera": {"resolution": [64, 64]},
         "render": {"spp": 2, "sampler": "independent"}, "appearance": {"texture_resolution": 128}}
 
